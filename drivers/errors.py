@@ -1,0 +1,77 @@
+"""One exception hierarchy for every device.
+
+Each leaf also subclasses the builtin that fits, so generic handlers still work: a device that is not
+there is a ``ConnectionError``, one that stops answering is a ``TimeoutError``. Faults reported by the
+device itself carry the device name and the vendor's code.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+
+
+class DeviceError(Exception):
+    """Base of all device errors. ``device`` names the device ("arm", "gun", "camera" or a model)."""
+
+    def __init__(self, device: str, message: str) -> None:
+        super().__init__(f"{device}: {message}")
+        self.device = device
+        self.message = message
+
+
+class DeviceNotFoundError(DeviceError, ConnectionError):
+    """No such device could be found (no camera on the bus, no serial port, no host)."""
+
+
+class DeviceNotConnectedError(DeviceError, ConnectionError):
+    """The device was used before connecting, or its connection dropped and could not be restored."""
+
+
+class DeviceTimeoutError(DeviceError, TimeoutError):
+    """The device stopped answering within its deadline."""
+
+
+class DeviceProtocolError(DeviceError):
+    """The device answered something the protocol does not allow (garbage, a wrong sequence number)."""
+
+
+class DeviceFault(DeviceError):
+    """The device reported a fault of its own; ``code`` is the vendor's code."""
+
+    def __init__(self, device: str, message: str, code: str | int | None = None) -> None:
+        detail = f"{message} (code {code})" if code is not None else message
+        super().__init__(device, detail)
+        self.code = code
+
+
+class ArmFault(DeviceFault):
+    """The arm refused or aborted a motion."""
+
+
+class ProtectiveStopError(ArmFault):
+    """The arm is in a protective stop. It stays stopped until the operator confirms an unlock."""
+
+
+class EmergencyStopError(ArmFault):
+    """The arm is emergency-stopped. It needs the operator to release the e-stop."""
+
+
+class ReachError(ArmFault):
+    """A target lies beyond the arm's reach; the arm stopped rather than move there."""
+
+
+class GunFault(DeviceFault):
+    """The tying gun reported a fault (jam, wire out, over-current)."""
+
+
+class GunJamError(GunFault):
+    """The gun jammed; a person must clear it before the next tie."""
+
+
+class DevicesNotConnectedError(ConnectionError):
+    """Several devices failed to connect at start-up; the message lists each one's failure."""
+
+    def __init__(self, failures: Mapping[str, BaseException]) -> None:
+        self.failures = dict(failures)
+        lines = [f"  {name}: {type(exc).__name__}: {exc}" for name, exc in self.failures.items()]
+        super().__init__("these devices did not connect:\n" + "\n".join(lines))

@@ -1,0 +1,235 @@
+"""The simulated reinforcement mat: the ground truth that the sim camera renders and the sim gun scores.
+
+Frames: the mat frame has its origin at a corner of the top mat, x along the mat's length, y across it,
+z up, with z = 0 on the formwork surface. Everything here is in millimetres. The mat sits in the arm's
+base frame at ``T_base_mat``.
+
+Layers, bottom to top: the bottom mat's lower and upper bars, then 150-260 mm higher the top mat's
+lower bars, and on those the top mat's upper bars. A crossing of the top mat is where an upper bar lies
+on a lower bar; its tie point is the top of the upper bar straight above the intersection of the two
+bars' axes (in plan). Clutter (boxes, tools) lies on the top mat; crossings under it can't be tied and
+are flagged ``occluded``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from enum import Enum
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calibration.transforms import apply
+
+
+class Layer(str, Enum):
+    BOTTOM_LOWER = "bottom_lower"
+    BOTTOM_UPPER = "bottom_upper"
+    TOP_LOWER = "top_lower"
+    TOP_UPPER = "top_upper"
+
+
+@dataclass(frozen=True)
+class Bar:
+    """A straight bar: its axis from ``start_mm`` to ``end_mm`` (mat frame), and its diameter."""
+
+    layer: Layer
+    start_mm: NDArray[np.float64]
+    end_mm: NDArray[np.float64]
+    diameter_mm: float
+
+    @property
+    def direction(self) -> NDArray[np.float64]:
+        d = self.end_mm - self.start_mm
+        return d / np.linalg.norm(d)
+
+
+@dataclass(frozen=True)
+class ClutterBox:
+    """A box lying on the top mat: centre of its base (mat frame, mm), size (x, y, z) mm, yaw, BGR colour."""
+
+    centre_mm: NDArray[np.float64]
+    size_mm: tuple[float, float, float]
+    yaw_rad: float
+    color_bgr: tuple[int, int, int]
+
+    def covers(self, xy_mm: NDArray[np.float64], margin_mm: float = 0.0) -> NDArray[np.bool_]:
+        """Whether each (N, 2) plan point lies inside the box's footprint grown by ``margin_mm``."""
+        c, s = np.cos(self.yaw_rad), np.sin(self.yaw_rad)
+        d = np.atleast_2d(xy_mm) - self.centre_mm[:2]
+        local_x = d[:, 0] * c + d[:, 1] * s
+        local_y = -d[:, 0] * s + d[:, 1] * c
+        return (np.abs(local_x) <= self.size_mm[0] / 2 + margin_mm) & (
+            np.abs(local_y) <= self.size_mm[1] / 2 + margin_mm
+        )
+
+
+@dataclass(frozen=True)
+class MatCrossing:
+    """One top-mat crossing. ``tie_point_mm`` is in the mat frame; ``yaw_rad`` is the upper bar's
+    direction in the mat's plan, in (-pi/2, pi/2]."""
+
+    index: int
+    upper_bar: int
+    lower_bar: int
+    tie_point_mm: NDArray[np.float64]
+    yaw_rad: float
+    occluded: bool
+
+
+@dataclass(frozen=True)
+class MatSpec:
+    """Parameters of a generated mat. Spacings are centre to centre; jitters are standard deviations.
+
+    The upper bars of the top mat run along x (they are spaced in y); the lower bars run along y.
+    """
+
+    length_x_mm: float = 1200.0
+    width_y_mm: float = 800.0
+    upper_diameter_mm: float = 16.0
+    lower_diameter_mm: float = 12.0
+    upper_spacing_mm: float = 130.0
+    lower_spacing_mm: float = 160.0
+    bottom_diameter_mm: float = 12.0
+    bottom_spacing_mm: float = 250.0
+    bottom_drop_mm: float = 200.0
+    cover_mm: float = 40.0
+    overhang_mm: float = 40.0
+    position_jitter_mm: float = 2.0
+    angle_jitter_deg: float = 0.4
+    missing_bar_fraction: float = 0.0
+    clutter_count: int = 2
+    seed: int = 7
+
+    def __post_init__(self) -> None:
+        if not 150.0 <= self.bottom_drop_mm <= 400.0:
+            raise ValueError(f"bottom_drop_mm must lie in [150, 400], got {self.bottom_drop_mm}")
+        for name in ("length_x_mm", "width_y_mm", "upper_spacing_mm", "lower_spacing_mm", "bottom_spacing_mm"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive")
+
+
+@dataclass(frozen=True)
+class Mat:
+    """A generated mat: its bars, clutter and crossings, and where it lies in the base frame."""
+
+    spec: MatSpec
+    bars: tuple[Bar, ...]
+    clutter: tuple[ClutterBox, ...]
+    crossings: tuple[MatCrossing, ...]
+    T_base_mat: NDArray[np.float64] = field(default_factory=lambda: np.eye(4))
+
+    @property
+    def top_lower_axis_z_mm(self) -> float:
+        s = self.spec
+        return s.cover_mm + s.bottom_diameter_mm / 2 + s.bottom_drop_mm
+
+    @property
+    def tie_height_mm(self) -> float:
+        """Nominal height of the tie points above the formwork (mat frame z)."""
+        s = self.spec
+        return self.top_lower_axis_z_mm + s.lower_diameter_mm / 2 + s.upper_diameter_mm
+
+    def tie_points_base(self, include_occluded: bool = False) -> NDArray[np.float64]:
+        """(N, 3) tie points of the crossings in the base frame, in crossing-index order."""
+        pts = [c.tie_point_mm for c in self.crossings if include_occluded or not c.occluded]
+        if not pts:
+            return np.zeros((0, 3))
+        return apply(self.T_base_mat, np.array(pts))
+
+    def tieable(self) -> tuple[MatCrossing, ...]:
+        return tuple(c for c in self.crossings if not c.occluded)
+
+
+def build_mat(spec: MatSpec, T_base_mat: NDArray[np.float64] | None = None) -> Mat:
+    """Generate a mat from ``spec`` deterministically (its ``seed``)."""
+    rng = np.random.default_rng(spec.seed)
+    bottom_lower_z = spec.cover_mm + spec.bottom_diameter_mm / 2
+    bottom_upper_z = bottom_lower_z + spec.bottom_diameter_mm
+    top_lower_z = bottom_lower_z + spec.bottom_drop_mm
+    top_upper_z = top_lower_z + (spec.lower_diameter_mm + spec.upper_diameter_mm) / 2
+
+    bars: list[Bar] = []
+    bars += _bar_family(rng, spec, Layer.BOTTOM_LOWER, along_x=False, spacing=spec.bottom_spacing_mm,
+                        diameter=spec.bottom_diameter_mm, z=bottom_lower_z, offset=spec.bottom_spacing_mm / 3,
+                        missing=0.0)
+    bars += _bar_family(rng, spec, Layer.BOTTOM_UPPER, along_x=True, spacing=spec.bottom_spacing_mm,
+                        diameter=spec.bottom_diameter_mm, z=bottom_upper_z, offset=spec.bottom_spacing_mm / 3,
+                        missing=0.0)
+    lower_start = len(bars)
+    bars += _bar_family(rng, spec, Layer.TOP_LOWER, along_x=False, spacing=spec.lower_spacing_mm,
+                        diameter=spec.lower_diameter_mm, z=top_lower_z, offset=spec.lower_spacing_mm / 2,
+                        missing=spec.missing_bar_fraction)
+    upper_start = len(bars)
+    bars += _bar_family(rng, spec, Layer.TOP_UPPER, along_x=True, spacing=spec.upper_spacing_mm,
+                        diameter=spec.upper_diameter_mm, z=top_upper_z, offset=spec.upper_spacing_mm / 2,
+                        missing=spec.missing_bar_fraction)
+
+    tie_z = top_lower_z + spec.lower_diameter_mm / 2 + spec.upper_diameter_mm
+    clutter = _clutter(rng, spec, base_z=tie_z)
+    crossings: list[MatCrossing] = []
+    for ui in range(upper_start, len(bars)):
+        for li in range(lower_start, upper_start):
+            xy = _plan_intersection(bars[ui], bars[li])
+            if xy is None:
+                continue
+            point = np.array([xy[0], xy[1], tie_z])
+            occluded = any(bool(box.covers(xy[None, :], margin_mm=25.0)[0]) for box in clutter)
+            d = bars[ui].direction
+            yaw = float(np.arctan2(d[1], d[0]))
+            yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2
+            crossings.append(MatCrossing(len(crossings), ui, li, point, yaw, occluded))
+    return Mat(spec, tuple(bars), tuple(clutter), tuple(crossings),
+               np.eye(4) if T_base_mat is None else np.asarray(T_base_mat, dtype=float))
+
+
+def _bar_family(rng: np.random.Generator, spec: MatSpec, layer: Layer, *, along_x: bool, spacing: float,
+                diameter: float, z: float, offset: float, missing: float) -> list[Bar]:
+    span = spec.width_y_mm if along_x else spec.length_x_mm
+    length = spec.length_x_mm if along_x else spec.width_y_mm
+    bars = []
+    for pos in np.arange(offset, span, spacing):
+        if rng.random() < missing:
+            continue
+        pos = pos + rng.normal(0.0, spec.position_jitter_mm)
+        angle = np.radians(rng.normal(0.0, spec.angle_jitter_deg))
+        half = length / 2 + spec.overhang_mm
+        centre_along = length / 2
+        if along_x:
+            c = np.array([centre_along, pos, z])
+            d = np.array([np.cos(angle), np.sin(angle), 0.0])
+        else:
+            c = np.array([pos, centre_along, z])
+            d = np.array([-np.sin(angle), np.cos(angle), 0.0])
+        bars.append(Bar(layer, c - half * d, c + half * d, diameter))
+    return bars
+
+
+def _plan_intersection(a: Bar, b: Bar) -> NDArray[np.float64] | None:
+    """Where the plan projections of two bar axes cross, if within both bars."""
+    p, r = a.start_mm[:2], a.end_mm[:2] - a.start_mm[:2]
+    q, s = b.start_mm[:2], b.end_mm[:2] - b.start_mm[:2]
+    denom = r[0] * s[1] - r[1] * s[0]
+    if abs(denom) < 1e-9:
+        return None
+    qp = q - p
+    t = (qp[0] * s[1] - qp[1] * s[0]) / denom
+    u = (qp[0] * r[1] - qp[1] * r[0]) / denom
+    if not (0.0 <= t <= 1.0 and 0.0 <= u <= 1.0):
+        return None
+    return p + t * r
+
+
+def _clutter(rng: np.random.Generator, spec: MatSpec, base_z: float) -> list[ClutterBox]:
+    palette = [(40, 110, 200), (60, 60, 60), (30, 160, 220), (160, 160, 150), (20, 40, 170)]
+    boxes = []
+    for _ in range(spec.clutter_count):
+        if rng.random() < 0.5:
+            size = (float(rng.uniform(250, 400)), float(rng.uniform(25, 45)), float(rng.uniform(25, 40)))
+        else:
+            size = (float(rng.uniform(150, 260)), float(rng.uniform(100, 180)), float(rng.uniform(60, 150)))
+        centre = np.array([rng.uniform(0.15, 0.85) * spec.length_x_mm,
+                           rng.uniform(0.15, 0.85) * spec.width_y_mm, base_z])
+        color = palette[int(rng.integers(len(palette)))]
+        boxes.append(ClutterBox(centre, size, float(rng.uniform(0, np.pi)), color))
+    return boxes
