@@ -1,0 +1,385 @@
+"""The job runner: drives the state machine through the stations of a mat, tying every crossing once.
+
+It composes the device ports, vision and motion, and keeps the journal true at every step. It holds no
+image maths and no protocol bytes. Every device command goes through a GuardedArm (safety envelope) and
+every tie through the interlock (at the tie pose and still).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Protocol, TypeVar
+
+import numpy as np
+from motion.envelope import EnvelopeViolation
+from numpy.typing import NDArray
+
+from calibration.transforms import apply, tool_down_pose
+from cell.geometry import CellGeometry
+from cell.guarded_arm import GuardedArm
+from cell.interlock import check_ready_to_tie
+from cell.journal import Journal, JournalCrossing, TieState
+from cell.recording import RunRecorder
+from cell.state_machine import Event, State, StateMachine, Transition
+from drivers.errors import DeviceError
+from drivers.ports import CameraPort, GunPort, PathWaypoint, Tool
+from motion import order_ties
+from vision import Detection
+from vision.capture import CameraIntrinsics, Capture, write_capture
+
+_T = TypeVar("_T")
+
+
+class TiePlanner(Protocol):
+    """Turns a tie pose into the arm's waypoints (the motion package, seen from the runner)."""
+
+    def approach(self, T_base_tcp_now: NDArray[np.float64], T_base_tie: NDArray[np.float64]) -> list[PathWaypoint]:
+        """Retract (if at a tie), travel, approach and descend: the last waypoint is the tie pose."""
+        ...
+
+    def retract(self, T_base_tie: NDArray[np.float64]) -> list[PathWaypoint]:
+        ...
+
+    def station_move(self, T_base_tcp_now: NDArray[np.float64],
+                     T_base_tcp_station: NDArray[np.float64]) -> list[PathWaypoint]:
+        ...
+
+
+class TieInspector(Protocol):
+    """Answers, for a tie left unconfirmed by a killed run, whether wire is on that crossing."""
+
+    def has_wire(self, position_mm: NDArray[np.float64]) -> bool: ...
+
+
+class ProgressSink(Protocol):
+    """Where the runner reports progress for the operator (see cell.progress.RunProgress)."""
+
+    def station_started(self, index: int, done_before: int) -> None: ...
+
+    def ties_planned(self, count: int) -> None: ...
+
+    def tie_done(self, text: str) -> None: ...
+
+    def station_done(self) -> None: ...
+
+    def note(self, text: str) -> None: ...
+
+    def warn(self, text: str) -> None: ...
+
+
+class NullProgress:
+    """A ProgressSink that shows nothing (tests, replays)."""
+
+    def station_started(self, index: int, done_before: int) -> None:
+        return None
+
+    def ties_planned(self, count: int) -> None:
+        return None
+
+    def tie_done(self, text: str) -> None:
+        return None
+
+    def station_done(self) -> None:
+        return None
+
+    def note(self, text: str) -> None:
+        return None
+
+    def warn(self, text: str) -> None:
+        return None
+
+
+@dataclass(frozen=True)
+class StationTarget:
+    """A camera station: its index in the serpentine and the flange pose that gives the view (mm)."""
+
+    index: int
+    T_base_flange: NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RunnerSettings:
+    speed_tolerance_mm: float = 0.5
+    merge_radius_mm: float = 25.0
+    min_confidence: float = 0.3
+    edge_margin_px: float = 60.0
+    vision_method: str = "default"
+
+
+@dataclass
+class RunStats:
+    """Wall time the software itself spent (detection, planning, the runner), excluding device calls."""
+
+    detect_s: float = 0.0
+    plan_s: float = 0.0
+    device_s: float = 0.0
+    wall_s: float = 0.0
+    ties_fired: int = 0
+    ties_failed: int = 0
+    per_station_ties: dict[int, int] = field(default_factory=dict)
+
+    @property
+    def software_s(self) -> float:
+        return max(0.0, self.wall_s - self.device_s)
+
+
+class JobRunner:
+    """Runs (or resumes) one job. ``detect`` maps a capture to a vision Detection."""
+
+    def __init__(self, *, camera: CameraPort, arm: GuardedArm, gun: GunPort, geometry: CellGeometry,
+                 stations: Sequence[StationTarget], planner: TiePlanner, detect: Callable[[Capture], Detection],
+                 journal: Journal, recorder: RunRecorder, run_dir: Path, settings: RunnerSettings,
+                 clock: Callable[[], float], inspector: TieInspector,
+                 progress: ProgressSink | None = None,
+                 tie_error: Callable[[], float | None] | None = None) -> None:
+        self.camera, self.arm, self.gun = camera, arm, gun
+        self.geometry = geometry
+        self.stations = list(stations)
+        self.planner = planner
+        self.detect = detect
+        self.journal = journal
+        self.recorder = recorder
+        self.run_dir = Path(run_dir)
+        self.settings = settings
+        self.clock = clock
+        self.inspector = inspector
+        self.progress: ProgressSink = progress or NullProgress()
+        self.tie_error = tie_error or (lambda: None)
+        self.stats = RunStats()
+        self.machine = StateMachine([self._log_transition])
+        self._queue: list[JournalCrossing] = []
+        self._station_pos = 0
+        self._at_tie: NDArray[np.float64] | None = None
+        self._capture: Capture | None = None
+        self.fault: BaseException | None = None
+
+    # -- public ------------------------------------------------------------------------------------
+    def run(self) -> State:
+        """Run to DONE, or to ABORTED after a fault (the journal stays consistent either way)."""
+        started = time.perf_counter()
+        try:
+            self.journal.plan_stations(len(self.stations))
+            self._device(lambda: self.arm.select_tool(Tool.GUN, self.geometry.T_flange_gun))
+            self._resolve_unconfirmed_ties()
+            self._begin()
+            while not self.machine.finished:
+                self._step()
+        except KeyboardInterrupt:
+            self.machine.fire(Event.ABORT, "operator interrupt")
+        except (DeviceError, EnvelopeViolation, RuntimeError, ValueError) as exc:
+            self.fault = exc
+            self.machine.fire(Event.FAULT, f"{type(exc).__name__}: {exc}")
+            self.machine.fire(Event.ABORT, "job stopped after a fault; resume with --resume")
+        finally:
+            self.stats.wall_s += time.perf_counter() - started
+        return self.machine.state
+
+    # -- the steps ---------------------------------------------------------------------------------
+    def _begin(self) -> None:
+        states = self.journal.station_states()
+        pending = [s.index for s in self.stations if states.get(s.index) != "done"]
+        if not pending:
+            self._station_pos = len(self.stations)
+            self.machine.fire(Event.MAT_DONE, "every station was already done")
+            return
+        self._station_pos = next(i for i, s in enumerate(self.stations) if s.index == pending[0])
+        station = self.stations[self._station_pos]
+        if states.get(station.index) == "captured":
+            self.machine.fire(Event.RESUME_STATION, f"station {station.index} (crossings already found)")
+        else:
+            self.machine.fire(Event.START, f"station {station.index}")
+
+    def _step(self) -> None:
+        state = self.machine.state
+        if state is State.CAPTURE:
+            self._do_capture()
+        elif state is State.DETECT:
+            self._do_detect()
+        elif state is State.ORDER:
+            self._do_order()
+        elif state is State.MOVE:
+            self._do_move()
+        elif state is State.TIE:
+            self._do_tie()
+        elif state is State.NEXT_GRID:
+            self._do_next_grid()
+        else:
+            raise RuntimeError(f"runner has no action for state {state.value}")
+
+    @property
+    def _station(self) -> StationTarget:
+        return self.stations[self._station_pos]
+
+    def _do_capture(self) -> None:
+        station = self._station
+        T_base_tcp = station.T_base_flange @ self.geometry.T_flange_gun
+        waypoints = self.planner.station_move(self._device(self.arm.tcp_pose), T_base_tcp)
+        self._device(lambda: self.arm.move_path(waypoints))
+        self._at_tie = None
+        raw = self._device(self.camera.capture)
+        T_base_flange = self._device(self.arm.flange_pose)
+        T_base_camera = T_base_flange @ self.geometry.T_flange_camera
+        capture = replace(raw, intrinsics=self._calibrated_intrinsics(raw), T_base_camera=T_base_camera,
+                          T_base_flange=T_base_flange)
+        write_capture(self._capture_dir(station.index), capture)
+        self._capture = capture
+        self.recorder.tick(self.clock())
+        self.recorder.capture(station.index, capture, T_base_camera)
+        self.recorder.arm_pose(T_base_flange)
+        self.machine.fire(Event.CAPTURED, f"station {station.index}")
+
+    def _do_detect(self) -> None:
+        assert self._capture is not None and self._capture.T_base_camera is not None
+        capture, station = self._capture, self._station
+        t0 = time.perf_counter()
+        detection = self.detect(capture)
+        self.stats.detect_s += time.perf_counter() - t0
+        width, height = capture.intrinsics.width, capture.intrinsics.height
+        margin = self.settings.edge_margin_px
+        uv = np.array([[c.u, c.v] for c in detection.crossings]).reshape(-1, 2)
+        points = apply(capture.T_base_camera, np.array([c.xyz_camera_mm for c in detection.crossings]).reshape(-1, 3))
+        inside = ((uv[:, 0] >= margin) & (uv[:, 0] <= width - 1 - margin)
+                  & (uv[:, 1] >= margin) & (uv[:, 1] <= height - 1 - margin))
+        confident = np.array([c.confidence >= self.settings.min_confidence for c in detection.crossings], dtype=bool)
+        accepted = inside & confident
+        known = self.journal.known_positions()
+        new: list[tuple[NDArray[np.float64], float, float]] = []
+        for crossing, point, ok in zip(detection.crossings, points, accepted, strict=True):
+            if not ok or _near_any(point, known, self.settings.merge_radius_mm):
+                continue
+            if _near_any(point, np.array([n[0] for n in new]).reshape(-1, 3), self.settings.merge_radius_mm):
+                continue
+            upper_base = capture.T_base_camera[:3, :3] @ crossing.upper_dir_camera
+            new.append((point, float(np.arctan2(upper_base[1], upper_base[0])), crossing.confidence))
+        self.journal.record_station_detections(station.index, new)
+        self.recorder.tick(self.clock())
+        self.recorder.detections(station.index, uv, [c.confidence for c in detection.crossings], points,
+                                 accepted.tolist())
+        self.machine.fire(Event.DETECTED, f"station {station.index}: {len(detection.crossings)} found, "
+                                          f"{int(accepted.sum())} well inside, {len(new)} new")
+
+    def _do_order(self) -> None:
+        station = self._station
+        planned = self.journal.crossings(station=station.index, state=TieState.PLANNED)
+        if not planned:
+            self._queue = []
+            self.machine.fire(Event.NOTHING_TO_TIE, f"station {station.index}")
+            return
+        t0 = time.perf_counter()
+        start = self._device(self.arm.tcp_pose)[:3, 3]
+        points = np.array([c.position_mm for c in planned])
+        order = order_ties(points, start)
+        self.stats.plan_s += time.perf_counter() - t0
+        self._queue = [planned[i] for i in order]
+        self.progress.ties_planned(len(self._queue))
+        self.recorder.tick(self.clock())
+        self.recorder.plan(station.index, np.vstack([start[None, :], points[order]]))
+        self.machine.fire(Event.ORDERED, f"station {station.index}: {len(order)} ties planned")
+
+    def _tie_pose(self, crossing: JournalCrossing) -> NDArray[np.float64]:
+        return tool_down_pose(crossing.position_mm, crossing.yaw_rad)
+
+    def _do_move(self) -> None:
+        crossing = self._queue[0]
+        T_tie = self._tie_pose(crossing)
+        try:
+            waypoints = self.planner.approach(self._device(self.arm.tcp_pose), T_tie)
+            self.arm.check_path(waypoints)
+        except EnvelopeViolation as exc:
+            self.journal.begin_tie(crossing.id)
+            self.journal.finish_tie(crossing.id, ok=False, note=f"not tied: {exc}")
+            self.recorder.event(f"crossing {crossing.id} skipped: {exc}", level="WARN")
+            self.progress.warn(f"crossing {crossing.id} not tied: {exc}")
+            self.stats.ties_failed += 1
+            self._queue.pop(0)
+            self._after_tie()
+            return
+        self._device(lambda: self.arm.move_path(waypoints))
+        self._at_tie = T_tie
+        self._device(lambda: check_ready_to_tie(self.arm, T_tie, self.settings.speed_tolerance_mm))
+        self.machine.fire(Event.ARRIVED, f"crossing {crossing.id}")
+
+    def _do_tie(self) -> None:
+        crossing = self._queue.pop(0)
+        self.journal.begin_tie(crossing.id)
+        result = self._device(self.gun.tie)
+        self.journal.finish_tie(crossing.id, ok=result.ok, note=result.fault_code or "")
+        self.stats.ties_fired += 1
+        self.stats.per_station_ties[self._station.index] = self.stats.per_station_ties.get(self._station.index, 0) + 1
+        self.recorder.tick(self.clock())
+        self.recorder.tie(crossing.id, crossing.position_mm, result.ok, self.tie_error())
+        self.recorder.arm_pose(self._device(self.arm.flange_pose))
+        self.progress.tie_done(f"station {self._station.index}: tied crossing {crossing.id}"
+                               f" ({'ok' if result.ok else 'FAILED'})")
+        self._after_tie()
+
+    def _after_tie(self) -> None:
+        if self._queue:
+            self.machine.fire(Event.TIED, f"{len(self._queue)} left at station {self._station.index}")
+        else:
+            self.machine.fire(Event.STATION_CLEARED, f"station {self._station.index}")
+
+    def _do_next_grid(self) -> None:
+        if self._at_tie is not None:
+            retract = self.planner.retract(self._at_tie)
+            self._device(lambda: self.arm.move_path(retract))
+            self._at_tie = None
+        if self._station_pos < len(self.stations):
+            self.journal.mark_station(self._station.index, "done")
+            self.progress.station_done()
+        self._station_pos += 1
+        self.recorder.tick(self.clock())
+        if self._station_pos >= len(self.stations):
+            self.machine.fire(Event.MAT_DONE, "every station done")
+        else:
+            self.machine.fire(Event.NEXT_STATION, f"station {self._station.index}")
+
+    # -- resume ------------------------------------------------------------------------------------
+    def _resolve_unconfirmed_ties(self) -> None:
+        for crossing in self.journal.crossings(state=TieState.STARTED):
+            tied = self.inspector.has_wire(crossing.position_mm)
+            note = "unconfirmed tie: inspection found wire" if tied else "unconfirmed tie: inspection found none"
+            self.journal.resolve_unconfirmed(crossing.id, tied=tied, note=note)
+            self.recorder.event(f"crossing {crossing.id}: {note}", level="WARN")
+            self.progress.warn(f"crossing {crossing.id}: {note}")
+
+    # -- helpers -----------------------------------------------------------------------------------
+    def _calibrated_intrinsics(self, capture: Capture) -> CameraIntrinsics:
+        """The calibrated intrinsics replace the camera's own, which may be stale or uncalibrated."""
+        cal = self.geometry.intrinsics
+        if (cal.width, cal.height) != (capture.intrinsics.width, capture.intrinsics.height):
+            raise ValueError(f"calibration is for {cal.width}x{cal.height} but the camera gives "
+                             f"{capture.intrinsics.width}x{capture.intrinsics.height}")
+        return cal
+
+    def _capture_dir(self, station: int) -> Path:
+        base = self.run_dir / "captures"
+        n = 0
+        while (base / f"station_{station:02d}_{n}").exists():
+            n += 1
+        return base / f"station_{station:02d}_{n}"
+
+    def _device(self, call: Callable[[], _T]) -> _T:
+        """Run a device call, counting its wall time apart from the software's own."""
+        t0 = time.perf_counter()
+        try:
+            return call()
+        finally:
+            self.stats.device_s += time.perf_counter() - t0
+
+    def _log_transition(self, transition: Transition) -> None:
+        text = f"{transition.source.value} --{transition.event.value}--> {transition.target.value}"
+        if transition.detail:
+            text += f" ({transition.detail})"
+        self.recorder.transition(text)
+        self.progress.note(text)
+        if transition.target in (State.CAPTURE, State.ORDER) and transition.source is not State.DETECT:
+            done = sum(1 for state in self.journal.station_states().values() if state == "done")
+            self.progress.station_started(self._station.index, done)
+
+
+def _near_any(point: NDArray[np.float64], others: NDArray[np.float64], radius_mm: float) -> bool:
+    return bool(len(others)) and bool(np.min(np.linalg.norm(others - point, axis=1)) <= radius_mm)

@@ -1,0 +1,123 @@
+"""The runner's state machine, written as one table so that every legal step can be read in one place.
+
+The happy path is capture -> detect -> order -> move -> tie -> (move -> tie ...) -> next grid -> capture
+... -> done. An operator can pause and continue; a device fault leads to FAULT, from which the job is
+either continued after recovery or aborted. An unknown (state, event) pair is a programming error and
+raises, naming both.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from enum import Enum
+
+
+class State(str, Enum):
+    IDLE = "idle"
+    CAPTURE = "capture"
+    DETECT = "detect"
+    ORDER = "order"
+    MOVE = "move"
+    TIE = "tie"
+    NEXT_GRID = "next_grid"
+    DONE = "done"
+    PAUSED = "paused"
+    FAULT = "fault"
+    ABORTED = "aborted"
+
+
+class Event(str, Enum):
+    START = "start"                      # a new job begins at its first station
+    RESUME_STATION = "resume_station"    # a resumed job continues a station whose crossings are known
+    CAPTURED = "captured"
+    DETECTED = "detected"
+    ORDERED = "ordered"                  # there are crossings to tie at this station
+    NOTHING_TO_TIE = "nothing_to_tie"
+    ARRIVED = "arrived"                  # the gun is at the tie pose and still
+    TIED = "tied"                        # a tie finished and more remain at this station
+    STATION_CLEARED = "station_cleared"  # the last crossing of the station is tied
+    NEXT_STATION = "next_station"
+    MAT_DONE = "mat_done"
+    PAUSE = "pause"
+    CONTINUE_CAPTURE = "continue_capture"
+    CONTINUE_TIES = "continue_ties"
+    FAULT = "fault"
+    RECOVERED = "recovered"
+    ABORT = "abort"
+
+
+ACTIVE_STATES = (State.CAPTURE, State.DETECT, State.ORDER, State.MOVE, State.TIE, State.NEXT_GRID)
+TERMINAL_STATES = (State.DONE, State.ABORTED)
+
+TRANSITIONS: dict[tuple[State, Event], State] = {
+    (State.IDLE, Event.START): State.CAPTURE,
+    (State.IDLE, Event.RESUME_STATION): State.ORDER,
+    (State.IDLE, Event.MAT_DONE): State.DONE,
+    (State.CAPTURE, Event.CAPTURED): State.DETECT,
+    (State.DETECT, Event.DETECTED): State.ORDER,
+    (State.ORDER, Event.ORDERED): State.MOVE,
+    (State.ORDER, Event.NOTHING_TO_TIE): State.NEXT_GRID,
+    (State.MOVE, Event.ARRIVED): State.TIE,
+    (State.TIE, Event.TIED): State.MOVE,
+    (State.TIE, Event.STATION_CLEARED): State.NEXT_GRID,
+    (State.NEXT_GRID, Event.NEXT_STATION): State.CAPTURE,
+    (State.NEXT_GRID, Event.MAT_DONE): State.DONE,
+    (State.PAUSED, Event.CONTINUE_CAPTURE): State.CAPTURE,
+    (State.PAUSED, Event.CONTINUE_TIES): State.ORDER,
+    (State.PAUSED, Event.ABORT): State.ABORTED,
+    (State.FAULT, Event.RECOVERED): State.PAUSED,
+    (State.FAULT, Event.ABORT): State.ABORTED,
+    (State.IDLE, Event.ABORT): State.ABORTED,
+    **{(s, Event.PAUSE): State.PAUSED for s in ACTIVE_STATES},
+    **{(s, Event.FAULT): State.FAULT for s in (*ACTIVE_STATES, State.IDLE, State.PAUSED)},
+    **{(s, Event.ABORT): State.ABORTED for s in ACTIVE_STATES},
+}
+
+
+class TransitionError(RuntimeError):
+    """An event arrived that the current state does not accept."""
+
+    def __init__(self, state: State, event: Event) -> None:
+        allowed = sorted(e.value for (s, e) in TRANSITIONS if s == state)
+        super().__init__(
+            f"event '{event.value}' is not allowed in state '{state.value}' (allowed: {', '.join(allowed) or 'none'})"
+        )
+        self.state = state
+        self.event = event
+
+
+@dataclass(frozen=True)
+class Transition:
+    source: State
+    event: Event
+    target: State
+    detail: str
+
+
+class StateMachine:
+    """Holds the current state; ``fire`` moves it by the table and tells every listener."""
+
+    def __init__(self, listeners: list[Callable[[Transition], None]] | None = None) -> None:
+        self.state = State.IDLE
+        self.history: list[Transition] = []
+        self._listeners = list(listeners or [])
+
+    def add_listener(self, listener: Callable[[Transition], None]) -> None:
+        self._listeners.append(listener)
+
+    def fire(self, event: Event, detail: str = "") -> State:
+        """Apply ``event``. Raises TransitionError if the current state does not accept it."""
+        target = TRANSITIONS.get((self.state, event))
+        if target is None:
+            raise TransitionError(self.state, event)
+        transition = Transition(self.state, event, target, detail)
+        self.state = target
+        self.history.append(transition)
+        for listener in self._listeners:
+            listener(transition)
+        return target
+
+    @property
+    def finished(self) -> bool:
+        return self.state in TERMINAL_STATES

@@ -1,0 +1,89 @@
+"""The job summary: what the operator sees at the end, and what ``--summary-json`` writes.
+
+It covers the whole job, across resumes: the tie counts come from the journal and (in the sim) from the
+mat's persisted wire state; the times are summed over every part of the job.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.table import Table
+
+from mocks.sim_world import WorldScore, write_json_atomically
+
+
+@dataclass(frozen=True)
+class JobSummary:
+    """Figures of a job. Fields the cell cannot know without a simulator (truth) are None on a real cell."""
+
+    state: str
+    stations: int
+    crossings_found: int
+    crossings_true: int | None
+    ties_done: int
+    ties_missed: int | None
+    double_ties: int | None
+    ties_off_crossing: int | None
+    ties_failed: int
+    tie_error_mm_mean: float | None
+    tie_error_mm_max: float | None
+    sim_time_s: float
+    ties_per_hour: float | None
+    cycle_time_per_tie_s: float | None
+    software_time_s: float
+    detect_time_s: float
+    plan_time_s: float
+    parts: int
+
+    def to_json(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def summarise(*, state: str, stations: int, journal_counts: dict[str, int], crossings_found: int,
+              score: WorldScore | None, sim_time_s: float, software_time_s: float, detect_time_s: float,
+              plan_time_s: float, parts: int) -> JobSummary:
+    ties_done = score.ties_done if score is not None else journal_counts.get("tied", 0)
+    hours = sim_time_s / 3600.0
+    return JobSummary(
+        state=state,
+        stations=stations,
+        crossings_found=crossings_found,
+        crossings_true=score.crossings_true if score else None,
+        ties_done=ties_done,
+        ties_missed=score.ties_missed if score else None,
+        double_ties=score.double_ties if score else None,
+        ties_off_crossing=score.ties_off_crossing if score else None,
+        ties_failed=journal_counts.get("failed", 0),
+        tie_error_mm_mean=score.tie_error_mm_mean if score else None,
+        tie_error_mm_max=score.tie_error_mm_max if score else None,
+        sim_time_s=sim_time_s,
+        ties_per_hour=ties_done / hours if hours > 0 else None,
+        cycle_time_per_tie_s=sim_time_s / ties_done if ties_done else None,
+        software_time_s=software_time_s,
+        detect_time_s=detect_time_s,
+        plan_time_s=plan_time_s,
+        parts=parts,
+    )
+
+
+def write_summary_json(path: Path, summary: JobSummary) -> None:
+    write_json_atomically(Path(path), summary.to_json())
+
+
+def print_summary(console: Console, summary: JobSummary) -> None:
+    table = Table(title=f"Job summary ({summary.state})", show_header=True, header_style="bold")
+    table.add_column("figure")
+    table.add_column("value", justify="right")
+    for key, value in summary.to_json().items():
+        if key == "state":
+            continue
+        if isinstance(value, float):
+            text = f"{value:,.3f}" if abs(value) < 100 else f"{value:,.1f}"
+        else:
+            text = "—" if value is None else str(value)
+        table.add_row(key, text)
+    console.print(table)
