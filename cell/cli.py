@@ -20,22 +20,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_run_parser(sub)
 
-    from cell.detect_command import add_detect_parser
 
-    add_detect_parser(sub)
-
-    from cell.record_command import add_record_parser
-
-    add_record_parser(sub)
-
-    from cell.replay_command import add_replay_parser
-
-    add_replay_parser(sub)
-
-    from cell.calibrate_command import add_calibrate_parser, add_validate_parser
-
-    add_calibrate_parser(sub)
-    add_validate_parser(sub)
     return parser
 
 

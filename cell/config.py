@@ -39,9 +39,13 @@ class CameraConfig(_Section):
 
 
 class ArmConfig(_Section):
+    """The arm, and the sphere (about its shoulder, base frame, mm) that its flange can reach."""
+
     kind: Literal["sim", "ur"] = "sim"
     host: str = "127.0.0.1"
     connect_timeout_s: Positive = 5.0
+    shoulder_mm: Vec3 = (0.0, 0.0, 181.0)
+    reach_mm: Positive = 1300.0
 
 
 class GunConfig(_Section):
@@ -77,6 +81,7 @@ class MotionConfig(_Section):
     approach_speed_mm_s: Positive = 120.0
     approach_accel_mm_s2: Positive = 1000.0
     approach_height_mm: Positive = 60.0
+    travel_height_mm: Positive = 100.0
     blend_mm: Annotated[float, Field(ge=0)] = 20.0
     station_speed_mm_s: Positive = 300.0
     station_accel_mm_s2: Positive = 1000.0
@@ -106,8 +111,13 @@ class MatConfig(_Section):
 
 
 class StationConfig(_Section):
+    """Camera stations: height above the mat top, the image rim not trusted (mm on the mat), and how far
+    inside the view a crossing must lie to be tied from it (half the larger bar spacing plus a bar)."""
+
     camera_height_mm: Positive = 700.0
-    edge_margin_px: Annotated[float, Field(ge=0)] = 60.0
+    border_margin_mm: Annotated[float, Field(ge=0)] = 20.0
+    crossing_margin_mm: Annotated[float, Field(ge=0)] = 100.0
+    edge_margin_px: Annotated[float, Field(ge=0)] = 20.0
 
 
 class VisionConfig(_Section):

@@ -7,7 +7,6 @@ now) is checked, for the TCP and for the other tool points carried on the flange
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Sequence
 from typing import Self
 
@@ -64,11 +63,8 @@ class GuardedArm:
             self._arm.move_path(waypoints)
 
     def check_path(self, waypoints: Sequence[PathWaypoint]) -> None:
-        tool_points = self._tool_points_in_tcp()
-        poses = [self._arm.tcp_pose(), *(np.asarray(w.T_base_tcp, dtype=float) for w in waypoints)]
-        for i, (a, b) in enumerate(itertools.pairwise(poses)):
-            self._envelope.check_segment(a, b, label=f"waypoint {i + 1} of {len(waypoints)}",
-                                         tool_points_mm=tool_points)
+        self._envelope.check_path(waypoints, start=self._arm.tcp_pose(), label="move",
+                                  tool_points_tcp_mm=self._tool_points_in_tcp())
 
     def stop(self) -> None:
         self._arm.stop()
@@ -80,7 +76,7 @@ class GuardedArm:
         self._arm.unlock_protective_stop()
 
     def _tool_points_in_tcp(self) -> NDArray[np.float64]:
-        """The TCP itself, the flange origin and the configured flange points, all in the TCP frame."""
+        """The flange origin and the configured flange points, in the TCP frame (the TCP is always checked)."""
         T_tcp_flange = invert(self._T_flange_tcp)
         on_flange = np.vstack([np.zeros((1, 3)), self._flange_points])
-        return np.vstack([np.zeros((1, 3)), on_flange @ T_tcp_flange[:3, :3].T + T_tcp_flange[:3, 3]])
+        return on_flange @ T_tcp_flange[:3, :3].T + T_tcp_flange[:3, 3]

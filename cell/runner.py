@@ -15,10 +15,11 @@ from typing import Protocol, TypeVar
 
 import numpy as np
 from motion.envelope import EnvelopeViolation
+from motion.stations import Station
 from numpy.typing import NDArray
 
-from calibration.transforms import apply, tool_down_pose
-from cell.geometry import CellGeometry
+from calibration.calibration_file import CellCalibration
+from calibration.transforms import apply
 from cell.guarded_arm import GuardedArm
 from cell.interlock import check_ready_to_tie
 from cell.journal import Journal, JournalCrossing, TieState
@@ -36,7 +37,8 @@ _T = TypeVar("_T")
 class TiePlanner(Protocol):
     """Turns a tie pose into the arm's waypoints (the motion package, seen from the runner)."""
 
-    def approach(self, T_base_tcp_now: NDArray[np.float64], T_base_tie: NDArray[np.float64]) -> list[PathWaypoint]:
+    def approach(self, T_base_tcp_now: NDArray[np.float64], tie_point_mm: NDArray[np.float64],
+                 bar_yaw_rad: float) -> list[PathWaypoint]:
         """Retract (if at a tie), travel, approach and descend: the last waypoint is the tie pose."""
         ...
 
@@ -93,19 +95,11 @@ class NullProgress:
 
 
 @dataclass(frozen=True)
-class StationTarget:
-    """A camera station: its index in the serpentine and the flange pose that gives the view (mm)."""
-
-    index: int
-    T_base_flange: NDArray[np.float64]
-
-
-@dataclass(frozen=True)
 class RunnerSettings:
     speed_tolerance_mm: float = 0.5
     merge_radius_mm: float = 25.0
     min_confidence: float = 0.3
-    edge_margin_px: float = 60.0
+    edge_margin_px: float = 20.0
     vision_method: str = "default"
 
 
@@ -129,14 +123,14 @@ class RunStats:
 class JobRunner:
     """Runs (or resumes) one job. ``detect`` maps a capture to a vision Detection."""
 
-    def __init__(self, *, camera: CameraPort, arm: GuardedArm, gun: GunPort, geometry: CellGeometry,
-                 stations: Sequence[StationTarget], planner: TiePlanner, detect: Callable[[Capture], Detection],
+    def __init__(self, *, camera: CameraPort, arm: GuardedArm, gun: GunPort, calibration: CellCalibration,
+                 stations: Sequence[Station], planner: TiePlanner, detect: Callable[[Capture], Detection],
                  journal: Journal, recorder: RunRecorder, run_dir: Path, settings: RunnerSettings,
                  clock: Callable[[], float], inspector: TieInspector,
                  progress: ProgressSink | None = None,
                  tie_error: Callable[[], float | None] | None = None) -> None:
         self.camera, self.arm, self.gun = camera, arm, gun
-        self.geometry = geometry
+        self.calibration = calibration
         self.stations = list(stations)
         self.planner = planner
         self.detect = detect
@@ -162,7 +156,7 @@ class JobRunner:
         started = time.perf_counter()
         try:
             self.journal.plan_stations(len(self.stations))
-            self._device(lambda: self.arm.select_tool(Tool.GUN, self.geometry.T_flange_gun))
+            self._device(lambda: self.arm.select_tool(Tool.GUN, self.calibration.T_flange_gun))
             self._resolve_unconfirmed_ties()
             self._begin()
             while not self.machine.finished:
@@ -210,18 +204,18 @@ class JobRunner:
             raise RuntimeError(f"runner has no action for state {state.value}")
 
     @property
-    def _station(self) -> StationTarget:
+    def _station(self) -> Station:
         return self.stations[self._station_pos]
 
     def _do_capture(self) -> None:
         station = self._station
-        T_base_tcp = station.T_base_flange @ self.geometry.T_flange_gun
+        T_base_tcp = station.T_base_flange @ self.calibration.T_flange_gun
         waypoints = self.planner.station_move(self._device(self.arm.tcp_pose), T_base_tcp)
         self._device(lambda: self.arm.move_path(waypoints))
         self._at_tie = None
         raw = self._device(self.camera.capture)
         T_base_flange = self._device(self.arm.flange_pose)
-        T_base_camera = T_base_flange @ self.geometry.T_flange_camera
+        T_base_camera = T_base_flange @ self.calibration.T_flange_camera
         capture = replace(raw, intrinsics=self._calibrated_intrinsics(raw), T_base_camera=T_base_camera,
                           T_base_flange=T_base_flange)
         write_capture(self._capture_dir(station.index), capture)
@@ -241,8 +235,9 @@ class JobRunner:
         margin = self.settings.edge_margin_px
         uv = np.array([[c.u, c.v] for c in detection.crossings]).reshape(-1, 2)
         points = apply(capture.T_base_camera, np.array([c.xyz_camera_mm for c in detection.crossings]).reshape(-1, 3))
-        inside = ((uv[:, 0] >= margin) & (uv[:, 0] <= width - 1 - margin)
-                  & (uv[:, 1] >= margin) & (uv[:, 1] <= height - 1 - margin))
+        in_image = ((uv[:, 0] >= margin) & (uv[:, 0] <= width - 1 - margin)
+                    & (uv[:, 1] >= margin) & (uv[:, 1] <= height - 1 - margin))
+        inside = in_image & station.well_inside(points) if len(points) else in_image
         confident = np.array([c.confidence >= self.settings.min_confidence for c in detection.crossings], dtype=bool)
         accepted = inside & confident
         known = self.journal.known_positions()
@@ -279,14 +274,12 @@ class JobRunner:
         self.recorder.plan(station.index, np.vstack([start[None, :], points[order]]))
         self.machine.fire(Event.ORDERED, f"station {station.index}: {len(order)} ties planned")
 
-    def _tie_pose(self, crossing: JournalCrossing) -> NDArray[np.float64]:
-        return tool_down_pose(crossing.position_mm, crossing.yaw_rad)
-
     def _do_move(self) -> None:
         crossing = self._queue[0]
-        T_tie = self._tie_pose(crossing)
         try:
-            waypoints = self.planner.approach(self._device(self.arm.tcp_pose), T_tie)
+            waypoints = self.planner.approach(self._device(self.arm.tcp_pose), crossing.position_mm,
+                                              crossing.yaw_rad)
+            T_tie = np.asarray(waypoints[-1].T_base_tcp)
             self.arm.check_path(waypoints)
         except EnvelopeViolation as exc:
             self.journal.begin_tie(crossing.id)
@@ -349,7 +342,7 @@ class JobRunner:
     # -- helpers -----------------------------------------------------------------------------------
     def _calibrated_intrinsics(self, capture: Capture) -> CameraIntrinsics:
         """The calibrated intrinsics replace the camera's own, which may be stale or uncalibrated."""
-        cal = self.geometry.intrinsics
+        cal = self.calibration.intrinsics
         if (cal.width, cal.height) != (capture.intrinsics.width, capture.intrinsics.height):
             raise ValueError(f"calibration is for {cal.width}x{cal.height} but the camera gives "
                              f"{capture.intrinsics.width}x{capture.intrinsics.height}")

@@ -1,0 +1,174 @@
+"""One tying job, composed from the configuration: devices, calibration, stations, runner, summary.
+
+This is the only place that knows which concrete devices are in use. It opens them with an ExitStack so
+they close in reverse order, and it stores the job's configuration in the run folder so that a resume
+carries on with exactly the same settings.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import time
+import uuid
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+
+from calibration.calibration_file import CellCalibration
+from cell.calibration_source import resolve_calibration
+from cell.config import CellConfig, parse_config
+from cell.devices import CellDevices, open_devices
+from cell.guarded_arm import GuardedArm
+from cell.journal import Journal
+from cell.progress import RunProgress
+from cell.recording import RunRecorder
+from cell.runner import JobRunner, RunnerSettings
+from cell.summary import JobSummary, print_summary, summarise, write_summary_json
+from cell.tie_planner import TiePathPlanner
+from motion.envelope import SafetyEnvelope
+from motion.stations import FieldOfView, Station, plan_stations
+from motion.tie_motion import TieMotionParams
+from vision import detect_capture
+
+CONFIG_SNAPSHOT = "config.json"
+
+
+class RunFolderError(RuntimeError):
+    """The run folder can't be used: it exists for a new job, or lacks what a resume needs."""
+
+
+@dataclass(frozen=True)
+class JobResult:
+    summary: JobSummary
+    run_dir: Path
+    rrd_path: Path
+    fault: str | None
+
+
+def default_run_dir() -> Path:
+    return Path("runs") / datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+
+
+def start_job(config: CellConfig, run_dir: Path, *, rrd_path: Path | None, console: Console,
+              verbose: bool = False) -> JobResult:
+    """A new job in a new (or empty) run folder."""
+    run_dir = Path(run_dir)
+    if run_dir.exists() and any(run_dir.iterdir()):
+        raise RunFolderError(f"{run_dir} already holds a run; pick another --run-dir or use --resume {run_dir}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / CONFIG_SNAPSHOT).write_text(json.dumps(config.model_dump(mode="json"), indent=1))
+    journal = Journal(run_dir, create=True)
+    return _run(config, run_dir, journal, rrd_path or run_dir / "run.rrd", console, verbose)
+
+
+def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbose: bool = False) -> JobResult:
+    """Continue an interrupted job with the configuration it started with."""
+    run_dir = Path(run_dir)
+    snapshot = run_dir / CONFIG_SNAPSHOT
+    if not snapshot.is_file():
+        raise RunFolderError(f"{run_dir}: no {CONFIG_SNAPSHOT}; is this a run folder?")
+    config = parse_config(json.loads(snapshot.read_text()), source=str(snapshot))
+    journal = Journal(run_dir, create=False)
+    parts = int(journal.get_meta("parts") or 0)
+    return _run(config, run_dir, journal, rrd_path or run_dir / f"run.part{parts + 1}.rrd", console, verbose)
+
+
+def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, console: Console,
+         verbose: bool) -> JobResult:
+    wall_start = time.perf_counter()
+    with contextlib.ExitStack() as stack:
+        stack.callback(journal.close)
+        devices = open_devices(config, run_dir, stack)
+        calibration = resolve_calibration(config, devices)
+        stations = _plan_stations(config, devices, calibration)
+        recorder = stack.enter_context(RunRecorder(rrd_path, recording_id=_recording_id(journal)))
+        if devices.sim is not None:
+            recorder.truth(devices.sim.world.tie_points_base)
+        envelope = _envelope(config, devices)
+        arm = GuardedArm(devices.arm, envelope, flange_points_mm=calibration.T_flange_camera[:3, 3][None, :])
+        m = config.motion
+        planner = TiePathPlanner(
+            TieMotionParams(approach_height_mm=m.approach_height_mm, travel_height_mm=m.travel_height_mm,
+                            travel_speed_mm_s=m.travel_speed_mm_s, travel_accel_mm_s2=m.travel_accel_mm_s2,
+                            descent_speed_mm_s=m.approach_speed_mm_s, descent_accel_mm_s2=m.approach_accel_mm_s2,
+                            blend_mm=m.blend_mm),
+            m.station_speed_mm_s, m.station_accel_mm_s2)
+        method = config.vision.method
+        progress = stack.enter_context(RunProgress(console, len(stations), verbose=verbose))
+        runner = JobRunner(
+            camera=devices.camera, arm=arm, gun=devices.gun, calibration=calibration, stations=stations,
+            planner=planner, detect=lambda capture: detect_capture(capture, method), journal=journal,
+            recorder=recorder, run_dir=run_dir, progress=progress,
+            settings=RunnerSettings(speed_tolerance_mm=m.at_pose_tolerance_mm,
+                                    merge_radius_mm=config.run.merge_radius_mm,
+                                    min_confidence=config.run.min_confidence,
+                                    edge_margin_px=config.stations.edge_margin_px),
+            clock=devices.clock, inspector=devices.inspector,
+            tie_error=devices.last_tie_error,
+        )
+        state = runner.run()
+        wall = time.perf_counter() - wall_start
+        software = runner.stats.software_s + (wall - runner.stats.wall_s)
+        totals = _accumulate(journal, software, runner.stats.detect_s, runner.stats.plan_s)
+        if devices.sim is not None:
+            devices.sim.world.note_time(devices.clock())
+        counts = journal.counts()
+        summary = summarise(
+            state=state.value, stations=len(stations), journal_counts=counts,
+            crossings_found=sum(counts.values()),
+            score=devices.sim.world.score() if devices.sim is not None else None,
+            sim_time_s=devices.clock(), software_time_s=totals["software_s"], detect_time_s=totals["detect_s"],
+            plan_time_s=totals["plan_s"], parts=totals["parts"])
+    fault = None if runner.fault is None else f"{type(runner.fault).__name__}: {runner.fault}"
+    print_summary(console, summary)
+    if fault:
+        console.print(f"[red]The job stopped: {fault}[/red]\nResume it with: rebar-cell run --resume {run_dir}")
+    write_summary_json(run_dir / "summary.json", summary)
+    return JobResult(summary, run_dir, rrd_path, fault)
+
+
+def _accumulate(journal: Journal, software_s: float, detect_s: float, plan_s: float) -> dict[str, float]:
+    """Add this part's times to the job's totals, kept in the journal so a resume reports the whole job."""
+    totals = journal.get_meta("totals") or {"software_s": 0.0, "detect_s": 0.0, "plan_s": 0.0, "parts": 0}
+    totals = {"software_s": totals["software_s"] + software_s, "detect_s": totals["detect_s"] + detect_s,
+              "plan_s": totals["plan_s"] + plan_s, "parts": totals["parts"] + 1}
+    journal.set_meta("totals", totals)
+    journal.set_meta("parts", totals["parts"])
+    return totals
+
+
+def _recording_id(journal: Journal) -> str:
+    job_id = journal.get_meta("job_id")
+    if job_id is None:
+        job_id = str(uuid.uuid4())
+        journal.set_meta("job_id", job_id)
+    return str(job_id)
+
+
+def _mat_outline_and_top(config: CellConfig, devices: CellDevices) -> tuple[np.ndarray, float]:
+    if config.mat.outline_base_mm is not None and config.mat.top_z_mm is not None:
+        return np.asarray(config.mat.outline_base_mm, dtype=float), float(config.mat.top_z_mm)
+    if devices.sim is None:
+        raise ValueError("a real cell needs [mat] outline_base_mm and top_z_mm in its configuration")
+    return devices.sim.mat_outline_base_mm(), devices.sim.mat_top_z_mm()
+
+
+def _plan_stations(config: CellConfig, devices: CellDevices, calibration: CellCalibration) -> tuple[Station, ...]:
+    outline, top_z = _mat_outline_and_top(config, devices)
+    intr = calibration.intrinsics
+    fov = FieldOfView.from_intrinsics(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
+    start = devices.arm.flange_pose()[:2, 3]
+    return plan_stations(outline, fov, config.stations.camera_height_mm, top_z, calibration.T_flange_camera,
+                         border_margin_mm=config.stations.border_margin_mm,
+                         crossing_margin_mm=config.stations.crossing_margin_mm,
+                         reachable=devices.reachable, start_xy_mm=start)
+
+
+def _envelope(config: CellConfig, devices: CellDevices) -> SafetyEnvelope:
+    _, top_z = _mat_outline_and_top(config, devices)
+    e = config.envelope
+    return SafetyEnvelope(e.box_min_mm, e.box_max_mm, top_z, e.min_height_above_mat_mm)

@@ -1,0 +1,108 @@
+"""The simulated cell assembled: world, clock, arm, camera and gun, sharing one simulated clock.
+
+The camera renders from, and the gun ties at, the arm's ACTUAL flange pose through the rig's TRUE tool
+offsets. ``flange_pose`` can come from any arm port (the sim arm, or the real UR driver talking to the
+fake controller), so the same world scores both.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calibration.transforms import apply, tool_down_pose
+from mocks.mat import MatSpec
+from mocks.rig import SimRig
+from mocks.sim_arm import SimArm
+from mocks.sim_camera import MatScene, SimCamera
+from mocks.sim_clock import SimClock
+from mocks.sim_gun import SimGun
+from mocks.sim_world import SimWorld
+from mocks.tof_artefacts import ToFArtefacts
+
+WORLD_STATE_FILE = "sim_world.json"
+
+
+@dataclass(frozen=True)
+class SimOptions:
+    mat_seed: int = 7
+    clutter_count: int = 2
+    missing_bar_fraction: float = 0.0
+    artefacts: str = "standard"
+    render_seed: int = 1
+
+
+def make_rig(options: SimOptions) -> SimRig:
+    base = SimRig()
+    spec: MatSpec = replace(base.mat_spec, seed=options.mat_seed, clutter_count=options.clutter_count,
+                            missing_bar_fraction=options.missing_bar_fraction)
+    return replace(base, mat_spec=spec)
+
+
+def artefacts_named(name: str) -> ToFArtefacts:
+    presets = {"none": ToFArtefacts.none, "standard": ToFArtefacts.standard, "hard": ToFArtefacts.hard}
+    if name not in presets:
+        raise ValueError(f"unknown artefact preset {name!r}; choose one of {', '.join(presets)}")
+    return presets[name]()
+
+
+def home_flange_pose(rig: SimRig) -> NDArray[np.float64]:
+    """A safe start pose: high above the middle of the mat, tool pointing down."""
+    centre = rig.build_mat().tie_points_base().mean(axis=0)
+    return tool_down_pose([centre[0], centre[1], centre[2] + 700.0], 0.0)
+
+
+@dataclass
+class SimCell:
+    """The parts of one simulated cell. ``arm`` is None when an external arm port is used."""
+
+    rig: SimRig
+    world: SimWorld
+    clock: SimClock
+    camera: SimCamera
+    gun: SimGun
+    arm: SimArm | None
+
+    def mat_outline_base_mm(self) -> NDArray[np.float64]:
+        """The top mat's outline in base XY (4, 2), as an integrator would measure and configure it."""
+        s = self.rig.mat_spec
+        corners = np.array([[0, 0, 0], [s.length_x_mm, 0, 0], [s.length_x_mm, s.width_y_mm, 0],
+                            [0, s.width_y_mm, 0]], dtype=float)
+        return apply(self.rig.T_base_mat, corners)[:, :2]
+
+    def mat_top_z_mm(self) -> float:
+        """Height of the top of the top mat (the tie points) in the base frame."""
+        return float(apply(self.rig.T_base_mat, np.array([0.0, 0.0, self.world.mat.tie_height_mm]))[2])
+
+    def has_wire(self, position_mm: NDArray[np.float64]) -> bool:
+        """What an inspection of the mat at this point would find."""
+        return self.world.has_wire_near(position_mm)
+
+    def last_tie_error_mm(self) -> float | None:
+        return self.world.ties[-1].error_mm if self.world.ties else None
+
+
+def build_sim_cell(options: SimOptions, state_dir: Path,
+                   external_flange_pose: Callable[[], NDArray[np.float64]] | None = None,
+                   external_steady: Callable[[], bool] | None = None) -> SimCell:
+    """Assemble the sim. Its world state persists in ``state_dir`` (loaded if present)."""
+    rig = make_rig(options)
+    world = SimWorld(rig, Path(state_dir) / WORLD_STATE_FILE)
+    clock = SimClock(world.sim_time_s)
+    arm: SimArm | None = None
+    if external_flange_pose is None:
+        arm = SimArm(rig, clock, home_flange_pose(rig))
+        flange_pose: Callable[[], NDArray[np.float64]] = arm.flange_pose
+        steady: Callable[[], bool] = lambda: arm.status().steady  # noqa: E731
+    else:
+        flange_pose = external_flange_pose
+        steady = external_steady or (lambda: True)
+    scene = MatScene(world.mat, artefacts_named(options.artefacts))
+    camera = SimCamera(scene, flange_pose, rig.T_flange_camera, rig.intrinsics, rig.camera_serial, clock.now,
+                       seed=options.render_seed)
+    gun = SimGun(world, flange_pose, steady, clock)
+    return SimCell(rig, world, clock, camera, gun, arm)
