@@ -20,6 +20,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_run_parser(sub)
 
+    from cell.detect_command import add_detect_parser
+
+    add_detect_parser(sub)
+
+    from cell.record_command import add_record_parser
+
+    add_record_parser(sub)
+
 
     return parser
 
@@ -27,7 +35,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    code: int = args.handler(args)
+    handler = getattr(args, "handler", None) or args.func
+    code: int = handler(args)
     return code
 
 

@@ -73,13 +73,14 @@ def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbos
         raise RunFolderError(f"{run_dir}: no {CONFIG_SNAPSHOT}; is this a run folder?")
     config = parse_config(json.loads(snapshot.read_text()), source=str(snapshot))
     journal = Journal(run_dir, create=False)
-    parts = int(journal.get_meta("parts") or 0)
-    return _run(config, run_dir, journal, rrd_path or run_dir / f"run.part{parts + 1}.rrd", console, verbose)
+    next_part = int(journal.get_meta("parts") or 0) + 1
+    return _run(config, run_dir, journal, rrd_path or run_dir / f"run.part{next_part}.rrd", console, verbose)
 
 
 def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, console: Console,
          verbose: bool) -> JobResult:
     wall_start = time.perf_counter()
+    journal.set_meta("parts", int(journal.get_meta("parts") or 0) + 1)
     with contextlib.ExitStack() as stack:
         stack.callback(journal.close)
         devices = open_devices(config, run_dir, stack)
@@ -132,13 +133,16 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
 
 
 def _accumulate(journal: Journal, software_s: float, detect_s: float, plan_s: float) -> dict[str, float]:
-    """Add this part's times to the job's totals, kept in the journal so a resume reports the whole job."""
-    totals = journal.get_meta("totals") or {"software_s": 0.0, "detect_s": 0.0, "plan_s": 0.0, "parts": 0}
+    """Add this part's times to the job's totals, kept in the journal so a resume reports the whole job.
+
+    A part killed before it ends adds no times (they were never written): the totals cover the parts that
+    finished, while ``parts`` counts every part that started.
+    """
+    totals = journal.get_meta("totals") or {"software_s": 0.0, "detect_s": 0.0, "plan_s": 0.0}
     totals = {"software_s": totals["software_s"] + software_s, "detect_s": totals["detect_s"] + detect_s,
-              "plan_s": totals["plan_s"] + plan_s, "parts": totals["parts"] + 1}
+              "plan_s": totals["plan_s"] + plan_s}
     journal.set_meta("totals", totals)
-    journal.set_meta("parts", totals["parts"])
-    return totals
+    return {**totals, "parts": int(journal.get_meta("parts"))}
 
 
 def _recording_id(journal: Journal) -> str:

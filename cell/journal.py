@@ -34,7 +34,7 @@ CREATE TABLE IF NOT EXISTS crossings (
     x_mm REAL NOT NULL, y_mm REAL NOT NULL, z_mm REAL NOT NULL,
     yaw_rad REAL NOT NULL,
     confidence REAL NOT NULL,
-    state TEXT NOT NULL CHECK (state IN ('planned', 'started', 'tied', 'failed')),
+    state TEXT NOT NULL CHECK (state IN ('planned', 'started', 'tied', 'failed', 'skipped')),
     note TEXT NOT NULL DEFAULT '',
     updated_at REAL NOT NULL
 );
@@ -50,6 +50,18 @@ class TieState(str, Enum):
     STARTED = "started"
     TIED = "tied"
     FAILED = "failed"
+    SKIPPED = "skipped"
+
+
+@dataclass(frozen=True)
+class FoundCrossing:
+    """A crossing as a station found it: tie point (base, mm), bar yaw (rad), confidence, and why it
+    must not be tied (None if it should be)."""
+
+    position_mm: NDArray[np.float64]
+    yaw_rad: float
+    confidence: float
+    skip_reason: str | None = None
 
 
 @dataclass(frozen=True)
@@ -123,26 +135,25 @@ class Journal:
             self._db.execute("UPDATE stations SET state = ? WHERE idx = ?", (state, index))
 
     # -- crossings ---------------------------------------------------------------------------------
-    def add_crossings(self, station: int, crossings: Iterable[tuple[NDArray[np.float64], float, float]]) -> list[int]:
-        """Record newly found crossings (position mm, yaw rad, confidence) as planned; returns their ids."""
+    def add_crossings(self, station: int, crossings: Iterable[FoundCrossing]) -> list[int]:
+        """Record newly found crossings (planned, or skipped with their reason); returns their ids."""
         with self._transaction():
             return self._insert_crossings(station, crossings)
 
-    def _insert_crossings(self, station: int,
-                          crossings: Iterable[tuple[NDArray[np.float64], float, float]]) -> list[int]:
+    def _insert_crossings(self, station: int, crossings: Iterable[FoundCrossing]) -> list[int]:
         ids = []
         now = time.time()
-        for position, yaw, confidence in crossings:
-            x, y, z = (float(v) for v in position)
+        for c in crossings:
+            x, y, z = (float(v) for v in c.position_mm)
+            state = TieState.PLANNED if c.skip_reason is None else TieState.SKIPPED
             cur = self._db.execute(
-                "INSERT INTO crossings (station, x_mm, y_mm, z_mm, yaw_rad, confidence, state, updated_at)"
-                " VALUES (?, ?, ?, ?, ?, ?, 'planned', ?)",
-                (station, x, y, z, float(yaw), float(confidence), now))
+                "INSERT INTO crossings (station, x_mm, y_mm, z_mm, yaw_rad, confidence, state, note, updated_at)"
+                " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
+                (station, x, y, z, float(c.yaw_rad), float(c.confidence), state.value, c.skip_reason or "", now))
             ids.append(int(cur.lastrowid or 0))
         return ids
 
-    def record_station_detections(self, station: int,
-                                  crossings: Iterable[tuple[NDArray[np.float64], float, float]]) -> list[int]:
+    def record_station_detections(self, station: int, crossings: Iterable[FoundCrossing]) -> list[int]:
         """Add a station's new crossings and mark it captured, in one transaction (all or nothing)."""
         with self._transaction():
             ids = self._insert_crossings(station, crossings)
@@ -170,6 +181,10 @@ class Journal:
     def begin_tie(self, crossing_id: int) -> None:
         """Commit ``started`` before the gun fires. Raises JournalError unless the tie was planned."""
         self._move(crossing_id, TieState.PLANNED, TieState.STARTED, "")
+
+    def skip(self, crossing_id: int, note: str) -> None:
+        """A planned crossing that must not be tied (outside the envelope, obstructed): say why."""
+        self._move(crossing_id, TieState.PLANNED, TieState.SKIPPED, note)
 
     def finish_tie(self, crossing_id: int, ok: bool, note: str = "") -> None:
         self._move(crossing_id, TieState.STARTED, TieState.TIED if ok else TieState.FAILED, note)

@@ -22,13 +22,14 @@ from calibration.calibration_file import CellCalibration
 from calibration.transforms import apply
 from cell.guarded_arm import GuardedArm
 from cell.interlock import check_ready_to_tie
-from cell.journal import Journal, JournalCrossing, TieState
+from cell.journal import FoundCrossing, Journal, JournalCrossing, TieState
 from cell.recording import RunRecorder
 from cell.state_machine import Event, State, StateMachine, Transition
 from drivers.errors import DeviceError
 from drivers.ports import CameraPort, GunPort, PathWaypoint, Tool
 from motion import order_ties
 from vision import Detection
+from vision.clearance import ClearanceParams, check_clearance
 from vision.capture import CameraIntrinsics, Capture, write_capture
 
 _T = TypeVar("_T")
@@ -100,7 +101,7 @@ class RunnerSettings:
     merge_radius_mm: float = 25.0
     min_confidence: float = 0.3
     edge_margin_px: float = 20.0
-    vision_method: str = "default"
+    clearance: ClearanceParams = field(default_factory=ClearanceParams)
 
 
 @dataclass
@@ -112,7 +113,6 @@ class RunStats:
     device_s: float = 0.0
     wall_s: float = 0.0
     ties_fired: int = 0
-    ties_failed: int = 0
     per_station_ties: dict[int, int] = field(default_factory=dict)
 
     @property
@@ -241,20 +241,28 @@ class JobRunner:
         confident = np.array([c.confidence >= self.settings.min_confidence for c in detection.crossings], dtype=bool)
         accepted = inside & confident
         known = self.journal.known_positions()
-        new: list[tuple[NDArray[np.float64], float, float]] = []
+        new: list[FoundCrossing] = []
         for crossing, point, ok in zip(detection.crossings, points, accepted, strict=True):
             if not ok or _near_any(point, known, self.settings.merge_radius_mm):
                 continue
-            if _near_any(point, np.array([n[0] for n in new]).reshape(-1, 3), self.settings.merge_radius_mm):
+            if _near_any(point, np.array([n.position_mm for n in new]).reshape(-1, 3), self.settings.merge_radius_mm):
                 continue
             upper_base = capture.T_base_camera[:3, :3] @ crossing.upper_dir_camera
-            new.append((point, float(np.arctan2(upper_base[1], upper_base[0])), crossing.confidence))
+            room = check_clearance(capture.depth, capture.intrinsics, crossing, self.settings.clearance)
+            reason = None if room.clear else (
+                f"obstructed: something stands {room.highest_mm:.0f} mm above the tie point within "
+                f"{self.settings.clearance.radius_mm:.0f} mm")
+            if reason:
+                self.progress.warn(f"station {station.index}: crossing at {np.round(point).tolist()} skipped, {reason}")
+            new.append(FoundCrossing(point, float(np.arctan2(upper_base[1], upper_base[0])), crossing.confidence,
+                                     reason))
         self.journal.record_station_detections(station.index, new)
         self.recorder.tick(self.clock())
         self.recorder.detections(station.index, uv, [c.confidence for c in detection.crossings], points,
                                  accepted.tolist())
         self.machine.fire(Event.DETECTED, f"station {station.index}: {len(detection.crossings)} found, "
-                                          f"{int(accepted.sum())} well inside, {len(new)} new")
+                                          f"{int(accepted.sum())} well inside, {len(new)} new, "
+                                          f"{sum(1 for n in new if n.skip_reason)} obstructed")
 
     def _do_order(self) -> None:
         station = self._station
@@ -282,11 +290,9 @@ class JobRunner:
             T_tie = np.asarray(waypoints[-1].T_base_tcp)
             self.arm.check_path(waypoints)
         except EnvelopeViolation as exc:
-            self.journal.begin_tie(crossing.id)
-            self.journal.finish_tie(crossing.id, ok=False, note=f"not tied: {exc}")
+            self.journal.skip(crossing.id, note=f"outside the safety envelope: {exc}")
             self.recorder.event(f"crossing {crossing.id} skipped: {exc}", level="WARN")
             self.progress.warn(f"crossing {crossing.id} not tied: {exc}")
-            self.stats.ties_failed += 1
             self._queue.pop(0)
             self._after_tie()
             return

@@ -29,6 +29,7 @@ class JobSummary:
     double_ties: int | None
     ties_off_crossing: int | None
     ties_failed: int
+    ties_skipped: int
     tie_error_mm_mean: float | None
     tie_error_mm_max: float | None
     sim_time_s: float
@@ -58,6 +59,7 @@ def summarise(*, state: str, stations: int, journal_counts: dict[str, int], cros
         double_ties=score.double_ties if score else None,
         ties_off_crossing=score.ties_off_crossing if score else None,
         ties_failed=journal_counts.get("failed", 0),
+        ties_skipped=journal_counts.get("skipped", 0),
         tie_error_mm_mean=score.tie_error_mm_mean if score else None,
         tie_error_mm_max=score.tie_error_mm_max if score else None,
         sim_time_s=sim_time_s,

@@ -7,8 +7,8 @@ base frame at ``T_base_mat``.
 Layers, bottom to top: the bottom mat's lower and upper bars, then 150-260 mm higher the top mat's
 lower bars, and on those the top mat's upper bars. A crossing of the top mat is where an upper bar lies
 on a lower bar; its tie point is the top of the upper bar straight above the intersection of the two
-bars' axes (in plan). Clutter (boxes, tools) lies on the top mat; crossings under it can't be tied and
-are flagged ``occluded``.
+bars' axes (in plan). Clutter (boxes, tools) lies on the top mat; crossings under it, or so close to it
+that the gun's nose can't get there (``GUN_CLEARANCE_MM``), can't be tied and are flagged ``occluded``.
 """
 
 from __future__ import annotations
@@ -20,6 +20,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibration.transforms import apply
+
+
+GUN_CLEARANCE_MM = 60.0
+"""Clear space a tying gun's nose needs around a tie point; a crossing nearer to clutter can't be tied."""
 
 
 class Layer(str, Enum):
@@ -174,7 +178,7 @@ def build_mat(spec: MatSpec, T_base_mat: NDArray[np.float64] | None = None) -> M
             if xy is None:
                 continue
             point = np.array([xy[0], xy[1], tie_z])
-            occluded = any(bool(box.covers(xy[None, :], margin_mm=25.0)[0]) for box in clutter)
+            occluded = any(bool(box.covers(xy[None, :], margin_mm=GUN_CLEARANCE_MM)[0]) for box in clutter)
             d = bars[ui].direction
             yaw = float(np.arctan2(d[1], d[0]))
             yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2

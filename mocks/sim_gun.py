@@ -6,6 +6,8 @@ believes, so calibration errors show up as tie errors exactly as on a real cell.
 
 from __future__ import annotations
 
+import os
+import signal
 from collections.abc import Callable
 from typing import Self
 
@@ -16,6 +18,10 @@ from drivers.errors import DeviceNotConnectedError, GunJamError
 from drivers.ports import GunHealth, TieResult
 from mocks.sim_clock import SimClock
 from mocks.sim_world import SimWorld
+
+CRASH_AFTER_TIES_ENV = "REBAR_CELL_SIM_CRASH_AFTER_TIES"
+"""Fault injection for tests: the process SIGKILLs itself right after this many ties landed, before the
+gun's answer reaches the runner, so the journal is left with a tie started but never confirmed."""
 
 
 class SimGun:
@@ -31,6 +37,7 @@ class SimGun:
         self._connected = False
         self._jam_next = False
         self.fired = 0
+        self._die_after_ties = int(os.environ.get(CRASH_AFTER_TIES_ENV, "0") or 0)
 
     def __enter__(self) -> Self:
         self._connected = True
@@ -52,6 +59,8 @@ class SimGun:
         self._clock.advance(self._cycle_s)
         self.fired += 1
         self._world.record_tie(tip, self._clock.now(), arm_moving=not self._arm_steady())
+        if self.fired == self._die_after_ties:
+            os.kill(os.getpid(), signal.SIGKILL)  # the wire is on the mat; the host never hears back
         return TieResult(ok=True, duration_s=self._cycle_s)
 
     def inject_jam(self) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.journal import Journal, JournalError, TieState
+from cell.journal import FoundCrossing, Journal, JournalError, TieState
 
 
 def _journal(tmp_path: Path) -> Journal:
@@ -18,8 +18,9 @@ def _journal(tmp_path: Path) -> Journal:
 
 def test_tie_lifecycle_persists_across_reopen(tmp_path: Path) -> None:
     journal = _journal(tmp_path)
-    ids = journal.record_station_detections(0, [(np.array([1.0, 2.0, 3.0]), 0.5, 0.9),
-                                                (np.array([4.0, 5.0, 6.0]), 0.1, 0.8)])
+    ids = journal.record_station_detections(0, [FoundCrossing(np.array([1.0, 2.0, 3.0]), 0.5, 0.9),
+                                                FoundCrossing(np.array([4.0, 5.0, 6.0]), 0.1, 0.8),
+                                                FoundCrossing(np.array([7.0, 8.0, 9.0]), 0.1, 0.8, "clutter")])
     journal.begin_tie(ids[0])
     journal.finish_tie(ids[0], ok=True)
     journal.begin_tie(ids[1])
@@ -27,7 +28,8 @@ def test_tie_lifecycle_persists_across_reopen(tmp_path: Path) -> None:
 
     reopened = Journal(tmp_path, create=False)
     assert reopened.station_states() == {0: "captured", 1: "pending"}
-    assert reopened.counts() == {"planned": 0, "started": 1, "tied": 1, "failed": 0}
+    assert reopened.counts() == {"planned": 0, "started": 1, "tied": 1, "failed": 0, "skipped": 1}
+    assert reopened.crossings(state=TieState.SKIPPED)[0].note == "clutter"
     started = reopened.crossings(state=TieState.STARTED)
     assert [c.id for c in started] == [ids[1]]
     np.testing.assert_allclose(started[0].position_mm, [4.0, 5.0, 6.0])
@@ -35,7 +37,7 @@ def test_tie_lifecycle_persists_across_reopen(tmp_path: Path) -> None:
 
 def test_a_tie_cannot_start_twice(tmp_path: Path) -> None:
     journal = _journal(tmp_path)
-    (cid,) = journal.add_crossings(0, [(np.zeros(3), 0.0, 1.0)])
+    (cid,) = journal.add_crossings(0, [FoundCrossing(np.zeros(3), 0.0, 1.0)])
     journal.begin_tie(cid)
     with pytest.raises(JournalError, match="expected state 'planned'.*found 'started'"):
         journal.begin_tie(cid)
@@ -43,7 +45,7 @@ def test_a_tie_cannot_start_twice(tmp_path: Path) -> None:
 
 def test_unconfirmed_tie_is_resolved_by_inspection(tmp_path: Path) -> None:
     journal = _journal(tmp_path)
-    a, b = journal.add_crossings(0, [(np.zeros(3), 0.0, 1.0), (np.ones(3), 0.0, 1.0)])
+    a, b = journal.add_crossings(0, [FoundCrossing(np.zeros(3), 0.0, 1.0), FoundCrossing(np.ones(3), 0.0, 1.0)])
     journal.begin_tie(a)
     journal.begin_tie(b)
     journal.resolve_unconfirmed(a, tied=True, note="wire found")
