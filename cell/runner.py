@@ -294,7 +294,10 @@ class JobRunner:
             self.recorder.event(f"crossing {crossing.id} skipped: {exc}", level="WARN")
             self.progress.warn(f"crossing {crossing.id} not tied: {exc}")
             self._queue.pop(0)
-            self._after_tie()
+            if self._queue:
+                self.machine.fire(Event.SKIPPED, f"crossing {crossing.id} outside the envelope")
+            else:
+                self.machine.fire(Event.STATION_CLEARED, f"station {self._station.index}")
             return
         self._device(lambda: self.arm.move_path(waypoints))
         self._at_tie = T_tie

@@ -36,6 +36,7 @@ class Event(str, Enum):
     NOTHING_TO_TIE = "nothing_to_tie"
     ARRIVED = "arrived"                  # the gun is at the tie pose and still
     TIED = "tied"                        # a tie finished and more remain at this station
+    SKIPPED = "skipped"                  # a crossing can't be reached safely; on to the next one
     STATION_CLEARED = "station_cleared"  # the last crossing of the station is tied
     NEXT_STATION = "next_station"
     MAT_DONE = "mat_done"
@@ -60,6 +61,8 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     (State.ORDER, Event.NOTHING_TO_TIE): State.NEXT_GRID,
     (State.MOVE, Event.ARRIVED): State.TIE,
     (State.TIE, Event.TIED): State.MOVE,
+    (State.MOVE, Event.SKIPPED): State.MOVE,
+    (State.MOVE, Event.STATION_CLEARED): State.NEXT_GRID,
     (State.TIE, Event.STATION_CLEARED): State.NEXT_GRID,
     (State.NEXT_GRID, Event.NEXT_STATION): State.CAPTURE,
     (State.NEXT_GRID, Event.MAT_DONE): State.DONE,
