@@ -28,6 +28,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_record_parser(sub)
 
+    from cell.replay_command import add_replay_parser
+
+    add_replay_parser(sub)
+
 
     return parser
 

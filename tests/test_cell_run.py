@@ -81,6 +81,19 @@ def test_recording_reads_back_with_captures_detections_plan_ties_and_transitions
     assert "move --arrived--> tie" in flat
 
 
+def test_replay_redetects_every_capture_and_explains_what_was_not_tied(default_run: Path, tmp_path: Path) -> None:
+    result = _cli("replay", str(default_run), "--json", str(tmp_path / "replay.json"))
+    assert result.returncode == 0, result.stdout + result.stderr
+    report = json.loads((tmp_path / "replay.json").read_text())
+    summary = _summary(default_run / "summary.json")
+    assert len(report["captures"]) == summary["stations"]
+    assert all(row["matched"] >= row["truth"] - 1 for row in report["captures"])
+    states = {j["id"]: j["state"] for row in report["captures"] for j in row["journal"]}
+    assert list(states.values()).count("tied") == summary["ties_done"]
+    if summary["ties_skipped"]:
+        assert "skipped" in result.stdout
+
+
 def test_a_second_run_into_the_same_folder_is_refused(default_run: Path) -> None:
     result = _cli("run", "--run-dir", str(default_run))
     assert result.returncode == 2

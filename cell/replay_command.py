@@ -1,0 +1,112 @@
+"""``rebar-cell replay RUN_DIR``: re-detect a run's captures offline, for a post-mortem.
+
+For each station's capture it runs the vision again (the same method as the run, or another), and
+sets the result beside what the run recorded: the crossings the journal holds for that station, with
+their state and note, and, where the capture came from the simulator, the truth. The question it answers
+is "why did that tie miss?": was the crossing not seen, seen badly, skipped, or tied and off?
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.table import Table
+
+from calibration.transforms import apply
+from cell.journal import Journal
+from drivers.errors import DeviceError
+from drivers.replay_camera import ReplayCamera, ReplayExhaustedError
+from vision import METHODS, detect_capture
+from vision.capture import CaptureError
+from vision.scoring import score_frame
+
+
+def add_replay_parser(sub: Any) -> argparse.ArgumentParser:
+    p: argparse.ArgumentParser = sub.add_parser("replay", help="re-detect a run's captures offline (post-mortem)")
+    p.add_argument("run_dir", type=Path, metavar="RUN_DIR")
+    p.add_argument("--method", choices=METHODS, help="vision method (default: the run's own)")
+    p.add_argument("--json", type=Path, help="write the comparison as JSON")
+    p.set_defaults(handler=run_replay)
+    return p
+
+
+def run_replay(args: argparse.Namespace) -> int:
+    console = Console()
+    run_dir: Path = args.run_dir
+    method = args.method or _run_method(run_dir)
+    try:
+        journal = Journal(run_dir, create=False)
+    except Exception as exc:  # a missing or foreign journal: say so plainly
+        console.print(f"[red]error:[/red] {exc}")
+        return 2
+    rows: list[dict[str, Any]] = []
+    try:
+        with journal, ReplayCamera(run_dir / "captures") as camera:
+            while True:
+                try:
+                    capture = camera.capture()
+                except ReplayExhaustedError:
+                    break
+                rows.append(_compare(capture, journal, method))
+    except (DeviceError, CaptureError) as exc:
+        console.print(f"[red]error:[/red] {exc}")
+        return 2
+    _print(console, rows, method)
+    if args.json:
+        args.json.write_text(json.dumps({"run_dir": str(run_dir), "method": method, "captures": rows}, indent=1))
+    return 0
+
+
+def _run_method(run_dir: Path) -> str:
+    try:
+        return str(json.loads((run_dir / "config.json").read_text())["vision"]["method"])
+    except (OSError, KeyError, ValueError):
+        return "default"
+
+
+def _compare(capture: Any, journal: Journal, method: str) -> dict[str, Any]:
+    t0 = time.perf_counter()
+    detection = detect_capture(capture, method)
+    elapsed_ms = (time.perf_counter() - t0) * 1000
+    row: dict[str, Any] = {"serial": capture.serial, "time_ms": round(elapsed_ms, 1),
+                           "detected": len(detection.crossings)}
+    if capture.truth is not None and "crossings" in capture.truth:
+        score = score_frame(detection, capture.truth)
+        row.update(truth=score.truths, matched=score.true_positives,
+                   tie_error_mm_max=float(score.tie_errors_mm.max()) if score.tie_errors_mm.size else None)
+    if capture.T_base_camera is not None:
+        points = apply(capture.T_base_camera, detection.xyz_camera_mm) if detection.crossings else np.zeros((0, 3))
+        journal_rows = []
+        for crossing in journal.crossings():
+            if len(points) == 0:
+                break
+            gap = float(np.min(np.linalg.norm(points - crossing.position_mm, axis=1)))
+            if gap <= 25.0:
+                journal_rows.append({"id": crossing.id, "station": crossing.station, "state": crossing.state.value,
+                                     "note": crossing.note, "redetected_offset_mm": round(gap, 2)})
+        row["journal"] = journal_rows
+    return row
+
+
+def _print(console: Console, rows: list[dict[str, Any]], method: str) -> None:
+    table = Table(title=f"Replay ({method})")
+    for column in ("capture", "detected", "truth", "matched", "max tie error mm", "ms", "journal states"):
+        table.add_column(column, justify="right")
+    for i, row in enumerate(rows):
+        states: dict[str, int] = {}
+        for j in row.get("journal", []):
+            states[j["state"]] = states.get(j["state"], 0) + 1
+        err = row.get("tie_error_mm_max")
+        table.add_row(str(i), str(row["detected"]), str(row.get("truth", "—")), str(row.get("matched", "—")),
+                      "—" if err is None else f"{err:.2f}", f"{row['time_ms']:.0f}",
+                      ", ".join(f"{k} {v}" for k, v in sorted(states.items())) or "—")
+    console.print(table)
+    untied = {j["id"]: j for row in rows for j in row.get("journal", []) if j["state"] != "tied"}
+    for j in untied.values():
+        console.print(f"crossing {j['id']} (station {j['station']}): {j['state']} — {j['note']}")
