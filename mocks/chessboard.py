@@ -1,0 +1,288 @@
+"""A printed chessboard lying in the sim world, rendered by the sim camera for calibration.
+
+Rendering is by inverse mapping, so it matches OpenCV's camera model exactly: every pixel is
+undistorted (iteratively, to 1e-10 in normalised coordinates) into a ray, the ray is intersected with
+the board plane, and the hit's board coordinates decide the colour. Edges are box-filtered over the
+pixel's footprint on the board (an exact, separable antialiasing of the checker), then a mild optical
+blur and sensor noise are added. Depth is the camera-frame z of the hit, in mm. Around the sheet the
+board plane continues as a plain grey table, so the depth image has no holes under the board.
+
+Frames: ``T_base_board`` places the board frame (see ``calibration.board``) in the base frame; the
+camera pose is ``T_base_camera`` (OpenCV camera frame). All mm.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from calibration.board import BoardSpec
+from calibration.procedure import CalibrationView
+from calibration.transforms import invert
+from vision.capture import CameraIntrinsics
+
+_RAY_CACHE: OrderedDict[CameraIntrinsics, NDArray[np.float64]] = OrderedDict()
+_RAY_CACHE_SIZE = 4
+
+
+def pixel_rays(intrinsics: CameraIntrinsics) -> NDArray[np.float64]:
+    """(H, W, 2) normalised undistorted ray coordinates (x/z, y/z) of every pixel centre.
+
+    Pixel centres sit at integer coordinates, as in OpenCV. Cached per intrinsics (it is the slow part).
+    """
+    cached = _RAY_CACHE.get(intrinsics)
+    if cached is not None:
+        _RAY_CACHE.move_to_end(intrinsics)
+        return cached
+    h, w = intrinsics.height, intrinsics.width
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    pix = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
+    norm = cv2.undistortPoints(pix, intrinsics.K, intrinsics.dist_coeffs, criteria=criteria)
+    rays = np.asarray(norm, dtype=np.float64).reshape(h, w, 2)
+    rays.setflags(write=False)
+    _RAY_CACHE[intrinsics] = rays
+    if len(_RAY_CACHE) > _RAY_CACHE_SIZE:
+        _RAY_CACHE.popitem(last=False)
+    return rays
+
+
+def _ramp(signed_dist: NDArray[np.float64], width: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Box-filtered step: 0..1 across an edge, for a pixel footprint ``width`` (mm) on the board."""
+    return np.clip(0.5 + signed_dist / width, 0.0, 1.0)
+
+
+def _soft_square_wave(coord: NDArray[np.float64], period: float, width: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Box-filtered square wave, +1 on even cells (floor(coord/period) even), -1 on odd ones."""
+    cell = np.floor(coord / period)
+    parity = np.where(cell % 2 == 0, 1.0, -1.0)
+    frac = coord / period - cell  # 0..1 within the cell
+    dist_to_edge = np.minimum(frac, 1.0 - frac) * period  # >= 0, mm
+    return parity * np.clip(2.0 * dist_to_edge / width, 0.0, 1.0)
+
+
+class ChessboardScene:
+    """A chessboard at ``T_base_board`` on a plain table, with the sensor's noise settings.
+
+    ``black``/``white``/``background`` are grey levels (0-255); ``noise_sigma`` is the per-pixel sensor
+    noise in grey levels; ``blur_sigma_px`` the optical blur; ``depth_noise_mm`` the ToF noise (σ, mm).
+    """
+
+    def __init__(
+        self,
+        board: BoardSpec,
+        T_base_board: NDArray[np.float64],
+        *,
+        black: float = 28.0,
+        white: float = 215.0,
+        background: float = 105.0,
+        noise_sigma: float = 2.0,
+        blur_sigma_px: float = 0.7,
+        depth_noise_mm: float = 1.0,
+        max_range_mm: float = 5000.0,
+    ) -> None:
+        self.board = board
+        self.T_base_board = np.array(T_base_board, dtype=float)
+        self.black, self.white, self.background = black, white, background
+        self.noise_sigma = noise_sigma
+        self.blur_sigma_px = blur_sigma_px
+        self.depth_noise_mm = depth_noise_mm
+        self.max_range_mm = max_range_mm
+
+    def corners_in_base(self) -> NDArray[np.float64]:
+        """(N, 3) true inner-corner positions in the base frame (mm), OpenCV order."""
+        pts = self.board.corner_points()
+        return pts @ self.T_base_board[:3, :3].T + self.T_base_board[:3, 3]
+
+    def project_corners(self, T_base_camera: NDArray[np.float64], intrinsics: CameraIntrinsics) -> NDArray[np.float64]:
+        """(N, 2) true pixel positions of the inner corners (distorted image)."""
+        T_camera_board = invert(T_base_camera) @ self.T_base_board
+        rvec, _ = cv2.Rodrigues(T_camera_board[:3, :3])
+        px, _ = cv2.projectPoints(self.board.corner_points(), rvec, T_camera_board[:3, 3],
+                                  intrinsics.K, intrinsics.dist_coeffs)
+        return np.asarray(px, dtype=np.float64).reshape(-1, 2)
+
+    def render_arrays(
+        self, T_base_camera: NDArray[np.float64], intrinsics: CameraIntrinsics, rng: np.random.Generator
+    ) -> tuple[NDArray[np.uint8], NDArray[np.uint16], dict[str, Any]]:
+        """Render (bgr (H,W,3) uint8, depth (H,W) uint16 mm, truth) for a camera at ``T_base_camera``."""
+        rays = pixel_rays(intrinsics)
+        T_board_camera = invert(self.T_base_board) @ np.asarray(T_base_camera, dtype=float)
+        R, o = T_board_camera[:3, :3], T_board_camera[:3, 3]
+        # Ray direction in the board frame for camera ray (x, y, 1).
+        dz = R[2, 0] * rays[..., 0] + R[2, 1] * rays[..., 1] + R[2, 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            lam = -o[2] / dz  # camera-frame z of the hit, since the camera ray has z = 1
+        hit = np.isfinite(lam) & (lam > 0) & (lam < self.max_range_mm)
+        lam = np.where(hit, lam, 0.0)
+        X = o[0] + lam * (R[0, 0] * rays[..., 0] + R[0, 1] * rays[..., 1] + R[0, 2])
+        Y = o[1] + lam * (R[1, 0] * rays[..., 0] + R[1, 1] * rays[..., 1] + R[1, 2])
+
+        b, s = self.board, self.board.square_mm
+        sx_lo, sx_hi, sy_lo, sy_hi = b.extent_mm()
+        grey = np.where(hit, self.background, self.background * 0.5)
+        # Shade only the pixels around the sheet (the expensive part); the rest is plain table.
+        pad = 2.0 * s
+        half_x, half_y = (sx_hi - sx_lo) / 2 + pad, (sy_hi - sy_lo) / 2 + pad
+        near = hit & (np.abs(X - (sx_lo + sx_hi) / 2) < half_x) & (np.abs(Y - (sy_lo + sy_hi) / 2) < half_y)
+        rows, cols = np.flatnonzero(near.any(axis=1)), np.flatnonzero(near.any(axis=0))
+        if rows.size >= 2 and cols.size >= 2:
+            win = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
+            Xw, Yw = X[win], Y[win]
+            # Pixel footprint on the board (mm): how far X and Y move across one pixel.
+            dXv, dXu = np.gradient(Xw)
+            dYv, dYu = np.gradient(Yw)
+            wx = np.clip(np.abs(dXu) + np.abs(dXv), 1e-3, 1e3)
+            wy = np.clip(np.abs(dYu) + np.abs(dYv), 1e-3, 1e3)
+            checker = _soft_square_wave(Xw + s, s, wx) * _soft_square_wave(Yw + s, s, wy)  # +1 on black
+            x_lo, x_hi, y_lo, y_hi = -s, b.cols * s, -s, b.rows * s
+            in_squares = (_ramp(Xw - x_lo, wx) * _ramp(x_hi - Xw, wx)) * (_ramp(Yw - y_lo, wy) * _ramp(y_hi - Yw, wy))
+            on_sheet = (_ramp(Xw - sx_lo, wx) * _ramp(sx_hi - Xw, wx)) * (_ramp(Yw - sy_lo, wy) * _ramp(sy_hi - Yw, wy))
+            board_grey = self.white - (self.white - self.black) * in_squares * (1.0 + checker) / 2.0
+            shaded = on_sheet * board_grey + (1.0 - on_sheet) * self.background
+            grey[win] = np.where(hit[win], shaded, grey[win])
+        grey = grey.astype(np.float32)
+        if self.blur_sigma_px > 0:
+            grey = cv2.GaussianBlur(grey, (0, 0), self.blur_sigma_px)
+        if self.noise_sigma > 0:
+            grey = grey + np.float32(self.noise_sigma) * rng.standard_normal(grey.shape, dtype=np.float32)
+        tint = np.array([1.0, 0.98, 0.95], dtype=np.float32)  # a warm light: the channels differ slightly
+        bgr = np.clip(np.rint(grey[..., None] * tint), 0, 255).astype(np.uint8)
+
+        depth_mm = lam
+        if self.depth_noise_mm > 0:
+            depth_mm = lam + self.depth_noise_mm * rng.standard_normal(lam.shape, dtype=np.float32)
+        depth = np.where(hit, np.clip(np.rint(depth_mm), 0, 65535), 0).astype(np.uint16)
+
+        corners_px = self.project_corners(T_base_camera, intrinsics)
+        inside = bool(np.all((corners_px >= 0) & (corners_px <= [intrinsics.width - 1, intrinsics.height - 1])))
+        truth: dict[str, Any] = {
+            "kind": "chessboard",
+            "board": {"cols": b.cols, "rows": b.rows, "square_mm": b.square_mm, "margin_mm": b.margin_mm},
+            "T_base_board": self.T_base_board.tolist(),
+            "T_base_camera": np.asarray(T_base_camera, dtype=float).tolist(),
+            "corners_px": corners_px.tolist(),
+            "all_corners_in_image": inside,
+        }
+        return bgr, depth, truth
+
+    def render(self, T_base_camera: NDArray[np.float64], intrinsics: CameraIntrinsics,
+               rng: np.random.Generator) -> Any:
+        """Render one view as a ``mocks.renderer.RenderedView`` (rgb BGR uint8, depth uint16 mm, truth)."""
+        from mocks.renderer import RenderedView  # owned by the scene renderer; imported lazily
+
+        bgr, depth, truth = self.render_arrays(T_base_camera, intrinsics, rng)
+        return RenderedView(rgb=bgr, depth=depth, truth=truth)
+
+
+class SimCalibrationCell:
+    """The sim cell as ``calibration.procedure.CalibrationPorts``: an arm that goes where it is told
+    (reporting its pose with ``arm_noise_mm`` σ), the chessboard scene seen through the rig's TRUE
+    camera intrinsics and hand-eye, and a probe whose touches land on the true corner with
+    ``probe_sigma_mm`` σ per axis. The calibration under test never reads the truth; tests do.
+    """
+
+    def __init__(self, rig: Any, scene: ChessboardScene, rng: np.random.Generator, *,
+                 probe_sigma_mm: float = 0.3, arm_noise_mm: float = 0.0) -> None:
+        self.rig = rig
+        self.scene = scene
+        self.rng = rng
+        self.probe_sigma_mm = probe_sigma_mm
+        self.arm_noise_mm = arm_noise_mm
+        self._flange = np.eye(4)
+        self.touches = 0
+        self.captures = 0
+
+    def move_flange(self, T_base_flange: NDArray[np.float64]) -> None:
+        self._flange = np.array(T_base_flange, dtype=float)
+
+    def flange_pose(self) -> NDArray[np.float64]:
+        reported = self._flange.copy()
+        if self.arm_noise_mm > 0:
+            reported[:3, 3] += self.rng.normal(0.0, self.arm_noise_mm, 3)
+        return reported
+
+    def capture_view(self, T_base_flange: NDArray[np.float64]) -> CalibrationView:
+        self.move_flange(T_base_flange)
+        bgr, depth, _ = self.scene.render_arrays(self._flange @ self.rig.T_flange_camera, self.rig.intrinsics,
+                                                 self.rng)
+        self.captures += 1
+        return CalibrationView(rgb=bgr, T_base_flange=self.flange_pose(), serial=self.rig.camera_serial,
+                               depth=depth)
+
+    def probe_touch(self, col: int, row: int, guess_base_mm: NDArray[np.float64] | None) -> NDArray[np.float64]:
+        true_point = self.scene.corners_in_base()[self.scene.board.corner_index(col, row)]
+        self.touches += 1
+        return true_point + self.rng.normal(0.0, self.probe_sigma_mm, 3)
+
+
+def _demo(seed: int) -> dict[str, Any]:
+    """One sim calibration from guesses off by 1 % focal, 3 mm / 1° hand-eye and ~11 mm / 2° board."""
+    from dataclasses import replace
+
+    from calibration.procedure import CalibrationProcedure, CalibrationTruth
+    from calibration.transforms import make_transform, rot_x, rot_y, rot_z, rotation_angle_deg
+    from calibration.view_planning import ViewSpec, hand_eye_views, intrinsics_views, plan_flange_poses
+    from mocks.rig import SimRig
+
+    rig, board = SimRig(), BoardSpec()
+    T_base_board = make_transform(rot_z(np.radians(3.0)), [500.0, -150.0, -550.0])
+    K_guess = replace(rig.intrinsics, fx=rig.intrinsics.fx * 1.01, fy=rig.intrinsics.fy * 1.01)
+    X_guess = rig.T_flange_camera @ make_transform(rot_x(np.radians(0.7)) @ rot_y(np.radians(0.7)), [3.0, 0, 0])
+    B_guess = T_base_board @ make_transform(rot_z(np.radians(2.0)), [10.0, -5.0, 3.0])
+
+    def plan(views: list[Any]) -> list[NDArray[np.float64]]:
+        return plan_flange_poses(board, B_guess, X_guess, K_guess, views, max_distance_mm=950.0)
+
+    cell = SimCalibrationCell(rig, ChessboardScene(board, T_base_board), np.random.default_rng(seed))
+    proc = CalibrationProcedure(cell, board, rig.T_flange_probe, rig.T_flange_gun)
+    proc.run_intrinsics(plan(intrinsics_views(K_guess)))
+    proc.run_frame_alignment(T_base_board_guess=B_guess)
+    he_poses = plan(hand_eye_views())
+    proc.run_hand_eye(he_poses)
+    proc.run_validation(plan([ViewSpec(700.0)])[0])
+    truth = CalibrationTruth(rig.intrinsics, rig.T_flange_camera, T_base_board)
+    metrics = proc.result(truth, allow_failed=True).metrics
+    assert proc.hand_eye is not None
+    X = rig.T_flange_camera
+    metrics["hand_eye"]["candidates"] = {
+        name: (float(np.linalg.norm(T[:3, 3] - X[:3, 3])), rotation_angle_deg(T[:3, :3], X[:3, :3]))
+        for name, T in proc.hand_eye.candidates.items()}
+    proc.hand_eye_method = "known_board"  # the paper's method, on the hand-eye views only
+    paper = proc.run_hand_eye(he_poses).T_flange_camera
+    metrics["hand_eye"]["candidates"]["paper_known_board"] = (
+        float(np.linalg.norm(paper[:3, 3] - X[:3, 3])), rotation_angle_deg(paper[:3, :3], X[:3, :3]))
+    metrics["captures"] = cell.captures
+    return metrics
+
+
+def main(argv: list[str] | None = None) -> None:
+    """``python -m mocks.chessboard [--seeds N]``: run the sim calibration and print its figures."""
+    import argparse
+
+    parser = argparse.ArgumentParser(description=main.__doc__)
+    parser.add_argument("--seeds", type=int, default=3)
+    args = parser.parse_args(argv)
+    rows = []
+    for seed in range(args.seeds):
+        m = _demo(seed)
+        he, fa, pr = m["hand_eye"], m["frame_alignment"], m["validation"]["probe"]
+        rows.append([m["intrinsics"]["rms_px"], m["intrinsics"]["fx_error_pct"], he["translation_error_mm"],
+                     he["rotation_error_deg"], fa["error_mm"], fa["error_max_mm"], pr["rms_mm"], pr["max_mm"]])
+        cands = ", ".join(f"{k} {t:.3f} mm/{r:.4f}°" for k, (t, r) in he["candidates"].items())
+        print(f"seed {seed}: intrinsics rms {rows[-1][0]:.4f} px, fx err {rows[-1][1]:+.4f} %; hand-eye "
+              f"{rows[-1][2]:.3f} mm / {rows[-1][3]:.4f}° ({cands}); board fit mean {rows[-1][4]:.3f} mm, "
+              f"max {rows[-1][5]:.3f} mm; probe check rms {rows[-1][6]:.3f} mm, max {rows[-1][7]:.3f} mm "
+              f"({pr['points']} pts); displacement max inaccuracy "
+              f"{m['validation']['displacement']['max_inaccuracy_mm']:.3f} mm; {m['captures']} captures")
+    worst = np.max(np.abs(np.array(rows)), axis=0)
+    print(f"worst of {args.seeds}: rms {worst[0]:.4f} px, hand-eye {worst[2]:.3f} mm / {worst[3]:.4f}°, "
+          f"board fit mean {worst[4]:.3f} mm, probe max {worst[7]:.3f} mm")
+
+
+if __name__ == "__main__":
+    main()

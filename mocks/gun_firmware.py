@@ -1,0 +1,298 @@
+"""Firmware simulators for the two tying-gun dialects, on a pty, with fault injection.
+
+``McuFirmwareSim`` plays the MCU of docs/gun-mcu-protocol.md; ``RelayFirmwareSim`` plays an LCUS-1
+USB relay. Both call ``on_fire()`` exactly once per real tie (never for a repeated seq), which is how
+the simulated world scores ties, and both keep a ``ByteLog`` of the exchange in ``.log``.
+
+Fault injection methods are safe to call from the test thread while the peer runs.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from mocks.gun_pty import PtyPeer
+
+SEQ_MAX = 2**31 - 1
+
+
+def _no_fire() -> None:
+    pass
+
+
+class McuFirmwareSim(PtyPeer):
+    """The tying-gun MCU: ACK at once, DONE after ``cycle_ms``, one tie per seq, watchdog, pulse cap.
+
+    ``cycle_ms`` is how long the simulated gun takes to tie; above ``pulse_cap_ms`` it ends in
+    ``ERR PULSECAP``. ``watchdog_s`` is the host-silence limit after which the MCU disarms. The MCU
+    starts disarmed; the host's first ``PING`` arms it.
+    """
+
+    def __init__(
+        self,
+        on_fire: Callable[[], None] = _no_fire,
+        *,
+        cycle_ms: int = 30,
+        pulse_cap_ms: int = 1500,
+        watchdog_s: float = 3.0,
+    ) -> None:
+        super().__init__()
+        self.on_fire = on_fire
+        self.cycle_ms = cycle_ms
+        self.pulse_cap_ms = pulse_cap_ms
+        self.watchdog_s = watchdog_s
+        self.armed = False
+        self.fired_seqs: list[int] = []
+        self.watchdog_trips = 0
+        self._lock = threading.Lock()
+        self._rx = b""
+        self._last_heard = time.monotonic()
+        self._last_seq: int | None = None
+        self._last_final: bytes | None = None
+        self._running = False
+        self._repeat_waiting = 0
+        self._latched: str | None = None
+        self._ignore_ties = 0
+        self._lose_acks = 0
+        self._fail_next: tuple[str, bool] | None = None
+        self._garbage_next: bytes = b""
+        self._done_delay_s = 0.0
+        self._disconnect_after_ack = False
+        self._silent = False
+        self._unplug_after: float | None = None
+
+    # ---- fault injection (call from the test) -----------------------------------------------
+
+    def ignore_next_ties(self, n: int = 1) -> None:
+        """The next ``n`` ``T`` lines are lost on the way in: not heard, not answered, not fired."""
+        with self._lock:
+            self._ignore_ties += n
+
+    def lose_next_acks(self, n: int = 1) -> None:
+        """The MCU hears and fires the next tie, but its next ``n`` ACK lines are lost on the way out."""
+        with self._lock:
+            self._lose_acks += n
+
+    def fail_next_tie(self, code: str = "JAM", *, latch: bool = True) -> None:
+        """The next tie fires and ends in ``ERR <seq> <code>``; ``latch`` keeps the fault until cleared."""
+        with self._lock:
+            self._fail_next = (code, latch)
+
+    def set_latched_fault(self, code: str | None) -> None:
+        """Latch a fault (``PONG <code>``, ties refused with it) or clear it (None): the operator's hand."""
+        with self._lock:
+            self._latched = code
+
+    def garbage_before_next_reply(self, data: bytes) -> None:
+        """Send ``data`` (line noise) just before the next reply line."""
+        with self._lock:
+            self._garbage_next += data
+
+    def delay_next_done(self, extra_s: float) -> None:
+        """Hold the next tie's final line back ``extra_s`` beyond the cycle (a late DONE)."""
+        with self._lock:
+            self._done_delay_s = extra_s
+
+    def disconnect_after_next_ack(self) -> None:
+        """Pull the plug once the host has read the next ACK (the tie still fires)."""
+        with self._lock:
+            self._disconnect_after_ack = True
+
+    def go_silent(self, silent: bool = True) -> None:
+        """Answer nothing at all (a hung MCU, or the wrong port)."""
+        with self._lock:
+            self._silent = silent
+
+    def send_raw(self, data: bytes) -> None:
+        """Write bytes to the host now (a boot banner, noise)."""
+        self._write(data)
+
+    @property
+    def fire_count(self) -> int:
+        return len(self.fired_seqs)
+
+    # ---- firmware ---------------------------------------------------------------------------
+
+    def _reply(self, line: str) -> None:
+        with self._lock:
+            garbage, self._garbage_next = self._garbage_next, b""
+        self._write(garbage + line.encode("ascii") + b"\n")
+
+    def _on_bytes(self, data: bytes) -> None:
+        self._rx += data
+        while b"\n" in self._rx:
+            raw, self._rx = self._rx.split(b"\n", 1)
+            self._on_line(raw.rstrip(b"\r"))
+        if len(self._rx) > 64:
+            self._rx = b""
+            self._reply("ERR 0 BADCMD")
+
+    def _on_line(self, raw: bytes) -> None:
+        with self._lock:
+            if self._silent:
+                return
+        text = raw.decode("ascii", "replace")
+        if text == "PING":
+            self._heard()
+            self.armed = True
+            state = self._latched or ("BUSY" if self._running else "READY")
+            self._reply(f"PONG {state}")
+            return
+        parts = text.split(" ")
+        if len(parts) == 2 and parts[0] == "T" and parts[1].isdigit() and 1 <= int(parts[1]) <= SEQ_MAX:
+            with self._lock:
+                if self._ignore_ties:
+                    self._ignore_ties -= 1
+                    return
+            self._heard()
+            self._on_tie(int(parts[1]))
+            return
+        self._heard()
+        self._reply("ERR 0 BADCMD")
+
+    def _heard(self) -> None:
+        self._last_heard = time.monotonic()
+
+    def _ack(self, seq: int) -> None:
+        with self._lock:
+            lost = self._lose_acks > 0
+            if lost:
+                self._lose_acks -= 1
+            unplug, self._disconnect_after_ack = self._disconnect_after_ack, False
+        if not lost:
+            self._reply(f"ACK {seq}")
+        if unplug:
+            self._unplug_after = time.monotonic() + 0.02  # let the pty hand the ACK to the slave side
+
+    def _on_tie(self, seq: int) -> None:
+        if seq == self._last_seq:
+            self._ack(seq)  # a repeat: never fire again, answer with the same result
+            if self._last_final is not None:
+                self._reply(self._last_final.decode())
+            else:
+                self._repeat_waiting += 1
+            return
+        if self._running:
+            self._ack(seq)
+            self._reply(f"ERR {seq} BUSY")
+            return
+        refusal = "DISARMED" if not self.armed else self._latched
+        if refusal is not None:
+            self._last_seq, self._last_final = seq, f"ERR {seq} {refusal}".encode()
+            self._ack(seq)
+            self._reply(self._last_final.decode())
+            return
+        self._last_seq, self._last_final, self._running = seq, None, True
+        self.fired_seqs.append(seq)
+        self.on_fire()
+        with self._lock:
+            failure, self._fail_next = self._fail_next, None
+            delay, self._done_delay_s = self._done_delay_s, 0.0
+        self._ack(seq)
+        if self.cycle_ms > self.pulse_cap_ms:
+            final, cycle_s = f"ERR {seq} PULSECAP", self.pulse_cap_ms / 1000
+        elif failure is not None:
+            final, cycle_s = f"ERR {seq} {failure[0]}", self.cycle_ms / 1000
+            if failure[1]:
+                self._latched = failure[0]
+        else:
+            final, cycle_s = f"DONE {seq} {self.cycle_ms}", self.cycle_ms / 1000
+        self._schedule(cycle_s + delay, lambda: self._finish(final))
+
+    def _finish(self, final: str) -> None:
+        self._last_final = final.encode()
+        self._running = False
+        for _ in range(1 + self._repeat_waiting):
+            self._reply(final)
+        self._repeat_waiting = 0
+
+    def _on_tick(self, now: float) -> None:
+        if self._unplug_after is not None and now >= self._unplug_after and self.host_unread() == 0:
+            self._unplug_after = None
+            self.disconnect()  # the host has read the ACK; now the cable comes out
+        if self.armed and now - self._last_heard > self.watchdog_s:
+            self.armed = False
+            self.watchdog_trips += 1
+
+
+@dataclass(frozen=True)
+class RelayPulse:
+    """One ON..OFF interval of a relay channel, in the peer's monotonic seconds (``off_s`` None: still ON)."""
+
+    channel: int
+    on_s: float
+    off_s: float | None
+
+    @property
+    def width_s(self) -> float | None:
+        return None if self.off_s is None else self.off_s - self.on_s
+
+
+class RelayFirmwareSim(PtyPeer):
+    """An LCUS-1 USB relay: 4-byte frames ``A0 <ch> <op> <sum>``, no replies, latching contacts.
+
+    ``on_fire()`` runs on each OFF→ON edge (the gun's trigger closing). Frames with a bad checksum are
+    counted in ``bad_frames`` and ignored, as the real board does. ``left_on`` says whether a channel
+    was ON when the simulator stopped or was disconnected: the hazard the driver must prevent.
+    """
+
+    def __init__(self, on_fire: Callable[[], None] = _no_fire, *, channels: int = 1) -> None:
+        super().__init__()
+        self.on_fire = on_fire
+        self.channels = channels
+        self.bad_frames = 0
+        self.frames: list[tuple[float, bytes]] = []
+        self.pulses: list[RelayPulse] = []
+        self.left_on: bool | None = None
+        self._state = dict.fromkeys(range(1, channels + 1), False)
+        self._on_since: dict[int, float] = {}
+        self._rx = b""
+
+    def is_on(self, channel: int = 1) -> bool:
+        return self._state[channel]
+
+    @property
+    def off_frames(self) -> int:
+        """How many valid OFF frames arrived (for channel 1)."""
+        return sum(1 for _, f in self.frames if f == bytes([0xA0, 1, 0, 0xA1]))
+
+    def _on_bytes(self, data: bytes) -> None:
+        self._rx += data
+        while len(self._rx) >= 4:
+            if self._rx[0] != 0xA0:
+                self._rx = self._rx[1:]  # resynchronise on the start byte
+                self.bad_frames += 1
+                continue
+            frame, self._rx = self._rx[:4], self._rx[4:]
+            self._on_frame(frame)
+
+    def _on_frame(self, frame: bytes) -> None:
+        now = time.monotonic()
+        start, ch, op, total = frame
+        if (start + ch + op) & 0xFF != total or ch not in self._state or op not in (0, 1):
+            self.bad_frames += 1
+            return
+        self.frames.append((now, frame))
+        was_on = self._state[ch]
+        self._state[ch] = op == 1
+        if op == 1 and not was_on:
+            self._on_since[ch] = now
+            self.on_fire()
+        elif op == 0 and was_on:
+            self.pulses.append(RelayPulse(ch, self._on_since.pop(ch), now))
+
+    def disconnect(self) -> None:
+        self._record_left_on()
+        super().disconnect()
+
+    def _on_stop(self) -> None:
+        self._record_left_on()
+
+    def _record_left_on(self) -> None:
+        if self.left_on is None:
+            self.left_on = any(self._state.values())
+            for ch, since in self._on_since.items():
+                self.pulses.append(RelayPulse(ch, since, None))
