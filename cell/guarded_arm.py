@@ -66,6 +66,10 @@ class GuardedArm:
         self._envelope.check_path(waypoints, start=self._arm.tcp_pose(), label="move",
                                   tool_points_tcp_mm=self._tool_points_in_tcp())
 
+    def check_pose(self, T_base_tcp: NDArray[np.float64], label: str) -> None:
+        """Check one pose of the current tool, with the flange points it carries (raises EnvelopeViolation)."""
+        self._envelope.check_pose(T_base_tcp, label, tool_points_tcp_mm=self._tool_points_in_tcp())
+
     def stop(self) -> None:
         self._arm.stop()
 

@@ -8,6 +8,7 @@ carries on with exactly the same settings.
 from __future__ import annotations
 
 import contextlib
+import shutil
 import json
 import time
 import uuid
@@ -18,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from rich.console import Console
 
-from calibration.calibration_file import CellCalibration
+from calibration.calibration_file import CalibrationError, CellCalibration
 from cell.calibration_source import resolve_calibration
 from cell.config import CellConfig, parse_config
 from cell.devices import CellDevices, open_devices
@@ -29,12 +30,15 @@ from cell.recording import RunRecorder
 from cell.runner import JobRunner, RunnerSettings
 from cell.summary import JobSummary, print_summary, summarise, write_summary_json
 from cell.tie_planner import TiePathPlanner
-from motion.envelope import SafetyEnvelope
-from motion.stations import FieldOfView, Station, plan_stations
+from drivers.errors import DevicesNotConnectedError
+from drivers.ports import Tool
+from motion.envelope import EnvelopeViolation, SafetyEnvelope
+from motion.stations import FieldOfView, Station, StationUnreachableError, plan_stations
 from motion.tie_motion import TieMotionParams
 from vision import detect_capture
 
 CONFIG_SNAPSHOT = "config.json"
+_SETUP_ERRORS = (DevicesNotConnectedError, CalibrationError, EnvelopeViolation, StationUnreachableError)
 
 
 class RunFolderError(RuntimeError):
@@ -59,10 +63,20 @@ def start_job(config: CellConfig, run_dir: Path, *, rrd_path: Path | None, conso
     run_dir = Path(run_dir)
     if run_dir.exists() and any(run_dir.iterdir()):
         raise RunFolderError(f"{run_dir} already holds a run; pick another --run-dir or use --resume {run_dir}")
+    created = not run_dir.exists()
     run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / CONFIG_SNAPSHOT).write_text(json.dumps(config.model_dump(mode="json"), indent=1))
-    journal = Journal(run_dir, create=True)
-    return _run(config, run_dir, journal, rrd_path or run_dir / "run.rrd", console, verbose)
+    try:
+        (run_dir / CONFIG_SNAPSHOT).write_text(json.dumps(config.model_dump(mode="json"), indent=1))
+        journal = Journal(run_dir, create=True)
+        return _run(config, run_dir, journal, rrd_path or run_dir / "run.rrd", console, verbose)
+    except _SETUP_ERRORS:
+        # Nothing was tied (the job failed while setting up): leave no half-made run folder behind.
+        if created:
+            shutil.rmtree(run_dir, ignore_errors=True)
+        else:
+            for child in run_dir.iterdir():
+                shutil.rmtree(child) if child.is_dir() else child.unlink()
+        raise
 
 
 def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbose: bool = False) -> JobResult:
@@ -89,8 +103,11 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
         recorder = stack.enter_context(RunRecorder(rrd_path, recording_id=_recording_id(journal)))
         if devices.sim is not None:
             recorder.truth(devices.sim.world.tie_points_base)
-        envelope = _envelope(config, devices)
-        arm = GuardedArm(devices.arm, envelope, flange_points_mm=calibration.T_flange_camera[:3, 3][None, :])
+        arm = GuardedArm(devices.arm, _envelope(config, devices),
+                         flange_points_mm=calibration.T_flange_camera[:3, 3][None, :])
+        arm.select_tool(Tool.GUN, calibration.T_flange_gun)
+        for station in stations:  # refuse the whole plan up front rather than stop half-way through the mat
+            arm.check_pose(station.T_base_flange @ calibration.T_flange_gun, f"station {station.index}")
         m = config.motion
         planner = TiePathPlanner(
             TieMotionParams(approach_height_mm=m.approach_height_mm, travel_height_mm=m.travel_height_mm,

@@ -14,6 +14,8 @@ from cell.job import RunFolderError, default_run_dir, resume_job, start_job
 from cell.journal import JournalError
 from cell.summary import write_summary_json
 from drivers.errors import DevicesNotConnectedError
+from motion.envelope import EnvelopeViolation
+from motion.stations import StationUnreachableError
 
 
 def add_run_parser(sub: Any) -> argparse.ArgumentParser:
@@ -47,8 +49,9 @@ def run_run(args: argparse.Namespace) -> int:
             run_dir = args.run_dir or default_run_dir()
             console.print(f"run folder: {run_dir}")
             result = start_job(config, run_dir, rrd_path=args.rrd, console=console, verbose=args.verbose)
-    except (ConfigError, RunFolderError, JournalError, CalibrationError, DevicesNotConnectedError) as exc:
-        console.print(f"[red]error:[/red] {exc}")
+    except (ConfigError, RunFolderError, JournalError, CalibrationError, DevicesNotConnectedError,
+            EnvelopeViolation, StationUnreachableError) as exc:
+        console.print(f"[red]error:[/red] {exc}", soft_wrap=True)
         return 2
     if args.summary_json is not None:
         write_summary_json(args.summary_json, result.summary)

@@ -1,0 +1,53 @@
+"""Start-up failures: every unreachable device is named at once, and no half-made run folder remains."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from cell.cli import main
+
+
+def test_all_failed_devices_are_listed_and_the_run_folder_is_not_left_behind(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    config = tmp_path / "cell.toml"
+    config.write_text('[gun]\nkind = "mcu"\nport = "/dev/serial/by-id/usb-no-such-gun"\n'
+                      f'[camera]\nkind = "replay"\nsource = "{tmp_path / "no-captures"}"\n')
+    run_dir = tmp_path / "run"
+    assert main(["run", "--config", str(config), "--run-dir", str(run_dir)]) == 2
+    out = capsys.readouterr().out
+    assert "these devices did not connect" in out
+    assert "camera: DeviceNotFoundError" in out and "gun: DeviceNotFoundError" in out
+    assert "usb-no-such-gun" in out
+    assert not run_dir.exists()
+
+
+def test_a_station_outside_the_envelope_stops_the_job_before_any_motion(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    config = tmp_path / "cell.toml"
+    config.write_text("[envelope]\nbox_max_mm = [1250.0, 800.0, 300.0]\n")  # stations fly higher than this
+    run_dir = tmp_path / "run"
+    assert main(["run", "--config", str(config), "--run-dir", str(run_dir)]) == 2
+    out = capsys.readouterr().out
+    assert "station 0" in out and "z max" in out
+    assert not run_dir.exists()
+
+
+def test_a_real_camera_needs_a_calibration_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    captures = tmp_path / "captures"
+    from mocks.rig import SimRig
+    from mocks.sim_camera import MatScene, SimCamera
+    from mocks.tof_artefacts import ToFArtefacts
+    from calibration.transforms import tool_down_pose
+    from vision.capture import write_capture
+
+    rig = SimRig()
+    camera = SimCamera(MatScene(rig.build_mat(), ToFArtefacts.none()), lambda: tool_down_pose([600, 0, 300]),
+                       rig.T_flange_camera, rig.intrinsics, rig.camera_serial)
+    with camera:
+        write_capture(captures / "0000", camera.capture())
+    config = tmp_path / "cell.toml"
+    config.write_text(f'[camera]\nkind = "replay"\nsource = "{captures}"\n')
+    assert main(["run", "--config", str(config), "--run-dir", str(tmp_path / "run")]) == 2
+    assert "needs a calibration" in capsys.readouterr().out
