@@ -49,15 +49,21 @@ class ArmConfig(_Section):
 
 
 class GunConfig(_Section):
+    """The tying gun. ``simulate_firmware`` (sim world only) runs the real serial driver against a
+    firmware simulator on a pseudo-terminal instead of a port, so the wire protocol is exercised."""
+
     kind: Literal["sim", "mcu", "relay"] = "sim"
     port: str | None = None
+    simulate_firmware: bool = False
     ack_timeout_s: Positive = 0.2
     done_timeout_s: Positive = 2.0
     relay_pulse_s: Positive = 0.35
 
     @model_validator(mode="after")
     def _serial_needs_port(self) -> GunConfig:
-        if self.kind in ("mcu", "relay") and not self.port:
+        if self.simulate_firmware and self.kind == "sim":
+            raise ValueError("gun.simulate_firmware needs gun.kind = 'mcu' or 'relay' (the driver to run)")
+        if self.kind in ("mcu", "relay") and not self.port and not self.simulate_firmware:
             raise ValueError(f"gun.kind = '{self.kind}' needs gun.port (e.g. /dev/serial/by-id/...)")
         return self
 

@@ -88,7 +88,7 @@ def open_devices(config: CellConfig, run_dir: Path, stack: contextlib.ExitStack)
         arm = _open(stack, failures, "arm", lambda: sim.arm)
 
     camera = _open(stack, failures, "camera", lambda: _camera(config, sim))
-    gun = _open(stack, failures, "gun", lambda: _gun(config, sim))
+    gun = _open(stack, failures, "gun", lambda: _gun(config, sim, stack))
     if failures:
         raise DevicesNotConnectedError(failures)
     assert camera is not None and arm is not None and gun is not None
@@ -143,17 +143,25 @@ def _camera(config: CellConfig, sim: SimCell | None) -> CameraPort:
     return OakCamera(device_id=config.camera.device_id, fps=config.camera.fps)
 
 
-def _gun(config: CellConfig, sim: SimCell | None) -> GunPort:
+def _gun(config: CellConfig, sim: SimCell | None, stack: contextlib.ExitStack) -> GunPort:
     kind = config.gun.kind
     if kind == "sim":
         assert sim is not None
         return sim.gun
-    assert config.gun.port is not None
+    port = config.gun.port
+    if config.gun.simulate_firmware:
+        if sim is None:
+            raise ValueError("gun.simulate_firmware needs the simulated world (a sim arm or camera)")
+        from mocks.gun_firmware import McuFirmwareSim, RelayFirmwareSim
+
+        firmware = McuFirmwareSim(sim.gun.land_tie) if kind == "mcu" else RelayFirmwareSim(sim.gun.land_tie)
+        port = stack.enter_context(firmware).port
+    assert port is not None
     if kind == "mcu":
         from drivers.gun_mcu import McuGun
 
-        return McuGun(config.gun.port, ack_timeout_s=config.gun.ack_timeout_s,
+        return McuGun(port, ack_timeout_s=config.gun.ack_timeout_s,
                       done_timeout_s=config.gun.done_timeout_s)
     from drivers.gun_relay import RelayGun
 
-    return RelayGun(config.gun.port, pulse_s=config.gun.relay_pulse_s)
+    return RelayGun(port, pulse_s=config.gun.relay_pulse_s)

@@ -140,7 +140,7 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
             crossings_found=sum(counts.values()),
             score=devices.sim.world.score() if devices.sim is not None else None,
             sim_time_s=devices.clock(), software_time_s=totals["software_s"], detect_time_s=totals["detect_s"],
-            plan_time_s=totals["plan_s"], parts=totals["parts"])
+            plan_time_s=totals["plan_s"], parts=int(totals["parts"]))
     fault = None if runner.fault is None else f"{type(runner.fault).__name__}: {runner.fault}"
     print_summary(console, summary)
     if fault:

@@ -162,7 +162,8 @@ class Journal:
 
     def crossings(self, station: int | None = None, state: TieState | None = None) -> list[JournalCrossing]:
         query = "SELECT id, station, x_mm, y_mm, z_mm, yaw_rad, confidence, state, note FROM crossings"
-        clauses, args = [], []
+        clauses: list[str] = []
+        args: list[object] = []
         if station is not None:
             clauses.append("station = ?")
             args.append(station)

@@ -228,13 +228,14 @@ class JobRunner:
     def _do_detect(self) -> None:
         assert self._capture is not None and self._capture.T_base_camera is not None
         capture, station = self._capture, self._station
+        T_base_camera = self._capture.T_base_camera
         t0 = time.perf_counter()
         detection = self.detect(capture)
         self.stats.detect_s += time.perf_counter() - t0
         width, height = capture.intrinsics.width, capture.intrinsics.height
         margin = self.settings.edge_margin_px
         uv = np.array([[c.u, c.v] for c in detection.crossings]).reshape(-1, 2)
-        points = apply(capture.T_base_camera, np.array([c.xyz_camera_mm for c in detection.crossings]).reshape(-1, 3))
+        points = apply(T_base_camera, np.array([c.xyz_camera_mm for c in detection.crossings]).reshape(-1, 3))
         in_image = ((uv[:, 0] >= margin) & (uv[:, 0] <= width - 1 - margin)
                     & (uv[:, 1] >= margin) & (uv[:, 1] <= height - 1 - margin))
         inside = in_image & station.well_inside(points) if len(points) else in_image
@@ -247,7 +248,7 @@ class JobRunner:
                 continue
             if _near_any(point, np.array([n.position_mm for n in new]).reshape(-1, 3), self.settings.merge_radius_mm):
                 continue
-            upper_base = capture.T_base_camera[:3, :3] @ crossing.upper_dir_camera
+            upper_base = T_base_camera[:3, :3] @ crossing.upper_dir_camera
             room = check_clearance(capture.depth, capture.intrinsics, crossing, self.settings.clearance)
             reason = None if room.clear else (
                 f"obstructed: something stands {room.highest_mm:.0f} mm above the tie point within "

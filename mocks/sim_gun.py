@@ -55,13 +55,18 @@ class SimGun:
         if self._jam_next:
             self._jam_next = False
             raise GunJamError("gun", "wire jammed in the sim gun", code="JAM")
+        self.land_tie()
+        if self.fired == self._die_after_ties:
+            os.kill(os.getpid(), signal.SIGKILL)  # the wire is on the mat; the host never hears back
+        return TieResult(ok=True, duration_s=self._cycle_s)
+
+    def land_tie(self) -> None:
+        """Put a tie where the gun's tip really is. Also the hook a firmware simulator calls when it fires,
+        so that a real gun driver talking to it over a pty ties the same simulated mat."""
         tip = (self._flange_pose() @ self._world.rig.T_flange_gun)[:3, 3]
         self._clock.advance(self._cycle_s)
         self.fired += 1
         self._world.record_tie(tip, self._clock.now(), arm_moving=not self._arm_steady())
-        if self.fired == self._die_after_ties:
-            os.kill(os.getpid(), signal.SIGKILL)  # the wire is on the mat; the host never hears back
-        return TieResult(ok=True, duration_s=self._cycle_s)
 
     def inject_jam(self) -> None:
         self._jam_next = True

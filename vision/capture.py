@@ -217,8 +217,8 @@ def read_capture(path: str | os.PathLike[str]) -> Capture:
     truth = _read_json(folder / TRUTH_FILE) if (folder / TRUTH_FILE).is_file() else None
     try:
         return Capture(
-            rgb=rgb,
-            depth=depth,
+            rgb=rgb.astype(np.uint8, copy=False),
+            depth=depth.astype(np.uint16, copy=False),
             intrinsics=intrinsics,
             serial=str(pose.get("serial", "unknown")),
             timestamp_s=float(pose.get("timestamp_s", 0.0)),
