@@ -32,6 +32,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     add_replay_parser(sub)
 
+    from cell.calibrate_command import add_calibrate_parser, add_validate_parser
+
+    add_calibrate_parser(sub)
+    add_validate_parser(sub)
+
 
     return parser
 

@@ -112,6 +112,7 @@ class CalibrationWizard:
         self._planned = 0
         self._touch_board: list[NDArray[np.float64]] = []
         self._touch_base: list[NDArray[np.float64]] = []
+        self._touch_mode = "align"
         ports.on_touch = self._on_touch
 
     # -- best current knowledge ----------------------------------------------------------------------
@@ -162,21 +163,24 @@ class CalibrationWizard:
             self.ui.say(coverage_text(coverage))
 
     def _on_touch(self, request: TouchRequest, point: NDArray[np.float64]) -> None:
-        if request.board_corner is None:
-            self.ui.say(f"touch {request.index}/{request.total}: probe at "
-                        + ", ".join(f"{v:.1f}" for v in point) + " mm")
-            return
-        if request.total and request.index > request.total:
+        """Live figures per touch: the running alignment's leave-one-out residuals, or, for hold-out
+        touches, the vision chain's miss at that point."""
+        if self._touch_mode == "holdout" or request.board_corner is None:
+            miss = "" if request.guess_base_mm is None else (
+                f"; vision − probe {np.linalg.norm(request.guess_base_mm - point):.2f} mm")
+            self.ui.say(f"hold-out touch {request.index}/{request.total} {request.label}: probe at "
+                        + ", ".join(f"{v:.1f}" for v in point) + f" mm{miss}")
             return
         col, row = request.board_corner
         self._touch_board.append(self.board.corner_points()[self.board.corner_index(col, row)])
         self._touch_base.append(point)
         fit: FrameAlignment | None = None
-        if len(self._touch_base) >= 5:
+        board_pts = np.array(self._touch_board)
+        if _leave_one_out_spread(board_pts):
             try:
-                fit = align_touches(np.array(self._touch_board), np.array(self._touch_base), min_points=4)
+                fit = align_touches(board_pts, np.array(self._touch_base), min_points=4)
             except FrameAlignmentError:
-                fit = None  # still collinear: the residuals come once the touches leave a line
+                fit = None
         self.ui.say(touch_text(request.index, request.total, f"corner ({col}, {row})", point, fit))
 
     def run_step(self, step: int) -> None:
@@ -192,7 +196,7 @@ class CalibrationWizard:
             corners = default_touch_corners(self.board, *self.settings.touch_grid)
             self.ui.say(f"Probe alignment: {len(corners)} touches. The arm goes into freedrive for each; "
                         "bring the probe tip to the named corner and press Enter.")
-            self._touch_board, self._touch_base = [], []
+            self._touch_board, self._touch_base, self._touch_mode = [], [], "align"
             self.ports.start_series(len(corners))
             self.ui.say(alignment_text(p.run_frame_alignment(corners, T_base_board_guess=self._B())))
         elif step == 2:
@@ -205,6 +209,7 @@ class CalibrationWizard:
             holdouts = holdout_corners(self.board, p.touched_corners)
             self.ui.say(f"Validation: displacement test, then {len(holdouts)} hold-out probe touches.")
             self.ports.start_series(len(holdouts))
+            self._touch_mode = "holdout"
             displacement, probe = p.run_validation(view, holdouts=holdouts)
             self.ui.show(displacement_table(displacement, "Displacement test (the paper's Table 3), board centre"))
             self.ui.say(probe_text(probe), style="green" if probe.passed else "red")
@@ -242,7 +247,7 @@ class CalibrationWizard:
                     raise WizardFailed(f"the board is not in view: {exc}") from exc
                 self.ui.say(f"The board is not in view ({exc}). Jog the arm so the camera sees it all.", style="red")
                 if self._choose("Enter retries, q aborts:", "q") == "q":
-                    raise WizardAborted("aborted before calibrating")
+                    raise WizardAborted("aborted before calibrating") from None
         step = 0
         while True:
             if step < len(STEPS):
@@ -297,3 +302,17 @@ class CalibrationWizard:
         except ValidationFailed as exc:
             self.ui.say(f"Not saving: {exc}", style="red")
             return None
+
+
+def _leave_one_out_spread(board_pts: NDArray[np.float64], min_spread_mm: float = 5.0) -> bool:
+    """Whether ≥ 5 touched board points stay non-collinear with any one left out (so the live
+    leave-one-out fit is defined)."""
+    n = len(board_pts)
+    if n < 5:
+        return False
+    for i in range(n):
+        rest = np.delete(board_pts, i, axis=0)
+        sv = np.linalg.svd(rest - rest.mean(axis=0), compute_uv=False)
+        if sv[1] / np.sqrt(n - 1) < min_spread_mm:
+            return False
+    return True

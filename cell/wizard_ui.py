@@ -12,6 +12,7 @@ from collections.abc import Callable, Iterable, Iterator
 from rich.console import Console
 from rich.markup import escape
 
+from cell.wizard_ports import ProbeOperator as ProbeOperatorLike
 from cell.wizard_ports import TouchRequest, WizardAborted
 
 
@@ -80,3 +81,17 @@ class TerminalOperator:
         self.ui.say(f"{count}Freedrive is on. Bring the probe tip to {request.label}{seen}.")
         if self.ui.ask("Press Enter when the tip rests on it (q aborts):") == "q":
             raise WizardAborted("aborted by the operator during a probe touch")
+
+
+class GuidedThenConfirmed:
+    """A probe operator made of two: ``mover`` brings the probe (the sim operator), then ``confirmer``
+    (a ``TerminalOperator``) waits for Enter. Lets a person step through the sim wizard interactively,
+    and lets tests drive the interactive path with scripted input."""
+
+    def __init__(self, mover: ProbeOperatorLike, confirmer: TerminalOperator) -> None:
+        self.mover = mover
+        self.confirmer = confirmer
+
+    def guide_probe(self, request: TouchRequest) -> None:
+        self.mover.guide_probe(request)
+        self.confirmer.guide_probe(request)
