@@ -21,7 +21,6 @@ from numpy.typing import NDArray
 
 from calibration.transforms import apply
 
-
 GUN_CLEARANCE_MM = 60.0
 """Clear space a tying gun's nose needs around a tie point; a crossing nearer to clutter can't be tied."""
 

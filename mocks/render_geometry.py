@@ -1,0 +1,151 @@
+"""Exact ray intersections with the sim's primitives: finite cylinders (bars), boxes, the formwork plane.
+
+All functions are vectorised over rays. Rays are ``origin + t * directions`` in one frame (the mat
+frame in the renderer); ``t`` is returned as NaN where a ray misses. With camera rays scaled to z = 1 in
+the camera frame, ``t`` is the z-depth in millimetres. Normals are unit, in the same frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from mocks.render_rays import rotate_rows
+
+
+def intersect_cylinders(
+    origin: NDArray[np.float64], directions: NDArray[np.floating], which: NDArray[np.integer],
+    starts: NDArray[np.float64], ends: NDArray[np.float64], radii: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """First hit of each ray (one shared ``origin``) with capped cylinder ``which[i]`` of a table.
+
+    The table holds K cylinders: axis ``starts``/``ends`` (K, 3) and ``radii`` (K,). For a shared origin
+    the side equation |M (w + t d)|^2 = r^2, with M the projector across the axis and w = origin - start,
+    is the quadratic  (d.M.d) t^2 + 2 (M w).d t + (w.M.w - r^2) = 0, so each ray needs only a per-cylinder
+    symmetric 3x3 form and vector; no per-ray 3-vector temporaries. End caps are tried only for rays
+    that meet the infinite cylinder outside the finite one (the only way a cap can be hit first).
+
+    Returns:
+        t (N,) NaN on a miss; unit normals (N, 3), NaN on a miss; axial position of the hit (N,), mm.
+    """
+    starts = np.asarray(starts, dtype=np.float64)
+    axis = np.asarray(ends, dtype=np.float64) - starts
+    length = np.linalg.norm(axis, axis=1)
+    a = axis / length[:, None]
+    M = np.eye(3)[None] - a[:, :, None] * a[:, None, :]  # (K, 3, 3)
+    w = np.asarray(origin, dtype=np.float64)[None, :] - starts
+    Mw = np.einsum("kij,kj->ki", M, w)
+    qc_k = np.einsum("ki,ki->k", w, Mw) - np.asarray(radii, dtype=np.float64) ** 2
+    wa_k = np.einsum("ki,ki->k", w, a)
+
+    d = np.asarray(directions, dtype=np.float64)
+    dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+    Mk = M[which]
+    qa = (Mk[:, 0, 0] * dx * dx + Mk[:, 1, 1] * dy * dy + Mk[:, 2, 2] * dz * dz
+          + 2.0 * (Mk[:, 0, 1] * dx * dy + Mk[:, 0, 2] * dx * dz + Mk[:, 1, 2] * dy * dz))
+    Mwk = Mw[which]
+    half_b = Mwk[:, 0] * dx + Mwk[:, 1] * dy + Mwk[:, 2] * dz
+    qc = qc_k[which]
+    ak = a[which]
+    da = ak[:, 0] * dx + ak[:, 1] * dy + ak[:, 2] * dz
+    disc = half_b * half_b - qa * qc
+    meets = (disc >= 0.0) & (qa > 1e-15)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = (-half_b - np.sqrt(np.where(meets, disc, 0.0))) / np.where(meets, qa, 1.0)
+    s_hit = wa_k[which] + t * da
+    side = meets & (t > 0.0) & (s_hit >= 0.0) & (s_hit <= length[which])
+    t = np.where(side, t, np.nan)
+    s_hit = np.where(side, s_hit, np.nan)
+
+    caps = np.flatnonzero(meets & ~side)
+    if len(caps):
+        tc, sc, nc = _caps(origin, d[caps], which[caps], starts, a, length, np.asarray(radii, dtype=np.float64))
+        t[caps], s_hit[caps] = tc, sc
+    else:
+        nc = np.zeros((0, 3))
+    hit = np.isfinite(t)
+    normal = np.full(d.shape, np.nan)
+    rows = np.flatnonzero(hit & side)
+    p = np.asarray(origin, dtype=np.float64) + t[rows, None] * d[rows] - starts[which[rows]]
+    radial = p - np.einsum("ij,ij->i", p, a[which[rows]])[:, None] * a[which[rows]]
+    normal[rows] = radial / np.linalg.norm(radial, axis=1, keepdims=True)
+    if len(caps):
+        normal[caps] = nc
+    return t, normal, s_hit
+
+
+def _caps(origin: NDArray[np.float64], d: NDArray[np.float64], which: NDArray[np.integer],
+          starts: NDArray[np.float64], a: NDArray[np.float64], length: NDArray[np.float64],
+          radii: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Hits with the flat end discs of cylinders ``which`` (NaN where none)."""
+    ak, sk, lk, rk = a[which], starts[which], length[which], radii[which]
+    w = origin - sk
+    da = np.einsum("ij,ij->i", d, ak)
+    wa = np.einsum("ij,ij->i", w, ak)
+    safe = np.where(np.abs(da) > 1e-12, da, 1e-12)
+    best_t = np.full(len(d), np.nan)
+    best_s = np.full(len(d), np.nan)
+    best_n = np.full(d.shape, np.nan)
+    for s_plane, sign in ((np.zeros_like(lk), -1.0), (lk, 1.0)):
+        tc = (s_plane - wa) / safe
+        p = w + tc[:, None] * d
+        radial = p - np.einsum("ij,ij->i", p, ak)[:, None] * ak
+        on = (np.einsum("ij,ij->i", radial, radial) <= rk * rk) & (tc > 0.0) & (np.abs(da) > 1e-12)
+        better = on & ~(best_t <= tc)
+        best_t = np.where(better, tc, best_t)
+        best_s = np.where(better, s_plane, best_s)
+        best_n = np.where(better[:, None], sign * ak, best_n)
+    return best_t, best_s, best_n
+
+
+def intersect_cylinder(
+    origin: NDArray[np.float64], directions: NDArray[np.float64], start: NDArray[np.float64],
+    end: NDArray[np.float64], radius: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """First hit of each ray with one capped cylinder (see ``intersect_cylinders``)."""
+    which = np.zeros(len(directions), np.intp)
+    return intersect_cylinders(origin, directions, which, np.atleast_2d(start), np.atleast_2d(end),
+                               np.array([radius], dtype=np.float64))
+
+
+def intersect_box(
+    origin: NDArray[np.float64], directions: NDArray[np.floating], centre_base: NDArray[np.float64],
+    size: tuple[float, float, float], yaw_rad: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """First hit of each ray with a box standing on ``centre_base`` (centre of its bottom face), yawed.
+
+    Returns:
+        t (N,), NaN on a miss; unit outward normals (N, 3).
+    """
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # box -> frame
+    centre = np.asarray(centre_base, dtype=np.float64) + np.array([0.0, 0.0, size[2] / 2])
+    o = (np.asarray(origin, dtype=np.float64) - centre) @ R  # frame -> box (R^T applied on the right)
+    d = rotate_rows(np.asarray(directions, dtype=np.float64), R.T)
+    half = np.asarray(size, dtype=np.float64) / 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        inv = 1.0 / np.where(np.abs(d) > 1e-15, d, 1e-15)
+        t1 = (-half - o) * inv
+        t2 = (half - o) * inv
+    t_near = np.minimum(t1, t2)
+    t_far = np.maximum(t1, t2)
+    t_enter = t_near.max(axis=1)
+    t_exit = t_far.min(axis=1)
+    axis = t_near.argmax(axis=1)
+    hit = (t_enter <= t_exit) & (t_enter > 0.0)
+    t = np.where(hit, t_enter, np.nan)
+    n_local = np.zeros_like(d)
+    rows = np.arange(len(d))
+    n_local[rows, axis] = -np.sign(d[rows, axis])
+    normal = np.asarray(rotate_rows(n_local, R), dtype=np.float64)
+    return t, normal
+
+
+def intersect_plane_z0(
+    origin: NDArray[np.float64], directions: NDArray[np.floating]
+) -> NDArray[np.float64]:
+    """Ray parameter of the hit with the plane z = 0 (the formwork), NaN if it points away."""
+    dz = directions[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = -origin[2] / dz
+    return np.where((dz * np.sign(origin[2]) < -1e-12) & (t > 0), t, np.nan)

@@ -1,0 +1,245 @@
+"""Materials, lighting and shadows for the sim renderer.
+
+The ray caster writes each surviving hit into a ``GBuffer`` through the ``shade_*`` functions, which
+attach that surface's look: plywood formwork, rusty ribbed rebar (ribs are bump-mapped into the
+normal, so the geometry stays an exact cylinder), coloured clutter boxes. ``shade`` then lights the
+buffer: a sun (Lambert + Blinn-Phong specular) with soft-edged shadows of the bars and boxes on the
+formwork, the bottom mat and the top mat's lower bars (``render_shadows``), and a hemispherical sky
+ambient. It returns linear BGR radiance, auto-exposed, with lens
+blur and vignetting; the colour camera's own errors are added by ``ToFArtefacts.apply_rgb``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from mocks.mat import ClutterBox, Layer, Mat
+from mocks.render_rays import RayGrid
+from mocks.render_shadows import shadow_factor
+from mocks.render_textures import (
+    PLYWOOD_TEXEL_MM,
+    RUST_SIZE,
+    RUST_TEXEL_MM,
+    plywood_linear,
+    plywood_texture,
+    rust_texture,
+    sample,
+)
+from mocks.tof_artefacts import MATERIAL_CLUTTER, MATERIAL_FORMWORK, MATERIAL_NONE
+from vision.capture import CameraIntrinsics
+
+
+class GBuffer:
+    """Per-pixel nearest-hit data, stored flat (H*W) while casting, in the mat frame.
+
+    ``depth`` is the ray parameter = z-depth in mm (inf = no hit); ``normal`` unit, mat frame;
+    ``albedo`` linear BGR; ``material`` MATERIAL_* ids; ``object_index`` the bar's index in
+    ``mat.bars`` or the box's in ``mat.clutter`` (-1 for formwork or nothing).
+    """
+
+    def __init__(self, h: int, w: int, directions: NDArray[np.floating], origin: NDArray[np.float64]) -> None:
+        n = h * w
+        self.height, self.width = h, w
+        self.directions = directions
+        self.origin = np.asarray(origin, dtype=np.float64)
+        # Left uninitialised: ``shade_formwork`` fills every pixel first (the plane or nothing).
+        self.depth = np.empty(n, np.float64)
+        self.normal = np.empty((n, 3), np.float32)
+        self.albedo = np.empty((n, 3), np.float32)
+        self.ks = np.empty(n, np.float32)
+        self.shininess = np.empty(n, np.float32)
+        self.gloss = np.empty(n, np.float32)
+        self.material_flat = np.empty(n, np.uint8)
+        self.object_flat = np.empty(n, np.int32)
+        self._tof_specular = np.zeros(n, np.float32)
+        self._cos_incidence = np.zeros(n, np.float32)
+        self.view = np.zeros((n, 3), np.float32)
+        """Unit vectors from each hit towards the camera (mat frame), set by ``finish``."""
+
+    @classmethod
+    def empty(cls, h: int, w: int, directions: NDArray[np.floating], origin: NDArray[np.float64]) -> GBuffer:
+        return cls(h, w, directions, origin)
+
+    def write(self, idx: NDArray[np.intp], t: NDArray[np.float64], normal: NDArray[np.float64],
+              albedo: NDArray[np.float32], ks: float, shininess: float, gloss: NDArray[np.float32] | float,
+              material: int, obj: NDArray[np.int32] | int) -> None:
+        self.depth[idx] = t
+        self.normal[idx] = normal
+        self.albedo[idx] = albedo
+        self.ks[idx] = ks
+        self.shininess[idx] = shininess
+        self.gloss[idx] = gloss
+        self.material_flat[idx] = material
+        self.object_flat[idx] = obj
+
+    def finish(self, inverse_length: NDArray[np.float32]) -> None:
+        """Compute what the ToF model needs: incidence and the co-axial (illuminator) glint.
+
+        ``inverse_length`` is 1 / |direction| per pixel (``RayGrid.inverse_length``).
+        """
+        hit = np.isfinite(self.depth)
+        view = self.directions * -inverse_length[:, None]
+        self.view = view
+        cos = np.abs(np.einsum("ij,ij->i", self.normal, view))
+        self._cos_incidence = np.where(hit, cos, 0.0).astype(np.float32)
+        c2 = cos * cos
+        c8 = (c2 * c2) ** 2
+        self._tof_specular = np.where(hit, self.gloss * (c8 * c8) ** 2 * c8, 0.0).astype(np.float32)  # cos^40
+
+    @property
+    def depth_mm(self) -> NDArray[np.float64]:
+        """(H, W) clean z-depth in mm, 0 where nothing was hit."""
+        return np.where(np.isfinite(self.depth), self.depth, 0.0).reshape(self.height, self.width)
+
+    @property
+    def material(self) -> NDArray[np.uint8]:
+        return self.material_flat.reshape(self.height, self.width)
+
+    @property
+    def object_index(self) -> NDArray[np.int32]:
+        return self.object_flat.reshape(self.height, self.width)
+
+    @property
+    def tof_specular(self) -> NDArray[np.float32]:
+        return self._tof_specular.reshape(self.height, self.width)
+
+    @property
+    def cos_incidence(self) -> NDArray[np.float32]:
+        return self._cos_incidence.reshape(self.height, self.width)
+
+
+@dataclass(frozen=True)
+class Lighting:
+    """A sun direction (unit, mat frame, pointing towards the sun), its BGR intensity, and sky ambient."""
+
+    sun_direction: tuple[float, float, float]
+    sun_bgr: tuple[float, float, float] = (0.92, 0.97, 1.0)
+    ambient_bgr: tuple[float, float, float] = (0.36, 0.34, 0.32)
+
+    @classmethod
+    def random(cls, rng: np.random.Generator) -> Lighting:
+        elevation = np.radians(rng.uniform(45.0, 78.0))
+        azimuth = rng.uniform(0.0, 2 * np.pi)
+        d = (np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation))
+        amb = rng.uniform(0.25, 0.45)
+        return cls(d, (0.92, 0.97, 1.0), (amb * 1.06, amb, amb * 0.93))
+
+
+@dataclass(frozen=True)
+class BarLook:
+    """A bar's own rust: linear BGR colour, texture offset (texels), and its unit axis (mat frame)."""
+
+    colour: tuple[float, float, float]
+    offset: float
+    direction: tuple[float, float, float]
+
+
+def bar_looks(mat: Mat) -> tuple[BarLook, ...]:
+    """Deterministic per-bar colour variation: fresh orange rust to dull brown scale."""
+    rng = np.random.default_rng(mat.spec.seed * 7919 + 17)
+    looks = []
+    for bar in mat.bars:
+        base = np.array([38.0, 58.0, 100.0]) * rng.uniform(0.7, 1.15)
+        base *= 1.0 + rng.normal(0.0, 0.05, 3)
+        if bar.layer in (Layer.BOTTOM_LOWER, Layer.BOTTOM_UPPER):
+            base = base * 0.8 + 12.0  # dustier, duller
+        lin = _linear(np.clip(base, 5.0, 250.0) / 255.0)
+        looks.append(BarLook((float(lin[0]), float(lin[1]), float(lin[2])),
+                             float(rng.uniform(0, RUST_SIZE[1])), tuple(bar.direction.tolist())))
+    return tuple(looks)
+
+
+def _linear(srgb: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.power(np.clip(srgb, 0.0, 1.0), 2.2)
+
+
+def shade_formwork(gbuf: GBuffer, t_plane: NDArray[np.float64]) -> None:
+    """Fill the whole buffer with the formwork plane (t = NaN where a ray misses it): plywood texture."""
+    hit = np.isfinite(t_plane)
+    t = np.where(hit, t_plane, np.inf)
+    t32 = np.where(hit, t_plane, 0.0).astype(np.float32)  # texture lookups need no more than float32
+    x = np.float32(gbuf.origin[0] / PLYWOOD_TEXEL_MM) + t32 * (gbuf.directions[:, 0] / np.float32(PLYWOOD_TEXEL_MM))
+    y = np.float32(gbuf.origin[1] / PLYWOOD_TEXEL_MM) + t32 * (gbuf.directions[:, 1] / np.float32(PLYWOOD_TEXEL_MM))
+    albedo = sample(plywood_linear(), x, y)
+    gbuf.depth[:] = t
+    gbuf.normal[:] = (0.0, 0.0, 1.0)
+    gbuf.albedo[:] = albedo
+    gbuf.ks[:] = 0.05
+    gbuf.shininess[:] = 12.0
+    gbuf.gloss[:] = 0.0
+    gbuf.material_flat[:] = np.where(hit, MATERIAL_FORMWORK, MATERIAL_NONE)
+    gbuf.object_flat[:] = -1
+
+
+def shade_bars(gbuf: GBuffer, idx: NDArray[np.intp], t: NDArray[np.float64], normal: NDArray[np.float64],
+               s_hit: NDArray[np.float64], which: NDArray[np.int32], material: int, mat: Mat,
+               looks: tuple[BarLook, ...]) -> None:
+    """Rusty ribbed rebar: inclined transverse ribs (bump-mapped), two longitudinal ribs, rust texture."""
+    f32 = np.float32
+    table_dir = np.array([lk.direction for lk in looks], f32)
+    table_side = np.cross(table_dir, np.array([0.0, 0.0, 1.0], f32))
+    table_side /= np.maximum(np.linalg.norm(table_side, axis=1, keepdims=True), 1e-9)
+    directions, side = table_dir[which], table_side[which].astype(f32)
+    colours = np.array([lk.colour for lk in looks], f32)[which]
+    offsets = np.array([lk.offset for lk in looks])[which]
+    pitch = (0.65 * np.array([b.diameter_mm for b in mat.bars]))[which]
+    n = normal.astype(f32)
+    # Angle around the bar from its top: cos = n.up, sin = n.side (the normal is across the axis).
+    cos_t = n[:, 2]
+    sin_t = np.einsum("ij,ij->i", n, side)
+    theta = np.arctan2(sin_t, cos_t)
+    phase = (2 * np.pi * s_hit / pitch + offsets).astype(f32) + f32(0.9) * theta
+    crescent = np.sqrt(np.abs(cos_t))
+    longitudinal = np.exp(-(((np.abs(theta) - f32(np.pi / 2)) * f32(1 / 0.12)) ** 2))
+    bumped = n + (f32(0.55) * np.sin(phase) * crescent)[:, None] * directions
+    # Tilt towards the tangent around the bar (a x n = cos side - sin up) on the longitudinal ribs.
+    lift = f32(0.35) * longitudinal * np.sign(theta)
+    bumped += (lift * cos_t)[:, None] * side
+    bumped[:, 2] -= lift * sin_t
+    bumped /= np.sqrt(np.einsum("ij,ij->i", bumped, bumped))[:, None]
+    rust = sample(rust_texture(), s_hit / RUST_TEXEL_MM + offsets, (theta / (2 * np.pi) + 0.5) * RUST_SIZE[0])
+    crest = f32(1.0) + f32(0.15) * np.cos(phase) * crescent + f32(0.1) * longitudinal
+    albedo = colours * rust * crest[:, None]
+    gloss = np.clip((rust.mean(axis=1) - 1.08) * 5.0, 0.0, 1.0).astype(f32)
+    gbuf.write(idx, t, bumped, albedo, 0.22, 22.0, gloss, material, which.astype(np.int32))
+
+
+def shade_boxes(gbuf: GBuffer, idx: NDArray[np.intp], t: NDArray[np.float64], normal: NDArray[np.float64],
+                box_index: int, box: ClutterBox) -> None:
+    p = gbuf.origin + t[:, None] * gbuf.directions[idx]
+    grain = sample(plywood_texture(), p[:, 0] * 3.0 + p[:, 2] * 2.0, p[:, 1] * 3.0 - p[:, 2]).mean(axis=1)
+    base = _linear(np.array(box.color_bgr, dtype=np.float64) / 255.0).astype(np.float32)
+    albedo = base[None, :] * (0.85 + 0.3 * grain / 0.5)[:, None].astype(np.float32)
+    gbuf.write(idx, t, normal, albedo, 0.15, 30.0, 0.0, MATERIAL_CLUTTER, box_index)
+
+
+def shade(gbuf: GBuffer, mat: Mat, T_mat_camera: NDArray[np.float64], intrinsics: CameraIntrinsics,
+          grid: RayGrid, light: Lighting) -> NDArray[np.float32]:
+    """Light the G-buffer; returns (H, W, 3) linear BGR radiance, exposed so highlights sit near 0.8."""
+    sun = np.asarray(light.sun_direction, dtype=np.float64)
+    sun /= np.linalg.norm(sun)
+    n = gbuf.normal
+    shadow = shadow_factor(gbuf.material_flat, gbuf.object_flat, gbuf.depth, gbuf.directions, gbuf.origin, mat, sun)
+    sun32 = sun.astype(np.float32)
+    ndl = np.clip(n[:, 0] * sun32[0] + n[:, 1] * sun32[1] + n[:, 2] * sun32[2], 0.0, None) * shadow
+    half = gbuf.view + sun32
+    half /= np.sqrt(np.einsum("ij,ij->i", half, half))[:, None]
+    ndh = np.einsum("ij,ij->i", n, half)
+    spec = np.zeros_like(ndh)
+    lit_px = np.flatnonzero(ndh > 0.6)  # below this the highest-exponent-free lobe is < 0.2 % (shininess >= 12)
+    spec[lit_px] = gbuf.ks[lit_px] * np.power(ndh[lit_px], gbuf.shininess[lit_px]) * shadow[lit_px]
+    sky = (0.55 + 0.45 * n[:, 2]) * (0.75 + 0.25 * shadow)
+    sun_bgr = np.asarray(light.sun_bgr, np.float32)
+    radiance = gbuf.albedo * (ndl[:, None] * sun_bgr + sky[:, None] * np.asarray(light.ambient_bgr, np.float32))
+    radiance += spec[:, None] * sun_bgr
+    radiance[~np.isfinite(gbuf.depth)] = 0.02
+    img = radiance.reshape(gbuf.height, gbuf.width, 3)
+    img = cv2.GaussianBlur(img, (0, 0), sigmaX=0.6)
+    img *= grid.vignette[..., None]
+    level = float(np.percentile(img[::4, ::4].mean(axis=2), 97))
+    img *= np.float32(0.72 / max(level, 1e-4))
+    return img

@@ -1,0 +1,112 @@
+"""The simulated RGB-D camera on the arm: a ``CameraPort`` that renders the scene from the arm's pose.
+
+The camera sits on the flange at the TRUE ``T_flange_camera`` (from ``SimRig``), so every frame is
+rendered from ``flange_pose() @ T_flange_camera`` with the TRUE intrinsics. The cell never sees those
+values: it computes its own camera pose from its calibration. ``Capture.T_base_camera`` carries the
+true pose for scoring only, and ``Capture.T_base_flange`` what the arm reported.
+
+What is rendered is a ``SceneRenderer``: ``MatScene`` (a rebar mat) here; a calibration-board scene
+can implement the same protocol.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Protocol, Self, runtime_checkable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from drivers.errors import DeviceNotConnectedError
+from mocks.mat import Mat
+from mocks.renderer import RenderedView, render_mat
+from mocks.rig import SIM_CAMERA_SERIAL
+from mocks.tof_artefacts import ToFArtefacts
+from vision.capture import CameraIntrinsics, Capture
+
+
+@runtime_checkable
+class SceneRenderer(Protocol):
+    """Something a sim camera can photograph."""
+
+    def render(self, T_base_camera: NDArray[np.float64], intrinsics: CameraIntrinsics,
+               rng: np.random.Generator) -> RenderedView:
+        """Render the scene from a camera at ``T_base_camera`` (4x4, mm, base frame)."""
+        ...
+
+
+class MatScene:
+    """A rebar mat (with its clutter) seen through a ToF sensor with ``artefacts``."""
+
+    def __init__(self, mat: Mat, artefacts: ToFArtefacts | None = None) -> None:
+        self.mat = mat
+        self.artefacts = artefacts if artefacts is not None else ToFArtefacts.standard()
+
+    def render(self, T_base_camera: NDArray[np.float64], intrinsics: CameraIntrinsics,
+               rng: np.random.Generator) -> RenderedView:
+        return render_mat(self.mat, T_base_camera, intrinsics, self.artefacts, rng)
+
+
+class SimCamera:
+    """A simulated CameraPort. Use it as a context manager; ``capture`` before ``__enter__`` raises.
+
+    Args:
+        scene: what to render.
+        flange_pose: returns the arm's current TRUE flange pose, T_base_flange (4x4, mm).
+        T_flange_camera: the TRUE camera mounting (4x4, mm).
+        intrinsics: the TRUE intrinsics.
+        serial: the device serial written into every capture.
+        clock: returns the timestamp (s) for a capture; the sim's clock.
+        seed: seeds the sensor noise, so a run is reproducible.
+    """
+
+    def __init__(self, scene: SceneRenderer, flange_pose: Callable[[], NDArray[np.float64]],
+                 T_flange_camera: NDArray[np.float64], intrinsics: CameraIntrinsics,
+                 serial: str = SIM_CAMERA_SERIAL, clock: Callable[[], float] | None = None,
+                 seed: int = 0) -> None:
+        T = np.asarray(T_flange_camera, dtype=np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ValueError(f"T_flange_camera must be a finite 4x4 matrix, got shape {T.shape}")
+        self._scene = scene
+        self._flange_pose = flange_pose
+        self._T_flange_camera = T
+        self._intrinsics = intrinsics
+        self._serial = serial
+        self._clock = clock if clock is not None else (lambda: 0.0)
+        self._seed = seed
+        self._rng: np.random.Generator | None = None
+        self.frames_taken = 0
+
+    @property
+    def serial(self) -> str:
+        return self._serial
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        """The true intrinsics (what a calibration should find)."""
+        return self._intrinsics
+
+    def __enter__(self) -> Self:
+        self._rng = np.random.default_rng(self._seed)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._rng = None
+
+    def capture(self) -> Capture:
+        """Render one frame from where the arm is now.
+
+        Raises:
+            DeviceNotConnectedError: used outside its ``with`` block.
+        """
+        if self._rng is None:
+            raise DeviceNotConnectedError("camera", f"sim camera {self._serial} is not open (use it in a with block)")
+        T_base_flange = np.asarray(self._flange_pose(), dtype=np.float64)
+        T_base_camera = T_base_flange @ self._T_flange_camera
+        view = self._scene.render(T_base_camera, self._intrinsics, self._rng)
+        self.frames_taken += 1
+        truth = dict(view.truth)
+        truth["frame"] = self.frames_taken
+        return Capture(rgb=view.rgb, depth=view.depth, intrinsics=self._intrinsics, serial=self._serial,
+                       timestamp_s=float(self._clock()), T_base_camera=T_base_camera,
+                       T_base_flange=T_base_flange, truth=truth)

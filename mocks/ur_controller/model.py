@@ -1,0 +1,458 @@
+"""The fake controller's robot: pose, motion, modes, safety, registers and injected faults.
+
+One ``RobotModel`` is shared by every server thread of the fake and guarded by one lock. Time is
+simulated: ``SimClock`` runs ``time_scale`` times faster than the wall clock, and all motion and
+safety timing (trapezoids, the 5 s unlock lock-out, power-up delays) is in simulated seconds. The RTDE
+stream itself runs at the client's requested rate in real time, because the client's read deadline is
+real time.
+
+Poses inside are the project's (4x4, mm); conversion to UR units happens when a snapshot is packed.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+from calibration.transforms import invert, rotation_angle_deg
+from drivers.ur_codes import (
+    EMERGENCY_SAFETY_MODES,
+    RobotMode,
+    RobotStatusBit,
+    RuntimeState,
+    SafetyMode,
+    SafetyStatusBit,
+)
+from drivers.ur_units import pose_to_ur
+from mocks.ur_controller.kinematics import ReachLimit, flange_from_joints, joints_from_flange
+from mocks.ur_controller.motion import Motion
+from mocks.ur_controller.wire import register_index
+
+Matrix4 = NDArray[np.float64]
+
+_JOINT_MODE_RUNNING, _JOINT_MODE_IDLE, _JOINT_MODE_POWER_OFF = 253, 255, 239
+_OUT_INT_NAMES = [f"output_int_register_{i}" for i in range(48)]
+_OUT_DOUBLE_NAMES = [f"output_double_register_{i}" for i in range(48)]
+PROTECTIVE_STOP_DECEL_MM_S2 = 20000.0
+_ZEROS6 = [0.0] * 6
+# RTDE outputs this fake holds constant (currents, voltages, I/O, payload ...).
+_CONSTANT_VALUES: dict[str, Any] = {
+    "target_qdd": _ZEROS6, "target_current": _ZEROS6, "target_moment": _ZEROS6, "actual_qdd": _ZEROS6,
+    "actual_current": [0.5] * 6, "actual_moment": _ZEROS6, "joint_control_output": _ZEROS6,
+    "actual_TCP_force": _ZEROS6, "actual_digital_input_bits": 0, "joint_temperatures": [32.0] * 6,
+    "actual_execution_time": 0.2, "actual_tool_accelerometer": [0.0, 0.0, 9.81],
+    "speed_scaling": 1.0, "target_speed_fraction": 1.0, "actual_momentum": 0.0,
+    "actual_main_voltage": 48.0, "actual_robot_voltage": 48.0, "actual_robot_current": 1.2,
+    "actual_joint_voltage": [48.0] * 6, "actual_digital_output_bits": 0,
+    "standard_analog_input0": 0.0, "standard_analog_input1": 0.0,
+    "standard_analog_output0": 0.0, "standard_analog_output1": 0.0,
+    "ft_raw_wrench": _ZEROS6, "payload": 0.0, "payload_cog": [0.0, 0.0, 0.0], "payload_inertia": _ZEROS6,
+    "output_bit_registers0_to_31": 0, "output_bit_registers32_to_63": 0,
+}
+
+
+class SimClock:
+    """Simulated seconds since start, running ``scale`` times faster than the wall clock."""
+
+    def __init__(self, scale: float) -> None:
+        if scale <= 0:
+            raise ValueError(f"time scale must be positive, got {scale}")
+        self.scale = scale
+        self._t0 = time.monotonic()
+
+    def now(self) -> float:
+        return (time.monotonic() - self._t0) * self.scale
+
+    def real_seconds(self, sim_seconds: float) -> float:
+        return sim_seconds / self.scale
+
+
+@dataclass
+class ModelConfig:
+    """Start-up settings of the fake robot (mm, radians, simulated seconds)."""
+
+    T_base_flange: Matrix4
+    reach: ReachLimit = field(default_factory=ReachLimit)
+    time_scale: float = 1.0
+    start_mode: RobotMode = RobotMode.RUNNING
+    unlock_delay_s: float = 5.0
+    power_up_s: float = 1.0
+    brake_release_s: float = 1.0
+    polyscope_version: str = "5.15.2.112"
+    serial_number: str = "20245500123"
+    remote_control: bool = True
+
+
+class RobotModel:
+    """The simulated arm. Every public method takes the lock; callers never hold it themselves."""
+
+    def __init__(self, config: ModelConfig) -> None:
+        self.config = config
+        self.clock = SimClock(config.time_scale)
+        self.lock = threading.RLock()
+        self._flange = np.array(config.T_base_flange, dtype=float)
+        self._T_flange_tcp = np.eye(4)
+        self._motion: Motion | None = None
+        self.robot_mode = config.start_mode
+        self.safety_mode = SafetyMode.NORMAL
+        self._pstop_time: float | None = None
+        self._mode_change: tuple[RobotMode, float] | None = None
+        self.teach_mode = False
+        self.runtime_state = RuntimeState.STOPPED
+        self.program_generation = 0
+        self.out_int = [0] * 48
+        self.out_double = [0.0] * 48
+        self.in_int = [0] * 48
+        self.in_double = [0.0] * 48
+        self.stall_until = 0.0  # wall-clock (monotonic) time until which RTDE data is withheld
+        self.log: deque[str] = deque(maxlen=200)
+        self.command_counts: dict[int, int] = {}
+        self._snapshot: tuple[float, dict[str, Any]] | None = None
+        self._static_part: dict[str, Any] | None = None  # pose-derived values while nothing moves
+        self.on_program_halt: Callable[[], None] | None = None
+
+    # ----- time and pose ---------------------------------------------------------------------------
+    def _invalidate(self) -> None:
+        """Forget cached RTDE values after a state change (callers hold the lock)."""
+        self._snapshot = None
+        self._static_part = None
+
+    def now(self) -> float:
+        return self.clock.now()
+
+    def _advance(self, t: float) -> None:
+        if self._motion is not None and self._motion.done(t):
+            self._flange = self._motion.tcp_pose(t) @ invert(self._motion.T_flange_tcp)
+            self._motion = None
+            self._invalidate()
+        if self._mode_change is not None and t >= self._mode_change[1]:
+            self.robot_mode = self._mode_change[0]
+            self._mode_change = None
+
+    def _flange_at(self, t: float) -> Matrix4:
+        if self._motion is not None:
+            return self._motion.tcp_pose(t) @ invert(self._motion.T_flange_tcp)
+        return self._flange
+
+    def flange_pose(self) -> Matrix4:
+        with self.lock:
+            t = self.now()
+            self._advance(t)
+            return self._flange_at(t).copy()
+
+    def tcp_pose(self) -> Matrix4:
+        with self.lock:
+            return self.flange_pose() @ self._T_flange_tcp
+
+    @property
+    def T_flange_tcp(self) -> Matrix4:
+        with self.lock:
+            return self._T_flange_tcp.copy()
+
+    def moving(self) -> bool:
+        with self.lock:
+            self._advance(self.now())
+            return self._motion is not None
+
+    def set_tcp(self, T_flange_tcp: Matrix4) -> None:
+        with self.lock:
+            self._invalidate()
+            self._T_flange_tcp = np.array(T_flange_tcp, dtype=float)
+            self.log.append("set_tcp")
+
+    def teleport_flange(self, T_base_flange: Matrix4) -> None:
+        """Put the flange at a pose at once (a test and script convenience; refused while moving)."""
+        with self.lock:
+            self._invalidate()
+            if self.moving():
+                raise RuntimeError("cannot set the pose while the arm moves")
+            self._flange = np.array(T_base_flange, dtype=float)
+
+    # ----- motion ------------------------------------------------------------------------------------
+    def ready_for_motion(self) -> bool:
+        with self.lock:
+            self._advance(self.now())
+            return self.robot_mode == RobotMode.RUNNING and self.safety_mode == SafetyMode.NORMAL
+
+    def start_motion(self, build: Callable[[Matrix4, float, Matrix4], Motion], flange_targets: list[Matrix4],
+                     ) -> bool:
+        """Start the motion ``build(start_tcp, t0, T_flange_tcp)`` unless a flange target is out of reach.
+
+        An unreachable target raises a protective stop instead, as the real controller does when its
+        planner cannot reach a pose. Returns whether the motion started.
+        """
+        with self.lock:
+            self._invalidate()
+            t = self.now()
+            self._advance(t)
+            if not self.ready_for_motion() or self.teach_mode:
+                self.log.append("motion refused: not ready or in teach mode")
+                return False
+            for T in flange_targets:
+                if not self.config.reach.contains(T):
+                    d = self.config.reach.distance_mm(T)
+                    self._protective_stop(t, f"target {d:.0f} mm from the shoulder, beyond reach "
+                                             f"{self.config.reach.reach_mm:.0f} mm")
+                    return False
+            start_tcp = self._flange_at(t) @ self._T_flange_tcp
+            self._flange = self._flange_at(t)
+            self._motion = build(start_tcp, t, self._T_flange_tcp.copy())
+            self.log.append(f"motion {self._motion.kind} for {self._motion.t_end - t:.3f} s")
+            return True
+
+    def stop_motion(self, decel: float) -> None:
+        with self.lock:
+            self._invalidate()
+            t = self.now()
+            self._advance(t)
+            if self._motion is not None:
+                self._motion = self._motion.stopped(t, decel)
+
+    def motion_progress(self) -> int:
+        with self.lock:
+            t = self.now()
+            return self._motion.progress_index(t) if self._motion is not None else -1
+
+    # ----- safety and modes ----------------------------------------------------------------------------
+    def _halt_program(self) -> None:
+        self.runtime_state = RuntimeState.STOPPED
+        self.program_generation += 1
+
+    def _protective_stop(self, t: float, reason: str) -> None:
+        self._invalidate()
+        if self.safety_mode in EMERGENCY_SAFETY_MODES:
+            return
+        if self._motion is not None:
+            self._motion = self._motion.stopped(t, PROTECTIVE_STOP_DECEL_MM_S2)
+        self.safety_mode = SafetyMode.PROTECTIVE_STOP
+        self._pstop_time = t
+        self._halt_program()
+        self.log.append(f"protective stop: {reason}")
+
+    def protective_stop(self, reason: str = "injected") -> None:
+        with self.lock:
+            t = self.now()
+            self._advance(t)
+            self._protective_stop(t, reason)
+
+    def emergency_stop(self) -> None:
+        with self.lock:
+            self._invalidate()
+            t = self.now()
+            self._advance(t)
+            if self._motion is not None:
+                self._flange = self._flange_at(t)
+                self._motion = None
+            self.safety_mode = SafetyMode.ROBOT_EMERGENCY_STOP
+            self.robot_mode = RobotMode.POWER_OFF
+            self._mode_change = None
+            self.teach_mode = False
+            self._halt_program()
+            self.log.append("emergency stop")
+
+    def clear_emergency_stop(self) -> bool:
+        """Release the e-stop button; the arm stays powered off until powered on and brakes released."""
+        with self.lock:
+            self._invalidate()
+            if self.safety_mode not in EMERGENCY_SAFETY_MODES:
+                return False
+            self.safety_mode = SafetyMode.NORMAL
+            self.log.append("emergency stop released")
+            return True
+
+    def unlock_protective_stop(self) -> tuple[bool, str]:
+        with self.lock:
+            self._invalidate()
+            t = self.now()
+            if self.safety_mode != SafetyMode.PROTECTIVE_STOP or self._pstop_time is None:
+                return False, "Cannot unlock protective stop: the robot is not protective stopped"
+            if t - self._pstop_time < self.config.unlock_delay_s:
+                return False, (f"Cannot unlock protective stop until {self.config.unlock_delay_s:.0f}s after "
+                               "occurrence. Always inspect cause of protective stop before unlocking")
+            self._advance(t)
+            if self._motion is not None:
+                self._flange = self._flange_at(t)
+                self._motion = None
+            self.safety_mode = SafetyMode.NORMAL
+            self._pstop_time = None
+            self.log.append("protective stop unlocked")
+            return True, "Protective stop releasing"
+
+    def power_on(self) -> str:
+        with self.lock:
+            self._invalidate()
+            self._advance(self.now())
+            if self.safety_mode in EMERGENCY_SAFETY_MODES:
+                return "Powering on"  # the controller accepts the command but the e-stop keeps it off
+            if self.robot_mode in (RobotMode.POWER_OFF,):
+                self.robot_mode = RobotMode.POWER_ON
+                self._mode_change = (RobotMode.IDLE, self.now() + self.config.power_up_s)
+            return "Powering on"
+
+    def power_off(self) -> str:
+        with self.lock:
+            self._invalidate()
+            self.robot_mode = RobotMode.POWER_OFF
+            self._mode_change = None
+            self._halt_program()
+            return "Powering off"
+
+    def brake_release(self) -> str:
+        with self.lock:
+            self._invalidate()
+            self._advance(self.now())
+            if self.robot_mode == RobotMode.POWER_OFF and self.safety_mode == SafetyMode.NORMAL:
+                self.power_on()
+                self._mode_change = (RobotMode.RUNNING, self.now() + self.config.power_up_s
+                                     + self.config.brake_release_s)
+            elif self.robot_mode in (RobotMode.IDLE, RobotMode.POWER_ON):
+                target_t = self._mode_change[1] if self._mode_change else self.now()
+                self._mode_change = (RobotMode.RUNNING, target_t + self.config.brake_release_s)
+            return "Brake releasing"
+
+    def set_teach_mode(self, enabled: bool) -> None:
+        with self.lock:
+            self._invalidate()
+            self.teach_mode = enabled
+            self.log.append(f"teach mode {'on' if enabled else 'off'}")
+
+    def hand_guide(self, delta_mm: NDArray[np.float64]) -> bool:
+        """A person pushing the arm in teach mode: translate the flange by ``delta_mm`` (base frame)."""
+        with self.lock:
+            self._invalidate()
+            if not self.teach_mode or self.moving():
+                return False
+            self._flange = self._flange.copy()
+            self._flange[:3, 3] += np.asarray(delta_mm, float)
+            return True
+
+    # ----- the RTDE view ---------------------------------------------------------------------------------
+    def status_bits(self) -> tuple[int, int]:
+        """``(robot_status_bits, safety_status_bits)`` as RTDE reports them."""
+        with self.lock:
+            robot = 0
+            if self.robot_mode in (RobotMode.POWER_ON, RobotMode.IDLE, RobotMode.RUNNING, RobotMode.BACKDRIVE):
+                robot |= 1 << RobotStatusBit.POWER_ON
+            if self.runtime_state == RuntimeState.PLAYING:
+                robot |= 1 << RobotStatusBit.PROGRAM_RUNNING
+            safety = 0
+            sm = self.safety_mode
+            if sm == SafetyMode.NORMAL:
+                safety |= 1 << SafetyStatusBit.NORMAL_MODE
+            if sm == SafetyMode.PROTECTIVE_STOP:
+                safety |= 1 << SafetyStatusBit.PROTECTIVE_STOPPED
+                safety |= 1 << SafetyStatusBit.STOPPED_DUE_TO_SAFETY
+            if sm in EMERGENCY_SAFETY_MODES:
+                bit = (SafetyStatusBit.ROBOT_EMERGENCY_STOPPED if sm == SafetyMode.ROBOT_EMERGENCY_STOP
+                       else SafetyStatusBit.SYSTEM_EMERGENCY_STOPPED)
+                safety |= (1 << bit) | (1 << SafetyStatusBit.EMERGENCY_STOPPED)
+                safety |= 1 << SafetyStatusBit.STOPPED_DUE_TO_SAFETY
+            return robot, safety
+
+    def snapshot(self) -> dict[str, Any]:
+        """Every RTDE output value at this instant, in UR units (cached for a millisecond of wall time)."""
+        with self.lock:
+            wall = time.monotonic()
+            if self._snapshot is not None and wall - self._snapshot[0] < 0.001:
+                return self._snapshot[1]
+            t = self.now()
+            self._advance(t)
+            part = self._static_part if self._motion is None else None
+            if part is None:
+                part = self._pose_values(t)
+                if self._motion is None:
+                    self._static_part = part
+            robot_bits, safety_bits = self.status_bits()
+            joint_mode = {RobotMode.RUNNING: _JOINT_MODE_RUNNING, RobotMode.IDLE: _JOINT_MODE_IDLE,
+                          RobotMode.POWER_ON: _JOINT_MODE_IDLE}.get(self.robot_mode, _JOINT_MODE_POWER_OFF)
+            values = dict(_CONSTANT_VALUES)
+            values.update(part)
+            values.update({
+                "timestamp": t,
+                "robot_mode": int(self.robot_mode), "joint_mode": [joint_mode] * 6,
+                "safety_mode": int(self.safety_mode), "safety_status": int(self.safety_mode),
+                "runtime_state": int(self.runtime_state),
+                "robot_status_bits": robot_bits, "safety_status_bits": safety_bits,
+            })
+            values.update(zip(_OUT_INT_NAMES, self.out_int, strict=True))
+            values.update(zip(_OUT_DOUBLE_NAMES, self.out_double, strict=True))
+            self._snapshot = (wall, values)
+            return values
+
+    def _pose_values(self, t: float) -> dict[str, Any]:
+        """The pose-derived RTDE values at ``t``: TCP pose and speed, joints (UR units)."""
+        dt = 0.004
+        flange = self._flange_at(t)
+        flange_before = self._flange_at(max(t - dt, 0.0))
+        tcp = flange @ self._T_flange_tcp
+        tcp_before = flange_before @ self._T_flange_tcp
+        pose = pose_to_ur(tcp)
+        speed = [0.0] * 6
+        q = joints_from_flange(flange).tolist()
+        qd = [0.0] * 6
+        if self._motion is not None:
+            before = pose_to_ur(tcp_before)
+            lin = [(a - b) / dt for a, b in zip(pose[:3], before[:3], strict=True)]
+            omega = (Rotation.from_matrix(tcp[:3, :3] @ tcp_before[:3, :3].T).as_rotvec() / dt).tolist()
+            speed = lin + omega
+            qd = ((np.asarray(q) - joints_from_flange(flange_before)) / dt).tolist()
+        return {"target_q": q, "target_qd": qd, "actual_q": q, "actual_qd": qd,
+                "actual_TCP_pose": pose, "actual_TCP_speed": speed, "target_TCP_pose": pose,
+                "target_TCP_speed": speed}
+
+    def write_inputs(self, values: dict[str, Any]) -> None:
+        """Apply one RTDE input package (all of its fields at once, as the controller does)."""
+        with self.lock:
+            self._invalidate()
+            for name, value in values.items():
+                reg = register_index(name)
+                if reg is None or reg[0] != "input":
+                    continue
+                if reg[1] == "int":
+                    self.in_int[reg[2]] = int(value)
+                elif reg[1] == "double":
+                    self.in_double[reg[2]] = float(value)
+
+    def state(self) -> dict[str, Any]:
+        """A JSON-friendly summary for the fault-injection port (mm and degrees, the project's units)."""
+        with self.lock:
+            t = self.now()
+            self._advance(t)
+            flange = self._flange_at(t)
+            tcp = flange @ self._T_flange_tcp
+            return {
+                "time_s": t,
+                "robot_mode": self.robot_mode.name,
+                "safety_mode": self.safety_mode.name,
+                "runtime_state": self.runtime_state.name,
+                "teach_mode": self.teach_mode,
+                "moving": self._motion is not None,
+                "T_base_flange": flange.tolist(),
+                "T_base_tcp": tcp.tolist(),
+                "T_flange_tcp": self._T_flange_tcp.tolist(),
+                "tcp_mm": tcp[:3, 3].tolist(),
+                "tcp_tilt_deg": rotation_angle_deg(np.eye(3), tcp[:3, :3]),
+                "reach_mm": self.config.reach.reach_mm,
+                "stalled": time.monotonic() < self.stall_until,
+                "commands": {str(k): v for k, v in sorted(self.command_counts.items())},
+                "log": list(self.log)[-20:],
+            }
+
+
+def default_flange_pose() -> Matrix4:
+    """The fake's default start pose: tool pointing down, 600 mm in front of the base, 400 mm up."""
+    T = np.eye(4)
+    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
+    T[:3, 3] = [600.0, -100.0, 400.0]
+    return T
+
+
+__all__ = ["ModelConfig", "RobotModel", "SimClock", "default_flange_pose", "flange_from_joints"]

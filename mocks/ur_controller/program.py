@@ -1,0 +1,278 @@
+"""What the fake controller runs instead of ur_rtde's uploaded control script.
+
+The client uploads ``def rtde_control(): ... end`` (about 42 KB of URScript). We do not interpret
+URScript; we run a loop that behaves as that script's main loop does, talking to the client through
+the same RTDE registers:
+
+* ``output_int_register_0``: 1 = ready for a command, 2 = done with it;
+* ``input_int_register_0``: the command id written by the client (0 = clear);
+* ``input_double_register_0..7``, ``input_int_register_1``: arguments (pose, speed, accel, async);
+* ``output_int_register_1``, ``output_double_register_0..5``: results;
+* ``output_int_register_2``: async progress (op id bits 24-30, counter 16-22, running bit 15).
+
+From the script text we take only two things: the register offset (0, or 24 with
+``FLAG_UPPER_RANGE_REGISTERS``) and the path that ``moveL(path)`` injects after ``# inject move path``.
+"""
+
+from __future__ import annotations
+
+import re
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from calibration.transforms import invert
+from drivers.ur_codes import RuntimeState
+from drivers.ur_units import m_to_mm, pose_from_ur, pose_to_ur
+from mocks.ur_controller.kinematics import flange_from_joints, joints_from_flange
+from mocks.ur_controller.model import RobotModel
+from mocks.ur_controller.motion import JointCurve, Leg, Motion, Trapezoid, linear_motion
+
+CYCLE_S = 0.002  # one controller cycle (URScript sync()), wall-clock
+
+MOVEJ, MOVEJ_IK, MOVEL, MOVEL_FK = 1, 2, 3, 4
+TEACH_MODE, END_TEACH_MODE = 18, 19
+SET_TCP, PROTECTIVE_STOP, STOPL, STOPJ, GET_TCP_OFFSET = 29, 31, 33, 34, 40
+MOVE_PATH, IS_STEADY, FREEDRIVE_MODE, END_FREEDRIVE_MODE = 45, 47, 52, 53
+GET_ACTUAL_TOOL_FLANGE_POSE, WATCHDOG, STOP_SCRIPT = 58, 99, 255
+# The script answers these at once and stays ready (real-time commands: servo, speed, force, ...).
+REALTIME_COMMANDS = frozenset({6, 9, 10, 11, 24, 25, 26, 27, 38, GET_ACTUAL_TOOL_FLANGE_POSE, 66, 67, 68, 69, 70, 71,
+                               WATCHDOG})
+
+_NUM = r"[-+0-9.eE]+"
+_PATH_LINE = re.compile(
+    rf"^\s*(movel|movej|movep)\((p?)\[({_NUM}(?:,{_NUM}){{5}})\],a=({_NUM}),v=({_NUM}),r=({_NUM})\)\s*$")
+
+
+@dataclass(frozen=True)
+class PathEntry:
+    """One ``movel``/``movej`` line of an injected path, in UR units as the client wrote them."""
+
+    move: str
+    is_pose: bool
+    target: tuple[float, ...]
+    accel: float
+    speed: float
+    blend: float
+
+
+def parse_script(text: str) -> tuple[int, list[PathEntry]]:
+    """The register offset and the injected path of an uploaded control script."""
+    offset = 24 if re.search(r"# int register offset\n\s*24", text) else 0
+    path: list[PathEntry] = []
+    marker = text.find("# inject move path\n")
+    if marker >= 0:
+        for line in text[marker:].splitlines()[1:]:
+            stripped = line.strip()
+            if stripped.startswith("signal_async_progress("):
+                continue
+            m = _PATH_LINE.match(line)
+            if m is None:
+                break
+            path.append(PathEntry(m.group(1), m.group(2) == "p", tuple(float(v) for v in m.group(3).split(",")),
+                                  float(m.group(4)), float(m.group(5)), float(m.group(6))))
+    return offset, path
+
+
+class ControlProgram(threading.Thread):
+    """One run of the control script; ends when stopped (command 255), halted by safety, or replaced."""
+
+    def __init__(self, model: RobotModel, script: str) -> None:
+        super().__init__(name="ur-fake-program", daemon=True)
+        self.model = model
+        self.offset, self.path = parse_script(script)
+        with model.lock:
+            model.program_generation += 1
+            self.generation = model.program_generation
+            model.runtime_state = RuntimeState.PLAYING
+        self._async_op_id = 0
+        self._async_counter = 0
+        self._async_motion = False  # an asynchronous move is under way; signal "finished" when it ends
+
+    # ----- registers -------------------------------------------------------------------------------------
+    def _alive(self) -> bool:
+        m = self.model
+        with m.lock:
+            return m.program_generation == self.generation and m.runtime_state == RuntimeState.PLAYING
+
+    def _in_int(self, i: int) -> int:
+        with self.model.lock:
+            return self.model.in_int[i + self.offset]
+
+    def _in_double(self, i: int) -> float:
+        with self.model.lock:
+            return self.model.in_double[i + self.offset]
+
+    def _set_int(self, i: int, value: int) -> None:
+        with self.model.lock:
+            self.model.out_int[i + self.offset] = value
+
+    def _set_doubles(self, values: list[float]) -> None:
+        with self.model.lock:
+            for k, v in enumerate(values):
+                self.model.out_double[k + self.offset] = float(v)
+
+    def _async_progress(self, value: int) -> None:
+        """Write the async progress register as the script does (value < 0: finished)."""
+        self._async_counter = (self._async_counter + 1) % 128
+        if value == 0:
+            self._async_op_id = (self._async_op_id + 1) % 128
+        reg = self._async_counter * 65536 + self._async_op_id * 16777216
+        if value >= 0:
+            reg += min(value, 32767) + 32768
+        self._set_int(2, reg)
+
+    # ----- main loop -------------------------------------------------------------------------------------
+    def run(self) -> None:
+        self._async_progress(-1)
+        self._set_int(0, 1)
+        executing = False
+        while self._alive():
+            if self._async_motion and not self.model.moving():
+                self._async_motion = False
+                self._async_progress(-1)
+            cmd = self._in_int(0)
+            if cmd in REALTIME_COMMANDS:
+                self._count(cmd)
+                self._process(cmd)
+                self._set_int(0, 1)
+            elif cmd == 0:
+                executing = False
+                self._set_int(0, 1)
+            elif not executing:
+                self._count(cmd)
+                executing = True
+                if not self._process(cmd):
+                    break
+                if self._alive():
+                    self._set_int(0, 2)
+            time.sleep(CYCLE_S)
+        with self.model.lock:
+            if self.model.program_generation == self.generation:
+                self.model.runtime_state = RuntimeState.STOPPED
+
+    def _count(self, cmd: int) -> None:
+        with self.model.lock:
+            self.model.command_counts[cmd] = self.model.command_counts.get(cmd, 0) + 1
+
+    def _wait_for_motion(self) -> None:
+        while self._alive() and self.model.moving():
+            time.sleep(CYCLE_S)
+
+    def _pose_args(self) -> tuple[np.ndarray, float, float, bool]:
+        """Registers 0..5 as a pose (mm), 6 speed and 7 accel (mm/s, mm/s²), int 1 async."""
+        pose = pose_from_ur([self._in_double(i) for i in range(6)])
+        return pose, m_to_mm(self._in_double(6)), m_to_mm(self._in_double(7)), self._in_int(1) == 1
+
+    def _joint_args(self) -> tuple[np.ndarray, float, float, bool]:
+        q = np.array([self._in_double(i) for i in range(6)])
+        return q, self._in_double(6), self._in_double(7), self._in_int(1) == 1
+
+    def _start_linear(self, T_tcp_target: np.ndarray, speed: float, accel: float, blend: float = 0.0) -> bool:
+        offset = self.model.T_flange_tcp
+        return self.model.start_motion(
+            lambda start, t0, off: linear_motion(start, [(T_tcp_target, speed, accel, blend)], t0, off),
+            [T_tcp_target @ invert(offset)])
+
+    def _start_joint(self, q_target: np.ndarray, speed: float, accel: float) -> bool:
+        q_start = joints_from_flange(self.model.flange_pose())
+
+        def build(start: np.ndarray, t0: float, off: np.ndarray) -> Motion:
+            curve = JointCurve(q_start, q_target, lambda q: flange_from_joints(q) @ off)
+            return Motion([Leg(curve, Trapezoid(curve.length, speed, accel))], t0, off, "joint")
+
+        return self.model.start_motion(build, [flange_from_joints(q_target)])
+
+    def _start_path(self) -> bool:
+        offset = self.model.T_flange_tcp
+        linear = [e for e in self.path if e.move in ("movel", "movep")]
+        if not self.path or len(linear) != len(self.path):
+            # Joint-space paths run one waypoint at a time through the joint model.
+            for e in self.path:
+                q = np.array(e.target) if not e.is_pose else joints_from_flange(
+                    pose_from_ur(list(e.target)) @ invert(offset))
+                if not self._start_joint(q, e.speed, e.accel):
+                    return False
+                self._wait_for_motion()
+            return True
+        targets = []
+        for e in linear:
+            T = pose_from_ur(list(e.target)) if e.is_pose else flange_from_joints(np.array(e.target)) @ offset
+            targets.append((T, m_to_mm(e.speed), m_to_mm(e.accel), m_to_mm(e.blend)))
+        return self.model.start_motion(
+            lambda start, t0, off: linear_motion(start, targets, t0, off),
+            [T @ invert(offset) for T, *_ in targets])
+
+    def _begin_move(self, run_async: bool) -> None:
+        """A new move or stop cancels a running asynchronous move, as the script's stop_async_move does."""
+        if self._async_motion:
+            self._async_motion = False
+            self._async_progress(-1)
+        if run_async:
+            self._async_progress(0)
+
+    def _end_move(self, started: bool, run_async: bool) -> None:
+        if started and run_async:
+            self._async_motion = True
+        elif run_async:
+            self._async_progress(-1)
+        elif started:
+            self._wait_for_motion()
+
+    def _process(self, cmd: int) -> bool:
+        """Execute one command; False ends the program (stop script)."""
+        model = self.model
+        run_async = False
+        if cmd in (MOVEL, MOVEJ_IK):
+            pose, speed, accel, run_async = self._pose_args()
+            self._begin_move(run_async)
+            if cmd == MOVEL:
+                started = self._start_linear(pose, speed, accel)
+            else:
+                q = joints_from_flange(pose @ invert(model.T_flange_tcp))
+                started = self._start_joint(q, self._in_double(6), self._in_double(7))
+            self._end_move(started, run_async)
+        elif cmd in (MOVEJ, MOVEL_FK):
+            q, speed, accel, run_async = self._joint_args()
+            self._begin_move(run_async)
+            if cmd == MOVEJ:
+                started = self._start_joint(q, speed, accel)
+            else:
+                started = self._start_linear(flange_from_joints(q) @ model.T_flange_tcp,
+                                             m_to_mm(speed), m_to_mm(accel))
+            self._end_move(started, run_async)
+        elif cmd == MOVE_PATH:
+            run_async = self._in_int(1) == 1
+            self._begin_move(run_async)
+            started = self._start_path()
+            self._end_move(started, run_async)
+        elif cmd in (STOPL, STOPJ):
+            decel = self._in_double(0)
+            self._begin_move(False)
+            model.stop_motion(m_to_mm(decel) if cmd == STOPL else max(decel, 1e-3))
+            if self._in_int(1) != 1:
+                self._wait_for_motion()
+        elif cmd in (TEACH_MODE, FREEDRIVE_MODE):
+            model.set_teach_mode(True)
+        elif cmd in (END_TEACH_MODE, END_FREEDRIVE_MODE):
+            model.set_teach_mode(False)
+        elif cmd == SET_TCP:
+            model.set_tcp(pose_from_ur([self._in_double(i) for i in range(6)]))
+        elif cmd == GET_TCP_OFFSET:
+            self._set_doubles(pose_to_ur(model.T_flange_tcp))
+        elif cmd == GET_ACTUAL_TOOL_FLANGE_POSE:
+            self._set_doubles(pose_to_ur(model.flange_pose()))
+        elif cmd == IS_STEADY:
+            self._set_int(1, 0 if model.moving() else 1)
+        elif cmd == PROTECTIVE_STOP:
+            model.protective_stop("triggered by the client")
+        elif cmd == STOP_SCRIPT:
+            with model.lock:
+                model.log.append("stop script received")
+            return False
+        else:
+            with model.lock:
+                model.log.append(f"command {cmd} not simulated; acknowledged without effect")
+        return True
