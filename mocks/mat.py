@@ -195,7 +195,10 @@ def _bar_family(rng: np.random.Generator, spec: MatSpec, layer: Layer, *, along_
         if rng.random() < missing:
             continue
         pos = pos + rng.normal(0.0, spec.position_jitter_mm)
-        angle = np.radians(rng.normal(0.0, spec.angle_jitter_deg))
+        # Neighbouring bars of one layer never cross on a real mat: each end may wander at most a quarter
+        # of the spacing, so two neighbours stay at least half a spacing apart minus the position jitter.
+        max_angle = float(np.arctan(0.25 * spacing / (length / 2 + spec.overhang_mm)))
+        angle = float(np.clip(np.radians(rng.normal(0.0, spec.angle_jitter_deg)), -max_angle, max_angle))
         half = length / 2 + spec.overhang_mm
         centre_along = length / 2
         if along_x:
