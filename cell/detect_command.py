@@ -75,7 +75,7 @@ def run_detect(args: argparse.Namespace) -> int:
     if args.method not in METHODS:
         print(f"rebar-cell detect: unknown method {args.method!r}", file=sys.stderr)
         return 2
-    results = []
+    results: list[dict[str, Any]] = []
     overlays: list[tuple[str, Capture, Detection]] = []
     for given in args.captures:
         try:
@@ -97,5 +97,6 @@ def run_detect(args: argparse.Namespace) -> int:
             if not cv2.imwrite(str(args.overlay / name), draw_overlay(capture, det)):
                 print(f"rebar-cell detect: could not write overlay {args.overlay / name}", file=sys.stderr)
                 return 1
-    print(f"{sum(len(r['crossings']) for r in results)} crossings in {len(results)} capture(s) -> {args.json}")
+    total = sum(len(r["crossings"]) for r in results)
+    print(f"{total} crossings in {len(results)} capture(s) -> {args.json}")
     return 0

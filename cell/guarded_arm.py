@@ -11,11 +11,11 @@ from collections.abc import Sequence
 from typing import Self
 
 import numpy as np
-from motion.envelope import SafetyEnvelope
 from numpy.typing import NDArray
 
 from calibration.transforms import invert
 from drivers.ports import ArmPort, ArmStatus, PathWaypoint, Tool
+from motion.envelope import SafetyEnvelope
 
 
 class GuardedArm:

@@ -8,8 +8,8 @@ carries on with exactly the same settings.
 from __future__ import annotations
 
 import contextlib
-import shutil
 import json
+import shutil
 import time
 import uuid
 from dataclasses import dataclass
@@ -30,15 +30,15 @@ from cell.recording import RunRecorder
 from cell.runner import JobRunner, RunnerSettings
 from cell.summary import JobSummary, print_summary, summarise, write_summary_json
 from cell.tie_planner import TiePathPlanner
-from drivers.errors import DevicesNotConnectedError
-from drivers.ports import Tool
+from drivers.errors import ArmFault, DevicesNotConnectedError, EmergencyStopError, ProtectiveStopError
+from drivers.ports import ArmPort, Tool
 from motion.envelope import EnvelopeViolation, SafetyEnvelope
 from motion.stations import FieldOfView, Station, StationUnreachableError, plan_stations
 from motion.tie_motion import TieMotionParams
 from vision import detect_capture
 
 CONFIG_SNAPSHOT = "config.json"
-_SETUP_ERRORS = (DevicesNotConnectedError, CalibrationError, EnvelopeViolation, StationUnreachableError)
+_SETUP_ERRORS = (DevicesNotConnectedError, CalibrationError, EnvelopeViolation, StationUnreachableError, ArmFault)
 
 
 class RunFolderError(RuntimeError):
@@ -58,7 +58,7 @@ def default_run_dir() -> Path:
 
 
 def start_job(config: CellConfig, run_dir: Path, *, rrd_path: Path | None, console: Console,
-              verbose: bool = False) -> JobResult:
+              verbose: bool = False, unlock_confirmed: bool = False) -> JobResult:
     """A new job in a new (or empty) run folder."""
     run_dir = Path(run_dir)
     if run_dir.exists() and any(run_dir.iterdir()):
@@ -68,7 +68,7 @@ def start_job(config: CellConfig, run_dir: Path, *, rrd_path: Path | None, conso
     try:
         (run_dir / CONFIG_SNAPSHOT).write_text(json.dumps(config.model_dump(mode="json"), indent=1))
         journal = Journal(run_dir, create=True)
-        return _run(config, run_dir, journal, rrd_path or run_dir / "run.rrd", console, verbose)
+        return _run(config, run_dir, journal, rrd_path or run_dir / "run.rrd", console, verbose, unlock_confirmed)
     except _SETUP_ERRORS:
         # Nothing was tied (the job failed while setting up): leave no half-made run folder behind.
         if created:
@@ -79,7 +79,8 @@ def start_job(config: CellConfig, run_dir: Path, *, rrd_path: Path | None, conso
         raise
 
 
-def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbose: bool = False) -> JobResult:
+def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbose: bool = False,
+               unlock_confirmed: bool = False) -> JobResult:
     """Continue an interrupted job with the configuration it started with."""
     run_dir = Path(run_dir)
     snapshot = run_dir / CONFIG_SNAPSHOT
@@ -88,16 +89,35 @@ def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbos
     config = parse_config(json.loads(snapshot.read_text()), source=str(snapshot))
     journal = Journal(run_dir, create=False)
     next_part = int(journal.get_meta("parts") or 0) + 1
-    return _run(config, run_dir, journal, rrd_path or run_dir / f"run.part{next_part}.rrd", console, verbose)
+    return _run(config, run_dir, journal, rrd_path or run_dir / f"run.part{next_part}.rrd", console, verbose,
+                unlock_confirmed)
+
+
+def _check_arm_ready(arm: ArmPort, unlock_confirmed: bool) -> None:
+    """Refuse to start on a stopped arm; unlock a protective stop only when the operator said so.
+
+    Raises:
+        EmergencyStopError: the e-stop is engaged (only a person at the cell can release it).
+        ProtectiveStopError: the arm is protectively stopped and the operator has not confirmed an unlock.
+    """
+    status = arm.status()
+    if status.emergency_stop:
+        raise EmergencyStopError("arm", "the emergency stop is engaged: release it at the cell, then resume")
+    if status.protective_stop:
+        if not unlock_confirmed:
+            raise ProtectiveStopError("arm", "the arm is in a protective stop: make the cell safe, then run again "
+                                             "with --unlock-protective-stop")
+        arm.unlock_protective_stop()
 
 
 def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, console: Console,
-         verbose: bool) -> JobResult:
+         verbose: bool, unlock_confirmed: bool = False) -> JobResult:
     wall_start = time.perf_counter()
     journal.set_meta("parts", int(journal.get_meta("parts") or 0) + 1)
     with contextlib.ExitStack() as stack:
         stack.callback(journal.close)
         devices = open_devices(config, run_dir, stack)
+        _check_arm_ready(devices.arm, unlock_confirmed)
         calibration = resolve_calibration(config, devices)
         stations = _plan_stations(config, devices, calibration)
         recorder = stack.enter_context(RunRecorder(rrd_path, recording_id=_recording_id(journal)))

@@ -13,7 +13,7 @@ from cell.config import ConfigError, load_config
 from cell.job import RunFolderError, default_run_dir, resume_job, start_job
 from cell.journal import JournalError
 from cell.summary import write_summary_json
-from drivers.errors import DevicesNotConnectedError
+from drivers.errors import ArmFault, DevicesNotConnectedError
 from motion.envelope import EnvelopeViolation
 from motion.stations import StationUnreachableError
 
@@ -30,6 +30,8 @@ def add_run_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--calibration", type=Path, help="override the config's calibration file")
     p.add_argument("--sim-calibration", choices=["true", "perturbed"],
                    help="the simulated cell's starting calibration when no file is given")
+    p.add_argument("--unlock-protective-stop", action="store_true",
+                   help="the operator confirms the cell is safe: clear the arm's protective stop before starting")
     p.add_argument("-v", "--verbose", action="store_true", help="log every transition and tie")
     p.set_defaults(handler=run_run)
     return p
@@ -43,14 +45,16 @@ def run_run(args: argparse.Namespace) -> int:
                 console.print("[red]--resume continues a job with its own config and folder; "
                               "drop --config/--run-dir[/red]")
                 return 2
-            result = resume_job(args.resume, rrd_path=args.rrd, console=console, verbose=args.verbose)
+            result = resume_job(args.resume, rrd_path=args.rrd, console=console, verbose=args.verbose,
+                                unlock_confirmed=args.unlock_protective_stop)
         else:
             config = _with_overrides(load_config(args.config), args)
             run_dir = args.run_dir or default_run_dir()
             console.print(f"run folder: {run_dir}")
-            result = start_job(config, run_dir, rrd_path=args.rrd, console=console, verbose=args.verbose)
+            result = start_job(config, run_dir, rrd_path=args.rrd, console=console, verbose=args.verbose,
+                               unlock_confirmed=args.unlock_protective_stop)
     except (ConfigError, RunFolderError, JournalError, CalibrationError, DevicesNotConnectedError,
-            EnvelopeViolation, StationUnreachableError) as exc:
+            EnvelopeViolation, StationUnreachableError, ArmFault) as exc:
         console.print(f"[red]error:[/red] {exc}", soft_wrap=True)
         return 2
     if args.summary_json is not None:

@@ -14,8 +14,6 @@ from pathlib import Path
 from typing import Protocol, TypeVar
 
 import numpy as np
-from motion.envelope import EnvelopeViolation
-from motion.stations import Station
 from numpy.typing import NDArray
 
 from calibration.calibration_file import CellCalibration
@@ -28,9 +26,11 @@ from cell.state_machine import Event, State, StateMachine, Transition
 from drivers.errors import DeviceError
 from drivers.ports import CameraPort, GunPort, PathWaypoint, Tool
 from motion import order_ties
+from motion.envelope import EnvelopeViolation
+from motion.stations import Station
 from vision import Detection
-from vision.clearance import ClearanceParams, check_clearance
 from vision.capture import CameraIntrinsics, Capture, write_capture
+from vision.clearance import ClearanceParams, check_clearance
 
 _T = TypeVar("_T")
 
