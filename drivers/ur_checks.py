@@ -1,0 +1,92 @@
+"""Checks the UR driver makes before and around motion: limits, reach, standstill, and what a
+controller state means as an error. Units are the project's (mm, mm/s, mm/s²) except where the
+argument is an RTDE value (noted).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calibration.transforms import invert, rotation_angle_deg
+from drivers.errors import ArmFault, EmergencyStopError, ProtectiveStopError, ReachError
+from drivers.ur_codes import RobotMode, RuntimeState, SafetyMode, robot_mode_name, safety_mode_name
+
+DEVICE = "arm"
+# ur_rtde's own limits for moveL (it raises beyond them); here in mm.
+MAX_TOOL_SPEED_MM_S, MAX_TOOL_ACCEL_MM_S2, MAX_BLEND_MM = 3000.0, 150000.0, 2000.0
+
+
+@dataclass(frozen=True)
+class ReachSphere:
+    """Where the flange may go: within ``reach_mm`` of ``shoulder_mm`` (base frame, mm)."""
+
+    shoulder_mm: tuple[float, float, float] = (0.0, 0.0, 181.0)
+    reach_mm: float = 1300.0
+
+
+def check_reach(reach: ReachSphere, targets_tcp: Sequence[NDArray[np.float64]],
+                T_flange_tcp: NDArray[np.float64]) -> None:
+    """Raise ReachError for the first TCP target whose flange lies outside ``reach``."""
+    for i, T in enumerate(targets_tcp):
+        flange = np.asarray(T, float) @ invert(T_flange_tcp)
+        d = float(np.linalg.norm(flange[:3, 3] - np.asarray(reach.shoulder_mm)))
+        if d > reach.reach_mm:
+            raise ReachError(DEVICE, f"target {i} puts the flange {d:.0f} mm from the shoulder, beyond the "
+                                     f"{reach.reach_mm:.0f} mm reach; nothing moved")
+
+
+def blocks_motion(receive: Any) -> bool:
+    """Whether the state on an ``RTDEReceiveInterface`` forbids motion (stop, not RUNNING, not NORMAL)."""
+    return bool(receive.isEmergencyStopped() or receive.isProtectiveStopped()
+                or int(receive.getSafetyMode()) != SafetyMode.NORMAL
+                or int(receive.getRobotMode()) != RobotMode.RUNNING)
+
+
+def state_error(receive: Any, action: str) -> ArmFault:
+    """The error that explains, from the state on an ``RTDEReceiveInterface``, why ``action`` failed."""
+    mode, safety = int(receive.getRobotMode()), int(receive.getSafetyMode())
+    if receive.isEmergencyStopped():
+        return EmergencyStopError(DEVICE, f"{action}: the arm is emergency-stopped; release the e-stop, then "
+                                          "power on and release the brakes", code=safety_mode_name(safety))
+    if receive.isProtectiveStopped():
+        return ProtectiveStopError(DEVICE, f"{action}: the arm is in a protective stop; unlock it once the "
+                                           "operator has confirmed the cell is safe", code=safety_mode_name(safety))
+    if safety != SafetyMode.NORMAL:
+        return ArmFault(DEVICE, f"{action}: safety status is {safety_mode_name(safety)}",
+                        code=safety_mode_name(safety))
+    if mode != RobotMode.RUNNING:
+        return ArmFault(DEVICE, f"{action}: the arm is {robot_mode_name(mode)}, not RUNNING "
+                                "(power_on() and release_brakes() need the operator)", code=robot_mode_name(mode))
+    if int(receive.getRuntimeState()) != RuntimeState.PLAYING:
+        return ArmFault(DEVICE, f"{action}: the control script is not running on the controller",
+                        code="SCRIPT_STOPPED")
+    return ArmFault(DEVICE, f"{action}: the controller refused the command")
+
+
+def is_steady(tcp_speed: Sequence[float]) -> bool:
+    """Whether an RTDE TCP speed (m/s, rad/s) is a standstill: below 0.1 mm/s and 0.06 deg/s."""
+    v = np.asarray(tcp_speed, dtype=float)
+    return bool(np.linalg.norm(v[:3]) < 1e-4 and np.linalg.norm(v[3:]) < 1e-3)
+
+
+def check_motion_limits(speed_mm_s: float, accel_mm_s2: float, blend_mm: float) -> None:
+    """Raise ValueError for values the controller would reject (ur_rtde's own limits)."""
+    if not 0 < speed_mm_s <= MAX_TOOL_SPEED_MM_S:
+        raise ValueError(f"tool speed must be in (0, {MAX_TOOL_SPEED_MM_S:.0f}] mm/s, got {speed_mm_s}")
+    if not 0 < accel_mm_s2 <= MAX_TOOL_ACCEL_MM_S2:
+        raise ValueError(f"tool acceleration must be in (0, {MAX_TOOL_ACCEL_MM_S2:.0f}] mm/s², got {accel_mm_s2}")
+    if not 0 <= blend_mm <= MAX_BLEND_MM:
+        raise ValueError(f"blend radius must be in [0, {MAX_BLEND_MM:.0f}] mm, got {blend_mm}")
+
+
+def segment_time(T_from: NDArray[np.float64], T_to: NDArray[np.float64], speed: float, accel: float) -> float:
+    """A generous estimate of one trapezoidal segment's duration (s), for the arrival deadline."""
+    distance = float(np.linalg.norm(np.asarray(T_to)[:3, 3] - np.asarray(T_from)[:3, 3]))
+    distance = max(distance, math.radians(rotation_angle_deg(T_from[:3, :3], T_to[:3, :3])) * 100.0)
+    return distance / speed + 2.0 * speed / accel

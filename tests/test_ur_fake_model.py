@@ -1,0 +1,113 @@
+"""The fake controller's pieces in-process: trapezoids, blended paths, RTDE packing, script parsing."""
+
+from __future__ import annotations
+
+import math
+import struct
+
+import numpy as np
+import pytest
+
+from calibration.transforms import make_transform, rot_z, tool_down_pose
+from mocks.ur_controller.kinematics import ReachLimit, flange_from_joints, joints_from_flange
+from mocks.ur_controller.motion import Trapezoid, linear_motion
+from mocks.ur_controller.program import parse_script
+from mocks.ur_controller.wire import Recipe, input_type, output_type
+
+
+def test_trapezoid_reaches_speed_cruises_and_stops() -> None:
+    p = Trapezoid(length=100.0, speed=50.0, accel=100.0)
+    # 0.5 s up to 50 mm/s (12.5 mm), 1.5 s cruise (75 mm), 0.5 s down (12.5 mm)
+    assert p.duration == pytest.approx(2.5)
+    assert p.s(0.5) == pytest.approx(12.5)
+    assert p.v(1.0) == pytest.approx(50.0)
+    assert p.s(p.duration) == pytest.approx(100.0)
+    assert p.v(p.duration) == 0.0
+
+
+def test_short_trapezoid_is_triangular() -> None:
+    p = Trapezoid(length=4.0, speed=100.0, accel=100.0)
+    assert p.duration == pytest.approx(0.4)
+    assert max(p.v(t) for t in np.linspace(0, 0.4, 81)) == pytest.approx(20.0, rel=1e-3)
+
+
+def test_linear_motion_is_straight_and_ends_on_target() -> None:
+    start = tool_down_pose([600.0, 0.0, 400.0])
+    target = tool_down_pose([700.0, 100.0, 300.0], yaw_rad=0.3)
+    motion = linear_motion(start, [(target, 250.0, 1200.0, 0.0)], t0=0.0, T_flange_tcp=np.eye(4))
+    direction = (target[:3, 3] - start[:3, 3]) / np.linalg.norm(target[:3, 3] - start[:3, 3])
+    for t in np.linspace(0.0, motion.t_end, 17):
+        offset = motion.tcp_pose(t)[:3, 3] - start[:3, 3]
+        assert np.linalg.norm(offset - direction * (offset @ direction)) < 1e-9
+    np.testing.assert_allclose(motion.tcp_pose(motion.t_end), target, atol=1e-9)
+
+
+def test_blended_waypoints_are_passed_without_stopping() -> None:
+    start = tool_down_pose([600.0, 0.0, 400.0])
+    w1, w2 = tool_down_pose([700.0, 0.0, 400.0]), tool_down_pose([700.0, 100.0, 400.0])
+    blended = linear_motion(start, [(w1, 100.0, 500.0, 10.0), (w2, 100.0, 500.0, 0.0)], 0.0, np.eye(4))
+    stopping = linear_motion(start, [(w1, 100.0, 500.0, 0.0), (w2, 100.0, 500.0, 0.0)], 0.0, np.eye(4))
+    assert len(blended.legs) == 1 and len(stopping.legs) == 2
+    assert blended.t_end < stopping.t_end
+    leg = blended.legs[0]
+    t_at_w1 = next(t for t in np.linspace(0, blended.t_end, 2001) if leg.profile.s(t) >= 100.0)
+    assert leg.profile.v(t_at_w1) == pytest.approx(100.0)  # full speed through the corner
+    np.testing.assert_allclose(blended.tcp_pose(blended.t_end), w2, atol=1e-9)
+
+
+def test_stopping_decelerates_along_the_same_line() -> None:
+    start = tool_down_pose([600.0, 0.0, 400.0])
+    target = tool_down_pose([900.0, 0.0, 400.0])
+    motion = linear_motion(start, [(target, 200.0, 1000.0, 0.0)], 0.0, np.eye(4))
+    stopped = motion.stopped(0.5, 1000.0)  # at 200 mm/s after 0.5 s: 0.2 s and 20 mm more
+    assert stopped.t_end == pytest.approx(0.7)
+    end = stopped.tcp_pose(stopped.t_end)[:3, 3]
+    assert end[1:] == pytest.approx([0.0, 400.0])
+    assert end[0] == pytest.approx(600.0 + 20.0 + 60.0 + 20.0)  # accel, cruise 0.3 s, decel
+
+
+def test_fake_joints_round_trip_through_the_pose() -> None:
+    T = make_transform(rot_z(0.4) @ np.diag([1.0, -1.0, -1.0]), [420.0, -310.0, 150.0])
+    q = joints_from_flange(T)
+    assert q[0] == pytest.approx(math.atan2(-310.0, 420.0))
+    np.testing.assert_allclose(flange_from_joints(q), T, atol=1e-9)
+
+
+def test_reach_limit_is_a_sphere_about_the_shoulder() -> None:
+    reach = ReachLimit((0.0, 0.0, 181.0), 1300.0)
+    assert reach.contains(tool_down_pose([1299.0, 0.0, 181.0]))
+    assert not reach.contains(tool_down_pose([1000.0, 900.0, 181.0]))
+
+
+def test_recipe_packs_the_sizes_the_client_expects() -> None:
+    names = ["timestamp", "actual_TCP_pose", "robot_mode", "joint_mode", "runtime_state", "payload_cog",
+             "actual_digital_input_bits"]
+    types = [output_type(n) for n in names]
+    assert types == ["DOUBLE", "VECTOR6D", "INT32", "VECTOR6INT32", "UINT32", "VECTOR3D", "UINT64"]
+    recipe = Recipe.build(1, names, types)  # type: ignore[arg-type]
+    values = {"timestamp": 1.5, "actual_TCP_pose": [0.1] * 6, "robot_mode": 7, "joint_mode": [253] * 6,
+              "runtime_state": 2, "payload_cog": [0.0, 0.0, 0.1], "actual_digital_input_bits": 5}
+    packet = recipe.pack(values)
+    size, kind = struct.unpack_from(">HB", packet)
+    assert (size, kind) == (len(packet), ord("U"))
+    assert len(packet) == 3 + 1 + 8 + 48 + 4 + 24 + 4 + 24 + 8
+    assert recipe.unpack(packet[3:]) == values
+
+
+def test_unknown_names_are_not_served() -> None:
+    assert output_type("no_such_variable") is None
+    assert output_type("output_int_register_48") is None
+    assert input_type("input_double_register_7") == "DOUBLE"
+    assert input_type("input_bit_register_64") == "BOOL"
+
+
+def test_parse_script_finds_offset_and_injected_path() -> None:
+    script = ("def rtde_control():\n    global reg_offset_int = # int register offset\n24\n"
+              "    def exec_move_path():\n        # inject move path\n"
+              "\tsignal_async_progress(0)\n\tmovel(p[0.6,-0.1,0.4,3.14159,0,0],a=1.2,v=0.25,r=0.01)\n"
+              "\tsignal_async_progress(1)\n\tmovel(p[0.65,-0.1,0.4,3.14159,0,0],a=1.2,v=0.25,r=0)\n"
+              "    end\nend\n")
+    offset, path = parse_script(script)
+    assert offset == 24
+    assert [e.target[0] for e in path] == [0.6, 0.65]
+    assert path[0].blend == 0.01 and path[1].blend == 0.0 and path[0].is_pose
