@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 import warnings
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
@@ -30,6 +29,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from calibration.atomic_file import write_text_atomically
 from calibration.transforms import Matrix4
 from vision.capture import CameraIntrinsics, CaptureError
 
@@ -199,25 +199,7 @@ def save_calibration(path: str | os.PathLike[str], cal: CellCalibration) -> Path
         text = json.dumps(to_json_dict(cal), indent=2, default=_json_default, allow_nan=False)
     except (TypeError, ValueError) as exc:
         raise CalibrationFileError(f"{target}: cannot serialise calibration: {exc}") from None
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text + "\n")
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp_name, target)
-    except BaseException:
-        Path(tmp_name).unlink(missing_ok=True)
-        raise
-    try:  # make the rename itself durable
-        dir_fd = os.open(target.parent, os.O_RDONLY)
-        try:
-            os.fsync(dir_fd)
-        finally:
-            os.close(dir_fd)
-    except OSError:
-        pass
-    return target
+    return write_text_atomically(target, text + "\n")
 
 
 def _parse_time(value: Any, source: str) -> datetime:

@@ -187,21 +187,12 @@ class JobRunner:
             self.machine.fire(Event.START, f"station {station.index}")
 
     def _step(self) -> None:
-        state = self.machine.state
-        if state is State.CAPTURE:
-            self._do_capture()
-        elif state is State.DETECT:
-            self._do_detect()
-        elif state is State.ORDER:
-            self._do_order()
-        elif state is State.MOVE:
-            self._do_move()
-        elif state is State.TIE:
-            self._do_tie()
-        elif state is State.NEXT_GRID:
-            self._do_next_grid()
-        else:
-            raise RuntimeError(f"runner has no action for state {state.value}")
+        actions = {State.CAPTURE: self._do_capture, State.DETECT: self._do_detect, State.ORDER: self._do_order,
+                   State.MOVE: self._do_move, State.TIE: self._do_tie, State.NEXT_GRID: self._do_next_grid}
+        action = actions.get(self.machine.state)
+        if action is None:
+            raise RuntimeError(f"runner has no action for state {self.machine.state.value}")
+        action()
 
     @property
     def _station(self) -> Station:

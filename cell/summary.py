@@ -13,7 +13,8 @@ from typing import Any
 from rich.console import Console
 from rich.table import Table
 
-from mocks.sim_world import WorldScore, write_json_atomically
+from calibration.atomic_file import write_json_atomically
+from mocks.sim_world import WorldScore
 
 
 @dataclass(frozen=True)

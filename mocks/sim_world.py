@@ -8,8 +8,6 @@ tied it. A killed run therefore can't forget a tie it made, and a resumed run is
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -18,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
+from calibration.atomic_file import write_json_atomically
 from calibration.transforms import apply
 from mocks.mat import Mat
 from mocks.rig import SimRig
@@ -151,18 +150,3 @@ class SimWorld:
             "ties": [asdict(t) for t in self.ties],
         }
         write_json_atomically(self.state_path, data)
-
-
-def write_json_atomically(path: Path, data: Any) -> None:
-    """Write JSON so that the file is either the old one or the new one, even across a SIGKILL."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(data, f, indent=1)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
