@@ -23,7 +23,7 @@ from cell.interlock import check_ready_to_tie
 from cell.journal import FoundCrossing, Journal, JournalCrossing, TieState
 from cell.recording import RunRecorder
 from cell.state_machine import Event, State, StateMachine, Transition
-from drivers.errors import DeviceError
+from drivers.errors import DeviceError, TieOutcomeUnknownError
 from drivers.ports import CameraPort, GunPort, PathWaypoint, Tool
 from motion import order_ties
 from motion.envelope import EnvelopeViolation
@@ -299,7 +299,14 @@ class JobRunner:
     def _do_tie(self) -> None:
         crossing = self._queue.pop(0)
         self.journal.begin_tie(crossing.id)
-        result = self._device(self.gun.tie)
+        try:
+            result = self._device(self.gun.tie)
+        except TieOutcomeUnknownError as exc:
+            text = (f"crossing {crossing.id} at {np.round(crossing.position_mm, 1).tolist()} mm: the gun took the "
+                    f"tie but its outcome is unknown ({exc}); it will be inspected on resume")
+            self.recorder.event(text, level="ERROR")
+            self.progress.warn(text)
+            raise
         self.journal.finish_tie(crossing.id, ok=result.ok, note=result.fault_code or "")
         self.stats.ties_fired += 1
         self.stats.per_station_ties[self._station.index] = self.stats.per_station_ties.get(self._station.index, 0) + 1

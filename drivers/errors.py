@@ -68,6 +68,32 @@ class GunJamError(GunFault):
     """The gun jammed; a person must clear it before the next tie."""
 
 
+class TieOutcomeUnknownError(Exception):
+    """Marker: the gun acknowledged a tie but its outcome is unknown. Inspect the crossing.
+
+    ``seq`` is the tie's sequence number; ``tie_state_known`` is always False.
+    """
+
+    seq: int
+    tie_state_known: bool = False
+
+
+class GunTieUnconfirmedError(TieOutcomeUnknownError, DeviceTimeoutError):
+    """The gun acknowledged tie ``seq`` but sent no DONE/ERR in time; it may or may not have tied."""
+
+    def __init__(self, device: str, seq: int, message: str) -> None:
+        super().__init__(device, message)
+        self.seq = seq
+
+
+class GunLinkLostDuringTieError(TieOutcomeUnknownError, DeviceNotConnectedError):
+    """The serial link dropped after the gun acknowledged tie ``seq``; it may or may not have tied."""
+
+    def __init__(self, device: str, seq: int, message: str) -> None:
+        super().__init__(device, message)
+        self.seq = seq
+
+
 class DevicesNotConnectedError(ConnectionError):
     """Several devices failed to connect at start-up; the message lists each one's failure."""
 

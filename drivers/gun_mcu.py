@@ -24,6 +24,8 @@ from drivers.errors import (
     DeviceTimeoutError,
     GunFault,
     GunJamError,
+    GunLinkLostDuringTieError,
+    GunTieUnconfirmedError,
 )
 from drivers.ports import GunHealth, TieResult
 from drivers.serial_port import SERIAL_IO_ERRORS, open_serial
@@ -44,32 +46,6 @@ FAULT_CODES = frozenset({JAM, "NOWIRE", "OVERCURRENT", "PULSECAP", "LOWBATT", "B
 
 _REPLY = re.compile(r"^(?:(ACK) (\d{1,10})|(DONE) (\d{1,10}) (\d{1,7})|(ERR) (\d{1,10}) ([A-Z_]{1,16})|"
                     r"(PONG) ([A-Z_]{1,16}))$")
-
-
-class TieOutcomeUnknownError(Exception):
-    """Marker: the gun acknowledged a tie but its outcome is unknown. Inspect the crossing.
-
-    ``seq`` is the tie's sequence number; ``tie_state_known`` is always False.
-    """
-
-    seq: int
-    tie_state_known: bool = False
-
-
-class GunTieUnconfirmedError(TieOutcomeUnknownError, DeviceTimeoutError):
-    """The gun acknowledged tie ``seq`` but sent no DONE/ERR in time; it may or may not have tied."""
-
-    def __init__(self, device: str, seq: int, message: str) -> None:
-        super().__init__(device, message)
-        self.seq = seq
-
-
-class GunLinkLostDuringTieError(TieOutcomeUnknownError, DeviceNotConnectedError):
-    """The serial link dropped after the gun acknowledged tie ``seq``; it may or may not have tied."""
-
-    def __init__(self, device: str, seq: int, message: str) -> None:
-        super().__init__(device, message)
-        self.seq = seq
 
 
 @dataclass(frozen=True)

@@ -36,10 +36,10 @@ def test_a_station_outside_the_envelope_stops_the_job_before_any_motion(
 
 def test_a_real_camera_needs_a_calibration_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     captures = tmp_path / "captures"
+    from calibration.transforms import tool_down_pose
     from mocks.rig import SimRig
     from mocks.sim_camera import MatScene, SimCamera
     from mocks.tof_artefacts import ToFArtefacts
-    from calibration.transforms import tool_down_pose
     from vision.capture import write_capture
 
     rig = SimRig()

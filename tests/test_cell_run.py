@@ -10,6 +10,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from rerun.chunk import RrdReader
 
@@ -33,7 +34,7 @@ def _summary(path: Path) -> dict[str, object]:
 
 
 def _assert_whole_mat_tied_once(summary: dict[str, object]) -> None:
-    assert REQUIRED_SUMMARY_KEYS <= set(summary)
+    assert set(summary) >= REQUIRED_SUMMARY_KEYS
     assert summary["state"] == "done"
     assert summary["crossings_true"] == summary["ties_done"]
     assert summary["ties_missed"] == 0
@@ -157,4 +158,4 @@ def test_world_state_survives_reload(tmp_path: Path) -> None:
     world.record_tie(target, 1.5, arm_moving=False)
     again = SimWorld(rig, tmp_path / "w.json")
     assert again.score().ties_done == 1 and again.sim_time_s == 1.5
-    assert again.has_wire_near(target + [3.0, 0.0, 0.0])
+    assert again.has_wire_near(target + np.array([3.0, 0.0, 0.0]))

@@ -14,14 +14,11 @@ from drivers.errors import (
     DeviceTimeoutError,
     GunFault,
     GunJamError,
-)
-from drivers.gun_mcu import (
     GunLinkLostDuringTieError,
     GunTieUnconfirmedError,
-    McuGun,
     TieOutcomeUnknownError,
-    parse_reply,
 )
+from drivers.gun_mcu import McuGun, parse_reply
 from drivers.ports import GunPort
 from mocks.gun_firmware import McuFirmwareSim
 
