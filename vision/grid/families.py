@@ -1,0 +1,217 @@
+"""Coarse bar lines of the top layer: two families of near-parallel bars in an undistorted mask.
+
+Works on the top-layer mask resampled into an undistorted pinhole view (vision.camera_model
+.UndistortedView), where bars are straight. Pixel units here are that view's pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from scipy import ndimage
+
+
+@dataclass(frozen=True)
+class CoarseBar:
+    """A bar found in the undistorted view: centroid and unit direction (view px), its extent along the
+    direction relative to the centroid, and its mean width (view px). ``family`` is 0 or 1."""
+
+    family: int
+    centroid: NDArray[np.float64]
+    direction: NDArray[np.float64]
+    t_min: float
+    t_max: float
+    width_px: float
+    pixels: int
+
+
+def dominant_directions(mask: NDArray[np.uint8], min_separation_deg: float = 30.0) -> tuple[float, float]:
+    """The two dominant line directions (radians, in [0, pi)) of a binary mask, from the histogram of
+    edge orientations weighted by gradient magnitude.
+
+    Raises:
+        ValueError: the mask has no edges.
+    """
+    m = cv2.GaussianBlur(mask.astype(np.float32), (0, 0), 1.5)[::2, ::2]  # round off the pixel staircase
+    gx = cv2.Sobel(m, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(m, cv2.CV_32F, 0, 1, ksize=3)
+    mag = np.sqrt(gx * gx + gy * gy)
+    sel = mag > 0.05 * float(mag.max()) if mag.size else mag > 0
+    if not np.any(sel):
+        raise ValueError("mask has no edges")
+    # Edge direction is perpendicular to the gradient.
+    ang = (np.arctan2(gy[sel], gx[sel]) + np.pi / 2) % np.pi
+    hist = np.bincount((ang / np.pi * 180).astype(np.int64) % 180, weights=mag[sel], minlength=180)
+    kernel = np.exp(-0.5 * (np.arange(-6, 7) / 2.0) ** 2)
+    smooth = np.convolve(np.concatenate([hist[-6:], hist, hist[:6]]), kernel, mode="same")[6:-6]
+    first = int(np.argmax(smooth))
+    dist = np.abs((np.arange(180) - first + 90) % 180 - 90)
+    masked = np.where(dist >= min_separation_deg, smooth, -1.0)
+    second = int(np.argmax(masked))
+    return float(np.radians(first + 0.5)), float(np.radians(second + 0.5))
+
+
+def line_kernel(angle_rad: float, length: int) -> NDArray[np.uint8]:
+    """A 1-px digital line of ``length`` px at ``angle_rad`` (image x right, y down), as a kernel."""
+    half = length // 2
+    k = np.zeros((2 * half + 1, 2 * half + 1), np.uint8)
+    dx, dy = np.cos(angle_rad) * half, np.sin(angle_rad) * half
+    cv2.line(k, (round(half - dx), round(half - dy)), (round(half + dx), round(half + dy)),
+             1, 1)
+    return k
+
+
+_COORDS: dict[tuple[int, ...], tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+
+
+def _pixel_coords(shape: tuple[int, ...], step: int = 1) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Flattened x and y (in units of ``step`` px) of every ``step``-th pixel of an image (cached)."""
+    key = (*shape, step)
+    if key not in _COORDS:
+        ys, xs = np.mgrid[0:shape[0]:step, 0:shape[1]:step] // step
+        _COORDS[key] = (xs.ravel().astype(np.float64), ys.ravel().astype(np.float64))
+    return _COORDS[key]
+
+
+def _line_from_moments(m: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                                                      NDArray[np.float64], NDArray[np.float64]]:
+    """Centroids (K, 2), unit directions (K, 2) and the two variances (K,), (K,) of K pixel sets given
+    their moment sums m = (K, 6): count, sum x, sum y, sum xx, sum xy, sum yy."""
+    n = np.maximum(m[:, 0], 1.0)
+    cx, cy = m[:, 1] / n, m[:, 2] / n
+    sxx = m[:, 3] / n - cx * cx
+    sxy = m[:, 4] / n - cx * cy
+    syy = m[:, 5] / n - cy * cy
+    tr, dt = sxx + syy, sxx * syy - sxy * sxy
+    disc = np.sqrt(np.maximum(tr * tr / 4 - dt, 0.0))
+    l1, l2 = tr / 2 + disc, np.maximum(tr / 2 - disc, 0.0)
+    ang = 0.5 * np.arctan2(2 * sxy, sxx - syy)
+    return np.stack([cx, cy], axis=1), np.stack([np.cos(ang), np.sin(ang)], axis=1), l1, l2
+
+
+def find_bars(mask: NDArray[np.uint8], bar_width_px: float, min_length_px: float | None = None,
+              kernel_angles_deg: tuple[float, ...] = (-10.0, 0.0, 10.0)) -> list[CoarseBar]:
+    """Split the top-layer mask into two families by directional opening and fit a line to each bar.
+
+    ``bar_width_px`` is the expected apparent bar width in this view. The opening's line kernel is three
+    widths long: it removes the other family (whose extent along this direction is about one width)
+    and keeps bars within about +-15 degrees of its angle; ``kernel_angles_deg`` around the dominant
+    direction cover the fan of directions that perspective gives one family. Bar fragments broken by
+    occlusion or holes are merged when collinear, tested both ways (the paper's bidirectional
+    projection). Component statistics come from moment sums (np.bincount), so the cost doesn't grow
+    with the number of bars.
+
+    Raises:
+        ValueError: the mask has no edges (no bars).
+    """
+    theta = dominant_directions(mask)
+    length = int(max(7, round(3.0 * bar_width_px))) | 1
+    runs = [_family_bars(mask, fam, ang, length, bar_width_px, min_length_px, kernel_angles_deg)
+            for fam, ang in enumerate(theta)]
+    bars = [runs[0][0], runs[1][0]]
+    # Families of very different diameters: a kernel sized for the mean width is too long for the thin
+    # family (its pieces between crossings vanish). Take the thick family out of the mask, then open
+    # what is left with a kernel sized for the thin bars.
+    for fam in (0, 1):
+        other = bars[1 - fam]
+        if not other:
+            continue
+        w_other = float(np.median([b.width_px for b in other]))
+        w_own = float(np.median([b.width_px for b in bars[fam]])) if bars[fam] else w_other / 2
+        if w_other < 1.5 * w_own and bars[fam]:
+            continue
+        rest = mask & (1 - np.asarray(cv2.dilate(runs[1 - fam][1], np.ones((3, 3), np.uint8)), dtype=np.uint8))
+        short = int(max(5, round(3.0 * min(w_own, bar_width_px)))) | 1
+        if short < length - 2:
+            bars[fam] = _family_bars(rest, fam, theta[fam], short, min(w_own, bar_width_px), 2.0 * length,
+                                     kernel_angles_deg)[0]
+    return bars[0] + bars[1]
+
+
+def _family_bars(mask: NDArray[np.uint8], fam: int, ang: float, length: int, bar_width_px: float,
+                 min_length_px: float | None, kernel_angles_deg: tuple[float, ...]
+                 ) -> tuple[list[CoarseBar], NDArray[np.uint8]]:
+    """The bars of one family (directional opening at ``ang`` with a ``length``-px line kernel,
+    components, moment lines, collinear merging) and the opened mask."""
+    min_len = 2.0 * length if min_length_px is None else min_length_px
+    bars: list[CoarseBar] = []
+    opened = np.zeros_like(mask)
+    for delta in kernel_angles_deg:
+        opened |= np.asarray(cv2.morphologyEx(mask, cv2.MORPH_OPEN, line_kernel(ang + np.radians(delta), length)),
+                             dtype=np.uint8)
+    n_lab, labels = cv2.connectedComponents(opened, connectivity=8)
+    if n_lab <= 1:
+        return bars, opened
+    # Moments from every other pixel in each direction: plenty for a coarse line, four times cheaper.
+    lab = np.ascontiguousarray(labels[::2, ::2]).ravel()
+    xs_f, ys_f = _pixel_coords(labels.shape, 2)
+    bar_width_px = bar_width_px / 2.0
+    length_eff = length / 2.0
+    on = lab > 0
+    lab_on, x_on, y_on = lab[on], xs_f[on], ys_f[on]
+    m = np.stack([np.bincount(lab_on, w, n_lab) for w in
+                  (None, x_on, y_on, x_on * x_on, x_on * y_on, y_on * y_on)], axis=1)[1:].astype(np.float64)
+    c, d, l1, l2 = _line_from_moments(m)
+    ang_d = np.arctan2(d[:, 1], d[:, 0]) % np.pi
+    off = np.abs((ang_d - ang + np.pi / 2) % np.pi - np.pi / 2)
+    good = (m[:, 0] >= length_eff * bar_width_px * 0.8) & (l1 >= 9.0 * l2) & (off <= np.radians(25.0))
+    idx = np.flatnonzero(good)
+    if idx.size == 0:
+        return bars, opened
+    # Extent of each component along its own line, from its pixels' projections.
+    t = (x_on - c[lab_on - 1, 0]) * d[lab_on - 1, 0] + (y_on - c[lab_on - 1, 1]) * d[lab_on - 1, 1]
+    t_min = np.asarray(ndimage.minimum(t, lab_on, idx + 1), dtype=np.float64).reshape(-1)
+    t_max = np.asarray(ndimage.maximum(t, lab_on, idx + 1), dtype=np.float64).reshape(-1)
+    c, d, m = c[idx], d[idx], m[idx]
+    frags = [(m[k], c[k] + t_min[k] * d[k], c[k] + t_max[k] * d[k]) for k in range(idx.size)]
+    for mom, ends in _merge_collinear(frags, c, d, max(0.75, 0.6 * bar_width_px)):
+        cc, dd, _, _ = _line_from_moments(mom[None, :])
+        tt = (ends - cc[0]) @ dd[0]
+        lo, hi = 2.0 * float(tt.min()) - 1.0, 2.0 * float(tt.max()) + 1.0  # back to full view pixels
+        if hi - lo < min_len:
+            continue
+        width = 4.0 * float(mom[0]) / max(hi - lo, 1.0)  # each moment pixel stands for 4
+        bars.append(CoarseBar(fam, 2.0 * cc[0], dd[0], lo, hi, width, int(4 * mom[0])))
+    return bars, opened
+
+
+def _merge_collinear(frags: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]],
+                     centres: NDArray[np.float64], dirs: NDArray[np.float64], max_offset_px: float,
+                     max_angle_deg: float = 3.0) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """Group collinear fragments; return per group (summed moments, (2k, 2) end points)."""
+    k = len(frags)
+    parent = list(range(k))
+    if k > 1:
+        lengths = np.array([np.linalg.norm(f[2] - f[1]) for f in frags])
+        e0 = np.array([f[1] for f in frags])
+        e1 = np.array([f[2] for f in frags])
+        nrm = np.stack([-dirs[:, 1], dirs[:, 0]], axis=1)
+        parallel = np.abs(dirs @ dirs.T) >= np.cos(np.radians(max_angle_deg))
+        # off[i, j]: largest distance of j's ends from i's line.
+        off = np.maximum(np.abs(np.einsum("ik,ijk->ij", nrm, e0[None] - centres[:, None])),
+                         np.abs(np.einsum("ik,ijk->ij", nrm, e1[None] - centres[:, None])))
+        lever = np.maximum(np.abs(np.einsum("ik,ijk->ij", dirs, e0[None] - centres[:, None])),
+                           np.abs(np.einsum("ik,ijk->ij", dirs, e1[None] - centres[:, None])))
+        longer = lengths[:, None] >= lengths[None, :]
+        # The shorter piece's ends lie near the longer one's line, and the longer one's ends near the
+        # shorter one's line, with a tolerance growing with the lever arm (its direction is less sure).
+        tol = max_offset_px + lever * np.tan(np.radians(max_angle_deg))
+        ok_ij = np.where(longer, off <= max_offset_px, off <= tol)
+        ok = parallel & ok_ij & ok_ij.T
+        for i, j in zip(*np.nonzero(np.triu(ok, 1)), strict=True):
+            parent[_root(parent, int(j))] = _root(parent, int(i))
+    groups: dict[int, list[int]] = {}
+    for i in range(k):
+        groups.setdefault(_root(parent, i), []).append(i)
+    return [(np.sum([frags[i][0] for i in g], axis=0), np.array([e for i in g for e in frags[i][1:]]))
+            for g in groups.values()]
+
+
+def _root(parent: list[int], i: int) -> int:
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i

@@ -1,0 +1,188 @@
+"""Find the mat's top layer in one depth frame without a hand-set depth.
+
+Why a plane and not a depth range: with the camera tilted up to 12 degrees the top layer's depth
+varies by more than the 150 mm gap down to the bottom mat across a 70-degree view, so one range can't
+separate them. Every layer (formwork, bottom mat, top mat, the tops of boxes lying on it) is parallel,
+so one plane fit gives the normal; heights along it then separate the layers into modes.
+
+Heights ``h = n . X`` (mm) are measured along the unit normal ``n`` that points from the mat towards
+the camera, so nearer layers have larger h. All points are camera frame, mm.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+# Band kept around the top of the upper bars, mm along the normal. Below: the lower bars' silhouettes
+# reach (r_lower + 2 r_upper) below the upper tops, under 45 mm for bars up to 32/25 mm. Above: depth
+# noise; boxes lying on the mat rise 25 mm or more above it.
+BAND_BELOW_MM = 55.0
+BAND_ABOVE_MM = 12.0
+CLUTTER_ABOVE_MM = 15.0
+
+
+class TopLayerNotFound(ValueError):
+    """No depth mode looks like a bar grid (too few points, or only compact blobs)."""
+
+
+@dataclass(frozen=True)
+class TopLayer:
+    """The plane through the tops of the upper bars: points X with ``normal . X == offset_mm``.
+
+    ``normal`` (3,) is unit and points towards the camera; ``offset_mm`` is negative (the mat is in
+    front of the camera). ``depth_mm`` is the plane's depth on the optical axis.
+    """
+
+    normal: NDArray[np.float64]
+    offset_mm: float
+    depth_mm: float
+
+    def height(self, X: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Height above the plane (mm, positive towards the camera) of (..., 3) points."""
+        return np.asarray(X) @ self.normal - self.offset_mm
+
+
+def _fit_plane_lsq(P: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
+    c = P.mean(axis=0)
+    Q = P - c
+    _, vecs = np.linalg.eigh(Q.T @ Q)
+    n = vecs[:, 0]
+    if n @ c > 0:  # point the normal towards the camera (origin)
+        n = -n
+    return n, float(n @ c)
+
+
+def ransac_plane(P: NDArray[np.float64], threshold_mm: float, rng: np.random.Generator,
+                 iterations: int = 120, sample: int = 1000) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
+    """Dominant plane of (N, 3) points: RANSAC on a subsample, then a least-squares refit on inliers.
+
+    Returns (unit normal towards the camera, offset, inlier mask over all N points).
+
+    Raises:
+        TopLayerNotFound: fewer than 3 points.
+    """
+    n_pts = P.shape[0]
+    if n_pts < 3:
+        raise TopLayerNotFound("too few depth points to fit a plane")
+    sub = P[rng.choice(n_pts, size=min(sample, n_pts), replace=False)]
+    idx = rng.integers(0, sub.shape[0], size=(iterations, 3))
+    a, b, c = sub[idx[:, 0]], sub[idx[:, 1]], sub[idx[:, 2]]
+    normals = np.cross(b - a, c - a)
+    norms = np.linalg.norm(normals, axis=1)
+    ok = norms > 1e-6
+    normals = normals[ok] / norms[ok, None]
+    if normals.shape[0] == 0:
+        raise TopLayerNotFound("depth points are degenerate (collinear)")
+    offsets = np.einsum("ij,ij->i", normals, a[ok])
+    counts = (np.abs(sub @ normals.T - offsets) < threshold_mm).sum(axis=0)
+    best = int(np.argmax(counts))
+    n, d = normals[best], float(offsets[best])
+    inliers = np.abs(P @ n - d) < threshold_mm
+    for _ in range(2):
+        if inliers.sum() < 3:
+            break
+        n, d = _fit_plane_lsq(P[inliers])
+        inliers = np.abs(P @ n - d) < threshold_mm
+    if n @ P[inliers].mean(axis=0) > 0 if inliers.any() else False:
+        n, d = -n, -d
+    return n, d, inliers
+
+
+def _modes(h: NDArray[np.float64], bin_mm: float = 2.0, sigma_mm: float = 3.0, window_mm: float = 6.0,
+           min_fraction: float = 0.01) -> list[float]:
+    """Heights of the significant modes of h (mass within +-window_mm at least min_fraction of all
+    points), nearest (largest h) first. Light smoothing keeps the upper and lower bars' tops apart
+    (they differ by the upper bar's diameter, 10 mm or more)."""
+    lo, hi = float(h.min()), float(h.max())
+    nb = max(3, int((hi - lo) / bin_mm) + 3)
+    hist, edges = np.histogram(h, bins=nb, range=(lo - bin_mm, lo + (nb - 1) * bin_mm))
+    half_k = int(np.ceil(3 * sigma_mm / bin_mm))
+    kernel = np.exp(-0.5 * (np.arange(-half_k, half_k + 1) * bin_mm / sigma_mm) ** 2)
+    smooth = np.convolve(np.pad(hist.astype(float), half_k), kernel / kernel.sum(), mode="valid")
+    centres = 0.5 * (edges[:-1] + edges[1:])
+    is_peak = np.zeros(nb, bool)
+    is_peak[1:-1] = (smooth[1:-1] >= smooth[:-2]) & (smooth[1:-1] > smooth[2:])
+    csum = np.concatenate([[0], np.cumsum(hist)])
+    half = round(window_mm / bin_mm)
+    idx = np.flatnonzero(is_peak)
+    mass = csum[np.minimum(idx + half + 1, nb)] - csum[np.maximum(idx - half, 0)]
+    keep = idx[mass >= min_fraction * h.size]
+    return sorted((float(centres[i]) for i in keep), reverse=True)
+
+
+def _not_blobs(rc: NDArray[np.int64], grid_shape: tuple[int, int]) -> NDArray[np.bool_]:
+    """For grid cells ``rc`` (N, 2: row, col) of one height mode, False for those in compact blobs
+    (the tops of boxes: filled, squat, and small against the frame), True for the rest (bars: long)."""
+    mask = np.zeros(grid_shape, np.uint8)
+    mask[rc[:, 0], rc[:, 1]] = 1
+    _, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    gh, gw = grid_shape
+    bw, bh, area = stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT], stats[:, cv2.CC_STAT_AREA]
+    squat = np.maximum(bw, bh) < 3 * np.minimum(bw, bh)  # a box top; a piece of bar is long
+    blob = (area >= 6) & (area > 0.45 * bw * bh) & squat & (bw < 0.45 * gw) & (bh < 0.45 * gh)
+    blob[0] = False
+    return ~blob[labels[rc[:, 0], rc[:, 1]]]
+
+
+def find_top_layer(X: NDArray[np.float64], rc: NDArray[np.int64], grid_shape: tuple[int, int],
+                   rng: np.random.Generator | None = None) -> TopLayer:
+    """Locate the top layer among (N, 3) valid camera points ``X``, sampled on a regular grid of
+    ``grid_shape`` at cells ``rc`` (N, 2: row, col).
+
+    The dominant plane gives the normal. The nearest height mode whose points, once compact blobs (box
+    tops) are set aside, spread over a large part of the image is the sheet of the upper bars' tops; a
+    RANSAC fit to it then gives the plane.
+
+    Raises:
+        TopLayerNotFound: nothing grid-like was found.
+    """
+    rng = np.random.default_rng(12345) if rng is None else rng
+    if X.shape[0] < 200:
+        raise TopLayerNotFound(f"only {X.shape[0]} valid depth points")
+    n, _, _ = ransac_plane(X, threshold_mm=10.0, rng=rng)
+    h = X @ n
+    gh, gw = grid_shape
+    # Candidate sheets, nearest first, judged lazily: (bar-like mass, spreads over the frame).
+    modes = _modes(h)
+    judged: dict[float, tuple[int, bool]] = {}
+
+    def judge(mode: float) -> tuple[int, bool]:
+        if mode not in judged:
+            sel = np.flatnonzero(np.abs(h - mode) < 6.0)
+            sel = sel[_not_blobs(rc[sel], grid_shape)] if sel.size >= 50 else sel[:0]
+            if sel.size < 0.01 * h.size or sel.size < 50:
+                judged[mode] = (int(sel.size), False)
+            else:
+                pv, pu = rc[sel, 0], rc[sel, 1]
+                su = np.percentile(pu, 95) - np.percentile(pu, 5)
+                sv = np.percentile(pv, 95) - np.percentile(pv, 5)
+                judged[mode] = (int(sel.size), bool(su >= 0.45 * gw and sv >= 0.45 * gh and su * sv >= 0.3 * gw * gh))
+        return judged[mode]
+
+    chosen = None
+    for mode in modes:
+        mass, spreads = judge(mode)
+        if not spreads:
+            continue
+        # Scattered clutter tops can spread too; they are much lighter than the bar sheet just under
+        # them (the tops of the upper bars lie within 45 mm of those of the lower bars).
+        below = [judge(m2)[0] for m2 in modes if mode - 45.0 <= m2 <= mode - 8.0 and judge(m2)[1]]
+        if below and max(below) >= 3 * mass and mass < 0.03 * h.size:
+            continue
+        chosen = mode
+        break
+    if chosen is None:
+        raise TopLayerNotFound("no depth layer spreads like a bar grid over the image")
+    near = np.abs(h - chosen) < 8.0
+    n2, d2, _ = ransac_plane(X[near], threshold_mm=4.0, rng=rng, iterations=100)
+    if float(n2 @ n) < np.cos(np.radians(3.0)):  # a plane across bars rather than along their tops
+        n2, d2 = n, chosen
+    hs = X[near] @ n2 - d2
+    sheet = hs[np.abs(hs) < 8.0]
+    top = d2 + (float(np.percentile(sheet, 75)) if sheet.size else 0.0)
+    depth = float(top / n2[2]) if abs(n2[2]) > 1e-6 else float(np.median(X[near, 2]))
+    return TopLayer(normal=n2, offset_mm=float(top), depth_mm=depth)
