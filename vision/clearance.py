@@ -54,7 +54,7 @@ def check_clearance(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, cro
         normal = -normal
     half = int(np.ceil(1.5 * params.radius_mm * max(intrinsics.fx, intrinsics.fy) / tie[2]))
     centre, _ = cv2.projectPoints(tie[None, :], np.zeros(3), np.zeros(3), intrinsics.K, intrinsics.dist_coeffs)
-    u0, v0 = (int(round(c)) for c in centre.reshape(2))
+    u0, v0 = (round(float(c)) for c in centre.reshape(2))
     h, w = depth.shape
     x0, x1, y0, y1 = max(0, u0 - half), min(w, u0 + half + 1), max(0, v0 - half), min(h, v0 + half + 1)
     if x0 >= x1 or y0 >= y1:
