@@ -35,7 +35,7 @@ from drivers.ports import ArmPort, Tool
 from motion.envelope import EnvelopeViolation, SafetyEnvelope
 from motion.stations import FieldOfView, Station, StationUnreachableError, plan_stations
 from motion.tie_motion import TieMotionParams
-from vision import detect_capture
+from vision import detect_capture, prepare_camera
 
 CONFIG_SNAPSHOT = "config.json"
 _SETUP_ERRORS = (DevicesNotConnectedError, CalibrationError, EnvelopeViolation, StationUnreachableError, ArmFault)
@@ -136,6 +136,7 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
                             blend_mm=m.blend_mm),
             m.station_speed_mm_s, m.station_accel_mm_s2)
         method = config.vision.method
+        prepare_camera(calibration.intrinsics)  # the lens tables, once, not on the first station's clock
         progress = stack.enter_context(RunProgress(console, len(stations), verbose=verbose))
         runner = JobRunner(
             camera=devices.camera, arm=arm, gun=devices.gun, calibration=calibration, stations=stations,
