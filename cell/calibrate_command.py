@@ -35,7 +35,7 @@ from cell.wizard import CalibrationWizard, WizardFailed, WizardSettings
 from cell.wizard_ports import ArmCameraPorts, ProbeOperator, WizardAborted
 from cell.wizard_report import displacement_table, probe_text
 from cell.wizard_ui import ConsoleUI, GuidedThenConfirmed, TerminalOperator
-from cell.wizard_validate import MatValidationError, MatValidator
+from cell.wizard_validate import MatValidation, MatValidationError, MatValidator
 from drivers.errors import DeviceError, DevicesNotConnectedError
 from drivers.ports import ArmPort, CameraPort
 
@@ -105,8 +105,16 @@ def _calibrate_sim(args: argparse.Namespace, ui: ConsoleUI) -> int:
         wizard = CalibrationWizard(ports, ui, sim.initial, args.out, board=sim.board,
                                    settings=WizardSettings(reachable=sim.reachable), truth=sim.truth)
         result = wizard.run()
-    _write_json(args.json, {**result.metrics, "saved": None if result.saved is None else str(result.saved),
-                            "passed": result.passed})
+    metrics: dict[str, Any] = {**result.metrics, "saved": None if result.saved is None else str(result.saved),
+                               "passed": result.passed}
+    if result.saved is not None and result.outcome is not None:
+        # The board is cleared away and the mat validation runs at the crossings, as the cell will tie them.
+        ui.say("The board is taken away: validating the new calibration at the crossings of the mat.")
+        on_mat = _validate_on_sim_mat(result.outcome.calibration, str(result.saved), args.seed, 2.0, ui,
+                                      load_config(args.config))
+        metrics["validation_board"] = metrics.get("validation")
+        metrics["validation"] = on_mat.as_dict()
+    _write_json(args.json, metrics)
     return 0 if result.saved is not None else 1
 
 
@@ -151,27 +159,37 @@ def run_validate(args: argparse.Namespace, input_fn: Callable[[str], str] | None
 
 
 def _validate_sim(args: argparse.Namespace, ui: ConsoleUI) -> int:
+    from mocks.rig import SimRig
     from mocks.sim_calibration import perturbed_calibration
+
+    config = load_config(args.config)
+    if args.calibration is not None:
+        calibration, source = load_calibration(args.calibration), str(args.calibration)
+    else:
+        calibration, source = perturbed_calibration(SimRig()), "sim: deliberately perturbed calibration"
+    result = _validate_on_sim_mat(calibration, source, args.seed, args.tolerance_mm, ui, config)
+    _write_json(args.json, {"calibration": source, **result.as_dict()})
+    return 0 if result.passed else 1
+
+
+def _validate_on_sim_mat(calibration: CellCalibration, source: str, seed: int, tolerance_mm: float, ui: ConsoleUI,
+                         config: CellConfig) -> MatValidation:
+    """The two validations on the simulated mat, with a sim operator touching the true tie points."""
     from mocks.sim_cell import SimOptions, build_sim_cell
     from mocks.sim_operator import SimOperator
 
-    config = load_config(args.config)
     options = SimOptions(mat_seed=config.sim.mat_seed, clutter_count=config.sim.clutter_count,
                          missing_bar_fraction=config.sim.missing_bar_fraction, artefacts=config.sim.artefacts,
-                         render_seed=config.sim.render_seed + args.seed)
+                         render_seed=config.sim.render_seed + seed)
     with tempfile.TemporaryDirectory(prefix="rebar-validate-") as state_dir:
         sim = build_sim_cell(options, Path(state_dir))
         assert sim.arm is not None
-        if args.calibration is not None:
-            calibration, source = load_calibration(args.calibration), str(args.calibration)
-            check_matches_camera(calibration, sim.camera.serial)
-        else:
-            calibration, source = perturbed_calibration(sim.rig), "sim: deliberately perturbed calibration"
-        operator = SimOperator(sim.arm, sim.rig.T_flange_probe, np.random.default_rng(args.seed + 2000),
+        check_matches_camera(calibration, sim.camera.serial)
+        operator = SimOperator(sim.arm, sim.rig.T_flange_probe, np.random.default_rng(seed + 2000),
                                tie_points_base_mm=sim.world.tie_points_base)
         with sim.arm, sim.camera:
             ports = ArmCameraPorts(sim.arm, sim.camera, operator, calibration.T_flange_probe)
-            return _validate(ports, calibration, source, args, ui, config)
+            return _run_mat_validation(ports, calibration, source, tolerance_mm, ui, config)
 
 
 def _validate_real(args: argparse.Namespace, ui: ConsoleUI) -> int:
@@ -192,15 +210,21 @@ def _validate_real(args: argparse.Namespace, ui: ConsoleUI) -> int:
 
 def _validate(ports: ArmCameraPorts, calibration: CellCalibration, source: str, args: argparse.Namespace,
               ui: ConsoleUI, config: CellConfig) -> int:
+    result = _run_mat_validation(ports, calibration, source, args.tolerance_mm, ui, config)
+    _write_json(args.json, {"calibration": source, **result.as_dict()})
+    return 0 if result.passed else 1
+
+
+def _run_mat_validation(ports: ArmCameraPorts, calibration: CellCalibration, source: str, tolerance_mm: float,
+                        ui: ConsoleUI, config: CellConfig) -> MatValidation:
     ui.say(f"Validating {source} (camera {calibration.camera_serial}).")
-    result = MatValidator(ports, calibration, method=config.vision.method, tolerance_mm=args.tolerance_mm).run()
+    result = MatValidator(ports, calibration, method=config.vision.method, tolerance_mm=tolerance_mm).run()
     shift = ", ".join(f"{v:+.0f}" for v in result.shift_mm)
     ui.show(displacement_table(result.displacement,
                                f"Displacement test (the paper's Table 3): tool moved ({shift}) mm; a crossing "
                                "seen from the first camera pose moves the opposite way"))
     ui.say(probe_text(result.probe), style="green" if result.passed else "red")
-    _write_json(args.json, {"calibration": source, **result.as_dict()})
-    return 0 if result.passed else 1
+    return result
 
 
 # -- shared ------------------------------------------------------------------------------------------

@@ -72,7 +72,9 @@ def test_sim_calibrate_json_meets_targets(calibrated: Calibrated) -> None:
     probe = m["validation"]["probe"]
     assert probe["points"] >= 9 and probe["max_mm"] <= 1.5 and probe["rms_mm"] > 0
     rows = m["validation"]["displacement"]["rows"]
-    assert len(rows) == 3 and all(r["inaccuracy_mm"] < 0.2 for r in rows)
+    assert len(rows) == 8 and all(r["inaccuracy_mm"] < 0.5 for r in rows)  # at 8 crossings of the mat
+    board = m["validation_board"]
+    assert board["probe"]["max_mm"] <= 1.5 and all(r["inaccuracy_mm"] < 0.2 for r in board["displacement"]["rows"])
     assert m["saved"] == str(path) and m["passed"] is True
     # The live figures were shown: coverage grid, per-touch leave-one-out residuals, the Table 3 note.
     assert "coverage" in text and "leave-one-out RMS" in text and "cannot see" in text
