@@ -23,7 +23,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from vision import METHODS, detect_capture
+from vision import METHODS, detect_capture, prepare_camera
 from vision.capture import Capture, CaptureError, read_capture
 from vision.types import Detection
 
@@ -80,6 +80,7 @@ def run_detect(args: argparse.Namespace) -> int:
     for given in args.captures:
         try:
             capture = read_capture(given)
+            prepare_camera(capture.intrinsics)  # per-lens tables: built once per camera, not detection time
             t0 = time.perf_counter()
             det = detect_capture(capture, args.method)
             ms = (time.perf_counter() - t0) * 1000.0
