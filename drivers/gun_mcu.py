@@ -18,6 +18,7 @@ from typing import NoReturn, Self
 
 import serial
 
+from drivers.connection import released_on_failure
 from drivers.errors import (
     DeviceNotConnectedError,
     DeviceProtocolError,
@@ -145,12 +146,8 @@ class McuGun:
                                 timeout_s=READ_POLL_S, write_timeout_s=self._write_timeout_s)
         self._rx.clear()
         self._lost = None
-        try:
-            with self._lock:
-                self._ping()
-        except BaseException:
-            self._close()
-            raise
+        with released_on_failure(self._close), self._lock:
+            self._ping()
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -22,6 +22,7 @@ from typing import Self
 
 import serial
 
+from drivers.connection import released_on_failure
 from drivers.errors import DeviceNotConnectedError
 from drivers.ports import GunHealth, TieResult
 from drivers.serial_port import SERIAL_IO_ERRORS, open_serial
@@ -84,12 +85,9 @@ class RelayGun:
         """
         self._ser = open_serial(self.port, device=self.device, baudrate=self._baudrate,
                                 timeout_s=0.0, write_timeout_s=self._write_timeout_s)
-        try:
+        with released_on_failure(self._close):
             self._write(self._off, "switching the relay OFF at start-up")
             self._sleep(self._settle_s)
-        except BaseException:
-            self._close()
-            raise
         return self
 
     def __exit__(self, *exc: object) -> None:

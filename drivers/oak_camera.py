@@ -19,6 +19,7 @@ from typing import Self
 
 import depthai as dai
 
+from drivers.connection import released_on_failure
 from drivers.errors import DeviceNotConnectedError, DeviceNotFoundError
 from drivers.oak_frames import (
     DEPTH_STREAM,
@@ -99,11 +100,8 @@ class OakCamera:
             self._device = dai.Device(info)
         except RuntimeError as exc:
             raise DeviceNotConnectedError("camera", f"found {info.getDeviceId()} but could not open it: {exc}") from exc
-        try:
+        with released_on_failure(self._release):
             self._start(self._device)
-        except BaseException:
-            self._release()
-            raise
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -29,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibration.transforms import invert, rotation_angle_deg
+from drivers.connection import released_on_failure
 from drivers.errors import (
     ArmFault,
     DeviceNotConnectedError,
@@ -122,11 +123,8 @@ class URArm:
 
     # ----- connection ------------------------------------------------------------------------------
     def __enter__(self) -> Self:
-        try:
+        with released_on_failure(self._close_clients):
             self._connect()
-        except BaseException:
-            self._close_clients()
-            raise
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -21,21 +21,9 @@ from drivers.errors import (
 from drivers.gun_mcu import McuGun, parse_reply
 from drivers.ports import GunPort
 from mocks.gun_firmware import McuFirmwareSim
+from tests.gun_helpers import Fires
 
 SEQ = 1000
-
-
-class Fires:
-    def __init__(self) -> None:
-        self.count = 0
-
-    def __call__(self) -> None:
-        self.count += 1
-
-
-@pytest.fixture
-def fires() -> Fires:
-    return Fires()
 
 
 @pytest.fixture

@@ -12,23 +12,11 @@ from drivers.errors import DeviceNotConnectedError
 from drivers.gun_relay import RelayGun, relay_frame
 from drivers.ports import GunPort
 from mocks.gun_firmware import RelayFirmwareSim
+from tests.gun_helpers import Fires
 
 ON = bytes.fromhex("A00101A2")
 OFF = bytes.fromhex("A00100A1")
 PULSE_S = 0.1
-
-
-class Fires:
-    def __init__(self) -> None:
-        self.count = 0
-
-    def __call__(self) -> None:
-        self.count += 1
-
-
-@pytest.fixture
-def fires() -> Fires:
-    return Fires()
 
 
 @pytest.fixture
