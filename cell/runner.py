@@ -227,9 +227,18 @@ class JobRunner:
         margin = self.settings.edge_margin_px
         uv = np.array([[c.u, c.v] for c in detection.crossings]).reshape(-1, 2)
         points = apply(T_base_camera, np.array([c.xyz_camera_mm for c in detection.crossings]).reshape(-1, 3))
-        in_image = ((uv[:, 0] >= margin) & (uv[:, 0] <= width - 1 - margin)
-                    & (uv[:, 1] >= margin) & (uv[:, 1] <= height - 1 - margin))
-        inside = in_image & station.well_inside(points) if len(points) else in_image
+        in_image = _inside_image(uv, width, height, margin)
+        if len(points):
+            # A crossing is tied from the station that has it well inside. One that no later station will
+            # see well (its own station's detection missed it) is taken here if it is clear of the border.
+            later = self.stations[self._station_pos + 1:]
+            seen_later = np.zeros(len(points), dtype=bool)
+            for other in later:
+                seen_later |= other.well_inside(points)
+            fallback = ~seen_later & _inside_image(uv, width, height, 3 * margin)
+            inside = in_image & (station.well_inside(points) | fallback)
+        else:
+            inside = in_image
         confident = np.array([c.confidence >= self.settings.min_confidence for c in detection.crossings], dtype=bool)
         accepted = inside & confident
         known = self.journal.known_positions()
@@ -380,6 +389,11 @@ class JobRunner:
         if transition.target in (State.CAPTURE, State.ORDER) and transition.source is not State.DETECT:
             done = sum(1 for state in self.journal.station_states().values() if state == "done")
             self.progress.station_started(self._station.index, done)
+
+
+def _inside_image(uv: NDArray[np.float64], width: int, height: int, margin: float) -> NDArray[np.bool_]:
+    return ((uv[:, 0] >= margin) & (uv[:, 0] <= width - 1 - margin)
+            & (uv[:, 1] >= margin) & (uv[:, 1] <= height - 1 - margin))
 
 
 def _near_any(point: NDArray[np.float64], others: NDArray[np.float64], radius_mm: float) -> bool:
