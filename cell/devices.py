@@ -15,7 +15,6 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from rich.prompt import Confirm
 
 from cell.config import CellConfig
 from drivers.errors import DevicesNotConnectedError
@@ -28,8 +27,8 @@ class CellDevices:
     """The open devices, plus what the runner needs to know about them.
 
     ``clock`` gives the job's time (s): simulated time in the sim. ``inspector`` answers whether a
-    crossing already carries wire (an inspection in the sim, the operator on a real cell). ``sim`` is the
-    simulated world when one is in use.
+    crossing already carries wire: an inspection in the sim; None on a real cell, where the operator
+    does. ``sim`` is the simulated world when one is in use.
     """
 
     camera: CameraPort
@@ -42,14 +41,6 @@ class CellDevices:
 
     def last_tie_error(self) -> float | None:
         return self.sim.last_tie_error_mm() if self.sim is not None else None
-
-
-class OperatorInspector:
-    """On a real cell, a tie left unconfirmed by a crash is settled by asking the operator to look."""
-
-    def has_wire(self, position_mm: NDArray[np.float64]) -> bool:
-        where = ", ".join(f"{v:.0f}" for v in position_mm)
-        return bool(Confirm.ask(f"A tie at ({where}) mm was started but never confirmed. Is there wire on it?"))
 
 
 def _reach_check(config: CellConfig) -> Callable[[NDArray[np.float64]], bool]:
@@ -102,7 +93,7 @@ def open_devices(config: CellConfig, run_dir: Path, stack: contextlib.ExitStack)
         inspector: Any = sim
     else:
         clock = _wall_clock()
-        inspector = OperatorInspector()
+        inspector = None  # a person at the cell: the job supplies its operator
     return CellDevices(camera, arm, gun, clock, inspector, sim, _reach_check(config))
 
 

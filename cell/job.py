@@ -25,9 +25,10 @@ from cell.config import CellConfig, parse_config
 from cell.devices import CellDevices, open_devices
 from cell.guarded_arm import GuardedArm
 from cell.journal import Journal
+from cell.operator import ConsoleOperator, operator_for
 from cell.progress import RunProgress
 from cell.recording import RunRecorder
-from cell.runner import JobRunner, RunnerSettings
+from cell.runner import JobRunner, Operator, RunnerSettings, TieInspector
 from cell.summary import JobSummary, print_summary, summarise, write_summary_json
 from cell.tie_planner import TiePathPlanner
 from drivers.errors import ArmFault, DevicesNotConnectedError, EmergencyStopError, ProtectiveStopError
@@ -58,8 +59,8 @@ def default_run_dir() -> Path:
 
 
 def start_job(config: CellConfig, run_dir: Path, *, rrd_path: Path | None, console: Console,
-              verbose: bool = False, unlock_confirmed: bool = False) -> JobResult:
-    """A new job in a new (or empty) run folder."""
+              verbose: bool = False, unlock_confirmed: bool = False, operator: Operator | None = None) -> JobResult:
+    """A new job in a new (or empty) run folder. ``operator`` defaults to the terminal's user, if any."""
     run_dir = Path(run_dir)
     if run_dir.exists() and any(run_dir.iterdir()):
         raise RunFolderError(f"{run_dir} already holds a run; pick another --run-dir or use --resume {run_dir}")
@@ -68,7 +69,8 @@ def start_job(config: CellConfig, run_dir: Path, *, rrd_path: Path | None, conso
     try:
         (run_dir / CONFIG_SNAPSHOT).write_text(json.dumps(config.model_dump(mode="json"), indent=1))
         journal = Journal(run_dir, create=True)
-        return _run(config, run_dir, journal, rrd_path or run_dir / "run.rrd", console, verbose, unlock_confirmed)
+        return _run(config, run_dir, journal, rrd_path or run_dir / "run.rrd", console, verbose, unlock_confirmed,
+                    operator)
     except _SETUP_ERRORS:
         # Nothing was tied (the job failed while setting up): leave no half-made run folder behind.
         if created:
@@ -80,7 +82,7 @@ def start_job(config: CellConfig, run_dir: Path, *, rrd_path: Path | None, conso
 
 
 def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbose: bool = False,
-               unlock_confirmed: bool = False) -> JobResult:
+               unlock_confirmed: bool = False, operator: Operator | None = None) -> JobResult:
     """Continue an interrupted job with the configuration it started with."""
     run_dir = Path(run_dir)
     snapshot = run_dir / CONFIG_SNAPSHOT
@@ -90,7 +92,7 @@ def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbos
     journal = Journal(run_dir, create=False)
     next_part = int(journal.get_meta("parts") or 0) + 1
     return _run(config, run_dir, journal, rrd_path or run_dir / f"run.part{next_part}.rrd", console, verbose,
-                unlock_confirmed)
+                unlock_confirmed, operator)
 
 
 def _check_arm_ready(arm: ArmPort, unlock_confirmed: bool) -> None:
@@ -111,7 +113,7 @@ def _check_arm_ready(arm: ArmPort, unlock_confirmed: bool) -> None:
 
 
 def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, console: Console,
-         verbose: bool, unlock_confirmed: bool = False) -> JobResult:
+         verbose: bool, unlock_confirmed: bool = False, operator: Operator | None = None) -> JobResult:
     wall_start = time.perf_counter()
     journal.set_meta("parts", int(journal.get_meta("parts") or 0) + 1)
     with contextlib.ExitStack() as stack:
@@ -138,6 +140,7 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
         method = config.vision.method
         prepare_camera(calibration.intrinsics)  # the lens tables, once, not on the first station's clock
         progress = stack.enter_context(RunProgress(console, len(stations), verbose=verbose))
+        operator = operator or operator_for(console)
         runner = JobRunner(
             camera=devices.camera, arm=arm, gun=devices.gun, calibration=calibration, stations=stations,
             planner=planner, detect=lambda capture: detect_capture(capture, method), journal=journal,
@@ -146,7 +149,7 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
                                     merge_radius_mm=config.run.merge_radius_mm,
                                     min_confidence=config.run.min_confidence,
                                     edge_margin_px=config.stations.edge_margin_px),
-            clock=devices.clock, inspector=devices.inspector,
+            clock=devices.clock, inspector=devices.inspector or _inspector(operator), operator=operator,
             tie_error=devices.last_tie_error,
         )
         state = runner.run()
@@ -168,6 +171,21 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
         console.print(f"[red]The job stopped: {fault}[/red]\nResume it with: rebar-cell run --resume {run_dir}")
     write_summary_json(run_dir / "summary.json", summary)
     return JobResult(summary, run_dir, rrd_path, fault)
+
+
+def _inspector(operator: object) -> TieInspector:
+    """On a real cell the inspector is the operator, if one is at the terminal; otherwise a resume with an
+    unconfirmed tie must refuse rather than guess."""
+    if isinstance(operator, ConsoleOperator):
+        return operator
+    return _RefuseToGuess()
+
+
+class _RefuseToGuess:
+    def has_wire(self, position_mm: np.ndarray) -> bool:
+        where = ", ".join(f"{v:.0f}" for v in position_mm)
+        raise RuntimeError(f"a tie at ({where}) mm was started but never confirmed, and no operator is at the "
+                           "terminal to inspect it: resume from a terminal")
 
 
 def _accumulate(journal: Journal, software_s: float, detect_s: float, plan_s: float) -> dict[str, float]:

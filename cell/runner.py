@@ -23,7 +23,7 @@ from cell.interlock import check_ready_to_tie
 from cell.journal import FoundCrossing, Journal, JournalCrossing, TieState
 from cell.recording import RunRecorder
 from cell.state_machine import Event, State, StateMachine, Transition
-from drivers.errors import DeviceError, TieOutcomeUnknownError
+from drivers.errors import DeviceError, ProtectiveStopError, TieOutcomeUnknownError
 from drivers.ports import CameraPort, GunPort, PathWaypoint, Tool
 from motion import order_ties
 from motion.envelope import EnvelopeViolation
@@ -33,6 +33,7 @@ from vision.capture import CameraIntrinsics, Capture, write_capture
 from vision.clearance import ClearanceParams, check_clearance
 
 _T = TypeVar("_T")
+_FAULTS = (DeviceError, EnvelopeViolation, RuntimeError, ValueError)
 
 
 class TiePlanner(Protocol):
@@ -71,6 +72,28 @@ class ProgressSink(Protocol):
     def note(self, text: str) -> None: ...
 
     def warn(self, text: str) -> None: ...
+
+
+class Operator(Protocol):
+    """The person at the cell, as the runner needs them during a job."""
+
+    def continue_after_pause(self) -> bool:
+        """The job is paused (the arm stopped): True to go on, False to abort it."""
+        ...
+
+    def confirm_unlock(self, reason: str) -> bool:
+        """The arm is in a protective stop: True once the cell is safe and the stop may be unlocked."""
+        ...
+
+
+class UnattendedOperator:
+    """No one at the keyboard (CI, scripts): never continue after a pause, never unlock."""
+
+    def continue_after_pause(self) -> bool:
+        return False
+
+    def confirm_unlock(self, reason: str) -> bool:
+        return False
 
 
 class NullProgress:
@@ -127,7 +150,7 @@ class JobRunner:
                  stations: Sequence[Station], planner: TiePlanner, detect: Callable[[Capture], Detection],
                  journal: Journal, recorder: RunRecorder, run_dir: Path, settings: RunnerSettings,
                  clock: Callable[[], float], inspector: TieInspector,
-                 progress: ProgressSink | None = None,
+                 progress: ProgressSink | None = None, operator: Operator | None = None,
                  tie_error: Callable[[], float | None] | None = None) -> None:
         self.camera, self.arm, self.gun = camera, arm, gun
         self.calibration = calibration
@@ -141,6 +164,7 @@ class JobRunner:
         self.clock = clock
         self.inspector = inspector
         self.progress: ProgressSink = progress or NullProgress()
+        self.operator: Operator = operator or UnattendedOperator()
         self.tie_error = tie_error or (lambda: None)
         self.stats = RunStats()
         self.machine = StateMachine([self._log_transition])
@@ -152,7 +176,8 @@ class JobRunner:
 
     # -- public ------------------------------------------------------------------------------------
     def run(self) -> State:
-        """Run to DONE, or to ABORTED after a fault (the journal stays consistent either way)."""
+        """Run to DONE, or to ABORTED after a fault the operator did not clear (the journal stays
+        consistent either way). Ctrl-C stops the arm and pauses; the operator continues or aborts."""
         started = time.perf_counter()
         try:
             self.journal.plan_stations(len(self.stations))
@@ -160,16 +185,57 @@ class JobRunner:
             self._resolve_unconfirmed_ties()
             self._begin()
             while not self.machine.finished:
-                self._step()
+                self._step_or_recover()
         except KeyboardInterrupt:
             self.machine.fire(Event.ABORT, "operator interrupt")
-        except (DeviceError, EnvelopeViolation, RuntimeError, ValueError) as exc:
-            self.fault = exc
-            self.machine.fire(Event.FAULT, f"{type(exc).__name__}: {exc}")
-            self.machine.fire(Event.ABORT, "job stopped after a fault; resume with --resume")
+        except _FAULTS as exc:
+            self._stop_for(exc)
         finally:
             self.stats.wall_s += time.perf_counter() - started
         return self.machine.state
+
+    def _step_or_recover(self) -> None:
+        """One step; a pause or a protective stop goes to the operator, who may let the job go on."""
+        interrupted_in = self.machine.state
+        try:
+            self._step()
+        except KeyboardInterrupt:
+            self._stop_arm()
+            self.machine.fire(Event.PAUSE, "operator interrupt: arm stopped")
+            if not self.operator.continue_after_pause():
+                self.machine.fire(Event.ABORT, "operator aborted the job; resume it with --resume")
+                return
+            self._continue(interrupted_in)
+        except ProtectiveStopError as exc:
+            self.fault = exc
+            self.machine.fire(Event.FAULT, f"{type(exc).__name__}: {exc}")
+            if not self.operator.confirm_unlock(str(exc)):
+                self.machine.fire(Event.ABORT, "job stopped after a fault; resume with --resume")
+                return
+            self._device(self.arm.unlock_protective_stop)
+            self.fault = None
+            self.machine.fire(Event.RECOVERED, "operator confirmed the cell is safe; protective stop unlocked")
+            self._continue(interrupted_in)
+
+    def _continue(self, interrupted_in: State) -> None:
+        """Leave PAUSED: settle any tie the interruption left unconfirmed, then recapture or re-plan."""
+        self._resolve_unconfirmed_ties()
+        if interrupted_in in (State.CAPTURE, State.DETECT):
+            self.machine.fire(Event.CONTINUE_CAPTURE, f"station {self._station.index}")
+        else:
+            self._at_tie = None
+            self.machine.fire(Event.CONTINUE_TIES, f"station {self._station.index}: re-planning what is left")
+
+    def _stop_for(self, exc: BaseException) -> None:
+        self.fault = exc
+        self.machine.fire(Event.FAULT, f"{type(exc).__name__}: {exc}")
+        self.machine.fire(Event.ABORT, "job stopped after a fault; resume with --resume")
+
+    def _stop_arm(self) -> None:
+        try:
+            self._device(self.arm.stop)
+        except DeviceError as exc:  # the pause still stands; say why the stop command failed
+            self.progress.warn(f"could not command the arm to stop: {exc}")
 
     # -- the steps ---------------------------------------------------------------------------------
     def _begin(self) -> None:

@@ -67,3 +67,64 @@ def test_an_emergency_stop_is_never_cleared_by_software() -> None:
     with pytest.raises(EmergencyStopError, match="release it at the cell"):
         _check_arm_ready(arm, unlock_confirmed=True)
     assert arm.status().emergency_stop
+
+
+class _ScriptedOperator:
+    def __init__(self, unlock: bool, resume: bool) -> None:
+        self.unlock, self.resume = unlock, resume
+        self.asked: list[str] = []
+
+    def continue_after_pause(self) -> bool:
+        self.asked.append("pause")
+        return self.resume
+
+    def confirm_unlock(self, reason: str) -> bool:
+        self.asked.append(f"unlock: {reason}")
+        return self.unlock
+
+
+def test_an_operator_who_confirms_the_unlock_lets_the_job_finish_in_one_part(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    original = SimArm.move_path
+    calls = {"n": 0}
+
+    def stop_once(self: SimArm, waypoints: Sequence[PathWaypoint]) -> None:
+        calls["n"] += 1
+        if calls["n"] == 10:
+            self.inject_protective_stop()
+        original(self, waypoints)
+
+    monkeypatch.setattr(SimArm, "move_path", stop_once)
+    operator = _ScriptedOperator(unlock=True, resume=True)
+    result = start_job(CellConfig(), tmp_path / "run", rrd_path=None, console=Console(quiet=True),
+                       operator=operator)
+    assert result.fault is None and result.summary.state == "done"
+    assert len(operator.asked) == 1 and "protective stop" in operator.asked[0]
+    s = result.summary
+    assert (s.parts, s.ties_missed, s.double_ties, s.ties_off_crossing) == (1, 0, 0, 0)
+
+
+def test_ctrl_c_mid_tie_pauses_and_the_unconfirmed_tie_is_settled_before_going_on(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from mocks.sim_gun import SimGun
+
+    original = SimGun.tie
+    calls = {"n": 0}
+
+    def interrupted_after_the_wire_lands(self: SimGun):  # type: ignore[no-untyped-def]
+        calls["n"] += 1
+        result = original(self)
+        if calls["n"] == 7:
+            raise KeyboardInterrupt  # the wire is on the mat, but the runner never heard back
+        return result
+
+    monkeypatch.setattr(SimGun, "tie", interrupted_after_the_wire_lands)
+    operator = _ScriptedOperator(unlock=False, resume=True)
+    result = start_job(CellConfig(), tmp_path / "run", rrd_path=None, console=Console(quiet=True),
+                       operator=operator)
+    assert result.summary.state == "done" and operator.asked == ["pause"]
+    s = result.summary
+    assert (s.ties_missed, s.double_ties) == (0, 0) and s.ties_done == s.crossings_true
+    with Journal(tmp_path / "run", create=False) as journal:
+        notes = [c.note for c in journal.crossings(state=TieState.TIED)]
+    assert sum("inspection found wire" in n for n in notes) == 1
