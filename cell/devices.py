@@ -116,7 +116,7 @@ def _open(stack: contextlib.ExitStack, failures: dict[str, BaseException], name:
 def _ur_arm(config: CellConfig) -> ArmPort:
     from drivers.ur_arm import ReachSphere, URArm
 
-    reach = ReachSphere(tuple(config.arm.shoulder_mm), config.arm.reach_mm)
+    reach = ReachSphere(config.arm.shoulder_mm, config.arm.reach_mm)
     return URArm(config.arm.host, connect_timeout_s=config.arm.connect_timeout_s, reach=reach)
 
 

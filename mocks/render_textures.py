@@ -84,7 +84,7 @@ def rust_texture() -> NDArray[np.float32]:
     return (light[..., None] * orange).astype(np.float32)
 
 
-def sample(texture: NDArray[np.float32], u: NDArray[np.float64], v: NDArray[np.float64]) -> NDArray[np.float32]:
+def sample(texture: NDArray[np.float32], u: NDArray[np.floating], v: NDArray[np.floating]) -> NDArray[np.float32]:
     """Bilinear, wrapping lookup of ``texture`` at texel coordinates (u = column, v = row), shape (N, C)."""
     h, w = texture.shape[:2]
     n = int(np.size(u))
