@@ -30,6 +30,7 @@ lint: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python -m bench.vision
 	$(BIN)/python -m bench.ordering
+	$(BIN)/python -m bench.cycle
 
 clean:
 	rm -rf $(VENV) runs
