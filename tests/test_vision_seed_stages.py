@@ -167,3 +167,18 @@ def test_intersections_within_segments_with_normalised_distances() -> None:
     x, y, beta, _, _ = next(f for f in found if f[3:] == (0, 1))
     assert (x, y) == pytest.approx((50.0, 50.0)) and beta == pytest.approx(1.0)
     assert segment_distance(np.array([105.0, 50.0]), segs[0]) == pytest.approx(5.0)
+
+
+def test_seed_gaps_scale_with_the_bar_width() -> None:
+    """Wide bars (about 25 px): each upper bar hides the lower bar's skeleton over its own width, more
+    than the fixed 6 px Hough gap. With gaps and offsets in bar widths the lower bars stay whole."""
+    from tests.test_vision_detect import INTR, _rgb, render_grid
+    from vision import SeedParams, detect_crossings
+    from vision.scoring import combine, score_frame
+
+    depth, truth = render_grid(0.3, z_top=600.0, d_upper=30.0, d_lower=28.0, spacing=(160.0, 170.0))
+    fixed = SeedParams(d0_mm=610.0, hough="cv2", gap_widths=None, offset_widths=None)
+    scaled = SeedParams(d0_mm=610.0, hough="cv2")
+    r_fixed = combine([score_frame(detect_crossings(_rgb(), depth, INTR, "seed", fixed), truth)]).recall
+    r_scaled = combine([score_frame(detect_crossings(_rgb(), depth, INTR, "seed", scaled), truth)]).recall
+    assert r_scaled >= 0.8 and r_scaled > r_fixed

@@ -81,18 +81,19 @@ def _lookup(depth: NDArray[np.uint16], uv: NDArray[np.float64]) -> NDArray[np.fl
     u = np.rint(uv[..., 0]).astype(np.int64)
     v = np.rint(uv[..., 1]).astype(np.int64)
     inside = (u >= 0) & (u < w) & (v >= 0) & (v < h)
-    z = np.zeros(u.shape, np.float64)
-    z[inside] = depth[v[inside], u[inside]]
+    z = depth.reshape(-1)[np.where(inside, v * w + u, 0)].astype(np.float64)
+    z[~inside] = 0.0
     return z
 
 
 def refine_lines(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane: TopLayer, bars: BarLines,
                  step_px: float = 5.0, min_profiles: int = 6,
-                 above_mm: float = BAND_ABOVE_MM) -> tuple[BarLines, NDArray[np.float64]]:
+                 above_mm: float = BAND_ABOVE_MM, step_widths: float = 0.25) -> tuple[BarLines, NDArray[np.float64]]:
     """Fit every bar's centre line to full-resolution depth profiles around its coarse line.
 
     ``above_mm`` is the band's upper limit above the plane (raised for noisy depth). Profiles run
-    across the bar every ``step_px``; samples 1 px apart over +-(width + 4) px. In-band
+    across the bar every ``step_px`` or ``step_widths`` bar widths, whichever is longer (a wide bar's
+    centre is as sure from fewer profiles: each spans more pixels); samples 1 px apart over +-(width + 4) px. In-band
     samples (inside the top-layer band) form a run around the coarse centre; profiles whose run touches
     the window's ends or is far from the expected width (crossings, holes, clutter) are dropped. Each
     bar's centres get a least-squares line, twice trimmed of outliers. Across a profile the distortion
@@ -108,7 +109,8 @@ def refine_lines(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane:
         return bars, np.zeros(0)
     half = int(np.ceil(0.8 * float(bars.width_px.max()) + 4))
     offs = np.arange(-half, half + 1, dtype=np.float64)
-    counts = np.maximum(2, ((bars.s_max - bars.s_min) * f / step_px).astype(np.int64))
+    step = np.maximum(step_px, step_widths * bars.width_px)
+    counts = np.maximum(2, ((bars.s_max - bars.s_min) * f / step).astype(np.int64))
     bar_of = np.repeat(np.arange(n_bars), counts)
     first = np.concatenate([[0], np.cumsum(counts)[:-1]])
     frac = (np.arange(bar_of.size) - first[bar_of]) / np.maximum(counts[bar_of] - 1, 1)
@@ -119,29 +121,38 @@ def refine_lines(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane:
     uv_ends = distort_normalised(ends, intrinsics)
     k = base.shape[0]
     a_uv, b_uv = uv_ends[:k], uv_ends[k:]
-    t = (offs + half) / (2 * half)
-    uv = a_uv[:, None, :] + t[None, :, None] * (b_uv - a_uv)[:, None, :]
-    z = _lookup(depth, uv)
+    t = ((offs + half) / (2 * half)).astype(np.float32)
+    # Samples along each profile (float32, flat indices: K x J is the bulk of this stage's work).
+    h_img, w_img = depth.shape
+    a32, d32 = a_uv.astype(np.float32), (b_uv - a_uv).astype(np.float32)
+    pu = np.rint(a32[:, 0:1] + t[None, :] * d32[:, 0:1]).astype(np.int32)
+    pv = np.rint(a32[:, 1:2] + t[None, :] * d32[:, 1:2]).astype(np.int32)
+    inside = (pu >= 0) & (pu < w_img) & (pv >= 0) & (pv < h_img)
+    flat = np.where(inside, pv * w_img + pu, 0)
+    z = depth.reshape(-1)[flat].astype(np.float32)
+    z[~inside] = 0.0
     n = plane.normal
     ray_n = n[0] * base[:, 0] + n[1] * base[:, 1] + n[2]
     nrm_n = (n[0] * nrm[bar_of, 0] + n[1] * nrm[bar_of, 1]) / f
-    h = z * (ray_n[:, None] + offs[None, :] * nrm_n[:, None]) - plane.offset_mm
+    g = (ray_n[:, None] + offs[None, :] * nrm_n[:, None]).astype(np.float32)
+    h = z * g - np.float32(plane.offset_mm)
     inband = (z > 0) & (h > -BAND_BELOW_MM) & (h < above_mm)
     J = offs.size
     jc = half
-    idx = np.arange(J)
     # The run around the centre: last out-of-band sample left of it, first one right of it.
-    left = np.where(~inband[:, : jc + 1], idx[: jc + 1], -1).max(axis=1)
-    right = np.where(~inband[:, jc:], idx[jc:], J).min(axis=1)
+    out_left = ~inband[:, jc::-1]
+    out_right = ~inband[:, jc:]
+    left = np.where(out_left.any(axis=1), jc - out_left.argmax(axis=1), -1)
+    right = np.where(out_right.any(axis=1), jc + out_right.argmax(axis=1), J)
     width = (right - left - 1).astype(np.float64)
     w_exp = bars.width_px[bar_of]
     ok = inband[:, jc] & (left >= 0) & (right <= J - 1) & (width >= 0.5 * w_exp) & (width <= 1.5 * w_exp + 2)
     # A run ended by the image border is cut, not an edge: its centre would be biased.
-    h_img, w_img = depth.shape
-    rows = np.arange(k)
     for j in (np.clip(left, 0, J - 1), np.clip(right, 0, J - 1)):
-        pu, pv = uv[rows, j, 0], uv[rows, j, 1]
-        ok &= (pu >= -0.5) & (pu <= w_img - 0.5) & (pv >= -0.5) & (pv <= h_img - 0.5)
+        tj = t[j].astype(np.float64)
+        qu = a_uv[:, 0] + tj * (b_uv[:, 0] - a_uv[:, 0])
+        qv = a_uv[:, 1] + tj * (b_uv[:, 1] - a_uv[:, 1])
+        ok &= (qu >= -0.5) & (qu <= w_img - 0.5) & (qv >= -0.5) & (qv <= h_img - 0.5)
     centre = 0.5 * (left + right) - jc  # px from the coarse line
     ss = s * f  # px along the line
     weight = ok.astype(np.float64)
@@ -194,7 +205,7 @@ def _median_by(groups: NDArray[np.int64], values: NDArray[np.float64], n: int) -
 
 def fit_axes(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane: TopLayer, bars: BarLines,
              line_error_px: NDArray[np.float64], step_px: float = 3.0, min_points: int = 8,
-             slope_prior_px: float = 150.0, above_mm: float = BAND_ABOVE_MM) -> BarAxes:
+             slope_prior_px: float = 150.0, above_mm: float = BAND_ABOVE_MM, step_widths: float = 0.15) -> BarAxes:
     """Every bar's 3D axis from the depth on its central image line (see module docstring).
 
     The axis lies in the plane through the camera centre and the bar's image line, which the profile
@@ -202,13 +213,15 @@ def fit_axes(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane: Top
     top-layer plane, modelled as linear along the bar: h(s) = alpha + beta * s. That fit is robust
     (started from the median, trimmed at 2.5 sigma: the lower bar's centre line runs under the upper
     bars at crossings) and ridge-regularised towards a bar parallel to the plane, so short pieces don't
-    tilt. Bars with too few points are dropped.
+    tilt. Bars with too few points are dropped. Points are ``step_px`` or ``step_widths`` bar widths
+    apart, whichever is longer.
     """
     f = float(intrinsics.fx)
     n_bars = len(bars)
     if n_bars == 0:
         return BarAxes(bars, np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0), np.zeros(0), np.zeros(0))
-    counts = np.maximum(2, ((bars.s_max - bars.s_min) * f / step_px).astype(np.int64))
+    step = np.maximum(step_px, step_widths * bars.width_px)
+    counts = np.maximum(2, ((bars.s_max - bars.s_min) * f / step).astype(np.int64))
     bar_of = np.repeat(np.arange(n_bars), counts)
     first = np.concatenate([[0], np.cumsum(counts)[:-1]])
     frac = (np.arange(bar_of.size) - first[bar_of]) / np.maximum(counts[bar_of] - 1, 1)

@@ -35,7 +35,9 @@ def dominant_directions(mask: NDArray[np.uint8], min_separation_deg: float = 30.
     Raises:
         ValueError: the mask has no edges.
     """
-    m = cv2.GaussianBlur(mask.astype(np.float32), (0, 0), 1.5)[::2, ::2]  # round off the pixel staircase
+    # Half resolution (area mean), then round off the pixel staircase.
+    half = cv2.resize(mask.astype(np.float32), (mask.shape[1] // 2, mask.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    m = cv2.GaussianBlur(half, (0, 0), 0.75)
     gx = cv2.Sobel(m, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(m, cv2.CV_32F, 0, 1, ksize=3)
     mag = np.sqrt(gx * gx + gy * gy)

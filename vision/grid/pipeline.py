@@ -15,6 +15,7 @@ from numpy.typing import NDArray
 
 from vision.camera_model import UndistortedView, block_grid, block_mean, distort_normalised, normalised_grid
 from vision.capture import CameraIntrinsics
+from vision.clearance import ClearanceParams
 from vision.grid.bar_axis import BarAxes, BarLines, fit_axes, refine_lines
 from vision.grid.families import find_bars
 from vision.grid.top_layer import (
@@ -23,7 +24,7 @@ from vision.grid.top_layer import (
     CLUTTER_ABOVE_MM,
     TopLayer,
     TopLayerNotFound,
-    find_top_layer,
+    top_layer_hypotheses,
 )
 from vision.types import Crossing, Detection, fold_yaw
 
@@ -33,7 +34,9 @@ class GridParams:
     """Knobs of the default detector (lengths in mm unless named _px)."""
 
     nominal_bar_mm: float = 12.0          # sets the working resolution (about 3 px per bar)
-    clutter_margin_mm: float = 40.0       # crossings this close to clutter or its footprint are dropped
+    # Crossings this close (in plan) to clutter or its footprint are dropped: the gun's nose needs that
+    # much clear space (the cell's clearance check uses the same radius, vision.clearance).
+    clutter_margin_mm: float = ClearanceParams().radius_mm
     clutter_trim_mm: float = 8.0          # band pixels this close to clutter are ignored (box sides)
     end_margin_widths: float = 1.0        # how far past a bar's seen end a crossing may lie
     min_support: float = 0.5              # fraction of mask at the crossing
@@ -60,12 +63,14 @@ def sparse_step(intrinsics: CameraIntrinsics, step: int) -> int:
     return max(step, int(np.sqrt(intrinsics.width * intrinsics.height / 6000.0)))
 
 
-def _working_step(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, params: GridParams) -> int:
-    sub = depth[::8, ::8]
-    valid = sub[sub > 0]
-    z = float(np.median(valid)) if valid.size else 1000.0
-    px_per_bar = params.nominal_bar_mm * intrinsics.fx / z
-    return int(np.clip(np.floor(px_per_bar / 3.0), 1, 4))
+PX_PER_BAR = 4.0
+
+
+def _working_step(top_depth_mm: float, intrinsics: CameraIntrinsics, params: GridParams) -> int:
+    """The coarse stages' block size: about 3 px per nominal bar at the top layer's depth (the formwork
+    and the bottom mat lie deeper and don't count), 1 to 4 px."""
+    px_per_bar = params.nominal_bar_mm * intrinsics.fx / max(top_depth_mm, 1.0)
+    return int(np.clip(np.floor(px_per_bar / PX_PER_BAR), 1, 4))
 
 
 def detect_grid(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
@@ -75,27 +80,92 @@ def detect_grid(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
     Raises nothing for an empty scene: a frame with no grid-like layer gives no crossings.
     """
     params = params or GridParams()
-    step = _working_step(depth, intrinsics, params)
-    gx, gy = block_grid(intrinsics, step)
-    # Block means, then a 3x3 median: the coarse masks see a fraction of the sensor noise.
-    zf = np.asarray(cv2.medianBlur(block_mean(depth, step), 3), dtype=np.float32)
-    valid = zf > 0
-    # The plane needs only a few thousand points: take them on a coarser stride.
-    pstep = sparse_step(intrinsics, step)
+    # The plane needs only a few thousand points: take them on a coarse stride of the full depth.
+    pstep = sparse_step(intrinsics, 1)
     pgx, pgy = normalised_grid(intrinsics, pstep)
     sparse = depth[::pstep, ::pstep]
     vs, us = np.nonzero(sparse)
     z = sparse[vs, us].astype(np.float64)
     X = np.stack([pgx[vs, us] * z, pgy[vs, us] * z, z], axis=1)
+    hypotheses = top_layer_hypotheses(X, np.stack([vs, us], axis=1), sparse.shape)
+    frame: _Frame | None = None
+    best: _Found | None = None
     try:
-        plane = find_top_layer(X, np.stack([vs, us], axis=1), sparse.shape)
+        for k, plane in enumerate(hypotheses):
+            if frame is None:
+                frame = _working_frame(depth, intrinsics, params, _working_step(plane.depth_mm, intrinsics, params))
+            found = _detect_on_plane(frame, plane)
+            if best is None or found.score > best.score:
+                best = found
+            # A healthy first guess is the answer; else the other sheets are tried (several at most).
+            if (k == 0 and found.healthy) or k >= MAX_HYPOTHESES - 1:
+                break
     except TopLayerNotFound:
-        return Detection((), None, "default")
+        if best is None:
+            return Detection((), None, "default")
+    assert best is not None
+    return Detection(tuple(best.crossings), best.plane.depth_mm, "default")
+
+
+def _working_frame(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, params: GridParams,
+                   step: int) -> _Frame:
+    """Block means of the depth at ``step``, then a 3x3 median: the coarse masks see a fraction of
+    the sensor noise, on a fraction of the pixels."""
+    gx, gy = block_grid(intrinsics, step)
+    zf = np.asarray(cv2.medianBlur(block_mean(depth, step), 3), dtype=np.float32)
+    return _Frame(depth, intrinsics, params, step, zf, zf > 0, gx, gy, depth_noise_mm(zf),
+                  depth_noise_mm(depth, stride=16))
+
+
+MAX_HYPOTHESES = 4
+
+
+@dataclass(frozen=True)
+class _Frame:
+    """One frame's inputs and its working-resolution depth (see detect_grid)."""
+
+    depth: NDArray[np.uint16]
+    intrinsics: CameraIntrinsics
+    params: GridParams
+    step: int
+    zf: NDArray[np.float32]
+    valid: NDArray[np.bool_]
+    gx: NDArray[np.float32]
+    gy: NDArray[np.float32]
+    noise_small_mm: float  # depth noise of zf (mm)
+    noise_full_mm: float   # depth noise of the full-resolution depth (mm)
+
+
+@dataclass(frozen=True)
+class _Found:
+    """The crossings found on one top-layer hypothesis, and how well its bars make a grid.
+
+    ``healthy``: both families were found, the upper family has three bars or more and their tops lie
+    on the plane (not well under it, as they do when the plane went through the tops of clutter), and
+    some crossing was found.
+    ``score``: healthy first, then the summed confidence of the crossings.
+    """
+
+    plane: TopLayer
+    crossings: list[Crossing]
+    healthy: bool
+
+    @property
+    def score(self) -> tuple[bool, float]:
+        return (self.healthy, float(sum(c.confidence for c in self.crossings)))
+
+
+def _detect_on_plane(frame: _Frame, plane: TopLayer) -> _Found:
+    """Bars, axes and crossings of the top layer, given the plane through the upper bars' tops."""
+    depth, intrinsics, params, step = frame.depth, frame.intrinsics, frame.params, frame.step
+    zf, valid, gx, gy = frame.zf, frame.valid, frame.gx, frame.gy
+    none = _Found(plane, [], False)
     n = plane.normal.astype(np.float32)
     h = zf * (n[0] * gx + n[1] * gy + n[2]) - np.float32(plane.offset_mm)
     # Noisy depth (sun, dark bars) scatters the bars' tops above the plane: widen the band to 4 sigma.
-    above_small = max(BAND_ABOVE_MM, 4.0 * depth_noise_mm(zf))
-    above_full = max(BAND_ABOVE_MM, 4.0 * depth_noise_mm(depth))
+    noise_small, noise_full = frame.noise_small_mm, frame.noise_full_mm
+    above_small = max(BAND_ABOVE_MM, 4.0 * noise_small)
+    above_full = max(BAND_ABOVE_MM, 4.0 * noise_full)
     band = (valid & (h > -BAND_BELOW_MM) & (h < above_small)).astype(np.uint8)
     clutter = (valid & (h >= above_small + CLUTTER_ABOVE_MM - BAND_ABOVE_MM)).astype(np.uint8)
     f_small = intrinsics.fx / step
@@ -106,23 +176,22 @@ def detect_grid(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
         if trim > 0:
             band &= 1 - cv2.dilate(clutter, np.ones((2 * trim + 1, 2 * trim + 1), np.uint8))
     view = UndistortedView(intrinsics, step)
-    band_v = view.remap(band)
-    clutter_v = view.remap(clutter)
-    if clutter.any():
-        clutter_v = _with_footprint(clutter_v, clutter, zf, gx, gy, plane, view)
-    holes_v = view.remap((~valid).astype(np.uint8))
+    # One nearest-neighbour remap carries all three masks (bit planes).
+    packed = view.remap(band | (clutter << 1) | ((~valid).astype(np.uint8) << 2))
+    band_v, clutter_v, holes_v = (np.asarray((packed >> k) & 1, dtype=np.uint8) for k in (0, 1, 2))
+    foot_v = _footprint(clutter, zf, gx, gy, plane, view) if clutter.any() else clutter_v
     if band_v.sum() < 100:
-        return Detection((), plane.depth_mm, "default")
+        return none
     # Mean bar width: area over half the outline length (a strip of length L, width w has 2L outline).
     outline = int(np.count_nonzero(band_v)) - int(np.count_nonzero(cv2.erode(band_v, np.ones((3, 3), np.uint8))))
     width_v = float(2.0 * np.count_nonzero(band_v) / max(outline, 1))
     try:
         coarse = find_bars(band_v, width_v)
     except ValueError:
-        return Detection((), plane.depth_mm, "default")
+        return none
     scale = intrinsics.fx / view.f  # full-res px per view px
     if not coarse:
-        return Detection((), plane.depth_mm, "default")
+        return none
     lines = BarLines(
         point=view.to_normalised(np.array([cb.centroid for cb in coarse])),
         direction=np.array([cb.direction for cb in coarse]),
@@ -137,35 +206,62 @@ def detect_grid(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
     lines = BarLines.concat([p[0] for p in parts])
     line_error = np.concatenate([p[1] for p in parts])
     axes = fit_axes(depth, intrinsics, plane, lines, line_error, above_mm=above_full)
-    crossings = _crossings(axes, plane, depth, intrinsics, view, band_v, clutter_v, holes_v, params)
-    return Detection(tuple(crossings), plane.depth_mm, "default")
+    crossings = _crossings(axes, plane, depth, intrinsics, view, band_v, clutter_v, foot_v, holes_v,
+                           params, noise_full)
+    fam = axes.lines.family
+    both = bool(np.any(fam == 0) and np.any(fam == 1))
+    tops = [float(np.median(axes.top_height_mm[fam == k])) if np.any(fam == k) else -np.inf for k in (0, 1)]
+    upper = int(np.argmax(tops))
+    # The upper bars' tops define the plane; a plane through clutter tops leaves them well under it.
+    on_plane = tops[upper] >= -max(SHEET_TOLERANCE_MM, 3.0 * noise_full)
+    # One or two long pieces on top may be clutter (a plank, a pipe) as well as bars: then the other
+    # sheets get a chance too.
+    several = int(np.count_nonzero(fam == upper)) >= 3
+    return _Found(plane, crossings, both and on_plane and several and bool(crossings))
 
 
-def _with_footprint(clutter_v: NDArray[np.uint8], clutter: NDArray[np.uint8], zf: NDArray[np.float32],
-                    gx: NDArray[np.float32], gy: NDArray[np.float32], plane: TopLayer,
-                    view: UndistortedView) -> NDArray[np.uint8]:
-    """Add to the clutter mask (undistorted view) where the clutter stands on the mat: its pixels
-    dropped along the normal onto the top-layer plane. A box's top is seen displaced from its footprint
-    (it is nearer the camera); crossings at the footprint are the ones it blocks."""
+SHEET_TOLERANCE_MM = 8.0
+
+
+def _footprint(clutter: NDArray[np.uint8], zf: NDArray[np.float32], gx: NDArray[np.float32],
+               gy: NDArray[np.float32], plane: TopLayer, view: UndistortedView) -> NDArray[np.uint8]:
+    """Where the clutter stands on the mat, in the undistorted view: its pixels dropped along the normal
+    onto the top-layer plane (its plan outline, seen from the camera). A box's top is seen displaced
+    from its footprint (it is nearer the camera); the gun's clearance is measured in plan, from the
+    footprint."""
     ys, xs = np.nonzero(clutter)
     z = zf[ys, xs].astype(np.float64)
     X = np.stack([gx[ys, xs] * z, gy[ys, xs] * z, z], axis=1)
     foot = X - np.outer(X @ plane.normal - plane.offset_mm, plane.normal)
     foot = foot[foot[:, 2] > 1.0]
     pv = view.from_normalised(foot[:, :2] / foot[:, 2:3])
-    hv, wv = clutter_v.shape
+    hv, wv = view.shape
     ix, iy = np.rint(pv[:, 0]).astype(np.int64), np.rint(pv[:, 1]).astype(np.int64)
     inside = (ix >= 0) & (ix < wv) & (iy >= 0) & (iy < hv)
-    out = clutter_v.copy()
+    out = np.zeros((hv, wv), np.uint8)
     out[iy[inside], ix[inside]] = 1
     return np.asarray(cv2.morphologyEx(out, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)), dtype=np.uint8)
 
 
+def _window_mean(mask: NDArray[np.uint8], ix: NDArray[np.int64], iy: NDArray[np.int64],
+                 rad: int) -> NDArray[np.float64]:
+    """Mean of a 0/1 mask over the (2 rad + 1)^2 window at each point (outside the image counts 0),
+    from the integral image: the same as a box filter read at the points, without filtering it all."""
+    ii = cv2.integral(mask)
+    hv, wv = mask.shape
+    x0, x1 = np.clip(ix - rad, 0, wv), np.clip(ix + rad + 1, 0, wv)
+    y0, y1 = np.clip(iy - rad, 0, hv), np.clip(iy + rad + 1, 0, hv)
+    total = ii[y1, x1] - ii[y0, x1] - ii[y1, x0] + ii[y0, x0]
+    return total.astype(np.float64) / float((2 * rad + 1) ** 2)
+
+
 def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
                view: UndistortedView, band_v: NDArray[np.uint8], clutter_v: NDArray[np.uint8],
-               holes_v: NDArray[np.uint8], params: GridParams) -> list[Crossing]:
+               foot_v: NDArray[np.uint8], holes_v: NDArray[np.uint8], params: GridParams,
+               noise_mm: float = 0.0) -> list[Crossing]:
     """Every upper x lower pair whose lines cross within both bars, inside the image, on visible mat
-    and away from clutter; with its parallax-correct tie point."""
+    and away from clutter; with its parallax-correct tie point. ``noise_mm``: the depth noise (one
+    pixel, mm), which widens the hidden-tie test."""
     fam = axes.lines.family
     if not (np.any(fam == 0) and np.any(fam == 1)):
         return []
@@ -208,17 +304,16 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
     # Support: in a window about half a bar wide, the fraction of pixels that are top layer or give no
     # return (a sun patch or drop-out hides nothing; a box top does). Box filters, read at the point.
     rad = max(1, round(0.5 * float(np.median(axes.diameter_mm)) / plane.depth_mm * view.f))
-    ksize = (2 * rad + 1, 2 * rad + 1)
     ixc, iyc = np.clip(ix, 0, wv - 1), np.clip(iy, 0, hv - 1)
-    band_near = cv2.dilate(band_v, np.ones((3, 3), np.uint8))
-    holes_near = cv2.erode(holes_v, np.ones((3, 3), np.uint8))
-    seen = cv2.blur(band_v.astype(np.float32), ksize, borderType=cv2.BORDER_CONSTANT)[iyc, ixc]
-    unknown = cv2.blur(holes_v.astype(np.float32), ksize, borderType=cv2.BORDER_CONSTANT)[iyc, ixc]
+    seen = _window_mean(band_v, ixc, iyc, rad)
+    unknown = _window_mean(holes_v, ixc, iyc, rad)
     ok &= seen + unknown >= params.min_support
     # Local evidence where a crossing lies past a bar's seen ends: each bar must show just beyond the
     # other one on both sides (or be hidden there in a no-return patch, or run out of the frame).
     extended = ~(inside_u & inside_l)
     if np.any(ok & extended):
+        band_near = cv2.dilate(band_v, np.ones((3, 3), np.uint8))
+        holes_near = cv2.erode(holes_v, np.ones((3, 3), np.uint8))
         evid = np.ones(ok.shape, bool)
         for dvec, off in ((dl, 0.5 * width_u + 0.8 * width_l), (du, 0.5 * width_l + 0.8 * width_u)):
             for sign in (-1.0, 1.0):
@@ -230,8 +325,17 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
         ok &= ~extended | evid
     support = 0.5 + 0.5 * np.clip(seen / np.maximum(seen + unknown, 1e-6), 0.0, 1.0)
     if clutter_v.any():
-        clutter_dist = cv2.distanceTransform((clutter_v == 0).astype(np.uint8), cv2.DIST_L2, 3)
-        ok &= clutter_dist[iyc, ixc] >= params.clutter_margin_mm * view.f / plane.depth_mm
+        # In plan, the gun's clearance from the clutter's footprint; in the image, a little room from
+        # the clutter seen (its sides).
+        # (view px per mm at the plane's depth along each crossing's ray; the masks are quantised to
+        # a view pixel, which is given to the crossing.)
+        ray_n = plane.normal[0] * xy[:, 0] + plane.normal[1] * xy[:, 1] + plane.normal[2]
+        z_local = np.clip(plane.offset_mm / np.where(np.abs(ray_n) > 1e-6, ray_n, -1.0), 1.0, None)
+        px_per_mm = view.f / z_local
+        foot_dist = cv2.distanceTransform((foot_v == 0).astype(np.uint8), cv2.DIST_L2, 3)[iyc, ixc] + 1.0
+        ok &= foot_dist >= params.clutter_margin_mm * px_per_mm
+        clutter_dist = cv2.distanceTransform((clutter_v == 0).astype(np.uint8), cv2.DIST_L2, 3)[iyc, ixc] + 1.0
+        ok &= clutter_dist >= params.clutter_trim_mm * px_per_mm
     if not np.any(ok):
         return []
     sel = np.flatnonzero(ok)
@@ -250,8 +354,17 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
         tie_uv[:, 1] <= intrinsics.height - 1)
     tu = np.clip(np.rint(tie_uv[:, 0]).astype(np.int64), 0, intrinsics.width - 1)
     tv = np.clip(np.rint(tie_uv[:, 1]).astype(np.int64), 0, intrinsics.height - 1)
-    z_seen = depth[tv, tu].astype(np.float64)
-    visible = in_view & ((z_seen == 0) | (z_seen > tie[:, 2] - params.hidden_tolerance_mm))
+    # What the tie pixel's neighbourhood shows: the median of the valid depths of its 3x3 (one noisy
+    # pixel neither hides a tie nor frees a hidden one); the tolerance is at least 4 sigma of the noise.
+    win = np.stack([depth[np.clip(tv + dv, 0, intrinsics.height - 1), np.clip(tu + du_, 0, intrinsics.width - 1)]
+                    for dv in (-1, 0, 1) for du_ in (-1, 0, 1)], axis=1).astype(np.float64)
+    win[win == 0] = np.nan
+    has = ~np.all(np.isnan(win), axis=1)
+    z_seen = np.zeros(len(tu))
+    if np.any(has):
+        z_seen[has] = np.nanmedian(win[has], axis=1)
+    tolerance = max(params.hidden_tolerance_mm, 4.0 * noise_mm)
+    visible = in_view & ((z_seen == 0) | (z_seen > tie[:, 2] - tolerance))
     if not np.all(visible):
         keep = np.flatnonzero(visible)
         iu, il, uv, support, sin_angle, tie = iu[keep], il[keep], uv[keep], support[keep], sin_angle[keep], tie[keep]

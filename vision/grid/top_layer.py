@@ -11,6 +11,7 @@ the camera, so nearer layers have larger h. All points are camera frame, mm.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 
 import cv2
@@ -57,7 +58,7 @@ def _fit_plane_lsq(P: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
 
 
 def ransac_plane(P: NDArray[np.float64], threshold_mm: float, rng: np.random.Generator,
-                 iterations: int = 120, sample: int = 1000) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
+                 iterations: int = 120, sample: int = 600) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
     """Dominant plane of (N, 3) points: RANSAC on a subsample, then a least-squares refit on inliers.
 
     Returns (unit normal towards the camera, offset, inlier mask over all N points).
@@ -131,14 +132,27 @@ def _not_blobs(rc: NDArray[np.int64], grid_shape: tuple[int, int]) -> NDArray[np
 def find_top_layer(X: NDArray[np.float64], rc: NDArray[np.int64], grid_shape: tuple[int, int],
                    rng: np.random.Generator | None = None) -> TopLayer:
     """Locate the top layer among (N, 3) valid camera points ``X``, sampled on a regular grid of
-    ``grid_shape`` at cells ``rc`` (N, 2: row, col).
-
-    The dominant plane gives the normal. The nearest height mode whose points, once compact blobs (box
-    tops) are set aside, spread over a large part of the image is the sheet of the upper bars' tops; a
-    RANSAC fit to it then gives the plane.
+    ``grid_shape`` at cells ``rc`` (N, 2: row, col): the first of ``top_layer_hypotheses``.
 
     Raises:
         TopLayerNotFound: nothing grid-like was found.
+    """
+    return next(iter(top_layer_hypotheses(X, rc, grid_shape, rng)))
+
+
+def top_layer_hypotheses(X: NDArray[np.float64], rc: NDArray[np.int64], grid_shape: tuple[int, int],
+                         rng: np.random.Generator | None = None, window_mm: float = 45.0) -> Iterator[TopLayer]:
+    """Candidate top layers, most likely first (planes are fitted lazily, as they are asked for).
+
+    The dominant plane gives the normal. The nearest height mode whose points, once compact blobs (box
+    tops) are set aside, spread over a large part of the image is the first guess for the sheet of the
+    upper bars' tops; a RANSAC fit to it then gives the plane. Depth alone can't always tell that sheet
+    from the tops of long clutter lying on the mat (or a single upper bar from such clutter), so the
+    other elongated sheets within ``window_mm`` (the largest gap from upper to lower bar tops) of the
+    guess follow, nearest the guess first: the caller keeps the one whose bars make the best grid.
+
+    Raises:
+        TopLayerNotFound: nothing grid-like was found (raised when the first plane is asked for).
     """
     rng = np.random.default_rng(12345) if rng is None else rng
     if X.shape[0] < 200:
@@ -146,26 +160,27 @@ def find_top_layer(X: NDArray[np.float64], rc: NDArray[np.int64], grid_shape: tu
     n, _, _ = ransac_plane(X, threshold_mm=10.0, rng=rng)
     h = X @ n
     gh, gw = grid_shape
-    # Candidate sheets, nearest first, judged lazily: (bar-like mass, spreads over the frame).
+    # Candidate sheets, nearest first, judged lazily: (bar-like mass, spreads over the frame, long).
     modes = _modes(h)
-    judged: dict[float, tuple[int, bool]] = {}
+    judged: dict[float, tuple[int, bool, bool]] = {}
 
-    def judge(mode: float) -> tuple[int, bool]:
+    def judge(mode: float) -> tuple[int, bool, bool]:
         if mode not in judged:
             sel = np.flatnonzero(np.abs(h - mode) < 6.0)
             sel = sel[_not_blobs(rc[sel], grid_shape)] if sel.size >= 50 else sel[:0]
             if sel.size < 0.01 * h.size or sel.size < 50:
-                judged[mode] = (int(sel.size), False)
+                judged[mode] = (int(sel.size), False, False)
             else:
                 pv, pu = rc[sel, 0], rc[sel, 1]
-                su = np.percentile(pu, 95) - np.percentile(pu, 5)
-                sv = np.percentile(pv, 95) - np.percentile(pv, 5)
-                judged[mode] = (int(sel.size), bool(su >= 0.45 * gw and sv >= 0.45 * gh and su * sv >= 0.3 * gw * gh))
+                su = float(np.subtract(*np.percentile(pu, [95, 5])))
+                sv = float(np.subtract(*np.percentile(pv, [95, 5])))
+                spreads = bool(su >= 0.45 * gw and sv >= 0.45 * gh and su * sv >= 0.3 * gw * gh)
+                judged[mode] = (int(sel.size), spreads, bool(np.hypot(su / gw, sv / gh) >= 0.6))
         return judged[mode]
 
     chosen = None
     for mode in modes:
-        mass, spreads = judge(mode)
+        mass, spreads, _ = judge(mode)
         if not spreads:
             continue
         # Scattered clutter tops can spread too; they are much lighter than the bar sheet just under
@@ -177,10 +192,20 @@ def find_top_layer(X: NDArray[np.float64], rc: NDArray[np.int64], grid_shape: tu
         break
     if chosen is None:
         raise TopLayerNotFound("no depth layer spreads like a bar grid over the image")
-    near = np.abs(h - chosen) < 8.0
+    yield _plane_at(X, n, chosen, rng)
+    others = sorted((m for m in modes if m != chosen and abs(m - chosen) <= window_mm and judge(m)[2]),
+                    key=lambda m: abs(m - chosen))
+    for mode in others:
+        yield _plane_at(X, n, mode, rng)
+
+
+def _plane_at(X: NDArray[np.float64], n: NDArray[np.float64], mode: float, rng: np.random.Generator) -> TopLayer:
+    """The top-layer plane through the sheet at height ``mode`` along ``n``: a RANSAC refit on it (kept
+    only within 3 degrees of ``n``), its offset at the upper quartile of the sheet (the bars' tops)."""
+    near = np.abs(X @ n - mode) < 8.0
     n2, d2, _ = ransac_plane(X[near], threshold_mm=4.0, rng=rng, iterations=100)
     if float(n2 @ n) < np.cos(np.radians(3.0)):  # a plane across bars rather than along their tops
-        n2, d2 = n, chosen
+        n2, d2 = n, mode
     hs = X[near] @ n2 - d2
     sheet = hs[np.abs(hs) < 8.0]
     top = d2 + (float(np.percentile(sheet, 75)) if sheet.size else 0.0)

@@ -7,10 +7,11 @@ It works in the distorted image throughout (as the paper does), so lens curvatur
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import NDArray
+from skimage.morphology import skeletonize
 
 from vision.camera_model import undistort_pixels
 from vision.capture import CameraIntrinsics
@@ -19,7 +20,7 @@ from vision.seed.hough import HoughParams, hough_segments, hough_segments_cv2
 from vision.seed.intersect import intersect_segments
 from vision.seed.merge import merge_segments
 from vision.seed.range_filter import apply_range, auto_d0, range_mask
-from vision.seed.skeleton import binarize, skeleton
+from vision.seed.skeleton import binarize, prune_spurs
 from vision.types import Crossing, Detection, fold_yaw, unit
 
 
@@ -39,6 +40,15 @@ class SeedParams:
     merge_gap_px: float = 80.0
     min_angle_deg: float = 30.0
     tolerance_widths: float = 1.0
+    # Gaps and offsets in bar widths (the bar width measured in the frame, see detect_seed); the px
+    # figures above are floors. An upper bar hides the lower bar's skeleton over about its own width
+    # at every crossing, so a gap bridged in the Hough stage must outreach one width, and merged
+    # pieces of a bar may lie off each other's lines by a fraction of a width (skeleton wobble, lens
+    # curvature). Spurs of a skeleton grow with the bar's width too (pruned up to ``spur_widths`` of
+    # it). None keeps the px figures as they are.
+    gap_widths: float | None = 1.5
+    spur_widths: float | None = 1.0
+    offset_widths: float | None = 0.5
 
     def __post_init__(self) -> None:
         if self.hough not in ("dict", "cv2"):
@@ -59,15 +69,23 @@ def detect_seed(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
     filled = np.where(mask | (raw_holes & (filled > 0)), filled, 0).astype(np.uint16)
     filled = apply_range(filled, range_mask(filled, d0, p.below_mm, p.above_mm)) if filled.any() else filled
     binary = binarize(filled)
-    skel = skeleton(binary, p.spur_px)
+    raw = skeletonize(binary)
+    spur = p.spur_px
+    if p.spur_widths is not None and raw.any():  # spurs of a thick bar's skeleton grow with its width
+        spur = max(spur, round(p.spur_widths * float(binary.sum()) / int(raw.sum())))
+    skel = prune_spurs(raw, spur)
     skel_len = int(skel.sum())
     if skel_len == 0:
         return Detection((), float(d0), "seed")
     bar_width = max(1.0, float(binary.sum()) / skel_len)
     find = hough_segments if p.hough == "dict" else hough_segments_cv2
-    segments = find(skel, p.hough_params)
+    hough = p.hough_params
+    if p.gap_widths is not None:
+        hough = replace(hough, max_gap_px=max(hough.max_gap_px, round(p.gap_widths * bar_width)))
+    offset = p.merge_offset_px if p.offset_widths is None else max(p.merge_offset_px, p.offset_widths * bar_width)
+    segments = find(skel, hough)
     del filtered
-    segments = merge_segments(segments, p.merge_angle_deg, p.merge_offset_px, p.merge_gap_px)
+    segments = merge_segments(segments, p.merge_angle_deg, offset, p.merge_gap_px)
     found = intersect_segments(segments, bar_width, p.min_angle_deg, p.tolerance_widths)
     found.sort(key=lambda c: -c[2])
     kept: list[tuple[float, float, float, int, int]] = []
