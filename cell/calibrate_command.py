@@ -31,6 +31,7 @@ from calibration.calibration_file import (
 )
 from calibration.validation import ValidationError
 from cell.config import CellConfig, ConfigError, load_config
+from cell.devices import arm_reach
 from cell.wizard import CalibrationWizard, WizardFailed, WizardSettings
 from cell.wizard_ports import ArmCameraPorts, ProbeOperator, WizardAborted
 from cell.wizard_report import displacement_table, probe_text
@@ -132,7 +133,7 @@ def _calibrate_real(args: argparse.Namespace, ui: ConsoleUI) -> int:
         if ui.ask("Press Enter when it does (q aborts):") == "q":
             raise WizardAborted("aborted before calibrating")
         wizard = CalibrationWizard(ports, ui, initial, args.out, settings=WizardSettings(
-            reachable=_reach(config)))
+            reachable=arm_reach(config).contains))
         result = wizard.run()
     _write_json(args.json, {**result.metrics, "saved": None if result.saved is None else str(result.saved),
                             "passed": result.passed})
@@ -251,11 +252,6 @@ def _real_devices(config: CellConfig) -> Iterator[tuple[ArmPort, CameraPort]]:
     with tempfile.TemporaryDirectory(prefix="rebar-calibrate-") as tmp, contextlib.ExitStack() as stack:
         devices = open_devices(config, Path(tmp), stack)
         yield devices.arm, devices.camera
-
-
-def _reach(config: CellConfig) -> Callable[[np.ndarray], bool]:
-    shoulder = np.asarray(config.arm.shoulder_mm, float)
-    return lambda T: float(np.linalg.norm(np.asarray(T)[:3, 3] - shoulder)) <= config.arm.reach_mm
 
 
 def _write_json(path: Path | None, data: dict[str, Any]) -> None:

@@ -20,6 +20,7 @@ from cell.config import CellConfig
 from drivers.errors import DevicesNotConnectedError
 from drivers.ports import ArmPort, CameraPort, GunPort
 from mocks.sim_cell import SimCell, SimOptions, build_sim_cell
+from motion.reach import ReachSphere
 
 
 @dataclass
@@ -43,13 +44,8 @@ class CellDevices:
         return self.sim.last_tie_error_mm() if self.sim is not None else None
 
 
-def _reach_check(config: CellConfig) -> Callable[[NDArray[np.float64]], bool]:
-    shoulder = np.asarray(config.arm.shoulder_mm, dtype=float)
-
-    def reachable(T_base_flange: NDArray[np.float64]) -> bool:
-        return float(np.linalg.norm(np.asarray(T_base_flange)[:3, 3] - shoulder)) <= config.arm.reach_mm
-
-    return reachable
+def arm_reach(config: CellConfig) -> ReachSphere:
+    return ReachSphere(config.arm.shoulder_mm, config.arm.reach_mm)
 
 
 def open_devices(config: CellConfig, run_dir: Path, stack: contextlib.ExitStack) -> CellDevices:
@@ -94,7 +90,7 @@ def open_devices(config: CellConfig, run_dir: Path, stack: contextlib.ExitStack)
     else:
         clock = _wall_clock()
         inspector = None  # a person at the cell: the job supplies its operator
-    return CellDevices(camera, arm, gun, clock, inspector, sim, _reach_check(config))
+    return CellDevices(camera, arm, gun, clock, inspector, sim, arm_reach(config).contains)
 
 
 def _wall_clock() -> Callable[[], float]:
@@ -114,10 +110,9 @@ def _open(stack: contextlib.ExitStack, failures: dict[str, BaseException], name:
 
 
 def _ur_arm(config: CellConfig) -> ArmPort:
-    from drivers.ur_arm import ReachSphere, URArm
+    from drivers.ur_arm import URArm
 
-    reach = ReachSphere(config.arm.shoulder_mm, config.arm.reach_mm)
-    return URArm(config.arm.host, connect_timeout_s=config.arm.connect_timeout_s, reach=reach)
+    return URArm(config.arm.host, connect_timeout_s=config.arm.connect_timeout_s, reach=arm_reach(config))
 
 
 def _camera(config: CellConfig, sim: SimCell | None) -> CameraPort:

@@ -37,7 +37,6 @@ from drivers.errors import (
 )
 from drivers.ports import ArmStatus, PathWaypoint, Tool
 from drivers.ur_checks import (
-    ReachSphere,
     blocks_motion,
     check_motion_limits,
     check_reach,
@@ -48,6 +47,7 @@ from drivers.ur_checks import (
 from drivers.ur_codes import RobotMode, RuntimeState, SafetyMode, robot_mode_name, safety_mode_name
 from drivers.ur_control_process import ControlProcess, ControlProcessError
 from drivers.ur_units import mm_to_m, pose_from_ur, pose_to_ur
+from motion.reach import ReachSphere
 
 log = logging.getLogger(__name__)
 

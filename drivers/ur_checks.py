@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -16,18 +15,11 @@ from numpy.typing import NDArray
 from calibration.transforms import invert, rotation_angle_deg
 from drivers.errors import ArmFault, EmergencyStopError, ProtectiveStopError, ReachError
 from drivers.ur_codes import RobotMode, RuntimeState, SafetyMode, robot_mode_name, safety_mode_name
+from motion.reach import ReachSphere
 
 DEVICE = "arm"
 # ur_rtde's own limits for moveL (it raises beyond them); here in mm.
 MAX_TOOL_SPEED_MM_S, MAX_TOOL_ACCEL_MM_S2, MAX_BLEND_MM = 3000.0, 150000.0, 2000.0
-
-
-@dataclass(frozen=True)
-class ReachSphere:
-    """Where the flange may go: within ``reach_mm`` of ``shoulder_mm`` (base frame, mm)."""
-
-    shoulder_mm: tuple[float, float, float] = (0.0, 0.0, 181.0)
-    reach_mm: float = 1300.0
 
 
 def check_reach(reach: ReachSphere, targets_tcp: Sequence[NDArray[np.float64]],
@@ -35,8 +27,8 @@ def check_reach(reach: ReachSphere, targets_tcp: Sequence[NDArray[np.float64]],
     """Raise ReachError for the first TCP target whose flange lies outside ``reach``."""
     for i, T in enumerate(targets_tcp):
         flange = np.asarray(T, float) @ invert(T_flange_tcp)
-        d = float(np.linalg.norm(flange[:3, 3] - np.asarray(reach.shoulder_mm)))
-        if d > reach.reach_mm:
+        d = reach.distance_mm(flange)
+        if not reach.contains(flange):
             raise ReachError(DEVICE, f"target {i} puts the flange {d:.0f} mm from the shoulder, beyond the "
                                      f"{reach.reach_mm:.0f} mm reach; nothing moved")
 

@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 
 from calibration.transforms import make_transform, rot_x, rot_y, rot_z
 from mocks.mat import Mat, MatSpec, build_mat
+from motion.reach import ReachSphere
 from vision.capture import CameraIntrinsics
 
 SIM_CAMERA_SERIAL = "SIM-TOF-0001"
@@ -54,6 +55,10 @@ class SimRig:
     reach_mm: float = 1300.0
     min_reach_mm: float = 150.0
     camera_serial: str = SIM_CAMERA_SERIAL
+
+    @property
+    def reach(self) -> ReachSphere:
+        return ReachSphere(self.shoulder_mm, self.reach_mm, self.min_reach_mm)
 
     def build_mat(self) -> Mat:
         return build_mat(self.mat_spec, self.T_base_mat)

@@ -90,7 +90,7 @@ class SimArm:
         targets = [np.asarray(w.T_base_tcp, dtype=float) @ invert(self._T_flange_tcp) for w in waypoints]
         for w, target in zip(waypoints, targets, strict=True):
             self.commands.append(("move", w.T_base_tcp))
-            if not self._reachable(target[:3, 3]):
+            if not self._rig.reach.contains(target):
                 self._protective_stop = True
                 raise ProtectiveStopError(
                     "arm", f"target flange position {np.round(target[:3, 3], 1).tolist()} mm is out of reach",
@@ -136,10 +136,6 @@ class SimArm:
         self._emergency_stop = active
 
     # -- internals -------------------------------------------------------------------------------
-    def _reachable(self, flange_position_mm: NDArray[np.float64]) -> bool:
-        r = float(np.linalg.norm(flange_position_mm - np.asarray(self._rig.shoulder_mm)))
-        return self._rig.min_reach_mm <= r <= self._rig.reach_mm
-
     def _require_connected(self) -> None:
         if not self._connected:
             raise DeviceNotConnectedError("arm", "sim arm used before connecting")

@@ -54,8 +54,7 @@ class SimCalibrationRig:
 
     def reachable(self, T_base_flange: NDArray[np.float64]) -> bool:
         """Whether the sim arm can reach a flange pose (its reach sphere about the shoulder)."""
-        r = float(np.linalg.norm(np.asarray(T_base_flange)[:3, 3] - np.asarray(self.rig.shoulder_mm)))
-        return self.rig.min_reach_mm <= r <= self.rig.reach_mm
+        return self.rig.reach.contains(T_base_flange)
 
 
 def build_sim_calibration_cell(seed: int = 0, *, rig: SimRig | None = None, board: BoardSpec | None = None,
