@@ -16,10 +16,11 @@ $(STAMP): pyproject.toml
 run: $(STAMP)
 	$(BIN)/rebar-cell run
 
-## Set up, then run the linters and the test suite.
+## Set up, then run the linters, the type checker and the test suite.
 test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/lint-imports
+	$(BIN)/mypy cell drivers vision motion calibration mocks bench
 	$(BIN)/pytest -q
 
 lint: $(STAMP)
