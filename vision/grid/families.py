@@ -11,7 +11,6 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from scipy import ndimage
 
 
 @dataclass(frozen=True)
@@ -165,8 +164,12 @@ def _family_bars(mask: NDArray[np.uint8], fam: int, ang: float, length: int, bar
         return bars, opened
     # Extent of each component along its own line, from its pixels' projections.
     t = (x_on - c[lab_on - 1, 0]) * d[lab_on - 1, 0] + (y_on - c[lab_on - 1, 1]) * d[lab_on - 1, 1]
-    t_min = np.asarray(ndimage.minimum(t, lab_on, idx + 1), dtype=np.float64).reshape(-1)
-    t_max = np.asarray(ndimage.maximum(t, lab_on, idx + 1), dtype=np.float64).reshape(-1)
+    lo_all = np.full(n_lab, np.inf)
+    hi_all = np.full(n_lab, -np.inf)
+    lab_i = np.asarray(lab_on, dtype=np.intp)
+    np.minimum.at(lo_all, lab_i, t)  # per-label extremes (ufunc.at: fast since numpy 1.25)
+    np.maximum.at(hi_all, lab_i, t)
+    t_min, t_max = lo_all[idx + 1], hi_all[idx + 1]
     c, d, m = c[idx], d[idx], m[idx]
     frags = [(m[k], c[k] + t_min[k] * d[k], c[k] + t_max[k] * d[k]) for k in range(idx.size)]
     for mom, ends in _merge_collinear(frags, c, d, max(0.75, 0.6 * bar_width_px)):

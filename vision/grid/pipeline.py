@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from scipy.spatial import cKDTree
 
 from vision.camera_model import UndistortedView, block_grid, block_mean, distort_normalised, normalised_grid
 from vision.capture import CameraIntrinsics
@@ -229,7 +230,8 @@ def _footprint(clutter: NDArray[np.uint8], zf: NDArray[np.float32], gx: NDArray[
     onto the top-layer plane (its plan outline, seen from the camera). A box's top is seen displaced
     from its footprint (it is nearer the camera); the gun's clearance is measured in plan, from the
     footprint."""
-    ys, xs = np.nonzero(clutter)
+    xy_px = cv2.findNonZero(clutter).reshape(-1, 2)  # clutter is not empty here
+    xs, ys = xy_px[:, 0], xy_px[:, 1]
     z = zf[ys, xs].astype(np.float64)
     X = np.stack([gx[ys, xs] * z, gy[ys, xs] * z, z], axis=1)
     foot = X - np.outer(X @ plane.normal - plane.offset_mm, plane.normal)
@@ -241,6 +243,38 @@ def _footprint(clutter: NDArray[np.uint8], zf: NDArray[np.float32], gx: NDArray[
     out = np.zeros((hv, wv), np.uint8)
     out[iy[inside], ix[inside]] = 1
     return np.asarray(cv2.morphologyEx(out, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)), dtype=np.uint8)
+
+
+def _distance_at(mask: NDArray[np.uint8], ix: NDArray[np.int64], iy: NDArray[np.int64],
+                 wanted: NDArray[np.bool_]) -> NDArray[np.float64]:
+    """Euclidean distance (px) from each pixel (ix, iy) to the nearest set pixel of ``mask`` (0 on it,
+    inf if the mask is empty); only the ``wanted`` points are computed (the others get 0).
+
+    The nearest set pixel of a point outside the mask always lies on the mask's outline, so a k-d tree
+    over the outline answers a few hundred points far cheaper than a distance transform of the view."""
+    out = np.zeros(ix.shape, np.float64)
+    q = np.flatnonzero(wanted & (mask[iy, ix] == 0))
+    if q.size == 0:
+        return out
+    edge = mask & (1 - np.asarray(cv2.erode(mask, np.ones((3, 3), np.uint8)), dtype=np.uint8))
+    pts = cv2.findNonZero(edge)  # (K, 1, 2) x, y; far cheaper than np.nonzero
+    if pts is None:
+        out[q] = np.inf
+        return out
+    dist, _ = cKDTree(pts.reshape(-1, 2)).query(np.stack([ix[q], iy[q]], axis=1), k=1)
+    out[q] = dist
+    return out
+
+
+def _median_of_valid(values: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Per row of (N, k) depths (mm, 0 = no return), the median of the non-zero ones; 0 for a row with
+    none. (np.nanmedian does the same through masked arrays, several times slower on short rows.)"""
+    n_valid = np.count_nonzero(values, axis=1)
+    ordered = np.sort(np.where(values > 0, values, np.inf), axis=1)  # no-returns sort last
+    rows = np.arange(values.shape[0])
+    lo = np.maximum((n_valid - 1) // 2, 0)
+    hi = np.minimum(n_valid // 2, values.shape[1] - 1)
+    return np.where(n_valid > 0, 0.5 * (ordered[rows, lo] + ordered[rows, hi]), 0.0)
 
 
 def _window_mean(mask: NDArray[np.uint8], ix: NDArray[np.int64], iy: NDArray[np.int64],
@@ -332,10 +366,8 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
         ray_n = plane.normal[0] * xy[:, 0] + plane.normal[1] * xy[:, 1] + plane.normal[2]
         z_local = np.clip(plane.offset_mm / np.where(np.abs(ray_n) > 1e-6, ray_n, -1.0), 1.0, None)
         px_per_mm = view.f / z_local
-        foot_dist = cv2.distanceTransform((foot_v == 0).astype(np.uint8), cv2.DIST_L2, 3)[iyc, ixc] + 1.0
-        ok &= foot_dist >= params.clutter_margin_mm * px_per_mm
-        clutter_dist = cv2.distanceTransform((clutter_v == 0).astype(np.uint8), cv2.DIST_L2, 3)[iyc, ixc] + 1.0
-        ok &= clutter_dist >= params.clutter_trim_mm * px_per_mm
+        ok &= _distance_at(foot_v, ixc, iyc, ok) + 1.0 >= params.clutter_margin_mm * px_per_mm
+        ok &= _distance_at(clutter_v, ixc, iyc, ok) + 1.0 >= params.clutter_trim_mm * px_per_mm
     if not np.any(ok):
         return []
     sel = np.flatnonzero(ok)
@@ -358,11 +390,7 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
     # pixel neither hides a tie nor frees a hidden one); the tolerance is at least 4 sigma of the noise.
     win = np.stack([depth[np.clip(tv + dv, 0, intrinsics.height - 1), np.clip(tu + du_, 0, intrinsics.width - 1)]
                     for dv in (-1, 0, 1) for du_ in (-1, 0, 1)], axis=1).astype(np.float64)
-    win[win == 0] = np.nan
-    has = ~np.all(np.isnan(win), axis=1)
-    z_seen = np.zeros(len(tu))
-    if np.any(has):
-        z_seen[has] = np.nanmedian(win[has], axis=1)
+    z_seen = _median_of_valid(win)
     tolerance = max(params.hidden_tolerance_mm, 4.0 * noise_mm)
     visible = in_view & ((z_seen == 0) | (z_seen > tie[:, 2] - tolerance))
     if not np.all(visible):
