@@ -46,10 +46,14 @@ def _offset_by(T: np.ndarray, dx: float = 0.0, dy: float = 0.0, dz: float = 0.0)
     return out
 
 
+UNLOCK_DELAY_S = 40.0
+
+
 @pytest.fixture(scope="module")
 def fake() -> Iterator[FakeControllerProcess]:
-    """A fake controller subprocess on a free 127.0.0.x, 20x faster than real time."""
-    with launch(time_scale=TIME_SCALE) as f:
+    """A fake controller subprocess on a free 127.0.0.x, 20x faster than real time. The unlock delay is
+    stretched so that "refused too soon" holds for 2 s of wall time, however loaded the machine."""
+    with launch(time_scale=TIME_SCALE, extra_args=["--unlock-delay-s", str(UNLOCK_DELAY_S)]) as f:
         yield f
 
 
@@ -155,7 +159,7 @@ def test_bad_targets_and_paths_are_refused(arm: URArm) -> None:
 
 def _unlock_when_allowed(arm: URArm, fake: FakeControllerProcess) -> None:
     stopped_at = fake.state()["time_s"]
-    _wait(lambda: fake.state()["time_s"] > stopped_at + 5.0)
+    _wait(lambda: fake.state()["time_s"] > stopped_at + UNLOCK_DELAY_S, timeout_s=6.0)
     arm.unlock_protective_stop()
 
 
@@ -168,7 +172,7 @@ def test_protective_stop_raises_and_needs_an_unlock(arm: URArm, fake: FakeContro
     assert status.protective_stop and status.safety == "PROTECTIVE_STOP" and not status.ready_for_motion
     with pytest.raises(ProtectiveStopError):  # the driver never unlocks by itself
         arm.move_linear(_offset_by(home, 30.0), 200.0, 1000.0)
-    with pytest.raises(ArmFault, match="refused to unlock.*5s"):
+    with pytest.raises(ArmFault, match=f"refused to unlock.*{UNLOCK_DELAY_S:.0f}s"):
         arm.unlock_protective_stop()
     assert arm.status().protective_stop
     _unlock_when_allowed(arm, fake)

@@ -23,13 +23,15 @@ import rtde_receive
 from calibration.transforms import tool_down_pose
 from mocks.ur_controller import FakeControllerError, FakeControllerProcess, controller_args, launch
 
+UNLOCK_DELAY_S = 40.0
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "ur_rtde_plain.py"
 
 
 @pytest.fixture(scope="module")
 def fake() -> Iterator[FakeControllerProcess]:
-    """One fake controller on a free 127.0.0.x for this module, 20x faster than real time."""
-    with launch(time_scale=20.0) as f:
+    """One fake controller on a free 127.0.0.x for this module, 20x faster than real time. The unlock delay
+    is stretched so that "refused too soon" holds for 2 s of wall time, however loaded the machine."""
+    with launch(time_scale=20.0, extra_args=["--unlock-delay-s", str(UNLOCK_DELAY_S)]) as f:
         yield f
 
 
@@ -182,10 +184,10 @@ def test_protective_stop_stops_the_script_until_unlocked(clients: tuple, fake: F
     target = receive.getActualTCPPose()
     target[0] += 0.01
     assert not control.moveL(target, 0.25, 1.2)
-    with pytest.raises(RuntimeError, match="until 5s after"):
-        dashboard.unlockProtectiveStop()  # refused within 5 s (simulated) of the stop
+    with pytest.raises(RuntimeError, match=f"until {UNLOCK_DELAY_S:.0f}s after"):
+        dashboard.unlockProtectiveStop()  # refused within the unlock delay (simulated) of the stop
     stopped_at = fake.state()["time_s"]
-    _wait(lambda: fake.state()["time_s"] > stopped_at + 5.0)
+    _wait(lambda: fake.state()["time_s"] > stopped_at + UNLOCK_DELAY_S, timeout_s=6.0)
     dashboard.unlockProtectiveStop()  # 1.6.5 returns nothing and raises on refusal
     _wait(lambda: not receive.isProtectiveStopped())
     assert control.reuploadScript()
