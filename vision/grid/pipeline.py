@@ -19,6 +19,7 @@ from vision.capture import CameraIntrinsics
 from vision.clearance import ClearanceParams
 from vision.grid.bar_axis import BarAxes, BarLines, fit_axes, refine_lines
 from vision.grid.families import find_bars
+from vision.grid.missing_bars import missing_bars
 from vision.grid.top_layer import (
     BAND_ABOVE_MM,
     BAND_BELOW_MM,
@@ -193,6 +194,7 @@ def _detect_on_plane(frame: _Frame, plane: TopLayer) -> _Found:
     scale = intrinsics.fx / view.f  # full-res px per view px
     if not coarse:
         return none
+    coarse = coarse + missing_bars(coarse, band_v, holes_v)
     lines = BarLines(
         point=view.to_normalised(np.array([cb.centroid for cb in coarse])),
         direction=np.array([cb.direction for cb in coarse]),
