@@ -145,7 +145,7 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
             camera=devices.camera, arm=arm, gun=devices.gun, calibration=calibration, stations=stations,
             planner=planner, detect=lambda capture: detect_capture(capture, method), journal=journal,
             recorder=recorder, run_dir=run_dir, progress=progress,
-            settings=RunnerSettings(speed_tolerance_mm=m.at_pose_tolerance_mm,
+            settings=RunnerSettings(at_pose_tolerance_mm=m.at_pose_tolerance_mm,
                                     merge_radius_mm=config.run.merge_radius_mm,
                                     min_confidence=config.run.min_confidence,
                                     edge_margin_px=config.stations.edge_margin_px),

@@ -201,8 +201,10 @@ class Journal:
     def _move(self, crossing_id: int, expected: TieState, new: TieState, note: str) -> None:
         with self._transaction():
             cur = self._db.execute(
-                "UPDATE crossings SET state = ?, note = ?, updated_at = ? WHERE id = ? AND state = ?",
-                (new.value, note, time.time(), crossing_id, expected.value))
+                # Notes accumulate, so a crossing's history (e.g. "inspection found none", then tied) stays readable.
+                "UPDATE crossings SET state = ?, note = CASE WHEN ? = '' THEN note WHEN note = '' THEN ? "
+                "ELSE note || '; ' || ? END, updated_at = ? WHERE id = ? AND state = ?",
+                (new.value, note, note, note, time.time(), crossing_id, expected.value))
             if cur.rowcount != 1:
                 row = self._db.execute("SELECT state FROM crossings WHERE id = ?", (crossing_id,)).fetchone()
                 found = row[0] if row else "no such crossing"

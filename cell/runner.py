@@ -120,7 +120,7 @@ class NullProgress:
 
 @dataclass(frozen=True)
 class RunnerSettings:
-    speed_tolerance_mm: float = 0.5
+    at_pose_tolerance_mm: float = 0.5
     merge_radius_mm: float = 25.0
     min_confidence: float = 0.3
     edge_margin_px: float = 20.0
@@ -368,7 +368,7 @@ class JobRunner:
             return
         self._device(lambda: self.arm.move_path(waypoints))
         self._at_tie = T_tie
-        self._device(lambda: check_ready_to_tie(self.arm, T_tie, self.settings.speed_tolerance_mm))
+        self._device(lambda: check_ready_to_tie(self.arm, T_tie, self.settings.at_pose_tolerance_mm))
         self.machine.fire(Event.ARRIVED, f"crossing {crossing.id}")
 
     def _do_tie(self) -> None:

@@ -13,7 +13,7 @@ from cell.config import CellConfig
 from cell.job import _check_arm_ready, resume_job, start_job
 from cell.journal import Journal, TieState
 from drivers.errors import EmergencyStopError, ProtectiveStopError
-from drivers.ports import PathWaypoint
+from drivers.ports import PathWaypoint, TieResult
 from mocks.rig import SimRig
 from mocks.sim_arm import SimArm
 from mocks.sim_clock import SimClock
@@ -111,7 +111,7 @@ def test_ctrl_c_mid_tie_pauses_and_the_unconfirmed_tie_is_settled_before_going_o
     original = SimGun.tie
     calls = {"n": 0}
 
-    def interrupted_after_the_wire_lands(self: SimGun):  # type: ignore[no-untyped-def]
+    def interrupted_after_the_wire_lands(self: SimGun) -> TieResult:
         calls["n"] += 1
         result = original(self)
         if calls["n"] == 7:
@@ -128,3 +128,32 @@ def test_ctrl_c_mid_tie_pauses_and_the_unconfirmed_tie_is_settled_before_going_o
     with Journal(tmp_path / "run", create=False) as journal:
         notes = [c.note for c in journal.crossings(state=TieState.TIED)]
     assert sum("inspection found wire" in n for n in notes) == 1
+
+
+def test_a_gun_jam_stops_the_job_and_the_resume_reties_that_crossing_once(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from mocks.sim_gun import SimGun
+
+    original = SimGun.tie
+    calls = {"n": 0}
+
+    def jam_on_the_third(self: SimGun) -> TieResult:
+        calls["n"] += 1
+        if calls["n"] == 3:
+            self.inject_jam()
+        return original(self)
+
+    monkeypatch.setattr(SimGun, "tie", jam_on_the_third)
+    run_dir = tmp_path / "run"
+    first = start_job(CellConfig(), run_dir, rrd_path=None, console=Console(quiet=True))
+    assert first.summary.state == "aborted" and first.fault is not None and "GunJamError" in first.fault
+    with Journal(run_dir, create=False) as journal:
+        assert len(journal.crossings(state=TieState.STARTED)) == 1  # outcome unknown until inspected
+
+    monkeypatch.setattr(SimGun, "tie", original)
+    second = resume_job(run_dir, rrd_path=None, console=Console(quiet=True))
+    s = second.summary
+    assert s.state == "done" and (s.ties_missed, s.double_ties) == (0, 0) and s.ties_done == s.crossings_true
+    with Journal(run_dir, create=False) as journal:
+        notes = [c.note for c in journal.crossings()]
+    assert sum("inspection found none" in n for n in notes) == 1  # the jammed tie was re-planned, not assumed

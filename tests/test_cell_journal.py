@@ -52,6 +52,9 @@ def test_unconfirmed_tie_is_resolved_by_inspection(tmp_path: Path) -> None:
     journal.resolve_unconfirmed(b, tied=False, note="no wire")
     states = {c.id: c.state for c in journal.crossings()}
     assert states == {a: TieState.TIED, b: TieState.PLANNED}
+    journal.begin_tie(b)
+    journal.finish_tie(b, ok=True, note="DONE 812 ms")
+    assert journal.crossings(state=TieState.TIED)[-1].note == "no wire; DONE 812 ms"  # the history is kept
 
 
 def test_new_job_refuses_an_existing_journal_and_resume_needs_one(tmp_path: Path) -> None:
