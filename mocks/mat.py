@@ -56,15 +56,16 @@ class ClutterBox:
     yaw_rad: float
     color_bgr: tuple[int, int, int]
 
-    def covers(self, xy_mm: NDArray[np.float64], margin_mm: float = 0.0) -> NDArray[np.bool_]:
-        """Whether each (N, 2) plan point lies inside the box's footprint grown by ``margin_mm``."""
+    def plan_distance_mm(self, xy_mm: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Distance (mm) in plan from each (N, 2) point to the box's footprint; 0 inside it.
+
+        The gun's nose is round: the points it can't reach are the footprint grown by a disc (rounded
+        corners), not by a square."""
         c, s = np.cos(self.yaw_rad), np.sin(self.yaw_rad)
         d = np.atleast_2d(xy_mm) - self.centre_mm[:2]
-        local_x = d[:, 0] * c + d[:, 1] * s
-        local_y = -d[:, 0] * s + d[:, 1] * c
-        return (np.abs(local_x) <= self.size_mm[0] / 2 + margin_mm) & (
-            np.abs(local_y) <= self.size_mm[1] / 2 + margin_mm
-        )
+        out_x = np.maximum(np.abs(d[:, 0] * c + d[:, 1] * s) - self.size_mm[0] / 2, 0.0)
+        out_y = np.maximum(np.abs(-d[:, 0] * s + d[:, 1] * c) - self.size_mm[1] / 2, 0.0)
+        return np.asarray(np.hypot(out_x, out_y), dtype=np.float64)
 
 
 @dataclass(frozen=True)
@@ -177,7 +178,7 @@ def build_mat(spec: MatSpec, T_base_mat: NDArray[np.float64] | None = None) -> M
             if xy is None:
                 continue
             point = np.array([xy[0], xy[1], tie_z])
-            occluded = any(bool(box.covers(xy[None, :], margin_mm=GUN_CLEARANCE_MM)[0]) for box in clutter)
+            occluded = any(float(box.plan_distance_mm(xy[None, :])[0]) <= GUN_CLEARANCE_MM for box in clutter)
             d = bars[ui].direction
             yaw = float(np.arctan2(d[1], d[0]))
             yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2

@@ -137,22 +137,24 @@ def refine_lines(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane:
     g = (ray_n[:, None] + offs[None, :] * nrm_n[:, None]).astype(np.float32)
     h = z * g - np.float32(plane.offset_mm)
     inband = (z > 0) & (h > -BAND_BELOW_MM) & (h < above_mm)
+    # No return says nothing: the run around the centre goes on through it, and ends at the first
+    # sample that returned depth out of the band (or left the image).
+    unknown = (z == 0) & inside
     J = offs.size
     jc = half
-    # The run around the centre: last out-of-band sample left of it, first one right of it.
-    out_left = ~inband[:, jc::-1]
-    out_right = ~inband[:, jc:]
+    run = inband | (unknown & _band_on_both_sides(inband, HOLE_BRIDGE_SAMPLES))
+    out_left = ~run[:, jc::-1]
+    out_right = ~run[:, jc:]
     left = np.where(out_left.any(axis=1), jc - out_left.argmax(axis=1), -1)
     right = np.where(out_right.any(axis=1), jc + out_right.argmax(axis=1), J)
     width = (right - left - 1).astype(np.float64)
     w_exp = bars.width_px[bar_of]
+    rows = np.arange(k)
     ok = inband[:, jc] & (left >= 0) & (right <= J - 1) & (width >= 0.5 * w_exp) & (width <= 1.5 * w_exp + 2)
-    # A run ended by the image border is cut, not an edge: its centre would be biased.
-    for j in (np.clip(left, 0, J - 1), np.clip(right, 0, J - 1)):
-        tj = t[j].astype(np.float64)
-        qu = a_uv[:, 0] + tj * (b_uv[:, 0] - a_uv[:, 0])
-        qv = a_uv[:, 1] + tj * (b_uv[:, 1] - a_uv[:, 1])
-        ok &= (qu >= -0.5) & (qu <= w_img - 0.5) & (qv >= -0.5) & (qv <= h_img - 0.5)
+    # An edge is only seen where the run's last sample returned depth (a hole there may hide more bar)
+    # and where the run ended inside the image (the border cuts, it is no edge: the centre would be
+    # biased).
+    ok &= inside[rows, np.clip(left, 0, J - 1)] & inside[rows, np.clip(right, 0, J - 1)]
     centre = 0.5 * (left + right) - jc  # px from the coarse line
     ss = s * f  # px along the line
     weight = ok.astype(np.float64)
@@ -187,6 +189,19 @@ def refine_lines(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane:
     t1 = np.einsum("ij,ij->i", p1 - new_point, new_dir)
     refined = BarLines(new_point, new_dir, np.minimum(t0, t1), np.maximum(t0, t1), wsum, bars.family)
     return refined.take(keep), (rms / np.sqrt(np.maximum(sw, 1)))[keep]
+
+
+HOLE_BRIDGE_SAMPLES = 3
+
+
+def _band_on_both_sides(inband: NDArray[np.bool_], reach: int) -> NDArray[np.bool_]:
+    """Per profile sample, whether in-band samples lie within ``reach`` samples on both sides."""
+    left = np.zeros_like(inband)
+    right = np.zeros_like(inband)
+    for k in range(1, reach + 1):
+        left[:, k:] |= inband[:, :-k]
+        right[:, :-k] |= inband[:, k:]
+    return left & right
 
 
 def _median_by(groups: NDArray[np.int64], values: NDArray[np.float64], n: int) -> NDArray[np.float64]:

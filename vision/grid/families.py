@@ -124,11 +124,12 @@ def find_bars(mask: NDArray[np.uint8], bar_width_px: float, min_length_px: float
         w_own = float(np.median([b.width_px for b in bars[fam]])) if bars[fam] else w_other / 2
         if w_other < 1.5 * w_own and bars[fam]:
             continue
+        # Even when the kernel stays as long, the thick bars must go: where one is a little wider than
+        # the kernel it survives this family's opening and joins neighbouring thin bars into ladders.
         rest = mask & (1 - np.asarray(cv2.dilate(runs[1 - fam][1], np.ones((3, 3), np.uint8)), dtype=np.uint8))
-        short = int(max(5, round(3.0 * min(w_own, bar_width_px)))) | 1
-        if short < length - 2:
-            bars[fam] = _family_bars(rest, fam, theta[fam], short, min(w_own, bar_width_px), 2.0 * length,
-                                     kernel_angles_deg)[0]
+        short = min(length, int(max(5, round(3.0 * min(w_own, bar_width_px)))) | 1)
+        bars[fam] = _family_bars(rest, fam, theta[fam], short, min(w_own, bar_width_px), 2.0 * length,
+                                 kernel_angles_deg)[0]
     return bars[0] + bars[1]
 
 
@@ -170,9 +171,20 @@ def _family_bars(mask: NDArray[np.uint8], fam: int, ang: float, length: int, bar
     np.minimum.at(lo_all, lab_i, t)  # per-label extremes (ufunc.at: fast since numpy 1.25)
     np.maximum.at(hi_all, lab_i, t)
     t_min, t_max = lo_all[idx + 1], hi_all[idx + 1]
+    # A strip's spread across its line is its width (sqrt(12 var)), which is also its area over its
+    # length. Two bars joined by a piece of a crossing bar (a ladder) are elongated too, but spread far
+    # wider than their area says: their line runs between the bars, over nothing.
+    area_width = m[idx, 0] / np.maximum(t_max - t_min, 1.0)
+    strip = np.sqrt(12.0 * l2[idx]) <= 2.0 * area_width + 1.0
+    idx, t_min, t_max = idx[strip], t_min[strip], t_max[strip]
+    if idx.size == 0:
+        return bars, opened
     c, d, m = c[idx], d[idx], m[idx]
     frags = [(m[k], c[k] + t_min[k] * d[k], c[k] + t_max[k] * d[k]) for k in range(idx.size)]
-    for mom, ends in _merge_collinear(frags, c, d, max(0.75, 0.6 * bar_width_px)):
+    # Each piece's own width sets how far off its line a piece of the same bar may be: a family's
+    # diameter may be three times the frame's mean.
+    offset = np.maximum(0.75, 0.6 * np.maximum(area_width[strip], bar_width_px))
+    for mom, ends in _merge_collinear(frags, c, d, offset):
         cc, dd, _, _ = _line_from_moments(mom[None, :])
         tt = (ends - cc[0]) @ dd[0]
         lo, hi = 2.0 * float(tt.min()) - 1.0, 2.0 * float(tt.max()) + 1.0  # back to full view pixels
@@ -184,9 +196,11 @@ def _family_bars(mask: NDArray[np.uint8], fam: int, ang: float, length: int, bar
 
 
 def _merge_collinear(frags: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]],
-                     centres: NDArray[np.float64], dirs: NDArray[np.float64], max_offset_px: float,
+                     centres: NDArray[np.float64], dirs: NDArray[np.float64], max_offset_px: NDArray[np.float64],
                      max_angle_deg: float = 3.0) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
-    """Group collinear fragments; return per group (summed moments, (2k, 2) end points)."""
+    """Group collinear fragments; return per group (summed moments, (2k, 2) end points).
+    ``max_offset_px`` (per fragment): how far another piece's ends may lie off its line (a pair uses
+    the smaller of its two)."""
     k = len(frags)
     parent = list(range(k))
     if k > 1:
@@ -203,8 +217,9 @@ def _merge_collinear(frags: list[tuple[NDArray[np.float64], NDArray[np.float64],
         longer = lengths[:, None] >= lengths[None, :]
         # The shorter piece's ends lie near the longer one's line, and the longer one's ends near the
         # shorter one's line, with a tolerance growing with the lever arm (its direction is less sure).
-        tol = max_offset_px + lever * np.tan(np.radians(max_angle_deg))
-        ok_ij = np.where(longer, off <= max_offset_px, off <= tol)
+        pair_offset = np.minimum(max_offset_px[:, None], max_offset_px[None, :])
+        tol = pair_offset + lever * np.tan(np.radians(max_angle_deg))
+        ok_ij = np.where(longer, off <= pair_offset, off <= tol)
         ok = parallel & ok_ij & ok_ij.T
         for i, j in zip(*np.nonzero(np.triu(ok, 1)), strict=True):
             parent[_root(parent, int(j))] = _root(parent, int(i))

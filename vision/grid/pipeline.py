@@ -169,19 +169,32 @@ def _detect_on_plane(frame: _Frame, plane: TopLayer) -> _Found:
     above_small = max(BAND_ABOVE_MM, 4.0 * noise_small)
     above_full = max(BAND_ABOVE_MM, 4.0 * noise_full)
     band = (valid & (h > -BAND_BELOW_MM) & (h < above_small)).astype(np.uint8)
-    clutter = (valid & (h >= above_small + CLUTTER_ABOVE_MM - BAND_ABOVE_MM)).astype(np.uint8)
+    clutter_min = above_small + CLUTTER_ABOVE_MM - BAND_ABOVE_MM
+    clutter = (valid & (h >= clutter_min)).astype(np.uint8)
     f_small = intrinsics.fx / step
     px_per_mm = f_small / plane.depth_mm
+    # The foot of clutter's sides: the lowest part of a side passes for top layer, so band pixels next
+    # to it are dropped. A tall object's top edge occludes the mat behind it instead; the mat seen
+    # right beside that edge is real.
+    foot_of_side = np.zeros_like(clutter)
+    nearest = zf
     if clutter.any():
         clutter = cv2.morphologyEx(clutter, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        # A ToF flying pixel on a silhouette lies part-way along its ray towards what is behind; the
+        # nearest depth of its 3x3 neighbourhood is the edge it belongs to. Continuous surfaces barely
+        # change.
+        nearest = np.asarray(cv2.erode(np.where(zf > 0, zf, np.float32(65535.0)), np.ones((3, 3), np.uint8)),
+                             dtype=np.float32)
+        h_near = nearest * (n[0] * gx + n[1] * gy + n[2]) - np.float32(plane.offset_mm)
+        foot_of_side = clutter & (h_near < clutter_min + SIDE_FOOT_MM).astype(np.uint8)
         trim = int(np.ceil(params.clutter_trim_mm * px_per_mm))
         if trim > 0:
-            band &= 1 - cv2.dilate(clutter, np.ones((2 * trim + 1, 2 * trim + 1), np.uint8))
+            band &= 1 - cv2.dilate(foot_of_side, np.ones((2 * trim + 1, 2 * trim + 1), np.uint8))
     view = UndistortedView(intrinsics, step)
-    # One nearest-neighbour remap carries all three masks (bit planes).
-    packed = view.remap(band | (clutter << 1) | ((~valid).astype(np.uint8) << 2))
-    band_v, clutter_v, holes_v = (np.asarray((packed >> k) & 1, dtype=np.uint8) for k in (0, 1, 2))
-    foot_v = _footprint(clutter, zf, gx, gy, plane, view) if clutter.any() else clutter_v
+    # One nearest-neighbour remap carries all four masks (bit planes).
+    packed = view.remap(band | (clutter << 1) | ((~valid).astype(np.uint8) << 2) | (foot_of_side << 3))
+    band_v, clutter_v, holes_v, side_v = (np.asarray((packed >> k) & 1, dtype=np.uint8) for k in (0, 1, 2, 3))
+    foot_v = _footprint(clutter, nearest, gx, gy, plane, view) if clutter.any() else clutter_v
     if band_v.sum() < 100:
         return none
     # Mean bar width: area over half the outline length (a strip of length L, width w has 2L outline).
@@ -209,7 +222,7 @@ def _detect_on_plane(frame: _Frame, plane: TopLayer) -> _Found:
     lines = BarLines.concat([p[0] for p in parts])
     line_error = np.concatenate([p[1] for p in parts])
     axes = fit_axes(depth, intrinsics, plane, lines, line_error, above_mm=above_full)
-    crossings = _crossings(axes, plane, depth, intrinsics, view, band_v, clutter_v, foot_v, holes_v,
+    crossings = _crossings(axes, plane, depth, intrinsics, view, band_v, clutter_v, side_v, foot_v, holes_v,
                            params, noise_full)
     fam = axes.lines.family
     both = bool(np.any(fam == 0) and np.any(fam == 1))
@@ -224,17 +237,23 @@ def _detect_on_plane(frame: _Frame, plane: TopLayer) -> _Found:
 
 
 SHEET_TOLERANCE_MM = 8.0
+SIDE_FOOT_MM = 30.0  # clutter pixels this far above the clutter threshold are the foot of a side
 
 
-def _footprint(clutter: NDArray[np.uint8], zf: NDArray[np.float32], gx: NDArray[np.float32],
+def _footprint(clutter: NDArray[np.uint8], nearest: NDArray[np.float32], gx: NDArray[np.float32],
                gy: NDArray[np.float32], plane: TopLayer, view: UndistortedView) -> NDArray[np.uint8]:
     """Where the clutter stands on the mat, in the undistorted view: its pixels dropped along the normal
     onto the top-layer plane (its plan outline, seen from the camera). A box's top is seen displaced
     from its footprint (it is nearer the camera); the gun's clearance is measured in plan, from the
-    footprint."""
+    footprint.
+
+    ``nearest`` is the nearest depth of each pixel's 3x3 neighbourhood: a ToF flying pixel on a
+    silhouette lies part-way along its ray towards the mat behind; dropped as it is, it would land
+    between the object and the crossings beyond it, moving the footprint towards them by up to the
+    object's height times the tangent of the view angle."""
     xy_px = cv2.findNonZero(clutter).reshape(-1, 2)  # clutter is not empty here
     xs, ys = xy_px[:, 0], xy_px[:, 1]
-    z = zf[ys, xs].astype(np.float64)
+    z = nearest[ys, xs].astype(np.float64)
     X = np.stack([gx[ys, xs] * z, gy[ys, xs] * z, z], axis=1)
     foot = X - np.outer(X @ plane.normal - plane.offset_mm, plane.normal)
     foot = foot[foot[:, 2] > 1.0]
@@ -293,11 +312,13 @@ def _window_mean(mask: NDArray[np.uint8], ix: NDArray[np.int64], iy: NDArray[np.
 
 def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
                view: UndistortedView, band_v: NDArray[np.uint8], clutter_v: NDArray[np.uint8],
-               foot_v: NDArray[np.uint8], holes_v: NDArray[np.uint8], params: GridParams,
-               noise_mm: float = 0.0) -> list[Crossing]:
+               side_v: NDArray[np.uint8], foot_v: NDArray[np.uint8], holes_v: NDArray[np.uint8],
+               params: GridParams, noise_mm: float = 0.0) -> list[Crossing]:
     """Every upper x lower pair whose lines cross within both bars, inside the image, on visible mat
-    and away from clutter; with its parallax-correct tie point. ``noise_mm``: the depth noise (one
-    pixel, mm), which widens the hidden-tie test."""
+    and away from clutter; with its parallax-correct tie point. The masks are in the undistorted view:
+    top layer, clutter, the foot of clutter's sides, clutter's footprint on the mat, no return.
+    Clutter (nearer than the mat) and no return hide the mat without showing that it is absent.
+    ``noise_mm``: the depth noise (one pixel, mm), which widens the hidden-tie test."""
     fam = axes.lines.family
     if not (np.any(fam == 0) and np.any(fam == 1)):
         return []
@@ -341,15 +362,16 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
     # return (a sun patch or drop-out hides nothing; a box top does). Box filters, read at the point.
     rad = max(1, round(0.5 * float(np.median(axes.diameter_mm)) / plane.depth_mm * view.f))
     ixc, iyc = np.clip(ix, 0, wv - 1), np.clip(iy, 0, hv - 1)
+    hidden_v = holes_v | clutter_v
     seen = _window_mean(band_v, ixc, iyc, rad)
-    unknown = _window_mean(holes_v, ixc, iyc, rad)
+    unknown = _window_mean(hidden_v, ixc, iyc, rad)
     ok &= seen + unknown >= params.min_support
     # Local evidence where a crossing lies past a bar's seen ends: each bar must show just beyond the
     # other one on both sides (or be hidden there in a no-return patch, or run out of the frame).
     extended = ~(inside_u & inside_l)
     if np.any(ok & extended):
         band_near = cv2.dilate(band_v, np.ones((3, 3), np.uint8))
-        holes_near = cv2.erode(holes_v, np.ones((3, 3), np.uint8))
+        holes_near = cv2.erode(hidden_v, np.ones((3, 3), np.uint8))
         evid = np.ones(ok.shape, bool)
         for dvec, off in ((dl, 0.5 * width_u + 0.8 * width_l), (du, 0.5 * width_l + 0.8 * width_u)):
             for sign in (-1.0, 1.0):
@@ -369,7 +391,7 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
         z_local = np.clip(plane.offset_mm / np.where(np.abs(ray_n) > 1e-6, ray_n, -1.0), 1.0, None)
         px_per_mm = view.f / z_local
         ok &= _distance_at(foot_v, ixc, iyc, ok) + 1.0 >= params.clutter_margin_mm * px_per_mm
-        ok &= _distance_at(clutter_v, ixc, iyc, ok) + 1.0 >= params.clutter_trim_mm * px_per_mm
+        ok &= _distance_at(side_v, ixc, iyc, ok) + 1.0 >= params.clutter_trim_mm * px_per_mm
     if not np.any(ok):
         return []
     sel = np.flatnonzero(ok)
@@ -401,9 +423,12 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
         Au, Al = Au[keep], Al[keep]
     se_u, se_l = axes.line_error_px[iu], axes.line_error_px[il]
     conf = np.clip(sin_angle * np.minimum(support, 1.0) * np.exp(-0.5 * (se_u ** 2 + se_l ** 2) / 0.3 ** 2), 0, 1)
-    # One crossing per place: a bar seen as two overlapping pieces gives the same crossing twice.
+    # One crossing per place: a bar seen as two pieces, each extended, gives the same crossing twice,
+    # displaced along the other bar by up to half the wider bar's width. Real crossings lie a spacing
+    # (several widths) apart.
     order = np.argsort(-conf)
-    radius = np.maximum(5.0, 0.5 * axes.diameter_mm[iu] * intrinsics.fx / np.maximum(tie[:, 2], 1.0))
+    wider_mm = np.maximum(axes.diameter_mm[iu], axes.diameter_mm[il])
+    radius = np.maximum(5.0, 0.5 * wider_mm * intrinsics.fx / np.maximum(tie[:, 2], 1.0))
     close = np.hypot(uv[:, None, 0] - uv[None, :, 0], uv[:, None, 1] - uv[None, :, 1]) <= np.maximum(
         radius[:, None], radius[None, :])
     suppressed = np.zeros(len(order), bool)
