@@ -126,27 +126,44 @@ def find_bars(mask: NDArray[np.uint8], bar_width_px: float, min_length_px: float
             continue
         # Even when the kernel stays as long, the thick bars must go: where one is a little wider than
         # the kernel it survives this family's opening and joins neighbouring thin bars into ladders.
-        rest = mask & (1 - np.asarray(cv2.dilate(runs[1 - fam][1], np.ones((3, 3), np.uint8)), dtype=np.uint8))
-        short = min(length, int(max(5, round(3.0 * min(w_own, bar_width_px)))) | 1)
-        bars[fam] = _family_bars(rest, fam, theta[fam], short, min(w_own, bar_width_px), 2.0 * length,
-                                 kernel_angles_deg)[0]
+        thick = 1 - np.asarray(cv2.dilate(runs[1 - fam][1], np.ones((3, 3), np.uint8)), dtype=np.uint8)
+        short = int(max(5, round(3.0 * min(w_own, bar_width_px)))) | 1
+        width = min(w_own, bar_width_px)
+        if short < length - 2:
+            opened = _open_family(mask & thick, theta[fam], short, kernel_angles_deg)
+            bars[fam] = _bars_of_family(opened, fam, theta[fam], short, width, 2.0 * length)
+        else:  # the same kernel: what it kept, less the thick bars
+            bars[fam] = _bars_of_family(runs[fam][1] & thick, fam, theta[fam], length, width, 2.0 * length)
     return bars[0] + bars[1]
+
+
+def _open_family(mask: NDArray[np.uint8], ang: float, length: int,
+                 kernel_angles_deg: tuple[float, ...]) -> NDArray[np.uint8]:
+    """The union of the mask's openings with ``length``-px line kernels at ``ang`` + each delta."""
+    opened = np.zeros_like(mask)
+    for delta in kernel_angles_deg:
+        opened |= np.asarray(cv2.morphologyEx(mask, cv2.MORPH_OPEN, line_kernel(ang + np.radians(delta), length)),
+                             dtype=np.uint8)
+    return opened
 
 
 def _family_bars(mask: NDArray[np.uint8], fam: int, ang: float, length: int, bar_width_px: float,
                  min_length_px: float | None, kernel_angles_deg: tuple[float, ...]
                  ) -> tuple[list[CoarseBar], NDArray[np.uint8]]:
-    """The bars of one family (directional opening at ``ang`` with a ``length``-px line kernel,
-    components, moment lines, collinear merging) and the opened mask."""
+    """The bars of one family (directional opening at ``ang`` with a ``length``-px line kernel, then
+    ``_bars_of_family``) and the opened mask."""
+    opened = _open_family(mask, ang, length, kernel_angles_deg)
+    return _bars_of_family(opened, fam, ang, length, bar_width_px, min_length_px), opened
+
+
+def _bars_of_family(opened: NDArray[np.uint8], fam: int, ang: float, length: int, bar_width_px: float,
+                    min_length_px: float | None) -> list[CoarseBar]:
+    """Bars from a family's opened mask: components, moment lines, strip test, collinear merging."""
     min_len = 2.0 * length if min_length_px is None else min_length_px
     bars: list[CoarseBar] = []
-    opened = np.zeros_like(mask)
-    for delta in kernel_angles_deg:
-        opened |= np.asarray(cv2.morphologyEx(mask, cv2.MORPH_OPEN, line_kernel(ang + np.radians(delta), length)),
-                             dtype=np.uint8)
     n_lab, labels = cv2.connectedComponents(opened, connectivity=8)
     if n_lab <= 1:
-        return bars, opened
+        return bars
     # Moments from every other pixel in each direction: plenty for a coarse line, four times cheaper.
     lab = np.ascontiguousarray(labels[::2, ::2]).ravel()
     xs_f, ys_f = _pixel_coords(labels.shape, 2)
@@ -162,7 +179,7 @@ def _family_bars(mask: NDArray[np.uint8], fam: int, ang: float, length: int, bar
     good = (m[:, 0] >= length_eff * bar_width_px * 0.8) & (l1 >= 9.0 * l2) & (off <= np.radians(25.0))
     idx = np.flatnonzero(good)
     if idx.size == 0:
-        return bars, opened
+        return bars
     # Extent of each component along its own line, from its pixels' projections.
     t = (x_on - c[lab_on - 1, 0]) * d[lab_on - 1, 0] + (y_on - c[lab_on - 1, 1]) * d[lab_on - 1, 1]
     lo_all = np.full(n_lab, np.inf)
@@ -178,60 +195,63 @@ def _family_bars(mask: NDArray[np.uint8], fam: int, ang: float, length: int, bar
     strip = np.sqrt(12.0 * l2[idx]) <= 2.0 * area_width + 1.0
     idx, t_min, t_max = idx[strip], t_min[strip], t_max[strip]
     if idx.size == 0:
-        return bars, opened
+        return bars
     c, d, m = c[idx], d[idx], m[idx]
-    frags = [(m[k], c[k] + t_min[k] * d[k], c[k] + t_max[k] * d[k]) for k in range(idx.size)]
+    e0, e1 = c + t_min[:, None] * d, c + t_max[:, None] * d
     # Each piece's own width sets how far off its line a piece of the same bar may be: a family's
     # diameter may be three times the frame's mean.
     offset = np.maximum(0.75, 0.6 * np.maximum(area_width[strip], bar_width_px))
-    for mom, ends in _merge_collinear(frags, c, d, offset):
-        cc, dd, _, _ = _line_from_moments(mom[None, :])
-        tt = (ends - cc[0]) @ dd[0]
-        lo, hi = 2.0 * float(tt.min()) - 1.0, 2.0 * float(tt.max()) + 1.0  # back to full view pixels
-        if hi - lo < min_len:
-            continue
-        width = 4.0 * float(mom[0]) / max(hi - lo, 1.0)  # each moment pixel stands for 4
-        bars.append(CoarseBar(fam, 2.0 * cc[0], dd[0], lo, hi, width, int(4 * mom[0])))
-    return bars, opened
+    group = _merge_collinear(e0, e1, c, d, offset)
+    n_groups = int(group.max()) + 1
+    mom = np.zeros((n_groups, 6))
+    np.add.at(mom, group, m)
+    cc, dd, _, _ = _line_from_moments(mom)
+    # Each group's extent along its line, from its pieces' ends.
+    t0 = np.einsum("ij,ij->i", e0 - cc[group], dd[group])
+    t1 = np.einsum("ij,ij->i", e1 - cc[group], dd[group])
+    lo = np.full(n_groups, np.inf)
+    hi = np.full(n_groups, -np.inf)
+    np.minimum.at(lo, group, np.minimum(t0, t1))
+    np.maximum.at(hi, group, np.maximum(t0, t1))
+    lo, hi = 2.0 * lo - 1.0, 2.0 * hi + 1.0  # back to full view pixels
+    for g in np.flatnonzero(hi - lo >= min_len):
+        width = 4.0 * float(mom[g, 0]) / max(float(hi[g] - lo[g]), 1.0)  # each moment pixel stands for 4
+        bars.append(CoarseBar(fam, 2.0 * cc[g], dd[g], float(lo[g]), float(hi[g]), width, int(4 * mom[g, 0])))
+    return bars
 
 
-def _merge_collinear(frags: list[tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]],
-                     centres: NDArray[np.float64], dirs: NDArray[np.float64], max_offset_px: NDArray[np.float64],
-                     max_angle_deg: float = 3.0) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
-    """Group collinear fragments; return per group (summed moments, (2k, 2) end points).
+def _merge_collinear(e0: NDArray[np.float64], e1: NDArray[np.float64], centres: NDArray[np.float64],
+                     dirs: NDArray[np.float64], max_offset_px: NDArray[np.float64],
+                     max_angle_deg: float = 3.0) -> NDArray[np.int64]:
+    """Group collinear fragments (end points e0, e1, centres, unit directions: (k, 2) each); return
+    each one's group, 0 .. G-1 in order of first appearance.
     ``max_offset_px`` (per fragment): how far another piece's ends may lie off its line (a pair uses
     the smaller of its two)."""
-    k = len(frags)
-    parent = list(range(k))
-    if k > 1:
-        lengths = np.array([np.linalg.norm(f[2] - f[1]) for f in frags])
-        e0 = np.array([f[1] for f in frags])
-        e1 = np.array([f[2] for f in frags])
-        nrm = np.stack([-dirs[:, 1], dirs[:, 0]], axis=1)
-        parallel = np.abs(dirs @ dirs.T) >= np.cos(np.radians(max_angle_deg))
-        # off[i, j]: largest distance of j's ends from i's line.
-        off = np.maximum(np.abs(np.einsum("ik,ijk->ij", nrm, e0[None] - centres[:, None])),
-                         np.abs(np.einsum("ik,ijk->ij", nrm, e1[None] - centres[:, None])))
-        lever = np.maximum(np.abs(np.einsum("ik,ijk->ij", dirs, e0[None] - centres[:, None])),
-                           np.abs(np.einsum("ik,ijk->ij", dirs, e1[None] - centres[:, None])))
-        longer = lengths[:, None] >= lengths[None, :]
-        # The shorter piece's ends lie near the longer one's line, and the longer one's ends near the
-        # shorter one's line, with a tolerance growing with the lever arm (its direction is less sure).
-        pair_offset = np.minimum(max_offset_px[:, None], max_offset_px[None, :])
-        tol = pair_offset + lever * np.tan(np.radians(max_angle_deg))
-        ok_ij = np.where(longer, off <= pair_offset, off <= tol)
-        ok = parallel & ok_ij & ok_ij.T
-        for i, j in zip(*np.nonzero(np.triu(ok, 1)), strict=True):
-            parent[_root(parent, int(j))] = _root(parent, int(i))
-    groups: dict[int, list[int]] = {}
-    for i in range(k):
-        groups.setdefault(_root(parent, i), []).append(i)
-    return [(np.sum([frags[i][0] for i in g], axis=0), np.array([e for i in g for e in frags[i][1:]]))
-            for g in groups.values()]
-
-
-def _root(parent: list[int], i: int) -> int:
-    while parent[i] != i:
-        parent[i] = parent[parent[i]]
-        i = parent[i]
-    return i
+    k = e0.shape[0]
+    if k < 2:
+        return np.zeros(k, np.int64)
+    lengths = np.linalg.norm(e1 - e0, axis=1)
+    nrm = np.stack([-dirs[:, 1], dirs[:, 0]], axis=1)
+    parallel = np.abs(dirs @ dirs.T) >= np.cos(np.radians(max_angle_deg))
+    # off[i, j]: largest distance of j's ends from i's line.
+    off = np.maximum(np.abs(np.einsum("ik,ijk->ij", nrm, e0[None] - centres[:, None])),
+                     np.abs(np.einsum("ik,ijk->ij", nrm, e1[None] - centres[:, None])))
+    lever = np.maximum(np.abs(np.einsum("ik,ijk->ij", dirs, e0[None] - centres[:, None])),
+                       np.abs(np.einsum("ik,ijk->ij", dirs, e1[None] - centres[:, None])))
+    longer = lengths[:, None] >= lengths[None, :]
+    # The shorter piece's ends lie near the longer one's line, and the longer one's ends near the
+    # shorter one's line, with a tolerance growing with the lever arm (its direction is less sure).
+    pair_offset = np.minimum(max_offset_px[:, None], max_offset_px[None, :])
+    tol = pair_offset + lever * np.tan(np.radians(max_angle_deg))
+    ok_ij = np.where(longer, off <= pair_offset, off <= tol)
+    ok = parallel & ok_ij & ok_ij.T
+    # Connected components: every piece takes the smallest index among its neighbours until nothing
+    # changes (a group is a handful of pieces, so a few rounds; far cheaper than a sparse graph here).
+    np.fill_diagonal(ok, True)
+    label = np.arange(k)
+    while True:
+        new = np.where(ok, label[None, :], k).min(axis=1)
+        if np.array_equal(new, label):
+            break
+        label = new
+    return np.asarray(np.unique(label, return_inverse=True)[1], dtype=np.int64).reshape(-1)

@@ -69,7 +69,7 @@ def ransac_plane(P: NDArray[np.float64], threshold_mm: float, rng: np.random.Gen
     n_pts = P.shape[0]
     if n_pts < 3:
         raise TopLayerNotFound("too few depth points to fit a plane")
-    sub = P[rng.choice(n_pts, size=min(sample, n_pts), replace=False)]
+    sub = P[rng.integers(0, n_pts, size=min(sample, n_pts))]  # repeats are harmless in a consensus count
     idx = rng.integers(0, sub.shape[0], size=(iterations, 3))
     a, b, c = sub[idx[:, 0]], sub[idx[:, 1]], sub[idx[:, 2]]
     normals = np.cross(b - a, c - a)
@@ -91,6 +91,21 @@ def ransac_plane(P: NDArray[np.float64], threshold_mm: float, rng: np.random.Gen
     if n @ P[inliers].mean(axis=0) > 0 if inliers.any() else False:
         n, d = -n, -d
     return n, d, inliers
+
+
+def _refine_plane(P: NDArray[np.float64], n: NDArray[np.float64], d: float,
+                  rounds: int = 3) -> tuple[NDArray[np.float64], float]:
+    """Least-squares refits on the points within 2.5 robust sigmas of the plane (at least 4 mm): a
+    fixed window narrower than the depth noise would clip the residuals and hold the fit near its
+    random start, tilting it by up to a degree on noisy frames (10 mm at the frame's edge)."""
+    for _ in range(rounds):
+        res = P @ n - d
+        sigma = 1.4826 * float(np.median(np.abs(res)))
+        inliers = np.abs(res) < max(4.0, 2.5 * sigma)
+        if inliers.sum() < 3:
+            break
+        n, d = _fit_plane_lsq(P[inliers])
+    return n, d
 
 
 def _modes(h: NDArray[np.float64], bin_mm: float = 2.0, sigma_mm: float = 3.0, window_mm: float = 6.0,
@@ -204,6 +219,7 @@ def _plane_at(X: NDArray[np.float64], n: NDArray[np.float64], mode: float, rng: 
     only within 3 degrees of ``n``), its offset at the upper quartile of the sheet (the bars' tops)."""
     near = np.abs(X @ n - mode) < 8.0
     n2, d2, _ = ransac_plane(X[near], threshold_mm=4.0, rng=rng, iterations=100)
+    n2, d2 = _refine_plane(X[near], n2, d2)
     if float(n2 @ n) < np.cos(np.radians(3.0)):  # a plane across bars rather than along their tops
         n2, d2 = n, mode
     hs = X[near] @ n2 - d2
