@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
 from numpy.typing import NDArray
 
@@ -122,19 +123,18 @@ def refine_lines(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane:
     k = base.shape[0]
     a_uv, b_uv = uv_ends[:k], uv_ends[k:]
     t = ((offs + half) / (2 * half)).astype(np.float32)
-    # Samples along each profile (float32, flat indices: K x J is the bulk of this stage's work).
+    # Samples along each profile (K x J, the bulk of this stage's work): nearest pixels, read by remap.
     h_img, w_img = depth.shape
     a32, d32 = a_uv.astype(np.float32), (b_uv - a_uv).astype(np.float32)
-    pu = np.rint(a32[:, 0:1] + t[None, :] * d32[:, 0:1]).astype(np.int32)
-    pv = np.rint(a32[:, 1:2] + t[None, :] * d32[:, 1:2]).astype(np.int32)
-    inside = (pu >= 0) & (pu < w_img) & (pv >= 0) & (pv < h_img)
-    flat = np.where(inside, pv * w_img + pu, 0)
-    z = depth.reshape(-1)[flat].astype(np.float32)
-    z[~inside] = 0.0
+    map_u = a32[:, 0:1] + t[None, :] * d32[:, 0:1]
+    map_v = a32[:, 1:2] + t[None, :] * d32[:, 1:2]
+    inside = (map_u >= -0.5) & (map_u < w_img - 0.5) & (map_v >= -0.5) & (map_v < h_img - 0.5)
+    z = np.asarray(cv2.remap(depth, map_u, map_v, cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                             borderValue=0), dtype=np.float32)
     n = plane.normal
-    ray_n = n[0] * base[:, 0] + n[1] * base[:, 1] + n[2]
-    nrm_n = (n[0] * nrm[bar_of, 0] + n[1] * nrm[bar_of, 1]) / f
-    g = (ray_n[:, None] + offs[None, :] * nrm_n[:, None]).astype(np.float32)
+    ray_n = (n[0] * base[:, 0] + n[1] * base[:, 1] + n[2]).astype(np.float32)
+    nrm_n = ((n[0] * nrm[bar_of, 0] + n[1] * nrm[bar_of, 1]) / f).astype(np.float32)
+    g = ray_n[:, None] + offs.astype(np.float32)[None, :] * nrm_n[:, None]
     h = z * g - np.float32(plane.offset_mm)
     inband = (z > 0) & (h > -BAND_BELOW_MM) & (h < above_mm)
     # No return says nothing: the run around the centre goes on through it, and ends at the first
@@ -151,9 +151,8 @@ def refine_lines(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane:
     w_exp = bars.width_px[bar_of]
     rows = np.arange(k)
     ok = inband[:, jc] & (left >= 0) & (right <= J - 1) & (width >= 0.5 * w_exp) & (width <= 1.5 * w_exp + 2)
-    # An edge is only seen where the run's last sample returned depth (a hole there may hide more bar)
-    # and where the run ended inside the image (the border cuts, it is no edge: the centre would be
-    # biased).
+    # An edge is only seen where the run ended inside the image (the border cuts, it is no edge: the
+    # centre would be biased).
     ok &= inside[rows, np.clip(left, 0, J - 1)] & inside[rows, np.clip(right, 0, J - 1)]
     centre = 0.5 * (left + right) - jc  # px from the coarse line
     ss = s * f  # px along the line

@@ -412,8 +412,9 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
     tv = np.clip(np.rint(tie_uv[:, 1]).astype(np.int64), 0, intrinsics.height - 1)
     # What the tie pixel's neighbourhood shows: the median of the valid depths of its 3x3 (one noisy
     # pixel neither hides a tie nor frees a hidden one); the tolerance is at least 4 sigma of the noise.
-    win = np.stack([depth[np.clip(tv + dv, 0, intrinsics.height - 1), np.clip(tu + du_, 0, intrinsics.width - 1)]
-                    for dv in (-1, 0, 1) for du_ in (-1, 0, 1)], axis=1).astype(np.float64)
+    rows = np.clip(tv[:, None] + np.repeat([-1, 0, 1], 3)[None, :], 0, intrinsics.height - 1)
+    cols = np.clip(tu[:, None] + np.tile([-1, 0, 1], 3)[None, :], 0, intrinsics.width - 1)
+    win = depth[rows, cols].astype(np.float64)
     z_seen = _median_of_valid(win)
     tolerance = max(params.hidden_tolerance_mm, 4.0 * noise_mm)
     visible = in_view & ((z_seen == 0) | (z_seen > tie[:, 2] - tolerance))
@@ -437,11 +438,10 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
         if not suppressed[k]:
             kept.append(k)
             suppressed |= close[k]
-    out = []
-    for k in sorted(kept):
-        a_u = Au[k] / np.linalg.norm(Au[k])
-        a_l = Al[k] / np.linalg.norm(Al[k])
-        out.append(Crossing(u=float(uv[k, 0]), v=float(uv[k, 1]), confidence=float(conf[k]),
-                            xyz_camera_mm=tie[k].copy(), yaw_rad=fold_yaw(float(np.arctan2(a_u[1], a_u[0]))),
-                            upper_dir_camera=a_u, lower_dir_camera=a_l))
-    return out
+    sel = np.array(sorted(kept), dtype=np.int64)
+    a_u = Au[sel] / np.linalg.norm(Au[sel], axis=1, keepdims=True)
+    a_l = Al[sel] / np.linalg.norm(Al[sel], axis=1, keepdims=True)
+    yaw = np.arctan2(a_u[:, 1], a_u[:, 0])
+    return [Crossing(u=float(uv[k, 0]), v=float(uv[k, 1]), confidence=float(conf[k]), xyz_camera_mm=tie[k].copy(),
+                     yaw_rad=fold_yaw(float(yaw[i])), upper_dir_camera=a_u[i], lower_dir_camera=a_l[i])
+            for i, k in enumerate(sel.tolist())]
