@@ -204,9 +204,15 @@ def _band_on_both_sides(inband: NDArray[np.bool_], reach: int) -> NDArray[np.boo
 
 
 def _median_by(groups: NDArray[np.int64], values: NDArray[np.float64], n: int) -> NDArray[np.float64]:
-    """Median of ``values`` per group 0..n-1 (NaN for empty groups)."""
-    order = np.lexsort((values, groups))
-    g, v = groups[order], values[order]
+    """Median of ``values`` per group 0..n-1 (NaN for empty groups).
+
+    One float sort of group + value scaled into [0, 0.5): several times cheaper than a two-key
+    lexsort."""
+    g = np.sort(groups)
+    if values.size == 0:
+        return np.full(n, np.nan)
+    lo_v, span = float(values.min()), float(np.ptp(values)) + 1e-9
+    v = (np.sort(groups + 0.5 * (values - lo_v) / span) - g) * (2.0 * span) + lo_v
     starts = np.searchsorted(g, np.arange(n))
     ends = np.searchsorted(g, np.arange(n), side="right")
     out = np.full(n, np.nan)
@@ -259,7 +265,8 @@ def fit_axes(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane: Top
     along = np.cross(np.cross(p3, d3), n)
     along /= np.maximum(np.linalg.norm(along, axis=1, keepdims=True), 1e-12)
     ray_len = np.linalg.norm(rays, axis=1)
-    sin_psi = np.linalg.norm(np.cross(rays / ray_len[:, None], along[bar_of]), axis=1)
+    cos_psi = np.einsum("ij,ij->i", rays, along[bar_of]) / ray_len
+    sin_psi = np.sqrt(np.maximum(1.0 - cos_psi * cos_psi, 0.0))
     h_axis = h_surface + r[bar_of] / np.maximum(sin_psi, 0.2) * ray_n / ray_len
     sp = (s - 0.5 * (bars.s_min + bars.s_max)[bar_of]) * f  # px from the bar's middle
     alpha = _median_by(bar_of[ok], h_axis[ok], n_bars)

@@ -57,7 +57,8 @@ def depth_noise_mm(depth: NDArray[np.uint16] | NDArray[np.float32], stride: int 
     diff = (a - b)[ok]
     if diff.size < 100:
         return 0.0
-    return float(1.4826 * np.median(np.abs(diff)) / np.sqrt(2.0))
+    k = diff.size // 2  # the median's order statistic (a partition, not a sort)
+    return float(1.4826 * np.partition(np.abs(diff), k)[k] / np.sqrt(2.0))
 
 
 def sparse_step(intrinsics: CameraIntrinsics, step: int) -> int:

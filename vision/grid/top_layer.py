@@ -48,9 +48,11 @@ class TopLayer:
 
 
 def _fit_plane_lsq(P: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
-    c = P.mean(axis=0)
-    Q = P - c
-    _, vecs = np.linalg.eigh(Q.T @ Q)
+    # Scatter matrix from the raw moments (two matrix products: several times cheaper than centring
+    # N x 3 points; mm-scale coordinates leave far more precision than a plane fit needs).
+    total = np.ones(P.shape[0]) @ P
+    c = total / P.shape[0]
+    _, vecs = np.linalg.eigh(P.T @ P - np.outer(total, c))
     n = vecs[:, 0]
     if n @ c > 0:  # point the normal towards the camera (origin)
         n = -n
@@ -93,6 +95,12 @@ def ransac_plane(P: NDArray[np.float64], threshold_mm: float, rng: np.random.Gen
     return n, d, inliers
 
 
+def _middle(values: NDArray[np.float64]) -> float:
+    """The middle order statistic (the median, up to half a step): a partition, not a sort."""
+    k = values.size // 2
+    return float(np.partition(values, k)[k])
+
+
 def _refine_plane(P: NDArray[np.float64], n: NDArray[np.float64], d: float,
                   rounds: int = 3) -> tuple[NDArray[np.float64], float]:
     """Least-squares refits on the points within 2.5 robust sigmas of the plane (at least 4 mm): a
@@ -100,7 +108,7 @@ def _refine_plane(P: NDArray[np.float64], n: NDArray[np.float64], d: float,
     random start, tilting it by up to a degree on noisy frames (10 mm at the frame's edge)."""
     for _ in range(rounds):
         res = P @ n - d
-        sigma = 1.4826 * float(np.median(np.abs(res)))
+        sigma = 1.4826 * _middle(np.abs(res))
         inliers = np.abs(res) < max(4.0, 2.5 * sigma)
         if inliers.sum() < 3:
             break
