@@ -264,7 +264,12 @@ def _footprint(clutter: NDArray[np.uint8], nearest: NDArray[np.float32], gx: NDA
     inside = (ix >= 0) & (ix < wv) & (iy >= 0) & (iy < hv)
     out = np.zeros((hv, wv), np.uint8)
     out[iy[inside], ix[inside]] = 1
-    return np.asarray(cv2.morphologyEx(out, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)), dtype=np.uint8)
+    # Close the gaps between dropped pixels, then clear specks of a pixel or two: stray flying pixels
+    # beyond a silhouette, whose 3x3 neighbourhood doesn't reach the object. (The runner's clearance
+    # check looks again at full resolution before each tie.)
+    kernel = np.ones((3, 3), np.uint8)
+    closed = cv2.morphologyEx(out, cv2.MORPH_CLOSE, kernel)
+    return np.asarray(cv2.morphologyEx(closed, cv2.MORPH_OPEN, kernel), dtype=np.uint8)
 
 
 def _distance_at(mask: NDArray[np.uint8], ix: NDArray[np.int64], iy: NDArray[np.int64],
