@@ -1,0 +1,109 @@
+"""The default detector's defences against what broke it on hard scenes: ToF flying pixels around tall
+clutter, thin bars joined into ladders by a thick crossing bar, noisy sheets tilting the plane, and the
+grouped median its axis fits lean on."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from tests.test_vision_detect import INTR, _rgb, render_grid
+from vision import detect_crossings
+from vision.grid.bar_axis import _median_by
+from vision.grid.families import _bars_of_family
+from vision.grid.top_layer import _refine_plane, ransac_plane
+
+BOX = (420, 540, 150, 330)  # u0, u1, v0, v1: the top face of a box, seen near the frame's right side
+BOX_TOP_MM = 650.0          # 150 mm above the bars' tops (render_grid puts them at 800 mm)
+
+
+def _box_scene(flying: bool) -> tuple[np.ndarray, list[dict]]:
+    """render_grid with a tall box; with ``flying``, a fringe of ToF flying pixels round its silhouette
+    (depths mixed between the box's and the mat's). Returns the depth and the truth crossings that lie 75-120 mm in
+    plan from the box's footprint (clear of the gun's 60 mm, visible beside the box)."""
+    depth, truth = render_grid(math.radians(4.0))
+    u0, u1, v0, v1 = BOX
+    if flying:  # a 3 px fringe where most pixels mix the box's depth and the mat's (ToF edge blur)
+        rng = np.random.default_rng(7)
+        ring = depth[v0 - 3:v1 + 4, u0 - 3:u1 + 4]
+        mixed = rng.uniform(BOX_TOP_MM, 800.0, ring.shape)
+        ring[:] = np.where(rng.random(ring.shape) < 0.8, np.round(mixed), ring).astype(np.uint16)
+    depth[v0:v1 + 1, u0:u1 + 1] = np.uint16(BOX_TOP_MM)
+    # The footprint is the top face dropped onto the mat: its plan rectangle.
+    x0, x1 = ((u - INTR.cx) / INTR.fx * BOX_TOP_MM for u in (u0, u1))
+    y0, y1 = ((v - INTR.cy) / INTR.fy * BOX_TOP_MM for v in (v0, v1))
+    band = []
+    for c in truth["crossings"]:
+        x, y, _ = c["xyz_camera_mm"]
+        dist = math.hypot(max(x0 - x, 0.0, x - x1), max(y0 - y, 0.0, y - y1))
+        hidden = u0 - 2 <= c["u"] <= u1 + 2 and v0 - 2 <= c["v"] <= v1 + 2
+        if 75.0 <= dist <= 120.0 and not hidden:
+            band.append(c)
+    return depth, band
+
+
+def _found(depth: np.ndarray, wanted: list[dict]) -> int:
+    det = detect_crossings(_rgb(), depth, INTR)
+    return sum(any(math.hypot(d.u - c["u"], d.v - c["v"]) < 5.0 for d in det.crossings) for c in wanted)
+
+
+def test_flying_pixels_round_a_tall_box_do_not_grow_its_footprint() -> None:
+    """Dropped where they are, flying pixels on the far side of a tall box land up to 50 mm beyond its
+    footprint here and take crossings 75 mm clear of it; each takes its neighbourhood's nearest depth
+    (without that, this test fails)."""
+    clean, wanted = _box_scene(flying=False)
+    assert len(wanted) >= 2
+    assert _found(clean, wanted) == len(wanted)
+    noisy, _ = _box_scene(flying=True)
+    assert _found(noisy, wanted) == len(wanted)
+
+
+def test_a_ladder_is_not_taken_for_a_bar() -> None:
+    """Two thin parallel strips joined by a rung (a piece of a thick crossing bar that survived this
+    family's opening) form one long component whose line runs between them, over nothing."""
+    opened = np.zeros((120, 400), np.uint8)
+    opened[40:43, 20:380] = 1
+    opened[80:83, 20:380] = 1
+    opened[40:83, 195:209] = 1
+    bars = _bars_of_family(opened, 0, 0.0, 11, 3.0, None)
+    centres_y = sorted(b.centroid[1] for b in bars)
+    assert all(min(abs(y - 41.0), abs(y - 81.0)) < 2.0 for y in centres_y), centres_y
+
+
+def test_a_lone_strip_is_a_bar() -> None:
+    opened = np.zeros((120, 400), np.uint8)
+    opened[40:43, 20:380] = 1
+    bars = _bars_of_family(opened, 0, 0.0, 11, 3.0, None)
+    assert len(bars) == 1 and bars[0].centroid[1] == pytest.approx(41.0, abs=1.0)
+    assert bars[0].t_max - bars[0].t_min == pytest.approx(360.0, abs=4.0)
+
+
+def test_refit_of_a_noisy_sheet_finds_its_tilt() -> None:
+    """Points of a plane tilted 5 degrees, with 6 mm noise (a sunlit frame): a fixed 4 mm window clips
+    the residuals; the noise-scaled refit recovers the plane's normal to a small fraction of a degree."""
+    rng = np.random.default_rng(3)
+    tilt = math.radians(5.0)
+    n_true = np.array([0.0, math.sin(tilt), -math.cos(tilt)])
+    xy = rng.uniform(-500, 500, size=(4000, 2))
+    z = (800.0 + xy[:, 1] * math.sin(tilt)) / math.cos(tilt) + rng.normal(0.0, 6.0, 4000)
+    P = np.column_stack([xy, z])
+    n0, d0, _ = ransac_plane(P, threshold_mm=4.0, rng=np.random.default_rng(0), iterations=30)
+    n1, _ = _refine_plane(P, n0, d0)
+    ref = n_true if n_true @ n1 > 0 else -n_true
+    err = math.degrees(math.acos(min(1.0, float(n1 @ ref))))
+    assert err < 0.1
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_grouped_median_matches_numpy(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    groups = np.sort(rng.integers(0, 6, 700))
+    values = rng.normal(size=700) * 40.0 + 900.0
+    got = _median_by(groups, values, 8)
+    for k in range(8):
+        if np.any(groups == k):
+            assert got[k] == pytest.approx(float(np.median(values[groups == k])), abs=1e-9)
+        else:
+            assert math.isnan(got[k])
