@@ -39,13 +39,13 @@ def dominant_directions(mask: NDArray[np.uint8], min_separation_deg: float = 30.
     m = cv2.GaussianBlur(half, (0, 0), 0.75)
     gx = cv2.Sobel(m, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(m, cv2.CV_32F, 0, 1, ksize=3)
-    mag = np.sqrt(gx * gx + gy * gy)
+    mag, grad_deg = cv2.cartToPolar(gx, gy, angleInDegrees=True)  # about 0.3 degrees: bins are 1
     sel = mag > 0.05 * float(mag.max()) if mag.size else mag > 0
     if not np.any(sel):
         raise ValueError("mask has no edges")
     # Edge direction is perpendicular to the gradient.
-    ang = (np.arctan2(gy[sel], gx[sel]) + np.pi / 2) % np.pi
-    hist = np.bincount((ang / np.pi * 180).astype(np.int64) % 180, weights=mag[sel], minlength=180)
+    edge_deg = (grad_deg[sel] + 90.0).astype(np.int64) % 180
+    hist = np.bincount(edge_deg, weights=mag[sel], minlength=180)
     kernel = np.exp(-0.5 * (np.arange(-6, 7) / 2.0) ** 2)
     smooth = np.convolve(np.concatenate([hist[-6:], hist, hist[:6]]), kernel, mode="same")[6:-6]
     first = int(np.argmax(smooth))
@@ -233,11 +233,11 @@ def _merge_collinear(e0: NDArray[np.float64], e1: NDArray[np.float64], centres: 
     lengths = np.linalg.norm(e1 - e0, axis=1)
     nrm = np.stack([-dirs[:, 1], dirs[:, 0]], axis=1)
     parallel = np.abs(dirs @ dirs.T) >= np.cos(np.radians(max_angle_deg))
-    # off[i, j]: largest distance of j's ends from i's line.
-    off = np.maximum(np.abs(np.einsum("ik,ijk->ij", nrm, e0[None] - centres[:, None])),
-                     np.abs(np.einsum("ik,ijk->ij", nrm, e1[None] - centres[:, None])))
-    lever = np.maximum(np.abs(np.einsum("ik,ijk->ij", dirs, e0[None] - centres[:, None])),
-                       np.abs(np.einsum("ik,ijk->ij", dirs, e1[None] - centres[:, None])))
+    # off[i, j]: largest distance of j's ends from i's line; lever[i, j]: their farthest reach along it.
+    n_c = np.einsum("ij,ij->i", nrm, centres)[:, None]
+    d_c = np.einsum("ij,ij->i", dirs, centres)[:, None]
+    off = np.maximum(np.abs(nrm @ e0.T - n_c), np.abs(nrm @ e1.T - n_c))
+    lever = np.maximum(np.abs(dirs @ e0.T - d_c), np.abs(dirs @ e1.T - d_c))
     longer = lengths[:, None] >= lengths[None, :]
     # The shorter piece's ends lie near the longer one's line, and the longer one's ends near the
     # shorter one's line, with a tolerance growing with the lever arm (its direction is less sure).
