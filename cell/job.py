@@ -22,6 +22,7 @@ from rich.console import Console
 from calibration.calibration_file import CalibrationError, CellCalibration
 from cell.calibration_source import resolve_calibration
 from cell.config import CellConfig, parse_config
+from cell.detection import detect_for_cell
 from cell.devices import CellDevices, open_devices
 from cell.guarded_arm import GuardedArm
 from cell.journal import Journal
@@ -36,7 +37,7 @@ from drivers.ports import ArmPort, Tool
 from motion.envelope import EnvelopeViolation, SafetyEnvelope
 from motion.stations import FieldOfView, Station, StationUnreachableError, plan_stations
 from motion.tie_motion import TieMotionParams
-from vision import detect_capture, prepare_camera
+from vision import prepare_camera
 
 CONFIG_SNAPSHOT = "config.json"
 _SETUP_ERRORS = (DevicesNotConnectedError, CalibrationError, EnvelopeViolation, StationUnreachableError, ArmFault)
@@ -143,7 +144,7 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
         operator = operator or operator_for(console)
         runner = JobRunner(
             camera=devices.camera, arm=arm, gun=devices.gun, calibration=calibration, stations=stations,
-            planner=planner, detect=lambda capture: detect_capture(capture, method), journal=journal,
+            planner=planner, detect=lambda capture: detect_for_cell(capture, method), journal=journal,
             recorder=recorder, run_dir=run_dir, progress=progress,
             settings=RunnerSettings(at_pose_tolerance_mm=m.at_pose_tolerance_mm,
                                     merge_radius_mm=config.run.merge_radius_mm,

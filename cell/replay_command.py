@@ -19,10 +19,11 @@ from rich.console import Console
 from rich.table import Table
 
 from calibration.transforms import apply
+from cell.detection import detect_for_cell
 from cell.journal import Journal
 from drivers.errors import DeviceError
 from drivers.replay_camera import ReplayCamera, ReplayExhaustedError
-from vision import METHODS, detect_capture
+from vision import METHODS
 from vision.capture import CaptureError
 from vision.scoring import score_frame
 
@@ -72,12 +73,15 @@ def _run_method(run_dir: Path) -> str:
 
 def _compare(capture: Any, journal: Journal, method: str) -> dict[str, Any]:
     t0 = time.perf_counter()
-    detection = detect_capture(capture, method)
+    detection = detect_for_cell(capture, method)
     elapsed_ms = (time.perf_counter() - t0) * 1000
     row: dict[str, Any] = {"serial": capture.serial, "time_ms": round(elapsed_ms, 1),
                            "detected": len(detection.crossings)}
     if capture.truth is not None and "crossings" in capture.truth:
-        score = score_frame(detection, capture.truth)
+        # The cell plans only crossings the gun can reach: compare with those (a simulator marks the
+        # rest "tieable": false; other truths don't say, and all their crossings count).
+        tieable = [c for c in capture.truth["crossings"] if c.get("tieable", True)]
+        score = score_frame(detection, {**capture.truth, "crossings": tieable})
         row.update(truth=score.truths, matched=score.true_positives,
                    tie_error_mm_max=float(score.tie_errors_mm.max()) if score.tie_errors_mm.size else None)
     if capture.T_base_camera is not None:

@@ -5,10 +5,11 @@ their image-space intersection (u, v) is found by Newton iteration on the two pr
 continuous limit of intersecting the projected polylines). The tie point (top of the upper bar above
 the axes' plan intersection) is given in the camera frame and projected to (u_tie, v_tie).
 
-A crossing is listed when (u, v) falls inside the image, it is not flagged occluded by clutter in the
-mat, and the renderer really shows the upper bar at the tie pixel at the tie point's depth (so nothing
-between the camera and the tie point hides it). Crossings inside the image that fail either test are
-counted in ``occluded_crossings``.
+A crossing is listed when (u, v) falls inside the image and the renderer really shows the upper bar at
+the tie pixel at the tie point's depth (so nothing between the camera and the tie point hides it).
+Crossings inside the image that fail that test are counted in ``occluded_crossings``. A listed crossing
+too close to clutter for the gun's nose (the mat's ``occluded`` flag) is still a crossing the picture
+shows; it carries ``"tieable": false``.
 """
 
 from __future__ import annotations
@@ -96,8 +97,8 @@ def view_truth(mat: Mat, T_base_camera: NDArray[np.float64], T_mat_camera: NDArr
         if not (converged[k] and 0.0 <= u <= w - 1 and 0.0 <= v <= h - 1):
             continue
         ut, vt = float(tie_pix[i, 0]), float(tie_pix[i, 1])
-        if c.occluded or not _tie_visible(c.upper_bar, tie_cam[i, 2], ut, vt, depth, material, objects,
-                                          mat.bars[c.upper_bar].diameter_mm):
+        if not _tie_visible(c.upper_bar, tie_cam[i, 2], ut, vt, depth, material, objects,
+                            mat.bars[c.upper_bar].diameter_mm):
             occluded.append(c.index)
             continue
         crossings.append({
@@ -111,6 +112,7 @@ def view_truth(mat: Mat, T_base_camera: NDArray[np.float64], T_mat_camera: NDArr
             "yaw_mat_rad": c.yaw_rad,
             "upper_diameter_mm": mat.bars[c.upper_bar].diameter_mm,
             "lower_diameter_mm": mat.bars[c.lower_bar].diameter_mm,
+            "tieable": not c.occluded,
         })
     top = (material == MATERIAL_TOP_BAR) & (depth > 0)
     top_diams = sorted({float(b.diameter_mm) for b in mat.bars if b.layer in (Layer.TOP_LOWER, Layer.TOP_UPPER)})

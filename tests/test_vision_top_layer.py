@@ -12,6 +12,7 @@ import pytest
 import vision.grid.pipeline as grid_pipeline
 from tests.test_vision_detect import INTR, _rgb, render_grid
 from vision import Detection, GridParams, detect_crossings
+from vision.clearance import ClearanceParams
 from vision.scoring import combine, score_frame
 
 
@@ -46,10 +47,13 @@ def _at(mask: np.ndarray, det: Detection) -> np.ndarray:
     return np.array([bool(mask[round(c.v), round(c.u)]) for c in det.crossings], dtype=bool)
 
 
+GUN_CLEARANCE = GridParams(clutter_margin_mm=ClearanceParams().radius_mm)  # what the cell passes
+
+
 def test_planks_over_the_grid_are_not_taken_for_the_top_layer() -> None:
     depth, truth, clear, blocked = _plank_scene()
     assert len(truth["crossings"]) >= 8
-    det = detect_crossings(_rgb(), depth, INTR)
+    det = detect_crossings(_rgb(), depth, INTR, "default", GUN_CLEARANCE)
     assert not np.any(_at(blocked, det))
     in_clear = Detection(tuple(c for c, k in zip(det.crossings, _at(clear, det), strict=True) if k),
                          det.top_depth_mm, det.method)
@@ -64,8 +68,18 @@ def test_planks_need_the_other_hypotheses(monkeypatch: pytest.MonkeyPatch) -> No
     exercises the hypotheses, not a lucky first guess."""
     depth, truth, _, _ = _plank_scene()
     monkeypatch.setattr(grid_pipeline, "MAX_HYPOTHESES", 1)
-    det = detect_crossings(_rgb(), depth, INTR)
+    det = detect_crossings(_rgb(), depth, INTR, "default", GUN_CLEARANCE)
     assert combine([score_frame(det, truth)]).recall < 0.5
+
+
+def test_by_default_crossings_beside_clutter_are_reported() -> None:
+    """Vision reports what it sees; the gun's clearance is the cell's to apply. Crossings next to a
+    plank but not under it come back by default and go with the clearance."""
+    depth, _, _, blocked = _plank_scene()
+    plain = detect_crossings(_rgb(), depth, INTR)
+    cell = detect_crossings(_rgb(), depth, INTR, "default", GUN_CLEARANCE)
+    assert np.any(_at(blocked, plain)) and not np.any(_at(blocked, cell))
+    assert {(round(c.u), round(c.v)) for c in cell.crossings} <= {(round(c.u), round(c.v)) for c in plain.crossings}
 
 
 def test_crossings_near_clutter_respect_the_clearance() -> None:

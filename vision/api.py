@@ -49,7 +49,7 @@ def prepare_camera(intrinsics: CameraIntrinsics) -> None:
         normalised_grid(intrinsics, sparse_step(intrinsics, step))
 
 
-def detect_capture(capture: Capture, method: str = "default") -> Detection:
+def detect_capture(capture: Capture, method: str = "default", params: Any = None) -> Detection:
     """``detect_crossings`` on a loaded capture (see vision.capture.read_capture).
 
     Raises:
@@ -58,4 +58,4 @@ def detect_capture(capture: Capture, method: str = "default") -> Detection:
     """
     if not isinstance(capture, Capture):
         raise CaptureError(f"detect_capture needs a Capture, got {type(capture).__name__}")
-    return detect_crossings(capture.rgb, capture.depth, capture.intrinsics, method)
+    return detect_crossings(capture.rgb, capture.depth, capture.intrinsics, method, params)

@@ -16,7 +16,6 @@ from scipy.spatial import cKDTree
 
 from vision.camera_model import UndistortedView, block_grid, block_mean, distort_normalised, normalised_grid
 from vision.capture import CameraIntrinsics
-from vision.clearance import ClearanceParams
 from vision.grid.bar_axis import BarAxes, BarLines, fit_axes, refine_lines
 from vision.grid.families import find_bars
 from vision.grid.missing_bars import missing_bars
@@ -36,9 +35,11 @@ class GridParams:
     """Knobs of the default detector (lengths in mm unless named _px)."""
 
     nominal_bar_mm: float = 12.0          # sets the working resolution (about 3 px per bar)
-    # Crossings this close (in plan) to clutter or its footprint are dropped: the gun's nose needs that
-    # much clear space (the cell's clearance check uses the same radius, vision.clearance).
-    clutter_margin_mm: float = ClearanceParams().radius_mm
+    # Crossings this close (in plan) to clutter's footprint are dropped. By default (0) vision reports
+    # every crossing it sees (one under clutter fails the hidden-tie test); whether the gun's nose has
+    # room is the cell's question: the cell passes its clearance here (cell.detection) besides checking
+    # the depth again before each tie.
+    clutter_margin_mm: float = 0.0
     clutter_trim_mm: float = 8.0          # band pixels this close to clutter are ignored (box sides)
     end_margin_widths: float = 1.0        # how far past a bar's seen end a crossing may lie
     min_support: float = 0.5              # fraction of mask at the crossing
@@ -178,6 +179,7 @@ def _detect_on_plane(frame: _Frame, plane: TopLayer) -> _Found:
     # to it are dropped. A tall object's top edge occludes the mat behind it instead; the mat seen
     # right beside that edge is real.
     foot_of_side = np.zeros_like(clutter)
+    trimmed = np.zeros_like(clutter)
     nearest = zf
     if clutter.any():
         clutter = cv2.morphologyEx(clutter, cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
@@ -190,11 +192,16 @@ def _detect_on_plane(frame: _Frame, plane: TopLayer) -> _Found:
         foot_of_side = clutter & (h_near < clutter_min + SIDE_FOOT_MM).astype(np.uint8)
         trim = int(np.ceil(params.clutter_trim_mm * px_per_mm))
         if trim > 0:
-            band &= 1 - cv2.dilate(foot_of_side, np.ones((2 * trim + 1, 2 * trim + 1), np.uint8))
+            near_side = cv2.dilate(foot_of_side, np.ones((2 * trim + 1, 2 * trim + 1), np.uint8))
+            trimmed = band & near_side
+            band &= 1 - near_side
     view = UndistortedView(intrinsics, step)
-    # One nearest-neighbour remap carries all four masks (bit planes).
-    packed = view.remap(band | (clutter << 1) | ((~valid).astype(np.uint8) << 2) | (foot_of_side << 3))
-    band_v, clutter_v, holes_v, side_v = (np.asarray((packed >> k) & 1, dtype=np.uint8) for k in (0, 1, 2, 3))
+    # One nearest-neighbour remap carries all five masks (bit planes). The band dropped beside side
+    # feet is unknown, like no return: it neither supports a crossing nor denies one.
+    packed = view.remap(band | (clutter << 1) | ((~valid).astype(np.uint8) << 2) | (foot_of_side << 3)
+                        | (trimmed << 4))
+    band_v, clutter_v, holes_v, side_v, trimmed_v = (np.asarray((packed >> k) & 1, dtype=np.uint8)
+                                                     for k in (0, 1, 2, 3, 4))
     foot_v = _footprint(clutter, nearest, gx, gy, plane, view) if clutter.any() else clutter_v
     if band_v.sum() < 100:
         return none
@@ -223,8 +230,8 @@ def _detect_on_plane(frame: _Frame, plane: TopLayer) -> _Found:
     lines = BarLines.concat([p[0] for p in parts])
     line_error = np.concatenate([p[1] for p in parts])
     axes = fit_axes(depth, intrinsics, plane, lines, line_error, above_mm=above_full)
-    crossings = _crossings(axes, plane, depth, intrinsics, view, band_v, clutter_v, side_v, foot_v, holes_v,
-                           params, noise_full)
+    crossings = _crossings(axes, plane, depth, intrinsics, view, band_v, clutter_v | trimmed_v, side_v, foot_v,
+                           holes_v, params, noise_full)
     fam = axes.lines.family
     both = bool(np.any(fam == 0) and np.any(fam == 1))
     tops = [float(np.median(axes.top_height_mm[fam == k])) if np.any(fam == k) else -np.inf for k in (0, 1)]
@@ -396,7 +403,8 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
         ray_n = plane.normal[0] * xy[:, 0] + plane.normal[1] * xy[:, 1] + plane.normal[2]
         z_local = np.clip(plane.offset_mm / np.where(np.abs(ray_n) > 1e-6, ray_n, -1.0), 1.0, None)
         px_per_mm = view.f / z_local
-        ok &= _distance_at(foot_v, ixc, iyc, ok) + 1.0 >= params.clutter_margin_mm * px_per_mm
+        if params.clutter_margin_mm > 0:
+            ok &= _distance_at(foot_v, ixc, iyc, ok) + 1.0 >= params.clutter_margin_mm * px_per_mm
         ok &= _distance_at(side_v, ixc, iyc, ok) + 1.0 >= params.clutter_trim_mm * px_per_mm
     if not np.any(ok):
         return []
