@@ -10,7 +10,7 @@ import pytest
 from scipy.optimize import brentq
 
 from calibration.transforms import apply, invert, make_transform, rot_x, tool_down_pose
-from mocks.mat import ClutterBox, Layer, Mat, MatSpec, build_mat
+from mocks.mat import GUN_CLEARANCE_MM, ClutterBox, Layer, Mat, MatSpec, build_mat
 from mocks.render_shading import Lighting
 from mocks.renderer import RenderedView, render_mat
 from mocks.tof_artefacts import (
@@ -358,3 +358,23 @@ def test_neighbouring_bars_of_one_layer_that_touch_are_both_drawn(mat: Mat, T_ba
                                        INTR.dist_coeffs)
             u, v = np.round(pix.ravel()).astype(int)
             assert gbuf.object_index[v, u] == i
+
+
+def test_crossings_beside_clutter_are_listed_but_not_tieable(mat: Mat, T_base_camera: np.ndarray,
+                                                             clean: RenderedView) -> None:
+    """A low box 30 mm (in plan) from a crossing: the picture still shows the crossing, so the truth
+    lists it, flagged as one the gun's nose (60 mm) can't reach; crossings far from the box stay tieable."""
+    target = clean.truth["crossings"][len(clean.truth["crossings"]) // 2]
+    cr = mat.crossings[target["crossing_index"]]
+    box = ClutterBox(np.array([cr.tie_point_mm[0] + 80.0, cr.tie_point_mm[1], mat.tie_height_mm]),
+                     (100.0, 100.0, 25.0), 0.0, (30, 160, 220))
+    assert box.plan_distance_mm(cr.tie_point_mm[None, :2])[0] == pytest.approx(30.0)
+    crossings = tuple(dataclasses.replace(c, occluded=bool(box.plan_distance_mm(c.tie_point_mm[None, :2])[0]
+                                                           <= GUN_CLEARANCE_MM)) for c in mat.crossings)
+    cluttered = dataclasses.replace(mat, clutter=(box,), crossings=crossings)
+    view = render_mat(cluttered, T_base_camera, INTR, ToFArtefacts.none(), np.random.default_rng(0),
+                      lighting=LIGHT)
+    listed = {c["crossing_index"]: c for c in view.truth["crossings"]}
+    assert cr.index in listed and listed[cr.index]["tieable"] is False
+    far = [c for i, c in listed.items() if box.plan_distance_mm(mat.crossings[i].tie_point_mm[None, :2])[0] > 200]
+    assert far and all(c["tieable"] for c in far)
