@@ -13,6 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -60,8 +61,10 @@ def _fit_plane_lsq(P: NDArray[np.float64]) -> tuple[NDArray[np.float64], float]:
 
 
 def ransac_plane(P: NDArray[np.float64], threshold_mm: float, rng: np.random.Generator,
-                 iterations: int = 120, sample: int = 600) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
-    """Dominant plane of (N, 3) points: RANSAC on a subsample, then a least-squares refit on inliers.
+                 iterations: int = 120, sample: int = 600,
+                 refits: int = 2) -> tuple[NDArray[np.float64], float, NDArray[np.bool_]]:
+    """Dominant plane of (N, 3) points: RANSAC on a subsample, then ``refits`` least-squares refits on
+    the inliers.
 
     Returns (unit normal towards the camera, offset, inlier mask over all N points).
 
@@ -85,7 +88,7 @@ def ransac_plane(P: NDArray[np.float64], threshold_mm: float, rng: np.random.Gen
     best = int(np.argmax(counts))
     n, d = normals[best], float(offsets[best])
     inliers = np.abs(P @ n - d) < threshold_mm
-    for _ in range(2):
+    for _ in range(refits):
         if inliers.sum() < 3:
             break
         n, d = _fit_plane_lsq(P[inliers])
@@ -95,10 +98,22 @@ def ransac_plane(P: NDArray[np.float64], threshold_mm: float, rng: np.random.Gen
     return n, d, inliers
 
 
-def _middle(values: NDArray[np.float64]) -> float:
-    """The middle order statistic (the median, up to half a step): a partition, not a sort."""
-    k = values.size // 2
+def _order_statistic(values: NDArray[Any], q: float) -> float:
+    """The order statistic at fraction ``q`` (a quantile, up to one step): a partition, not a sort."""
+    k = min(int(q * values.size), values.size - 1)
     return float(np.partition(values, k)[k])
+
+
+def _middle(values: NDArray[np.float64]) -> float:
+    """The median, up to half a step."""
+    return _order_statistic(values, 0.5)
+
+
+def _spread(values: NDArray[Any]) -> float:
+    """The 5th to 95th percentile range, from two partitions."""
+    k_lo, k_hi = int(0.05 * (values.size - 1)), int(0.95 * (values.size - 1))
+    part = np.partition(values, (k_lo, k_hi))
+    return float(part[k_hi] - part[k_lo])
 
 
 def _refine_plane(P: NDArray[np.float64], n: NDArray[np.float64], d: float,
@@ -195,8 +210,7 @@ def top_layer_hypotheses(X: NDArray[np.float64], rc: NDArray[np.int64], grid_sha
                 judged[mode] = (int(sel.size), False, False)
             else:
                 pv, pu = rc[sel, 0], rc[sel, 1]
-                su = float(np.subtract(*np.percentile(pu, [95, 5])))
-                sv = float(np.subtract(*np.percentile(pv, [95, 5])))
+                su, sv = _spread(pu), _spread(pv)
                 spreads = bool(su >= 0.45 * gw and sv >= 0.45 * gh and su * sv >= 0.3 * gw * gh)
                 judged[mode] = (int(sel.size), spreads, bool(np.hypot(su / gw, sv / gh) >= 0.6))
         return judged[mode]
@@ -226,12 +240,12 @@ def _plane_at(X: NDArray[np.float64], n: NDArray[np.float64], mode: float, rng: 
     """The top-layer plane through the sheet at height ``mode`` along ``n``: a RANSAC refit on it (kept
     only within 3 degrees of ``n``), its offset at the upper quartile of the sheet (the bars' tops)."""
     near = np.abs(X @ n - mode) < 8.0
-    n2, d2, _ = ransac_plane(X[near], threshold_mm=4.0, rng=rng, iterations=100)
+    n2, d2, _ = ransac_plane(X[near], threshold_mm=4.0, rng=rng, iterations=100, refits=0)
     n2, d2 = _refine_plane(X[near], n2, d2)
     if float(n2 @ n) < np.cos(np.radians(3.0)):  # a plane across bars rather than along their tops
         n2, d2 = n, mode
     hs = X[near] @ n2 - d2
     sheet = hs[np.abs(hs) < 8.0]
-    top = d2 + (float(np.percentile(sheet, 75)) if sheet.size else 0.0)
+    top = d2 + (_order_statistic(sheet, 0.75) if sheet.size else 0.0)
     depth = float(top / n2[2]) if abs(n2[2]) > 1e-6 else float(np.median(X[near, 2]))
     return TopLayer(normal=n2, offset_mm=float(top), depth_mm=depth)
