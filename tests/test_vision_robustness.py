@@ -4,6 +4,7 @@ grouped median its axis fits lean on."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -107,3 +108,24 @@ def test_grouped_median_matches_numpy(seed: int) -> None:
             assert got[k] == pytest.approx(float(np.median(values[groups == k])), abs=1e-9)
         else:
             assert math.isnan(got[k])
+
+
+def test_a_bar_cut_by_the_image_border_still_gives_its_crossings() -> None:
+    """A bar running along the frame's right edge, its far side out of view, shows one real edge: its
+    axis lies half the family's width inside it, and the crossings on it are found where the picture
+    has them (the tie points, a little nearer the edge by parallax, are still in view)."""
+    depth, truth = render_grid(0.0, d_lower=25.0)
+    # The first column of crossings right of the centre: on a lower (25 mm) bar.
+    u_bar = min(c["u"] for c in truth["crossings"] if c["u"] > INTR.cx)
+    on_bar = [c for c in truth["crossings"] if abs(c["u"] - u_bar) < 1.0]
+    u_tie = max(INTR.fx * c["xyz_camera_mm"][0] / c["xyz_camera_mm"][2] + INTR.cx for c in on_bar)
+    half_width = 0.5 * 25.0 * INTR.fx / (800.0 + 16.0 / 2 + (16.0 + 25.0) / 2)
+    width = math.floor(u_tie) + 3
+    assert width < u_bar + half_width - 1.0  # the bar's far edge is out of view
+    cropped = dataclasses.replace(INTR, width=width)
+    rgb = np.zeros((INTR.height, width, 3), np.uint8)
+    det = detect_crossings(rgb, np.ascontiguousarray(depth[:, :width]), cropped)
+    assert len(on_bar) >= 4
+    for c in on_bar:
+        nearest = min(math.hypot(d.u - c["u"], d.v - c["v"]) for d in det.crossings)
+        assert nearest < 1.0

@@ -150,11 +150,28 @@ def refine_lines(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane:
     width = (right - left - 1).astype(np.float64)
     w_exp = bars.width_px[bar_of]
     rows = np.arange(k)
-    ok = inband[:, jc] & (left >= 0) & (right <= J - 1) & (width >= 0.5 * w_exp) & (width <= 1.5 * w_exp + 2)
     # An edge is only seen where the run ended inside the image (the border cuts, it is no edge: the
     # centre would be biased).
-    ok &= inside[rows, np.clip(left, 0, J - 1)] & inside[rows, np.clip(right, 0, J - 1)]
+    edge_l = (left >= 0) & inside[rows, np.clip(left, 0, J - 1)]
+    edge_r = (right <= J - 1) & inside[rows, np.clip(right, 0, J - 1)]
+    cut_l = (left >= 0) & ~inside[rows, np.clip(left, 0, J - 1)]
+    cut_r = (right <= J - 1) & ~inside[rows, np.clip(right, 0, J - 1)]
+    ok = inband[:, jc] & edge_l & edge_r & (width >= 0.5 * w_exp) & (width <= 1.5 * w_exp + 2)
     centre = 0.5 * (left + right) - jc  # px from the coarse line
+    # A bar running along the border, partly outside the image, shows one edge only: its centre lies
+    # half the family's width inside that edge. Such profiles are used only for bars that have too
+    # few whole ones.
+    if np.any(ok):
+        w_family = float(np.median(width[ok]))
+        one_l = inband[:, jc] & edge_l & cut_r & (width >= 0.4 * w_family) & (width <= 1.2 * w_family)
+        one_r = inband[:, jc] & edge_r & cut_l & (width >= 0.4 * w_family) & (width <= 1.2 * w_family)
+        clipped = np.bincount(bar_of, ok, n_bars) < min_profiles
+        one_l &= clipped[bar_of]
+        one_r &= clipped[bar_of]
+        centre = np.where(one_l, left + 0.5 + 0.5 * w_family - jc, centre)
+        centre = np.where(one_r, right - 0.5 - 0.5 * w_family - jc, centre)
+        width = np.where(one_l | one_r, w_family, width)
+        ok |= one_l | one_r
     ss = s * f  # px along the line
     weight = ok.astype(np.float64)
     a = np.zeros(n_bars)
