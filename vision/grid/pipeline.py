@@ -403,8 +403,9 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
         ray_n = plane.normal[0] * xy[:, 0] + plane.normal[1] * xy[:, 1] + plane.normal[2]
         z_local = np.clip(plane.offset_mm / np.where(np.abs(ray_n) > 1e-6, ray_n, -1.0), 1.0, None)
         px_per_mm = view.f / z_local
-        if params.clutter_margin_mm > 0:
-            ok &= _distance_at(foot_v, ixc, iyc, ok) + 1.0 >= params.clutter_margin_mm * px_per_mm
+        # Not on the footprint (a crossing under clutter whose top gave no return would pass the
+        # hidden-tie test), and at least the margin away from it.
+        ok &= _distance_at(foot_v, ixc, iyc, ok) >= np.maximum(params.clutter_margin_mm * px_per_mm - 1.0, 0.5)
         ok &= _distance_at(side_v, ixc, iyc, ok) + 1.0 >= params.clutter_trim_mm * px_per_mm
     if not np.any(ok):
         return []
