@@ -12,9 +12,10 @@ from cell.record_command import add_record_parser, next_index, run_record
 from drivers.errors import DeviceNotConnectedError, DeviceNotFoundError, DeviceTimeoutError
 from drivers.ports import CameraPort
 from drivers.replay_camera import ReplayCamera, ReplayExhaustedError
+from tests.shared_paths import EXAMPLE_CAPTURE
 from vision.capture import CameraIntrinsics, Capture, CaptureError, read_capture, write_capture
 
-EXAMPLE = Path("/work/shared/examples/capture")
+EXAMPLE = EXAMPLE_CAPTURE
 INTR = CameraIntrinsics(32, 24, 30.0, 30.0, 16.0, 12.0, (0.01, -0.02, 0.0, 0.0, 0.0))
 
 

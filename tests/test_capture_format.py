@@ -10,9 +10,10 @@ import cv2
 import numpy as np
 import pytest
 
+from tests.shared_paths import EXAMPLE_CAPTURE
 from vision.capture import CameraIntrinsics, Capture, CaptureError, read_capture, write_capture
 
-EXAMPLE = Path(__file__).resolve().parents[1].parent / "shared" / "examples" / "capture"
+EXAMPLE = EXAMPLE_CAPTURE
 
 
 def _capture(width: int = 64, height: int = 48) -> Capture:

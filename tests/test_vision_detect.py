@@ -12,12 +12,13 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from tests.shared_paths import EXAMPLE_CAPTURE
 from vision import Crossing, Detection, GridParams, SeedParams, detect_capture, detect_crossings
 from vision.capture import CameraIntrinsics, CaptureError, read_capture
 from vision.scoring import combine, score_frame
 from vision.types import fold_yaw
 
-EXAMPLE = Path("/work/shared/examples/capture")
+EXAMPLE = EXAMPLE_CAPTURE
 INTR = CameraIntrinsics(width=640, height=480, fx=500.0, fy=500.0, cx=320.0, cy=240.0)
 
 

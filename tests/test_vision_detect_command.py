@@ -10,8 +10,9 @@ from pathlib import Path
 import pytest
 
 from cell.detect_command import add_detect_parser, run_detect
+from tests.shared_paths import EXAMPLE_CAPTURE
 
-EXAMPLE = Path("/work/shared/examples/capture")
+EXAMPLE = EXAMPLE_CAPTURE
 
 
 def _parse(argv: list[str]) -> argparse.Namespace:
