@@ -142,14 +142,15 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
         prepare_camera(calibration.intrinsics)  # the lens tables, once, not on the first station's clock
         progress = stack.enter_context(RunProgress(console, len(stations), verbose=verbose))
         operator = operator or operator_for(console)
+        settings = RunnerSettings(at_pose_tolerance_mm=m.at_pose_tolerance_mm,
+                                  merge_radius_mm=config.run.merge_radius_mm,
+                                  min_confidence=config.run.min_confidence,
+                                  edge_margin_px=config.stations.edge_margin_px)
         runner = JobRunner(
             camera=devices.camera, arm=arm, gun=devices.gun, calibration=calibration, stations=stations,
-            planner=planner, detect=lambda capture: detect_for_cell(capture, method), journal=journal,
-            recorder=recorder, run_dir=run_dir, progress=progress,
-            settings=RunnerSettings(at_pose_tolerance_mm=m.at_pose_tolerance_mm,
-                                    merge_radius_mm=config.run.merge_radius_mm,
-                                    min_confidence=config.run.min_confidence,
-                                    edge_margin_px=config.stations.edge_margin_px),
+            planner=planner, journal=journal, recorder=recorder, run_dir=run_dir, progress=progress,
+            # The detector drops crossings within the runner's own clearance: one radius for both.
+            detect=lambda capture: detect_for_cell(capture, method, settings.clearance), settings=settings,
             clock=devices.clock, inspector=devices.inspector or _inspector(operator), operator=operator,
             tie_error=devices.last_tie_error,
         )

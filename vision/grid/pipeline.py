@@ -19,6 +19,7 @@ from vision.capture import CameraIntrinsics
 from vision.grid.bar_axis import BarAxes, BarLines, fit_axes, refine_lines
 from vision.grid.families import find_bars
 from vision.grid.missing_bars import missing_bars
+from vision.grid.stats import order_statistic
 from vision.grid.top_layer import (
     BAND_ABOVE_MM,
     BAND_BELOW_MM,
@@ -35,10 +36,10 @@ class GridParams:
     """Knobs of the default detector (lengths in mm unless named _px)."""
 
     nominal_bar_mm: float = 12.0          # sets the working resolution (about 3 px per bar)
-    # Crossings this close (in plan) to clutter's footprint are dropped. By default (0) vision reports
-    # every crossing it sees (one under clutter fails the hidden-tie test); whether the gun's nose has
-    # room is the cell's question: the cell passes its clearance here (cell.detection) besides checking
-    # the depth again before each tie.
+    # Crossings on clutter's footprint are always dropped; this far from it (in plan) too. By default
+    # (0) vision reports every other crossing it sees: whether the gun's nose has room is the cell's
+    # question, and the cell passes its clearance here (cell.detection) besides checking the depth
+    # again before each tie.
     clutter_margin_mm: float = 0.0
     clutter_trim_mm: float = 8.0          # band pixels this close to clutter are ignored (box sides)
     end_margin_widths: float = 1.0        # how far past a bar's seen end a crossing may lie
@@ -58,8 +59,7 @@ def depth_noise_mm(depth: NDArray[np.uint16] | NDArray[np.float32], stride: int 
     diff = (a - b)[ok]
     if diff.size < 100:
         return 0.0
-    k = diff.size // 2  # the median's order statistic (a partition, not a sort)
-    return float(1.4826 * np.partition(np.abs(diff), k)[k] / np.sqrt(2.0))
+    return float(1.4826 * order_statistic(np.abs(diff), 0.5) / np.sqrt(2.0))
 
 
 def sparse_step(intrinsics: CameraIntrinsics, step: int) -> int:
@@ -329,8 +329,9 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
                params: GridParams, noise_mm: float = 0.0) -> list[Crossing]:
     """Every upper x lower pair whose lines cross within both bars, inside the image, on visible mat
     and away from clutter; with its parallax-correct tie point. The masks are in the undistorted view:
-    top layer, clutter, the foot of clutter's sides, clutter's footprint on the mat, no return.
-    Clutter (nearer than the mat) and no return hide the mat without showing that it is absent.
+    top layer, clutter (with the band dropped beside its sides' feet), the foot of clutter's sides,
+    clutter's footprint on the mat, no return. Clutter and no return hide the mat without showing that
+    it is absent.
     ``noise_mm``: the depth noise (one pixel, mm), which widens the hidden-tie test."""
     fam = axes.lines.family
     if not (np.any(fam == 0) and np.any(fam == 1)):

@@ -13,11 +13,12 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import Any
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+
+from vision.grid.stats import order_statistic, spread
 
 # Band kept around the top of the upper bars, mm along the normal. Below: the lower bars' silhouettes
 # reach (r_lower + 2 r_upper) below the upper tops, under 45 mm for bars up to 32/25 mm. Above: depth
@@ -98,24 +99,6 @@ def ransac_plane(P: NDArray[np.float64], threshold_mm: float, rng: np.random.Gen
     return n, d, inliers
 
 
-def _order_statistic(values: NDArray[Any], q: float) -> float:
-    """The order statistic at fraction ``q`` (a quantile, up to one step): a partition, not a sort."""
-    k = min(int(q * values.size), values.size - 1)
-    return float(np.partition(values, k)[k])
-
-
-def _middle(values: NDArray[np.float64]) -> float:
-    """The median, up to half a step."""
-    return _order_statistic(values, 0.5)
-
-
-def _spread(values: NDArray[Any]) -> float:
-    """The 5th to 95th percentile range, from two partitions."""
-    k_lo, k_hi = int(0.05 * (values.size - 1)), int(0.95 * (values.size - 1))
-    part = np.partition(values, (k_lo, k_hi))
-    return float(part[k_hi] - part[k_lo])
-
-
 def _refine_plane(P: NDArray[np.float64], n: NDArray[np.float64], d: float,
                   rounds: int = 3) -> tuple[NDArray[np.float64], float]:
     """Least-squares refits on the points within 2.5 robust sigmas of the plane (at least 4 mm): a
@@ -123,7 +106,7 @@ def _refine_plane(P: NDArray[np.float64], n: NDArray[np.float64], d: float,
     random start, tilting it by up to a degree on noisy frames (10 mm at the frame's edge)."""
     for _ in range(rounds):
         res = P @ n - d
-        sigma = 1.4826 * _middle(np.abs(res))
+        sigma = 1.4826 * order_statistic(np.abs(res), 0.5)
         inliers = np.abs(res) < max(4.0, 2.5 * sigma)
         if inliers.sum() < 3:
             break
@@ -210,7 +193,7 @@ def top_layer_hypotheses(X: NDArray[np.float64], rc: NDArray[np.int64], grid_sha
                 judged[mode] = (int(sel.size), False, False)
             else:
                 pv, pu = rc[sel, 0], rc[sel, 1]
-                su, sv = _spread(pu), _spread(pv)
+                su, sv = spread(pu), spread(pv)
                 spreads = bool(su >= 0.45 * gw and sv >= 0.45 * gh and su * sv >= 0.3 * gw * gh)
                 judged[mode] = (int(sel.size), spreads, bool(np.hypot(su / gw, sv / gh) >= 0.6))
         return judged[mode]
@@ -246,6 +229,6 @@ def _plane_at(X: NDArray[np.float64], n: NDArray[np.float64], mode: float, rng: 
         n2, d2 = n, mode
     hs = X[near] @ n2 - d2
     sheet = hs[np.abs(hs) < 8.0]
-    top = d2 + (_order_statistic(sheet, 0.75) if sheet.size else 0.0)
+    top = d2 + (order_statistic(sheet, 0.75) if sheet.size else 0.0)
     depth = float(top / n2[2]) if abs(n2[2]) > 1e-6 else float(np.median(X[near, 2]))
     return TopLayer(normal=n2, offset_mm=float(top), depth_mm=depth)
