@@ -24,13 +24,14 @@ import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from vision import SeedParams, detect_crossings, prepare_camera  # noqa: E402
 from vision.capture import Capture, read_capture  # noqa: E402
-from vision.scoring import FrameScore, combine, score_frame  # noqa: E402
+from vision.scoring import FrameScore, combine, read_truth, score_frame  # noqa: E402
 from vision.types import Detection  # noqa: E402
 
 DEFAULT_DATA = Path("runs/vision-bench")
@@ -51,7 +52,7 @@ def ensure_suite(suite: str, data: Path, count: int) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_dir() and p.name.startswith(f"{suite}_"))
 
 
-Method = Callable[[Capture], Detection]
+Method = Callable[[Capture, dict[str, Any]], Detection]
 
 
 def warm_lens(c: Capture) -> None:
@@ -60,15 +61,17 @@ def warm_lens(c: Capture) -> None:
 
 
 def methods(with_dict: bool) -> dict[str, Method]:
-    def seed_cv2(c: Capture) -> Detection:
-        d0 = float(c.truth["top_depth_mm_median"]) if c.truth else None
+    """Each method takes a capture and its truth sidecar (the seed's hand-set D0 comes from it)."""
+
+    def seed_cv2(c: Capture, truth: dict[str, Any]) -> Detection:
+        d0 = float(truth["top_depth_mm_median"])
         return detect_crossings(c.rgb, c.depth, c.intrinsics, "seed", SeedParams(d0_mm=d0, hough="cv2"))
 
-    def seed_dict(c: Capture) -> Detection:
-        d0 = float(c.truth["top_depth_mm_median"]) if c.truth else None
+    def seed_dict(c: Capture, truth: dict[str, Any]) -> Detection:
+        d0 = float(truth["top_depth_mm_median"])
         return detect_crossings(c.rgb, c.depth, c.intrinsics, "seed", SeedParams(d0_mm=d0, hough="dict"))
 
-    def default(c: Capture) -> Detection:
+    def default(c: Capture, truth: dict[str, Any]) -> Detection:
         return detect_crossings(c.rgb, c.depth, c.intrinsics, "default")
 
     out: dict[str, Method] = {"seed (cv2 HoughLinesP, hand-set D0)": seed_cv2}
@@ -80,14 +83,15 @@ def methods(with_dict: bool) -> dict[str, Method]:
 
 def run_suite(suite: str, paths: list[Path], with_dict: bool, repeat: int) -> str:
     captures = [read_capture(p) for p in paths]
-    total = sum(len(c.truth["crossings"]) for c in captures if c.truth)
+    truths = [_truth(p) for p in paths]
+    total = sum(len(t["crossings"]) for t in truths)
     sizes = sorted({f"{c.intrinsics.width}x{c.intrinsics.height}" for c in captures})
     ms_by: dict[str, list[float]] = {}
     ms_by_size: dict[str, dict[str, list[float]]] = {}
     scores_by: dict[str, list[FrameScore]] = {}
     for name, fn in methods(with_dict).items():
         ms_by[name], scores_by[name], ms_by_size[name] = [], [], {}
-        for c in captures:
+        for c, truth in zip(captures, truths, strict=True):
             # Each generated scene has its own lens; a real camera has one. Build the per-lens
             # undistortion tables outside the timed call, as the cell does once at start-up.
             warm_lens(c)
@@ -95,12 +99,12 @@ def run_suite(suite: str, paths: list[Path], with_dict: bool, repeat: int) -> st
             det = None
             for _ in range(repeat):
                 t0 = time.perf_counter()
-                det = fn(c)
+                det = fn(c, truth)
                 best = min(best, (time.perf_counter() - t0) * 1000.0)
-            assert det is not None and c.truth is not None
+            assert det is not None
             ms_by[name].append(best)
             ms_by_size[name].setdefault(f"{c.intrinsics.width}x{c.intrinsics.height}", []).append(best)
-            scores_by[name].append(score_frame(det, c.truth))
+            scores_by[name].append(score_frame(det, truth))
     lines = [f"suite {suite}: {len(captures)} frames ({', '.join(sizes)}), {total} true crossings"
              + ("" if total >= MIN_CROSSINGS else f"  [fewer than {MIN_CROSSINGS}: raise --count]")]
     header = (f"{'method':38s} {'prec':>6s} {'recall':>6s} {'F1':>6s} {'tie med':>7s} {'p95':>6s} {'max':>7s}"
@@ -120,6 +124,13 @@ def run_suite(suite: str, paths: list[Path], with_dict: bool, repeat: int) -> st
     lines.append("(tie errors in mm over matched crossings; ms = median per frame, one thread;"
                  " vs seed = median of per-frame time ratios)")
     return "\n".join(lines)
+
+
+def _truth(capture_dir: Path) -> dict[str, Any]:
+    truth = read_truth(capture_dir)
+    if truth is None:
+        raise SystemExit(f"error: {capture_dir} has no truth.json; the bench scores only simulator captures")
+    return truth
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -12,9 +12,11 @@ import json
 import shutil
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from rich.console import Console
@@ -38,6 +40,7 @@ from motion.envelope import EnvelopeViolation, SafetyEnvelope
 from motion.stations import FieldOfView, Station, StationUnreachableError, plan_stations
 from motion.tie_motion import TieMotionParams
 from vision import prepare_camera
+from vision.scoring import TRUTH_FILE
 
 CONFIG_SNAPSHOT = "config.json"
 _SETUP_ERRORS = (DevicesNotConnectedError, CalibrationError, EnvelopeViolation, StationUnreachableError, ArmFault)
@@ -153,6 +156,7 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
             detect=lambda capture: detect_for_cell(capture, method, settings.clearance), settings=settings,
             clock=devices.clock, inspector=devices.inspector or _inspector(operator), operator=operator,
             tie_error=devices.last_tie_error,
+            capture_sidecars=_truth_sidecar(devices),
         )
         state = runner.run()
         wall = time.perf_counter() - wall_start
@@ -173,6 +177,13 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
         console.print(f"[red]The job stopped: {fault}[/red]\nResume it with: rebar-cell run --resume {run_dir}")
     write_summary_json(run_dir / "summary.json", summary)
     return JobResult(summary, run_dir, rrd_path, fault)
+
+
+def _truth_sidecar(devices: CellDevices) -> Callable[[], dict[str, Any]] | None:
+    sim = devices.sim
+    if sim is None or sim.camera is not devices.camera:
+        return None
+    return lambda: {TRUTH_FILE: sim.camera.last_truth} if sim.camera.last_truth is not None else {}
 
 
 def _inspector(operator: object) -> TieInspector:

@@ -22,10 +22,9 @@ from calibration.transforms import apply
 from cell.detection import detect_for_cell
 from cell.journal import Journal
 from drivers.errors import DeviceError
-from drivers.replay_camera import ReplayCamera, ReplayExhaustedError
 from vision import METHODS
-from vision.capture import CaptureError
-from vision.scoring import score_frame
+from vision.capture import Capture, CaptureError, list_capture_folders, read_capture
+from vision.scoring import read_truth, score_frame
 
 
 def add_replay_parser(sub: Any) -> argparse.ArgumentParser:
@@ -48,13 +47,10 @@ def run_replay(args: argparse.Namespace) -> int:
         return 2
     rows: list[dict[str, Any]] = []
     try:
-        with journal, ReplayCamera(run_dir / "captures") as camera:
-            while True:
-                try:
-                    capture = camera.capture()
-                except ReplayExhaustedError:
-                    break
-                rows.append(_compare(capture, journal, method))
+        with journal:
+            for folder in list_capture_folders(run_dir / "captures"):
+                rows.append({"folder": folder.name, **_compare(read_capture(folder), read_truth(folder), journal,
+                                                                method)})
     except (DeviceError, CaptureError) as exc:
         console.print(f"[red]error:[/red] {exc}")
         return 2
@@ -71,17 +67,17 @@ def _run_method(run_dir: Path) -> str:
         return "default"
 
 
-def _compare(capture: Any, journal: Journal, method: str) -> dict[str, Any]:
+def _compare(capture: Capture, truth: dict[str, Any] | None, journal: Journal, method: str) -> dict[str, Any]:
     t0 = time.perf_counter()
     detection = detect_for_cell(capture, method)
     elapsed_ms = (time.perf_counter() - t0) * 1000
     row: dict[str, Any] = {"serial": capture.serial, "time_ms": round(elapsed_ms, 1),
                            "detected": len(detection.crossings)}
-    if capture.truth is not None and "crossings" in capture.truth:
+    if truth is not None and "crossings" in truth:
         # The cell plans only crossings the gun can reach: compare with those (a simulator marks the
         # rest "tieable": false; other truths don't say, and all their crossings count).
-        tieable = [c for c in capture.truth["crossings"] if c.get("tieable", True)]
-        score = score_frame(detection, {**capture.truth, "crossings": tieable})
+        tieable = [c for c in truth["crossings"] if c.get("tieable", True)]
+        score = score_frame(detection, {**truth, "crossings": tieable})
         row.update(truth=score.truths, matched=score.true_positives,
                    tie_error_mm_max=float(score.tie_errors_mm.max()) if score.tie_errors_mm.size else None)
     if capture.T_base_camera is not None:

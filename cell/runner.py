@@ -11,7 +11,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Protocol, TypeVar
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -151,7 +151,8 @@ class JobRunner:
                  journal: Journal, recorder: RunRecorder, run_dir: Path, settings: RunnerSettings,
                  clock: Callable[[], float], inspector: TieInspector,
                  progress: ProgressSink | None = None, operator: Operator | None = None,
-                 tie_error: Callable[[], float | None] | None = None) -> None:
+                 tie_error: Callable[[], float | None] | None = None,
+                 capture_sidecars: Callable[[], dict[str, Any]] | None = None) -> None:
         self.camera, self.arm, self.gun = camera, arm, gun
         self.calibration = calibration
         self.stations = list(stations)
@@ -166,6 +167,7 @@ class JobRunner:
         self.progress: ProgressSink = progress or NullProgress()
         self.operator: Operator = operator or UnattendedOperator()
         self.tie_error = tie_error or (lambda: None)
+        self.capture_sidecars = capture_sidecars or dict
         self.stats = RunStats()
         self.machine = StateMachine([self._log_transition])
         self._queue: list[JournalCrossing] = []
@@ -271,11 +273,12 @@ class JobRunner:
         self._device(lambda: self.arm.move_path(waypoints))
         self._at_tie = None
         raw = self._device(self.camera.capture)
+        sidecars = self.capture_sidecars()
         T_base_flange = self._device(self.arm.flange_pose)
         T_base_camera = T_base_flange @ self.calibration.T_flange_camera
         capture = replace(raw, intrinsics=self._calibrated_intrinsics(raw), T_base_camera=T_base_camera,
                           T_base_flange=T_base_flange)
-        write_capture(self._capture_dir(station.index), capture)
+        write_capture(self._capture_dir(station.index), capture, sidecars)
         self._capture = capture
         self.recorder.tick(self.clock())
         self.recorder.capture(station.index, capture, T_base_camera)

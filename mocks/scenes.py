@@ -31,6 +31,7 @@ from mocks.renderer import render_mat
 from mocks.rig import SimRig
 from mocks.tof_artefacts import ToFArtefacts
 from vision.capture import CameraIntrinsics, Capture, write_capture
+from vision.scoring import TRUTH_FILE
 
 SUITES = ("standard", "hard")
 DEFAULT_COUNT = 80
@@ -164,9 +165,9 @@ def generate_suite(suite: str, out_dir: str | Path, count: int = DEFAULT_COUNT, 
         truth = {**view.truth, "suite": suite, "scene": i, "dataset_seed": seed}
         capture = Capture(rgb=view.rgb, depth=view.depth, intrinsics=intr, serial=SimRig().camera_serial,
                           timestamp_s=float(i), T_base_camera=T_base_camera,
-                          T_base_flange=T_base_camera @ T_camera_flange, truth=truth)
+                          T_base_flange=T_base_camera @ T_camera_flange)
         name = f"{suite}_{i:04d}"
-        paths.append(write_capture(out / name, capture))
+        paths.append(write_capture(out / name, capture, sidecars={TRUTH_FILE: truth}))
         entries.append({"path": name, "crossings": len(truth["crossings"]),
                         "occluded_crossings": truth["occluded_crossings"], "width": intr.width,
                         "height": intr.height, "hard": truth["hard"]})

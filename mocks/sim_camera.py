@@ -2,8 +2,8 @@
 
 The camera sits on the flange at the TRUE ``T_flange_camera`` (from ``SimRig``), so every frame is
 rendered from ``flange_pose() @ T_flange_camera`` with the TRUE intrinsics. The cell never sees those
-values: it computes its own camera pose from its calibration. ``Capture.T_base_camera`` carries the
-true pose for scoring only, and ``Capture.T_base_flange`` what the arm reported.
+values: it computes its own camera pose from its calibration. A capture carries no truth: what the
+renderer knew about the last frame stays here (``last_truth``), for the simulator's evaluation port.
 
 What is rendered is a ``SceneRenderer``: ``MatScene`` (a rebar mat) here; a calibration-board scene
 can implement the same protocol.
@@ -12,7 +12,7 @@ can implement the same protocol.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Protocol, Self, runtime_checkable
+from typing import Any, Protocol, Self, runtime_checkable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -76,6 +76,7 @@ class SimCamera:
         self._seed = seed
         self._rng: np.random.Generator | None = None
         self.frames_taken = 0
+        self.last_truth: dict[str, Any] | None = None
 
     @property
     def serial(self) -> str:
@@ -105,8 +106,6 @@ class SimCamera:
         T_base_camera = T_base_flange @ self._T_flange_camera
         view = self._scene.render(T_base_camera, self._intrinsics, self._rng)
         self.frames_taken += 1
-        truth = dict(view.truth)
-        truth["frame"] = self.frames_taken
+        self.last_truth = {**view.truth, "frame": self.frames_taken}
         return Capture(rgb=view.rgb, depth=view.depth, intrinsics=self._intrinsics, serial=self._serial,
-                       timestamp_s=float(self._clock()), T_base_camera=T_base_camera,
-                       T_base_flange=T_base_flange, truth=truth)
+                       timestamp_s=float(self._clock()), T_base_flange=T_base_flange)

@@ -69,7 +69,7 @@ def test_replay_of_a_single_capture_folder() -> None:
         capture = camera.capture()
         with pytest.raises(ReplayExhaustedError):
             camera.capture()
-    assert capture.depth.shape == (480, 640) and capture.truth is not None
+    assert capture.depth.shape == (480, 640) and capture.serial
 
 
 def test_replay_errors(tmp_path: Path, source: Path) -> None:

@@ -12,6 +12,7 @@ import pytest
 
 from tests.shared_paths import EXAMPLE_CAPTURE
 from vision.capture import CameraIntrinsics, Capture, CaptureError, read_capture, write_capture
+from vision.scoring import read_truth
 
 EXAMPLE = EXAMPLE_CAPTURE
 
@@ -22,18 +23,19 @@ def _capture(width: int = 64, height: int = 48) -> Capture:
     depth = rng.integers(500, 1500, (height, width), dtype=np.uint16)
     depth[0, 0] = 0
     intr = CameraIntrinsics(width, height, 50.0, 51.0, width / 2, height / 2, (0.01, -0.02, 0.0, 0.0, 0.0))
-    return Capture(rgb, depth, intr, serial="S1", timestamp_s=12.5, T_base_camera=np.eye(4),
-                   truth={"crossings": []})
+    return Capture(rgb, depth, intr, serial="S1", timestamp_s=12.5, T_base_camera=np.eye(4))
 
 
 def test_round_trip(tmp_path: Path) -> None:
     original = _capture()
-    folder = write_capture(tmp_path / "c0", original)
+    folder = write_capture(tmp_path / "c0", original, sidecars={"truth.json": {"crossings": []}})
     loaded = read_capture(folder)
     np.testing.assert_array_equal(loaded.rgb, original.rgb)
     np.testing.assert_array_equal(loaded.depth, original.depth)
     assert loaded.intrinsics == original.intrinsics
-    assert (loaded.serial, loaded.timestamp_s, loaded.truth) == ("S1", 12.5, {"crossings": []})
+    assert (loaded.serial, loaded.timestamp_s) == ("S1", 12.5)
+    assert read_truth(folder) == {"crossings": []}  # a sidecar, never a field of the capture
+    assert not hasattr(loaded, "truth")
     np.testing.assert_array_equal(loaded.T_base_camera, np.eye(4))
 
 
@@ -48,7 +50,8 @@ def test_write_never_overwrites_and_leaves_no_partial_folder(tmp_path: Path) -> 
 def test_reads_the_other_renderers_example() -> None:
     capture = read_capture(EXAMPLE)
     assert capture.rgb.shape == (480, 640, 3) and capture.depth.dtype == np.uint16
-    assert capture.truth is not None and len(capture.truth["crossings"]) > 0
+    truth = read_truth(EXAMPLE)
+    assert truth is not None and len(truth["crossings"]) > 0
     assert capture.T_base_camera is None
 
 
@@ -138,4 +141,16 @@ def test_copy_of_example_without_truth_still_reads(tmp_path: Path) -> None:
     target = tmp_path / "example"
     shutil.copytree(EXAMPLE, target)
     (target / "truth.json").unlink()
-    assert read_capture(target).truth is None
+    assert read_capture(target).depth.shape == (480, 640) and read_truth(target) is None
+
+
+def test_sidecars_are_written_with_the_capture_and_checked(tmp_path: Path) -> None:
+    with pytest.raises(ValueError, match="sidecar name"):
+        write_capture(tmp_path / "c1", _capture(), sidecars={"pose.json": {}})
+    assert not (tmp_path / "c1").exists() and not list(tmp_path.iterdir())
+    folder = write_capture(tmp_path / "c2", _capture(), sidecars={"truth.json": [1, 2]})
+    with pytest.raises(CaptureError, match="expected a JSON object"):
+        read_truth(folder)
+    (folder / "truth.json").write_text("{not json")
+    with pytest.raises(CaptureError, match="not valid JSON"):
+        read_truth(folder)

@@ -18,6 +18,7 @@ from mocks.scenes import INDEX_FILE, generate_suite, main, random_intrinsics, ra
 from mocks.sim_camera import MatScene, SceneRenderer, SimCamera
 from mocks.tof_artefacts import ToFArtefacts
 from vision.capture import CameraIntrinsics, read_capture
+from vision.scoring import read_truth
 
 
 @pytest.mark.parametrize("suite", ["standard", "hard"])
@@ -65,13 +66,14 @@ def test_dataset_reads_back_with_truth(tmp_path: Path) -> None:
     assert index["total_crossings"] == sum(e["crossings"] for e in index["scenes"])
     for path, entry in zip(paths, index["scenes"], strict=True):
         cap = read_capture(path)
-        assert cap.truth is not None
-        assert len(cap.truth["crossings"]) == entry["crossings"]
-        assert cap.truth["suite"] == "standard"
+        truth = read_truth(path)
+        assert truth is not None
+        assert len(truth["crossings"]) == entry["crossings"]
+        assert truth["suite"] == "standard"
         assert (cap.intrinsics.width, cap.intrinsics.height) == (entry["width"], entry["height"])
         assert cap.T_base_camera is not None and cap.T_base_flange is not None
         assert np.allclose(cap.T_base_flange @ SimRig().T_flange_camera, cap.T_base_camera)
-        assert np.allclose(np.array(cap.truth["T_base_camera"]), cap.T_base_camera)
+        assert np.allclose(np.array(truth["T_base_camera"]), cap.T_base_camera)
         assert np.mean(cap.depth > 0) > 0.8
     # Same seed, same scene: regenerating one is reproducible.
     again = generate_suite("standard", tmp_path / "again", count=1, seed=5)
@@ -133,12 +135,12 @@ def test_sim_camera_renders_from_flange_times_hand_eye() -> None:
         cap = spy_cam.capture()
     expected = flange @ rig.T_flange_camera
     assert np.allclose(seen[0], expected)
-    assert cap.T_base_camera is not None and np.allclose(cap.T_base_camera, expected)
+    assert cap.T_base_camera is None  # the true camera pose is the simulator's, never the capture's
     assert cap.T_base_flange is not None and np.allclose(cap.T_base_flange, flange)
-    assert rotation_angle_deg(cap.T_base_camera[:3, :3], flange[:3, :3]) > 1.0  # hand-eye is not identity
+    assert rotation_angle_deg(expected[:3, :3], flange[:3, :3]) > 1.0  # hand-eye is not identity
     assert cap.serial == "SIM-1" and cap.timestamp_s == 12.5
     assert cap.intrinsics == rig.intrinsics
-    assert cap.truth is not None and cap.truth["crossings"]
+    assert spy_cam.last_truth is not None and spy_cam.last_truth["crossings"]
 
 
 def test_sim_camera_noise_is_seeded() -> None:

@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from tests.shared_paths import EXAMPLE_CAPTURE
 from vision import Crossing, Detection, GridParams, SeedParams, detect_capture, detect_crossings
 from vision.capture import CameraIntrinsics, CaptureError, read_capture
-from vision.scoring import combine, score_frame
+from vision.scoring import combine, read_truth, score_frame
 from vision.types import fold_yaw
 
 EXAMPLE = EXAMPLE_CAPTURE
@@ -165,7 +165,7 @@ def test_example_capture_from_another_renderer() -> None:
         pytest.skip("shared example capture not present")
     cap = read_capture(EXAMPLE)
     det = detect_capture(cap)
-    s = combine([score_frame(det, cap.truth or {})])
+    s = combine([score_frame(det, read_truth(EXAMPLE) or {})])
     assert s.recall >= 0.95 and s.precision >= 0.9
     assert s.tie_median_mm < 3.0  # a 640x480 frame with 4 px bars: coarser than our suites
     assert all(isinstance(c, Crossing) for c in det.crossings)
@@ -177,7 +177,7 @@ def test_simulated_scene_end_to_end(tmp_path: Path) -> None:
     scores = []
     for p in paths:
         cap = read_capture(p)
-        scores.append(score_frame(detect_capture(cap), cap.truth or {}))
+        scores.append(score_frame(detect_capture(cap), read_truth(p) or {}))
     s = combine(scores)
     assert s.truths >= 10
     assert s.recall >= 0.95 and s.precision >= 0.9  # two frames: one box at the border costs 1 of 17

@@ -2,9 +2,11 @@
 
 A capture is a folder holding ``rgb.png`` (8-bit BGR, as OpenCV writes it), ``depth.png`` (uint16
 millimetres, 0 = no return, registered to the RGB image), ``camera.json`` (intrinsics and distortion in
-OpenCV order), and optionally ``pose.json`` (where the camera was, in the arm's base frame) and
-``truth.json`` (what a simulator knows). Readers ignore fields they don't know, so captures from other
-renderers and later versions still load.
+OpenCV order), and optionally ``pose.json`` (where the camera was, in the arm's base frame). Other
+JSON files beside them are sidecars that this module writes atomically with the capture but never
+reads into a ``Capture``: a simulator's ``truth.json`` is one, read only by scoring and benchmarks
+(``vision.scoring.read_truth``), so no product type carries ground truth. Readers ignore fields they
+don't know, so captures from other renderers and later versions still load.
 """
 
 from __future__ import annotations
@@ -14,7 +16,8 @@ import math
 import os
 import shutil
 import tempfile
-from dataclasses import dataclass, field
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +29,6 @@ RGB_FILE = "rgb.png"
 DEPTH_FILE = "depth.png"
 CAMERA_FILE = "camera.json"
 POSE_FILE = "pose.json"
-TRUTH_FILE = "truth.json"
 
 
 class CaptureError(ValueError):
@@ -132,8 +134,7 @@ class Capture:
     ``rgb`` is (H, W, 3) uint8 in BGR order; ``depth`` is (H, W) uint16 millimetres, 0 = no return,
     registered pixel-for-pixel to ``rgb``. ``T_base_camera`` (4x4, mm) is where the camera was when the
     frame was taken, as the cell believed it (arm pose times hand-eye), or None if unknown.
-    ``T_base_flange`` is the arm's reported flange pose at capture time, or None. ``truth`` is whatever
-    a simulator knew (``truth.json``), or None for a real capture.
+    ``T_base_flange`` is the arm's reported flange pose at capture time, or None.
     """
 
     rgb: NDArray[np.uint8]
@@ -143,7 +144,6 @@ class Capture:
     timestamp_s: float = 0.0
     T_base_camera: NDArray[np.float64] | None = None
     T_base_flange: NDArray[np.float64] | None = None
-    truth: dict[str, Any] | None = field(default=None, compare=False)
 
     def __post_init__(self) -> None:
         validate_images(self.rgb, self.depth, self.intrinsics)
@@ -214,7 +214,6 @@ def read_capture(path: str | os.PathLike[str]) -> Capture:
         pose = _read_json(folder / POSE_FILE)
         if not isinstance(pose, dict):
             raise CaptureError(f"{folder / POSE_FILE}: expected a JSON object")
-    truth = _read_json(folder / TRUTH_FILE) if (folder / TRUTH_FILE).is_file() else None
     try:
         return Capture(
             rgb=rgb.astype(np.uint8, copy=False),
@@ -224,14 +223,17 @@ def read_capture(path: str | os.PathLike[str]) -> Capture:
             timestamp_s=float(pose.get("timestamp_s", 0.0)),
             T_base_camera=_matrix_or_none(pose.get("T_base_camera")),
             T_base_flange=_matrix_or_none(pose.get("T_base_flange")),
-            truth=truth,
         )
     except CaptureError as exc:
         raise CaptureError(f"{folder / POSE_FILE}: {exc}") from None
 
 
-def write_capture(path: str | os.PathLike[str], capture: Capture) -> Path:
+def write_capture(path: str | os.PathLike[str], capture: Capture,
+                  sidecars: Mapping[str, Any] | None = None) -> Path:
     """Write a capture folder atomically: it appears whole or not at all.
+
+    ``sidecars`` maps file names (e.g. ``truth.json``) to JSON-serialisable data written beside the
+    capture, in the same atomic step.
 
     Raises:
         FileExistsError: the folder already exists (captures are never overwritten).
@@ -253,13 +255,38 @@ def write_capture(path: str | os.PathLike[str], capture: Capture) -> Path:
         if capture.T_base_flange is not None:
             pose["T_base_flange"] = np.asarray(capture.T_base_flange).tolist()
         _write_json(staging / POSE_FILE, pose)
-        if capture.truth is not None:
-            _write_json(staging / TRUTH_FILE, capture.truth)
+        for name, data in (sidecars or {}).items():
+            if name in (RGB_FILE, DEPTH_FILE, CAMERA_FILE, POSE_FILE) or Path(name).name != name:
+                raise ValueError(f"sidecar name {name!r} must be a plain file name other than the capture's own")
+            _write_json(staging / name, data)
         os.replace(staging, folder)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
     return folder
+
+
+def list_capture_folders(root: str | os.PathLike[str]) -> list[Path]:
+    """The capture folders directly under ``root``, sorted by name (hidden staging folders skipped).
+
+    Raises:
+        CaptureError: ``root`` is not a folder.
+    """
+    folder = Path(root)
+    if not folder.is_dir():
+        raise CaptureError(f"{folder}: not a folder of captures")
+    return sorted(p for p in folder.iterdir() if p.is_dir() and not p.name.startswith(".")
+                  and (p / CAMERA_FILE).is_file())
+
+
+def read_sidecar(path: str | os.PathLike[str], name: str) -> Any:
+    """The JSON sidecar ``name`` of a capture folder, or None if the folder has none.
+
+    Raises:
+        CaptureError: the sidecar exists but is not readable JSON.
+    """
+    file = Path(path) / name
+    return _read_json(file) if file.is_file() else None
 
 
 def _read_json(path: Path) -> Any:

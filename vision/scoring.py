@@ -7,13 +7,30 @@ width) in the image; the assignment is the optimal one-to-one matching (scipy li
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import linear_sum_assignment
 
+from vision.capture import CaptureError, read_sidecar
 from vision.types import Detection
+
+TRUTH_FILE = "truth.json"
+"""A simulator's ground truth, written beside a capture as a sidecar (never part of ``Capture``)."""
+
+
+def read_truth(capture_dir: str | Path) -> dict[str, Any] | None:
+    """The ``truth.json`` sidecar of a capture folder, or None for a capture without one (a real one).
+
+    Raises:
+        CaptureError: the file exists but is not a JSON object.
+    """
+    truth = read_sidecar(capture_dir, TRUTH_FILE)
+    if truth is not None and not isinstance(truth, dict):
+        raise CaptureError(f"{Path(capture_dir) / TRUTH_FILE}: expected a JSON object")
+    return truth
 
 
 @dataclass(frozen=True)
