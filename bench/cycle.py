@@ -14,19 +14,21 @@ from pathlib import Path
 
 from rich.console import Console
 
-from cell.config import CellConfig, parse_config
+from cell.compose import load_config, parse_config
+from cell.config import CellConfig
 from cell.job import start_job
 
 
 def _run(config: CellConfig, folder: Path) -> tuple[int, float, float, float]:
     summary = start_job(config, folder, rrd_path=None, console=Console(quiet=True)).summary
     assert summary.cycle_time_per_tie_s is not None and summary.ties_per_hour is not None
+    assert summary.sim_time_s is not None
     return summary.ties_done, summary.sim_time_s, summary.cycle_time_per_tie_s, summary.ties_per_hour
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--blend-mm", type=float, default=CellConfig().motion.blend_mm)
+    parser.add_argument("--blend-mm", type=float, default=load_config(None).motion.blend_mm)
     args = parser.parse_args()
     variants = [("stop at every waypoint", parse_config({"motion": {"blend_mm": 0.0}})),
                 (f"blended travel ({args.blend_mm:g} mm)", parse_config({"motion": {"blend_mm": args.blend_mm}}))]

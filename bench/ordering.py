@@ -20,11 +20,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from calibration.transforms import rot_z, tool_down_pose
+from calibration.transforms import rot_z
 from motion import lkh
 from motion.move_cost import MoveProfile
 from motion.ordering import cost_matrix, open_path_cost, order_seed, order_ties
 from motion.path_time import estimate_path_time
+from motion.poses import tool_down_pose
 from motion.tie_motion import TieMotionParams, plan_tie_path
 from motion.tour_heuristics import nearest_neighbour, serpentines
 from motion.tour_search import improve_open_path

@@ -33,7 +33,6 @@ from calibration.hand_eye import (
 from calibration.intrinsics import IntrinsicsResult, calibrate_intrinsics
 from calibration.transforms import Matrix4, apply, rotation_angle_deg
 from calibration.validation import DisplacementReport, ProbeCheck, displacement_test, probe_check
-from vision.capture import CameraIntrinsics
 
 
 class ProcedureError(ValueError):
@@ -74,15 +73,6 @@ class CalibrationPorts(Protocol):
         """Touch inner corner (col, row) of the board with the probe (guided by ``guess_base_mm`` if
         known) and return the probe TCP position the arm reports, base frame, mm (3,)."""
         ...
-
-
-@dataclass(frozen=True)
-class CalibrationTruth:
-    """What a simulator knows, to score the procedure. Any field may be None."""
-
-    intrinsics: CameraIntrinsics | None = None
-    T_flange_camera: Matrix4 | None = None
-    T_base_board: Matrix4 | None = None
 
 
 @dataclass(frozen=True)
@@ -324,27 +314,19 @@ class CalibrationProcedure:
         return self.displacement, self.probe
 
     # -- result ----------------------------------------------------------------------------------
-    def metrics(self, truth: CalibrationTruth | None = None) -> dict[str, Any]:
-        """The metrics dict (JSON-serialisable); ``*_error_*`` fields appear only with ``truth``."""
+    def metrics(self) -> dict[str, Any]:
+        """The metrics dict (JSON-serialisable): what the procedure itself measured, no ground truth."""
         out: dict[str, Any] = {}
         if self.intrinsics is not None:
             r = self.intrinsics
             m: dict[str, Any] = {"rms_px": r.rms_px, "mean_abs_error_px": list(r.mean_abs_error_px),
                                  "views": len(r.views), "rejected_views": [v.index for v in r.rejected],
                                  "coefficients": {k: list(v) for k, v in r.coefficients.items()}}
-            if truth is not None and truth.intrinsics is not None:
-                m["fx_error_pct"] = 100 * (r.intrinsics.fx - truth.intrinsics.fx) / truth.intrinsics.fx
-                m["fy_error_pct"] = 100 * (r.intrinsics.fy - truth.intrinsics.fy) / truth.intrinsics.fy
             out["intrinsics"] = m
         if self.frame_alignment is not None:
             fa = self.frame_alignment
             m = {"touches": int(fa.residuals_mm.size), "rms_mm": fa.rms_mm, "loo_rms_mm": fa.loo_rms_mm,
                  "scale": fa.scale, "scale_suspect": fa.scale_suspect, "message": fa.message}
-            if truth is not None and truth.T_base_board is not None:
-                pts = self.board.corner_points()
-                e = np.linalg.norm(apply(fa.T_base_board, pts) - apply(truth.T_base_board, pts), axis=1)
-                m["error_mm"] = float(e.mean())
-                m["error_max_mm"] = float(e.max())
             out["frame_alignment"] = m
         if self.hand_eye is not None:
             he = self.hand_eye
@@ -353,10 +335,6 @@ class CalibrationProcedure:
                  "reprojection_rms_px": he.reprojection_rms_px, "warnings": list(he.warnings)}
             if he.rotation_spread is not None:
                 m["rotation_spread_deg"] = he.rotation_spread.max_pair_deg
-            if truth is not None and truth.T_flange_camera is not None:
-                X, Xt = he.T_flange_camera, truth.T_flange_camera
-                m["translation_error_mm"] = float(np.linalg.norm(X[:3, 3] - Xt[:3, 3]))
-                m["rotation_error_deg"] = rotation_angle_deg(X[:3, :3], Xt[:3, :3])
             out["hand_eye"] = m
         if self.displacement is not None or self.probe is not None:
             out["validation"] = {
@@ -365,7 +343,7 @@ class CalibrationProcedure:
             }
         return out
 
-    def result(self, truth: CalibrationTruth | None = None, allow_failed: bool = False) -> CalibrationOutcome:
+    def result(self, allow_failed: bool = False) -> CalibrationOutcome:
         """The CellCalibration and its metrics.
 
         Raises:
@@ -379,7 +357,7 @@ class CalibrationProcedure:
             raise ValidationFailed(f"probe check failed: max error {probe.max_mm:.2f} mm exceeds "
                                    f"{probe.tolerance_mm:.2f} mm (RMS {probe.rms_mm:.2f} mm)")
         board = self.frame_alignment.T_base_board if self.frame_alignment is not None else he.T_base_board
-        metrics = self.metrics(truth)
+        metrics = self.metrics()
         cal = CellCalibration(
             camera_serial=self._serial or "unknown", intrinsics=intr.intrinsics,
             T_flange_camera=np.array(he.T_flange_camera), T_flange_probe=np.array(self.T_flange_probe, float),
@@ -390,6 +368,6 @@ class CalibrationProcedure:
 
 
 __all__ = [
-    "CalibrationOutcome", "CalibrationPorts", "CalibrationProcedure", "CalibrationTruth", "CalibrationView",
+    "CalibrationOutcome", "CalibrationPorts", "CalibrationProcedure", "CalibrationView",
     "ProcedureError", "ValidationFailed", "default_touch_corners", "holdout_corners",
 ]

@@ -53,12 +53,3 @@ def rotation_angle_deg(R_a: ArrayLike, R_b: ArrayLike) -> float:
     delta = np.asarray(R_a, dtype=float).T @ np.asarray(R_b, dtype=float)
     return float(np.degrees(Rotation.from_matrix(delta).magnitude()))
 
-
-def tool_down_pose(position_mm: ArrayLike, yaw_rad: float = 0.0) -> Matrix4:
-    """A tool pose whose z axis points straight down (base -Z), rotated by ``yaw_rad`` about it.
-
-    At yaw 0 the tool x axis is base +X. This is the pose family the cell uses to look at and tie
-    the mat, which lies in the base XY plane.
-    """
-    flip = np.diag([1.0, -1.0, -1.0])
-    return make_transform(rot_z(yaw_rad) @ flip, position_mm)

@@ -14,8 +14,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibration.transforms import invert
-from drivers.ports import ArmPort, ArmStatus, PathWaypoint, Tool
+from drivers.ports import ArmPort, ArmStatus, Tool
 from motion.envelope import SafetyEnvelope
+from motion.waypoint import Waypoint
 
 
 class GuardedArm:
@@ -51,9 +52,9 @@ class GuardedArm:
         self._T_flange_tcp = np.asarray(T_flange_tool, dtype=float)
 
     def move_linear(self, T_base_tcp: NDArray[np.float64], speed_mm_s: float, accel_mm_s2: float) -> None:
-        self.move_path([PathWaypoint(T_base_tcp, speed_mm_s, accel_mm_s2, 0.0)])
+        self.move_path([Waypoint(T_base_tcp, speed_mm_s, accel_mm_s2, 0.0)])
 
-    def move_path(self, waypoints: Sequence[PathWaypoint]) -> None:
+    def move_path(self, waypoints: Sequence[Waypoint]) -> None:
         """Raises motion.envelope.EnvelopeViolation, naming the waypoint, before any motion is sent."""
         self.check_path(waypoints)
         if len(waypoints) == 1:
@@ -62,7 +63,7 @@ class GuardedArm:
         else:
             self._arm.move_path(waypoints)
 
-    def check_path(self, waypoints: Sequence[PathWaypoint]) -> None:
+    def check_path(self, waypoints: Sequence[Waypoint]) -> None:
         self._envelope.check_path(waypoints, start=self._arm.tcp_pose(), label="move",
                                   tool_points_tcp_mm=self._tool_points_in_tcp())
 

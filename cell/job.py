@@ -1,8 +1,7 @@
-"""One tying job, composed from the configuration: devices, calibration, stations, runner, summary.
+"""One tying job: the composed cell, its calibration and stations, the runner, and the summary.
 
-This is the only place that knows which concrete devices are in use. It opens them with an ExitStack so
-they close in reverse order, and it stores the job's configuration in the run folder so that a resume
-carries on with exactly the same settings.
+The devices come from ``cell.compose``; this module sees only ports and plain data. It stores the job's
+configuration in the run folder so that a resume carries on with exactly the same settings.
 """
 
 from __future__ import annotations
@@ -12,35 +11,35 @@ import json
 import shutil
 import time
 import uuid
-from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 from rich.console import Console
 
 from calibration.calibration_file import CalibrationError, CellCalibration
-from cell.calibration_source import resolve_calibration
-from cell.config import CellConfig, parse_config
-from cell.detection import detect_for_cell
-from cell.devices import CellDevices, open_devices
+from cell.acceptance import AcceptanceRules
+from cell.compose import job_calibration, open_cell, parse_config
+from cell.config import CellConfig
+from cell.devices import CellDevices, TieInspector
 from cell.guarded_arm import GuardedArm
-from cell.journal import Journal
+from cell.journal import Journal, TieState
 from cell.operator import ConsoleOperator, operator_for
 from cell.progress import RunProgress
 from cell.recording import RunRecorder
-from cell.runner import JobRunner, Operator, RunnerSettings, TieInspector
+from cell.runner import JobRunner, RunnerSettings
+from cell.runner_ports import Operator
 from cell.summary import JobSummary, print_summary, summarise, write_summary_json
-from cell.tie_planner import TiePathPlanner
-from drivers.errors import ArmFault, DevicesNotConnectedError, EmergencyStopError, ProtectiveStopError
+from drivers.errors import ArmFault, DeviceError, DevicesNotConnectedError, EmergencyStopError, ProtectiveStopError
 from drivers.ports import ArmPort, Tool
 from motion.envelope import EnvelopeViolation, SafetyEnvelope
+from motion.move_cost import MoveProfile
 from motion.stations import FieldOfView, Station, StationUnreachableError, plan_stations
 from motion.tie_motion import TieMotionParams
-from vision import prepare_camera
-from vision.scoring import TRUTH_FILE
+from motion.tie_planner import TiePathPlanner
+from vision import detect_capture, prepare_camera
+from vision.clearance import ClearanceParams
 
 CONFIG_SNAPSHOT = "config.json"
 _SETUP_ERRORS = (DevicesNotConnectedError, CalibrationError, EnvelopeViolation, StationUnreachableError, ArmFault)
@@ -99,7 +98,7 @@ def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbos
                 unlock_confirmed, operator)
 
 
-def _check_arm_ready(arm: ArmPort, unlock_confirmed: bool) -> None:
+def check_arm_ready(arm: ArmPort, unlock_confirmed: bool) -> None:
     """Refuse to start on a stopped arm; unlock a protective stop only when the operator said so.
 
     Raises:
@@ -116,74 +115,77 @@ def _check_arm_ready(arm: ArmPort, unlock_confirmed: bool) -> None:
         arm.unlock_protective_stop()
 
 
+def runner_settings(config: CellConfig) -> RunnerSettings:
+    """The runner's policy from the configuration: nothing of it defaults behind the config's back."""
+    gun, run, motion = config.gun, config.run, config.motion
+    return RunnerSettings(
+        at_pose_tolerance_mm=motion.at_pose_tolerance_mm,
+        acceptance=AcceptanceRules(edge_margin_px=config.stations.edge_margin_px, min_confidence=run.min_confidence,
+                                   merge_radius_mm=run.merge_radius_mm),
+        clearance=ClearanceParams(radius_mm=gun.clearance_radius_mm, max_height_mm=gun.clearance_height_mm),
+        travel=MoveProfile(motion.travel_speed_mm_s, motion.travel_accel_mm_s2))
+
+
+def tie_planner(config: CellConfig) -> TiePathPlanner:
+    m = config.motion
+    return TiePathPlanner(
+        TieMotionParams(approach_height_mm=m.approach_height_mm, travel_height_mm=m.travel_height_mm,
+                        travel_speed_mm_s=m.travel_speed_mm_s, travel_accel_mm_s2=m.travel_accel_mm_s2,
+                        descent_speed_mm_s=m.approach_speed_mm_s, descent_accel_mm_s2=m.approach_accel_mm_s2,
+                        blend_mm=m.blend_mm),
+        m.station_speed_mm_s, m.station_accel_mm_s2)
+
+
 def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, console: Console,
          verbose: bool, unlock_confirmed: bool = False, operator: Operator | None = None) -> JobResult:
     wall_start = time.perf_counter()
     journal.set_meta("parts", int(journal.get_meta("parts") or 0) + 1)
     with contextlib.ExitStack() as stack:
         stack.callback(journal.close)
-        devices = open_devices(config, run_dir, stack)
-        _check_arm_ready(devices.arm, unlock_confirmed)
-        calibration = resolve_calibration(config, devices)
+        devices = open_cell(config, run_dir, stack)
+        check_arm_ready(devices.arm, unlock_confirmed)
+        calibration = job_calibration(config, devices)
         stations = _plan_stations(config, devices, calibration)
         recorder = stack.enter_context(RunRecorder(rrd_path, recording_id=_recording_id(journal)))
-        if devices.sim is not None:
-            recorder.truth(devices.sim.world.tie_points_base)
-        arm = GuardedArm(devices.arm, _envelope(config, devices),
-                         flange_points_mm=calibration.T_flange_camera[:3, 3][None, :])
+        if devices.evaluation is not None:
+            recorder.truth(devices.evaluation.true_tie_points())
+        arm = GuardedArm(devices.arm, _envelope(devices), flange_points_mm=calibration.T_flange_camera[:3, 3][None, :])
         arm.select_tool(Tool.GUN, calibration.T_flange_gun)
         for station in stations:  # refuse the whole plan up front rather than stop half-way through the mat
             arm.check_pose(station.T_base_flange @ calibration.T_flange_gun, f"station {station.index}")
-        m = config.motion
-        planner = TiePathPlanner(
-            TieMotionParams(approach_height_mm=m.approach_height_mm, travel_height_mm=m.travel_height_mm,
-                            travel_speed_mm_s=m.travel_speed_mm_s, travel_accel_mm_s2=m.travel_accel_mm_s2,
-                            descent_speed_mm_s=m.approach_speed_mm_s, descent_accel_mm_s2=m.approach_accel_mm_s2,
-                            blend_mm=m.blend_mm),
-            m.station_speed_mm_s, m.station_accel_mm_s2)
+        settings = runner_settings(config)
         method = config.vision.method
         prepare_camera(calibration.intrinsics)  # the lens tables, once, not on the first station's clock
         progress = stack.enter_context(RunProgress(console, len(stations), verbose=verbose))
         operator = operator or operator_for(console)
-        settings = RunnerSettings(at_pose_tolerance_mm=m.at_pose_tolerance_mm,
-                                  merge_radius_mm=config.run.merge_radius_mm,
-                                  min_confidence=config.run.min_confidence,
-                                  edge_margin_px=config.stations.edge_margin_px)
         runner = JobRunner(
             camera=devices.camera, arm=arm, gun=devices.gun, calibration=calibration, stations=stations,
-            planner=planner, journal=journal, recorder=recorder, run_dir=run_dir, progress=progress,
-            # The detector drops crossings within the runner's own clearance: one radius for both.
-            detect=lambda capture: detect_for_cell(capture, method, settings.clearance), settings=settings,
-            clock=devices.clock, inspector=devices.inspector or _inspector(operator), operator=operator,
-            tie_error=devices.last_tie_error,
-            capture_sidecars=_truth_sidecar(devices),
-        )
+            planner=tie_planner(config), journal=journal, recorder=recorder, run_dir=run_dir, progress=progress,
+            # Vision reports every crossing it sees; the runner's clearance check skips, with a reason, those
+            # the gun's nose has no room for.
+            detect=lambda capture: detect_capture(capture, method), settings=settings,
+            clock=devices.clock.now, inspector=devices.inspector or _inspector(operator), operator=operator,
+            evaluation=devices.evaluation)
         state = runner.run()
         wall = time.perf_counter() - wall_start
         software = runner.stats.software_s + (wall - runner.stats.wall_s)
-        totals = _accumulate(journal, software, runner.stats.detect_s, runner.stats.plan_s)
-        if devices.sim is not None:
-            devices.sim.world.note_time(devices.clock())
-        counts = journal.counts()
-        summary = summarise(
-            state=state.value, stations=len(stations), journal_counts=counts,
-            crossings_found=sum(counts.values()),
-            score=devices.sim.world.score() if devices.sim is not None else None,
-            sim_time_s=devices.clock(), software_time_s=totals["software_s"], detect_time_s=totals["detect_s"],
-            plan_time_s=totals["plan_s"], parts=int(totals["parts"]))
+        totals = _accumulate(journal, software, runner.stats.detect_s, runner.stats.plan_s, wall)
+        job_time = devices.clock.now() if devices.clock.name == "sim" else totals["wall_s"]
+        score = None
+        if devices.evaluation is not None:
+            devices.evaluation.note_time(devices.clock.now())
+            skipped = np.array([c.position_mm for c in journal.crossings(state=TieState.SKIPPED)]).reshape(-1, 3)
+            score = devices.evaluation.score(skipped)
+        summary = summarise(state=state.value, stations=len(stations), journal_counts=journal.counts(), score=score,
+                            clock=devices.clock, job_time_s=job_time, software_time_s=totals["software_s"],
+                            detect_time_s=totals["detect_s"], plan_time_s=totals["plan_s"],
+                            parts=int(journal.get_meta("parts")))
     fault = None if runner.fault is None else f"{type(runner.fault).__name__}: {runner.fault}"
     print_summary(console, summary)
     if fault:
         console.print(f"[red]The job stopped: {fault}[/red]\nResume it with: rebar-cell run --resume {run_dir}")
     write_summary_json(run_dir / "summary.json", summary)
     return JobResult(summary, run_dir, rrd_path, fault)
-
-
-def _truth_sidecar(devices: CellDevices) -> Callable[[], dict[str, Any]] | None:
-    sim = devices.sim
-    if sim is None or sim.camera is not devices.camera:
-        return None
-    return lambda: {TRUTH_FILE: sim.camera.last_truth} if sim.camera.last_truth is not None else {}
 
 
 def _inspector(operator: object) -> TieInspector:
@@ -194,24 +196,29 @@ def _inspector(operator: object) -> TieInspector:
     return _RefuseToGuess()
 
 
+class UnconfirmedTieError(DeviceError):
+    """A tie was started and never confirmed, and nobody can look at the mat to settle it: the job stops
+    (as a device fault does) rather than guess."""
+
+
 class _RefuseToGuess:
     def has_wire(self, position_mm: np.ndarray) -> bool:
         where = ", ".join(f"{v:.0f}" for v in position_mm)
-        raise RuntimeError(f"a tie at ({where}) mm was started but never confirmed, and no operator is at the "
-                           "terminal to inspect it: resume from a terminal")
+        raise UnconfirmedTieError("gun", f"a tie at ({where}) mm was started but never confirmed, and no "
+                                              "operator is at the terminal to inspect it: resume from a terminal")
 
 
-def _accumulate(journal: Journal, software_s: float, detect_s: float, plan_s: float) -> dict[str, float]:
+def _accumulate(journal: Journal, software_s: float, detect_s: float, plan_s: float, wall_s: float) -> dict[str, float]:
     """Add this part's times to the job's totals, kept in the journal so a resume reports the whole job.
 
     A part killed before it ends adds no times (they were never written): the totals cover the parts that
     finished, while ``parts`` counts every part that started.
     """
-    totals = journal.get_meta("totals") or {"software_s": 0.0, "detect_s": 0.0, "plan_s": 0.0}
+    totals = {"software_s": 0.0, "detect_s": 0.0, "plan_s": 0.0, "wall_s": 0.0} | (journal.get_meta("totals") or {})
     totals = {"software_s": totals["software_s"] + software_s, "detect_s": totals["detect_s"] + detect_s,
-              "plan_s": totals["plan_s"] + plan_s}
+              "plan_s": totals["plan_s"] + plan_s, "wall_s": totals["wall_s"] + wall_s}
     journal.set_meta("totals", totals)
-    return {**totals, "parts": int(journal.get_meta("parts"))}
+    return totals
 
 
 def _recording_id(journal: Journal) -> str:
@@ -222,26 +229,17 @@ def _recording_id(journal: Journal) -> str:
     return str(job_id)
 
 
-def _mat_outline_and_top(config: CellConfig, devices: CellDevices) -> tuple[np.ndarray, float]:
-    if config.mat.outline_base_mm is not None and config.mat.top_z_mm is not None:
-        return np.asarray(config.mat.outline_base_mm, dtype=float), float(config.mat.top_z_mm)
-    if devices.sim is None:
-        raise ValueError("a real cell needs [mat] outline_base_mm and top_z_mm in its configuration")
-    return devices.sim.mat_outline_base_mm(), devices.sim.mat_top_z_mm()
-
-
 def _plan_stations(config: CellConfig, devices: CellDevices, calibration: CellCalibration) -> tuple[Station, ...]:
-    outline, top_z = _mat_outline_and_top(config, devices)
     intr = calibration.intrinsics
     fov = FieldOfView.from_intrinsics(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
     start = devices.arm.flange_pose()[:2, 3]
-    return plan_stations(outline, fov, config.stations.camera_height_mm, top_z, calibration.T_flange_camera,
+    return plan_stations(devices.site.mat_outline_base_mm, fov, config.stations.camera_height_mm,
+                         devices.site.mat_top_z_mm, calibration.T_flange_camera,
                          border_margin_mm=config.stations.border_margin_mm,
                          crossing_margin_mm=config.stations.crossing_margin_mm,
                          reachable=devices.reachable, start_xy_mm=start)
 
 
-def _envelope(config: CellConfig, devices: CellDevices) -> SafetyEnvelope:
-    _, top_z = _mat_outline_and_top(config, devices)
-    e = config.envelope
-    return SafetyEnvelope(e.box_min_mm, e.box_max_mm, top_z, e.min_height_above_mat_mm)
+def _envelope(devices: CellDevices) -> SafetyEnvelope:
+    e = devices.site.envelope
+    return SafetyEnvelope(e.box_min_mm, e.box_max_mm, devices.site.mat_top_z_mm, e.min_height_above_mat_mm)

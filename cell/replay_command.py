@@ -19,10 +19,9 @@ from rich.console import Console
 from rich.table import Table
 
 from calibration.transforms import apply
-from cell.detection import detect_for_cell
 from cell.journal import Journal
 from drivers.errors import DeviceError
-from vision import METHODS
+from vision import METHODS, detect_capture
 from vision.capture import Capture, CaptureError, list_capture_folders, read_capture
 from vision.scoring import read_truth, score_frame
 
@@ -69,7 +68,7 @@ def _run_method(run_dir: Path) -> str:
 
 def _compare(capture: Capture, truth: dict[str, Any] | None, journal: Journal, method: str) -> dict[str, Any]:
     t0 = time.perf_counter()
-    detection = detect_for_cell(capture, method)
+    detection = detect_capture(capture, method)
     elapsed_ms = (time.perf_counter() - t0) * 1000
     row: dict[str, Any] = {"serial": capture.serial, "time_ms": round(elapsed_ms, 1),
                            "detected": len(detection.crossings)}

@@ -9,7 +9,8 @@ from typing import Any
 from rich.console import Console
 
 from calibration.calibration_file import CalibrationError
-from cell.config import ConfigError, load_config
+from cell.compose import load_config, parse_config
+from cell.config import CellConfig, ConfigError
 from cell.job import RunFolderError, default_run_dir, resume_job, start_job
 from cell.journal import JournalError
 from cell.summary import write_summary_json
@@ -38,12 +39,15 @@ def add_run_parser(sub: Any) -> argparse.ArgumentParser:
 
 
 def run_run(args: argparse.Namespace) -> int:
+    """Exit 0 when the job is done and every crossing it found was tied once (or reported skipped with its
+    reason); 1 when the job stopped or fell short; 2 on bad input or a device that failed to start."""
     console = Console(stderr=False)
+    errors = Console(stderr=True)
     try:
         if args.resume is not None:
             if args.config or args.run_dir:
-                console.print("[red]--resume continues a job with its own config and folder; "
-                              "drop --config/--run-dir[/red]")
+                errors.print("[red]error:[/red] --resume continues a job with its own config and folder; "
+                             "drop --config/--run-dir")
                 return 2
             result = resume_job(args.resume, rrd_path=args.rrd, console=console, verbose=args.verbose,
                                 unlock_confirmed=args.unlock_protective_stop)
@@ -55,25 +59,29 @@ def run_run(args: argparse.Namespace) -> int:
                                unlock_confirmed=args.unlock_protective_stop)
     except (ConfigError, RunFolderError, JournalError, CalibrationError, DevicesNotConnectedError,
             EnvelopeViolation, StationUnreachableError, ArmFault) as exc:
-        console.print(f"[red]error:[/red] {exc}", soft_wrap=True)
+        errors.print(f"[red]error:[/red] {exc}", soft_wrap=True)
         return 2
     if args.summary_json is not None:
         write_summary_json(args.summary_json, result.summary)
     console.print(f"recording: {result.rrd_path}  (open with: rerun {result.rrd_path})")
-    return 0 if result.fault is None and result.summary.state == "done" else 1
+    shortfalls = result.summary.shortfalls()
+    for reason in shortfalls:
+        errors.print(f"[red]not a success:[/red] {reason}", soft_wrap=True)
+    return 0 if result.fault is None and not shortfalls else 1
 
 
-def _with_overrides(config: Any, args: argparse.Namespace) -> Any:
-    arm: dict[str, Any] = {}
+def _with_overrides(config: CellConfig, args: argparse.Namespace) -> CellConfig:
+    """The configuration with the command line's overrides, validated again as a whole (a UR arm, say,
+    brings its own keys and needs the site described)."""
+    data = config.model_dump(mode="json")
     if args.arm:
-        arm["kind"] = args.arm
+        data["arm"] = {"kind": args.arm} if args.arm != data["arm"]["kind"] else data["arm"]
     if args.arm_host:
-        arm.update(kind="ur", host=args.arm_host)
-    updates: dict[str, Any] = {}
-    if arm:
-        updates["arm"] = config.arm.model_copy(update=arm)
+        data["arm"] = {**(data["arm"] if data["arm"]["kind"] == "ur" else {}), "kind": "ur", "host": args.arm_host}
     if args.calibration:
-        updates["calibration"] = config.calibration.model_copy(update={"path": args.calibration})
+        data["calibration"]["path"] = str(args.calibration)
     if args.sim_calibration:
-        updates["sim"] = config.sim.model_copy(update={"calibration": args.sim_calibration})
-    return config.model_copy(update=updates) if updates else config
+        if data.get("sim") is None:
+            raise ConfigError("--sim-calibration applies to the simulated cell only")
+        data["sim"]["calibration"] = args.sim_calibration
+    return parse_config(data, source="configuration with command-line overrides")

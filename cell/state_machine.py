@@ -2,8 +2,11 @@
 
 The happy path is capture -> detect -> order -> move -> tie -> (move -> tie ...) -> next grid -> capture
 ... -> done. An operator can pause and continue; a device fault leads to FAULT, from which the job is
-either continued after recovery or aborted. An unknown (state, event) pair is a programming error and
-raises, naming both.
+either continued after recovery or aborted. Starting a job, moving on to the next station and
+continuing a paused job follow one rule, decided by what the journal holds for the next station that
+is not done: ``start`` when its crossings are not yet known (capture it), ``resume_station`` when they
+are (re-plan what is left), and ``mat_done`` when every station is. An unknown (state, event) pair is
+a programming error and raises, naming both.
 """
 
 from __future__ import annotations
@@ -28,8 +31,8 @@ class State(str, Enum):
 
 
 class Event(str, Enum):
-    START = "start"                      # a new job begins at its first station
-    RESUME_STATION = "resume_station"    # a resumed job continues a station whose crossings are known
+    START = "start"                      # the next station's crossings are not known yet: capture it
+    RESUME_STATION = "resume_station"    # the next station's crossings are known: plan what is left
     CAPTURED = "captured"
     DETECTED = "detected"
     ORDERED = "ordered"                  # there are crossings to tie at this station
@@ -38,11 +41,8 @@ class Event(str, Enum):
     TIED = "tied"                        # a tie finished and more remain at this station
     SKIPPED = "skipped"                  # a crossing can't be reached safely; on to the next one
     STATION_CLEARED = "station_cleared"  # the last crossing of the station is tied
-    NEXT_STATION = "next_station"
     MAT_DONE = "mat_done"
     PAUSE = "pause"
-    CONTINUE_CAPTURE = "continue_capture"
-    CONTINUE_TIES = "continue_ties"
     FAULT = "fault"
     RECOVERED = "recovered"
     ABORT = "abort"
@@ -64,10 +64,12 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     (State.MOVE, Event.SKIPPED): State.MOVE,
     (State.MOVE, Event.STATION_CLEARED): State.NEXT_GRID,
     (State.TIE, Event.STATION_CLEARED): State.NEXT_GRID,
-    (State.NEXT_GRID, Event.NEXT_STATION): State.CAPTURE,
+    (State.NEXT_GRID, Event.START): State.CAPTURE,
+    (State.NEXT_GRID, Event.RESUME_STATION): State.ORDER,
     (State.NEXT_GRID, Event.MAT_DONE): State.DONE,
-    (State.PAUSED, Event.CONTINUE_CAPTURE): State.CAPTURE,
-    (State.PAUSED, Event.CONTINUE_TIES): State.ORDER,
+    (State.PAUSED, Event.START): State.CAPTURE,
+    (State.PAUSED, Event.RESUME_STATION): State.ORDER,
+    (State.PAUSED, Event.MAT_DONE): State.DONE,
     (State.PAUSED, Event.ABORT): State.ABORTED,
     (State.FAULT, Event.RECOVERED): State.PAUSED,
     (State.FAULT, Event.ABORT): State.ABORTED,

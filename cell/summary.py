@@ -1,7 +1,9 @@
 """The job summary: what the operator sees at the end, and what ``--summary-json`` writes.
 
-It covers the whole job, across resumes: the tie counts come from the journal and (in the sim) from the
-mat's persisted wire state; the times are summed over every part of the job.
+It covers the whole job, across resumes: the tie counts come from the journal and, where a simulator
+evaluates the job, from its score of the mat; the times are summed over every part of the job. The
+job's time is reported under the name of its clock: ``sim_time_s`` when a simulator keeps time,
+``wall_time_s`` on a real cell (the other is None).
 """
 
 from __future__ import annotations
@@ -14,12 +16,13 @@ from rich.console import Console
 from rich.table import Table
 
 from calibration.atomic_file import write_json_atomically
-from mocks.sim_world import WorldScore
+from cell.devices import JobClock
+from cell.evaluation import EvaluationScore
 
 
 @dataclass(frozen=True)
 class JobSummary:
-    """Figures of a job. Fields the cell cannot know without a simulator (truth) are None on a real cell."""
+    """Figures of a job. Fields only a simulator can know (its truth) are None on a real cell."""
 
     state: str
     stations: int
@@ -27,13 +30,16 @@ class JobSummary:
     crossings_true: int | None
     ties_done: int
     ties_missed: int | None
+    ties_lost: int | None
     double_ties: int | None
     ties_off_crossing: int | None
     ties_failed: int
     ties_skipped: int
     tie_error_mm_mean: float | None
+    tie_error_mm_p95: float | None
     tie_error_mm_max: float | None
-    sim_time_s: float
+    sim_time_s: float | None
+    wall_time_s: float | None
     ties_per_hour: float | None
     cycle_time_per_tie_s: float | None
     software_time_s: float
@@ -44,28 +50,43 @@ class JobSummary:
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
 
+    def shortfalls(self) -> list[str]:
+        """Why the job is not a success, one reason each (empty: every crossing found was tied once, on its
+        crossing, or reported skipped with its reason)."""
+        reasons = [] if self.state == "done" else [f"the job ended {self.state}, not done"]
+        for count, what in ((self.ties_failed, "tie(s) the gun reported failed"),
+                            (self.ties_off_crossing, "tie(s) off their crossing"),
+                            (self.double_ties, "crossing(s) tied twice"),
+                            (self.ties_lost, "crossing(s) neither tied nor reported skipped")):
+            if count:
+                reasons.append(f"{count} {what}")
+        return reasons
 
-def summarise(*, state: str, stations: int, journal_counts: dict[str, int], crossings_found: int,
-              score: WorldScore | None, sim_time_s: float, software_time_s: float, detect_time_s: float,
+
+def summarise(*, state: str, stations: int, journal_counts: dict[str, int], score: EvaluationScore | None,
+              clock: JobClock, job_time_s: float, software_time_s: float, detect_time_s: float,
               plan_time_s: float, parts: int) -> JobSummary:
     ties_done = score.ties_done if score is not None else journal_counts.get("tied", 0)
-    hours = sim_time_s / 3600.0
+    hours = job_time_s / 3600.0
     return JobSummary(
         state=state,
         stations=stations,
-        crossings_found=crossings_found,
+        crossings_found=sum(journal_counts.values()),
         crossings_true=score.crossings_true if score else None,
         ties_done=ties_done,
         ties_missed=score.ties_missed if score else None,
+        ties_lost=score.ties_lost if score else None,
         double_ties=score.double_ties if score else None,
         ties_off_crossing=score.ties_off_crossing if score else None,
         ties_failed=journal_counts.get("failed", 0),
         ties_skipped=journal_counts.get("skipped", 0),
         tie_error_mm_mean=score.tie_error_mm_mean if score else None,
+        tie_error_mm_p95=score.tie_error_mm_p95 if score else None,
         tie_error_mm_max=score.tie_error_mm_max if score else None,
-        sim_time_s=sim_time_s,
+        sim_time_s=job_time_s if clock.name == "sim" else None,
+        wall_time_s=job_time_s if clock.name == "wall" else None,
         ties_per_hour=ties_done / hours if hours > 0 else None,
-        cycle_time_per_tie_s=sim_time_s / ties_done if ties_done else None,
+        cycle_time_per_tie_s=job_time_s / ties_done if ties_done else None,
         software_time_s=software_time_s,
         detect_time_s=detect_time_s,
         plan_time_s=plan_time_s,
@@ -82,7 +103,7 @@ def print_summary(console: Console, summary: JobSummary) -> None:
     table.add_column("figure")
     table.add_column("value", justify="right")
     for key, value in summary.to_json().items():
-        if key == "state":
+        if key == "state" or (value is None and key in ("sim_time_s", "wall_time_s")):
             continue
         if isinstance(value, float):
             text = f"{value:,.3f}" if abs(value) < 100 else f"{value:,.1f}"

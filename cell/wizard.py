@@ -33,7 +33,6 @@ from calibration.intrinsics import IntrinsicsError
 from calibration.procedure import (
     CalibrationOutcome,
     CalibrationProcedure,
-    CalibrationTruth,
     ProcedureError,
     ValidationFailed,
     default_touch_corners,
@@ -80,7 +79,7 @@ class WizardSettings:
 @dataclass(frozen=True)
 class WizardResult:
     """What the wizard ended with: the saved path (None if nothing was saved), the outcome (None if the
-    steps did not all complete), and the metrics (scored against the truth when a sim gave one)."""
+    steps did not all complete), and the metrics (with a simulator's error figures when one scored them)."""
 
     saved: Path | None
     outcome: CalibrationOutcome | None
@@ -92,20 +91,21 @@ class CalibrationWizard:
     """Drives ``CalibrationProcedure`` through ``ArmCameraPorts`` with a terminal UI.
 
     ``initial`` is the calibration the cell starts from (the current file, or the sim's perturbed one):
-    its intrinsics and hand-eye plan the views, its probe and gun offsets are kept. ``truth`` (sim only)
-    scores the metrics.
+    its intrinsics and hand-eye plan the views, its probe and gun offsets are kept. ``evaluate`` (from a
+    simulator's evaluation only) adds error figures against its truth to the reported metrics; the saved
+    file never holds them.
     """
 
     def __init__(self, ports: ArmCameraPorts, ui: ConsoleUI, initial: CellCalibration, out_path: Path, *,
                  board: BoardSpec | None = None, settings: WizardSettings | None = None,
-                 truth: CalibrationTruth | None = None) -> None:
+                 evaluate: Callable[[CalibrationProcedure, dict[str, Any]], dict[str, Any]] | None = None) -> None:
         self.ports = ports
         self.ui = ui
         self.initial = initial
         self.out_path = Path(out_path)
         self.board = board or BoardSpec()
         self.settings = settings or WizardSettings()
-        self.truth = truth
+        self.evaluate = evaluate
         self.procedure = CalibrationProcedure(ports, self.board, initial.T_flange_probe, initial.T_flange_gun,
                                               on_view=self._on_view)
         self.board_guess: Matrix4 | None = None
@@ -269,7 +269,7 @@ class CalibrationWizard:
             outcome = self._outcome()
             if outcome is None:  # the validation failed: never saved
                 if not interactive:
-                    return WizardResult(None, None, self.procedure.metrics(self.truth), passed=False)
+                    return WizardResult(None, None, self._metrics(self.procedure.metrics()), passed=False)
                 answer = self._choose("r redoes the validation, 1-4 goes to a step, q aborts:", "rq")
                 step = self._after(answer, len(STEPS) - 1, failed=True)
                 continue
@@ -284,7 +284,7 @@ class CalibrationWizard:
                     continue
             path = save_calibration(self.out_path, outcome.calibration)
             self.ui.say(f"Saved {path}.", style="green")
-            return WizardResult(path, outcome, outcome.metrics, passed=True)
+            return WizardResult(path, outcome, self._metrics(outcome.metrics), passed=True)
 
     def _after(self, answer: str, step: int, failed: bool = False) -> int:
         if answer == "q":
@@ -295,10 +295,14 @@ class CalibrationWizard:
             return int(answer) - 1
         return self._next_step()
 
+    def _metrics(self, measured: dict[str, Any]) -> dict[str, Any]:
+        """The measured metrics, with the evaluation's error figures added when there is an evaluation."""
+        return measured if self.evaluate is None else self.evaluate(self.procedure, measured)
+
     def _outcome(self) -> CalibrationOutcome | None:
         """The finished calibration, or None (said why) when the probe check failed."""
         try:
-            return self.procedure.result(self.truth)
+            return self.procedure.result()
         except ValidationFailed as exc:
             self.ui.say(f"Not saving: {exc}", style="red")
             return None

@@ -24,8 +24,8 @@ from scipy.spatial import cKDTree
 from calibration.calibration_file import CellCalibration
 from calibration.transforms import apply
 from calibration.validation import DisplacementReport, ProbeCheck, displacement_test, probe_check
-from cell.detection import detect_for_cell
 from cell.wizard_ports import ArmCameraPorts, TouchRequest
+from vision import detect_capture
 from vision.capture import Capture
 
 
@@ -101,7 +101,7 @@ class MatValidator:
         raw: Capture = self.ports.camera.capture()
         T_base_flange = self.ports.flange_pose()
         capture = replace(raw, intrinsics=self.calibration.intrinsics)
-        detection = detect_for_cell(capture, self.method)
+        detection = detect_capture(capture, self.method)
         xyz = np.array([c.xyz_camera_mm for c in detection.crossings], float).reshape(-1, 3)
         uv = np.array([[c.u, c.v] for c in detection.crossings], float).reshape(-1, 2)
         return MatView(T_base_flange, xyz, uv, capture.intrinsics.width, capture.intrinsics.height)

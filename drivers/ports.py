@@ -16,7 +16,11 @@ from typing import Protocol, Self, runtime_checkable
 import numpy as np
 from numpy.typing import NDArray
 
+from motion.waypoint import Waypoint
 from vision.capture import Capture
+
+PathWaypoint = Waypoint
+"""The arm's path waypoint is the planner's ``motion.waypoint.Waypoint``: one type, no conversion."""
 
 
 @runtime_checkable
@@ -72,20 +76,6 @@ class ArmStatus:
         return self.mode == "RUNNING" and self.safety == "NORMAL"
 
 
-@dataclass(frozen=True)
-class PathWaypoint:
-    """One waypoint of a blended linear path.
-
-    ``T_base_tcp`` is the target TCP pose (4x4, mm). ``speed_mm_s`` and ``accel_mm_s2`` govern the
-    segment that ends here. ``blend_mm`` is the blend radius around this waypoint (0 = stop exactly).
-    """
-
-    T_base_tcp: NDArray[np.float64]
-    speed_mm_s: float
-    accel_mm_s2: float
-    blend_mm: float = 0.0
-
-
 @runtime_checkable
 class ArmPort(Protocol):
     """A six-axis arm moving its TCP in straight lines."""
@@ -116,7 +106,7 @@ class ArmPort(Protocol):
         """
         ...
 
-    def move_path(self, waypoints: Sequence[PathWaypoint]) -> None:
+    def move_path(self, waypoints: Sequence[Waypoint]) -> None:
         """Move through ``waypoints`` in straight segments, blending at each blend radius; blocks."""
         ...
 
@@ -139,6 +129,32 @@ class ArmPort(Protocol):
     def __enter__(self) -> Self: ...
 
     def __exit__(self, *exc: object) -> None: ...
+
+
+@dataclass(frozen=True)
+class Contact:
+    """How a guarded move ended: ``touched`` when the tool met something (the force threshold stopped
+    it), else it reached the end of its travel; ``T_base_tcp`` (4x4, mm) is where the TCP came to rest."""
+
+    touched: bool
+    T_base_tcp: NDArray[np.float64]
+
+
+@runtime_checkable
+class ContactSensingArm(Protocol):
+    """An arm that can end a move on contact (UR e-series: ur_rtde ``moveUntilContact``): the gun's nose
+    lands on the bar, so the tie height comes from the bar rather than from the depth estimate."""
+
+    def move_until_contact(self, T_base_tcp_end: NDArray[np.float64], speed_mm_s: float,
+                           accel_mm_s2: float) -> Contact:
+        """Move the TCP in a straight line towards ``T_base_tcp_end``; stop at once on contact, or at the
+        end. Blocks until still.
+
+        Raises:
+            ProtectiveStopError, EmergencyStopError: the arm stopped otherwise.
+            DeviceTimeoutError: the arm stopped answering.
+        """
+        ...
 
 
 @dataclass(frozen=True)

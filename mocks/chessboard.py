@@ -224,9 +224,10 @@ def _demo(seed: int) -> dict[str, Any]:
     """One sim calibration from guesses off by 1 % focal, 3 mm / 1° hand-eye and ~11 mm / 2° board."""
     from dataclasses import replace
 
-    from calibration.procedure import CalibrationProcedure, CalibrationTruth
+    from calibration.procedure import CalibrationProcedure
     from calibration.transforms import make_transform, rot_x, rot_y, rot_z, rotation_angle_deg
     from calibration.view_planning import ViewSpec, hand_eye_views, intrinsics_views, plan_flange_poses
+    from mocks.calibration_scoring import CalibrationTruth, merge_metrics, score_procedure
     from mocks.rig import SimRig
 
     rig, board = SimRig(), BoardSpec()
@@ -246,7 +247,7 @@ def _demo(seed: int) -> dict[str, Any]:
     proc.run_hand_eye(he_poses)
     proc.run_validation(plan([ViewSpec(700.0)])[0])
     truth = CalibrationTruth(rig.intrinsics, rig.T_flange_camera, T_base_board)
-    metrics = proc.result(truth, allow_failed=True).metrics
+    metrics = merge_metrics(proc.result(allow_failed=True).metrics, score_procedure(proc, truth))
     assert proc.hand_eye is not None
     X = rig.T_flange_camera
     metrics["hand_eye"]["candidates"] = {

@@ -15,10 +15,11 @@ from numpy.typing import NDArray
 
 from calibration.transforms import invert, rotation_angle_deg
 from drivers.errors import DeviceNotConnectedError, EmergencyStopError, ProtectiveStopError
-from drivers.ports import ArmStatus, PathWaypoint, Tool
+from drivers.ports import ArmStatus, Tool
 from mocks.rig import SimRig
 from mocks.sim_clock import SimClock
 from motion.move_cost import MoveProfile, move_time_s
+from motion.waypoint import Waypoint
 
 ANGULAR_SPEED_RAD_S = 1.0
 ANGULAR_ACCEL_RAD_S2 = 2.0
@@ -82,9 +83,9 @@ class SimArm:
         self._T_flange_tcp = np.array(T_flange_tool, dtype=float)
 
     def move_linear(self, T_base_tcp: NDArray[np.float64], speed_mm_s: float, accel_mm_s2: float) -> None:
-        self.move_path([PathWaypoint(np.asarray(T_base_tcp, dtype=float), speed_mm_s, accel_mm_s2, 0.0)])
+        self.move_path([Waypoint(np.asarray(T_base_tcp, dtype=float), speed_mm_s, accel_mm_s2, 0.0)])
 
-    def move_path(self, waypoints: Sequence[PathWaypoint]) -> None:
+    def move_path(self, waypoints: Sequence[Waypoint]) -> None:
         """Run the path; blended corners are not stopped at, so a blended run is timed as one move."""
         self._require_motion_allowed()
         targets = [np.asarray(w.T_base_tcp, dtype=float) @ invert(self._T_flange_tcp) for w in waypoints]

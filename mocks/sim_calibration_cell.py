@@ -13,15 +13,17 @@ Frames: base, board (``calibration.board``); mm.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from calibration.board import BoardSpec
 from calibration.calibration_file import CellCalibration
-from calibration.procedure import CalibrationTruth
+from calibration.procedure import CalibrationProcedure
 from calibration.transforms import invert, make_transform, rot_z
 from calibration.view_planning import ViewSpec, camera_pose_for_view
+from mocks.calibration_scoring import CalibrationTruth, merge_metrics, score_procedure
 from mocks.chessboard import ChessboardScene
 from mocks.rig import SimRig
 from mocks.sim_arm import SimArm
@@ -51,6 +53,10 @@ class SimCalibrationRig:
     @property
     def truth(self) -> CalibrationTruth:
         return CalibrationTruth(self.rig.intrinsics, self.rig.T_flange_camera, self.T_base_board)
+
+    def evaluate(self, procedure: CalibrationProcedure, measured: dict[str, Any]) -> dict[str, Any]:
+        """The procedure's own metrics with its errors against this rig's truth added."""
+        return merge_metrics(measured, score_procedure(procedure, self.truth))
 
     def reachable(self, T_base_flange: NDArray[np.float64]) -> bool:
         """Whether the sim arm can reach a flange pose (its reach sphere about the shoulder)."""

@@ -8,13 +8,14 @@ fake controller), so the same world scores both.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
-from calibration.transforms import apply, tool_down_pose
+from calibration.transforms import apply
+from mocks.gun_nose import GunNose
 from mocks.mat import MatSpec
 from mocks.rig import SimRig
 from mocks.sim_arm import SimArm
@@ -23,6 +24,7 @@ from mocks.sim_clock import SimClock
 from mocks.sim_gun import SimGun
 from mocks.sim_world import SimWorld
 from mocks.tof_artefacts import ToFArtefacts
+from motion.poses import tool_down_pose
 
 WORLD_STATE_FILE = "sim_world.json"
 
@@ -34,6 +36,7 @@ class SimOptions:
     missing_bar_fraction: float = 0.0
     artefacts: str = "standard"
     render_seed: int = 1
+    nose: GunNose = field(default_factory=GunNose)
 
 
 def make_rig(options: SimOptions) -> SimRig:
@@ -82,8 +85,6 @@ class SimCell:
         """What an inspection of the mat at this point would find."""
         return self.world.has_wire_near(position_mm)
 
-    def last_tie_error_mm(self) -> float | None:
-        return self.world.ties[-1].error_mm if self.world.ties else None
 
 
 def build_sim_cell(options: SimOptions, state_dir: Path,
@@ -91,7 +92,7 @@ def build_sim_cell(options: SimOptions, state_dir: Path,
                    external_steady: Callable[[], bool] | None = None) -> SimCell:
     """Assemble the sim. Its world state persists in ``state_dir`` (loaded if present)."""
     rig = make_rig(options)
-    world = SimWorld(rig, Path(state_dir) / WORLD_STATE_FILE)
+    world = SimWorld(rig, Path(state_dir) / WORLD_STATE_FILE, options.nose)
     clock = SimClock(world.sim_time_s)
     arm: SimArm | None = None
     if external_flange_pose is None:

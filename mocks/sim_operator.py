@@ -17,9 +17,10 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from calibration.transforms import invert, tool_down_pose
+from calibration.transforms import invert
 from mocks.chessboard import ChessboardScene
 from mocks.sim_arm import SimArm
+from motion.poses import tool_down_pose
 
 
 class TouchTarget(Protocol):

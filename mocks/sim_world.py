@@ -1,8 +1,12 @@
-"""The simulated mat's physical state: which crossings carry wire.
+"""The simulated mat's physical state: which crossings carry wire, and where every wire landed.
 
 This state lives in a JSON file in the run folder and is rewritten atomically after every tie, before the
 sim gun reports the tie done, just as wire stays on a real mat whatever happens to the process that
 tied it. A killed run therefore can't forget a tie it made, and a resumed run is scored on the whole job.
+
+Every tie fired is scored against the nearest true tie point, however far (no cut-off): the wire
+catches a crossing only when the gun's tip is within its nose's capture distance of it, the arm was
+still, and no clutter blocked the nose (``mocks.gun_nose``).
 """
 
 from __future__ import annotations
@@ -17,46 +21,62 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from calibration.atomic_file import write_json_atomically
-from calibration.transforms import apply
+from calibration.transforms import apply, invert
+from mocks.gun_nose import GunNose
 from mocks.mat import Mat
 from mocks.rig import SimRig
 
-SCORING_RADIUS_MM = 5.0
-STATE_VERSION = 1
+STATE_VERSION = 2
+INSPECTION_RADIUS_MM = 15.0
+"""How far from a point an inspection looks for the crossing it is asked about (mm)."""
+SKIP_MATCH_RADIUS_MM = 25.0
+"""A crossing the cell reported skipped within this distance of a true one accounts for it (mm)."""
 
 
 @dataclass(frozen=True)
 class TieRecord:
-    """One tie the gun made: where its tip was (base, mm), what it hit, and when (sim time)."""
+    """One tie the gun made: where its tip was (base, mm), the nearest crossing the nose can tie and the
+    distance to its tie point (mm), whether the wire caught it, and when (sim time)."""
 
     position_mm: tuple[float, float, float]
-    crossing_index: int | None
+    nearest_crossing: int | None
     error_mm: float | None
+    caught: bool
     sim_time_s: float
     arm_moving: bool
+    blocked: bool
+
+    @property
+    def crossing_index(self) -> int | None:
+        """The crossing this tie put wire on, or None if the wire caught nothing."""
+        return self.nearest_crossing if self.caught else None
 
 
 @dataclass(frozen=True)
 class WorldScore:
-    """How the mat stands: every figure counts tieable crossings (not those under clutter)."""
+    """How the mat stands, counting the crossings the gun's nose can tie. ``ties_lost`` are those neither
+    tied nor at a position the cell reported as skipped; the errors cover every tie fired (mm)."""
 
     crossings_true: int
     ties_done: int
     ties_missed: int
+    ties_lost: int
     double_ties: int
     ties_off_crossing: int
     tie_error_mm_mean: float | None
+    tie_error_mm_p95: float | None
     tie_error_mm_max: float | None
 
 
 class SimWorld:
     """The mat plus its persisted wire state. ``state_path`` is created if absent, loaded if present."""
 
-    def __init__(self, rig: SimRig, state_path: Path) -> None:
+    def __init__(self, rig: SimRig, state_path: Path, nose: GunNose | None = None) -> None:
         self.rig = rig
+        self.nose = nose or GunNose()
         self.mat: Mat = rig.build_mat()
         self.state_path = Path(state_path)
-        self._tieable = self.mat.tieable()
+        self._tieable = self.nose.reachable(self.mat)
         points = np.array([c.tie_point_mm for c in self._tieable]).reshape(-1, 3)
         self._tie_points_base = apply(self.mat.T_base_mat, points) if len(points) else points
         self._tree = cKDTree(self._tie_points_base) if len(points) else None
@@ -69,7 +89,7 @@ class SimWorld:
 
     @property
     def tie_points_base(self) -> NDArray[np.float64]:
-        """(N, 3) true tie points of the tieable crossings, base frame, mm."""
+        """(N, 3) true tie points of the crossings the nose can tie, base frame, mm."""
         return self._tie_points_base
 
     def nearest_crossing(self, position_mm: NDArray[np.float64]) -> tuple[int | None, float]:
@@ -79,49 +99,59 @@ class SimWorld:
         dist, idx = self._tree.query(np.asarray(position_mm, dtype=float))
         return int(self._tieable[int(idx)].index), float(dist)
 
+    def tied_crossings(self) -> frozenset[int]:
+        """Indices (``Mat.crossings``) of the crossings that carry wire."""
+        return frozenset(t.crossing_index for t in self.ties if t.crossing_index is not None)
+
     def record_tie(self, position_mm: NDArray[np.float64], sim_time_s: float, arm_moving: bool) -> TieRecord:
         """Put wire where the gun's tip is, and persist it before returning."""
         index, dist = self.nearest_crossing(position_mm)
-        hit = index is not None and dist <= SCORING_RADIUS_MM and not arm_moving
+        blocked = self.nose.blocked(self.mat, apply(invert(self.mat.T_base_mat), np.asarray(position_mm, float)))
+        caught = index is not None and dist <= self.nose.capture_mm and not arm_moving and not blocked
         record = TieRecord(
             position_mm=tuple(float(x) for x in position_mm),  # type: ignore[arg-type]
-            crossing_index=index if hit else None,
-            error_mm=dist if hit else None,
-            sim_time_s=float(sim_time_s),
-            arm_moving=arm_moving,
+            nearest_crossing=index, error_mm=dist if index is not None else None, caught=caught,
+            sim_time_s=float(sim_time_s), arm_moving=arm_moving, blocked=blocked,
         )
         self.ties.append(record)
         self.sim_time_s = max(self.sim_time_s, float(sim_time_s))
         self._save()
         return record
 
-    def has_wire_near(self, position_mm: NDArray[np.float64], radius_mm: float = 15.0) -> bool:
+    def has_wire_near(self, position_mm: NDArray[np.float64], radius_mm: float = INSPECTION_RADIUS_MM) -> bool:
         """Whether the crossing within ``radius_mm`` of a point carries a tie (what an inspection sees)."""
         index, dist = self.nearest_crossing(position_mm)
-        if index is None or dist > radius_mm:
-            return False
-        return any(t.crossing_index == index for t in self.ties)
+        return index is not None and dist <= radius_mm and index in self.tied_crossings()
 
     def note_time(self, sim_time_s: float) -> None:
         self.sim_time_s = max(self.sim_time_s, float(sim_time_s))
         self._save()
 
-    def score(self) -> WorldScore:
+    def score(self, skipped_positions_mm: NDArray[np.float64] | None = None) -> WorldScore:
+        """The mat's score. ``skipped_positions_mm`` (N, 3, base) are crossings the cell reported as not
+        tied, with a reason: an untied crossing near one of them is missed but not lost."""
         counts: dict[int, int] = {}
-        errors = []
         for tie in self.ties:
             if tie.crossing_index is not None:
                 counts[tie.crossing_index] = counts.get(tie.crossing_index, 0) + 1
-                errors.append(float(tie.error_mm or 0.0))
-        true_indices = {c.index for c in self._tieable}
+        errors = np.array([t.error_mm for t in self.ties if t.error_mm is not None], dtype=float)
+        untied = [c for c in self._tieable if c.index not in counts]
+        skipped = np.zeros((0, 3)) if skipped_positions_mm is None else np.asarray(skipped_positions_mm, float)
+        reported = cKDTree(skipped.reshape(-1, 3)) if len(skipped) else None
+        lost = 0
+        for crossing in untied:
+            point = apply(self.mat.T_base_mat, crossing.tie_point_mm)
+            lost += reported is None or reported.query(point)[0] > SKIP_MATCH_RADIUS_MM
         return WorldScore(
-            crossings_true=len(true_indices),
+            crossings_true=len(self._tieable),
             ties_done=len(counts),
-            ties_missed=len(true_indices - set(counts)),
+            ties_missed=len(untied),
+            ties_lost=lost,
             double_ties=sum(1 for n in counts.values() if n > 1),
-            ties_off_crossing=sum(1 for t in self.ties if t.crossing_index is None),
-            tie_error_mm_mean=float(np.mean(errors)) if errors else None,
-            tie_error_mm_max=float(np.max(errors)) if errors else None,
+            ties_off_crossing=sum(1 for t in self.ties if not t.caught),
+            tie_error_mm_mean=float(np.mean(errors)) if errors.size else None,
+            tie_error_mm_p95=float(np.percentile(errors, 95)) if errors.size else None,
+            tie_error_mm_max=float(np.max(errors)) if errors.size else None,
         )
 
     def _load(self) -> None:
@@ -130,23 +160,15 @@ class SimWorld:
             if data.get("version") != STATE_VERSION:
                 raise ValueError(f"unsupported version {data.get('version')!r}")
             if data.get("mat_seed") != self.rig.mat_spec.seed:
-                raise ValueError(
-                    f"it belongs to mat seed {data.get('mat_seed')}, not {self.rig.mat_spec.seed}"
-                )
-            self.ties = [
-                TieRecord(tuple(t["position_mm"]), t["crossing_index"], t["error_mm"], t["sim_time_s"],
-                          t["arm_moving"])
-                for t in data["ties"]
-            ]
+                raise ValueError(f"it belongs to mat seed {data.get('mat_seed')}, not {self.rig.mat_spec.seed}")
+            self.ties = [TieRecord(tuple(t["position_mm"]), t["nearest_crossing"], t["error_mm"], bool(t["caught"]),
+                                   float(t["sim_time_s"]), bool(t["arm_moving"]), bool(t["blocked"]))
+                         for t in data["ties"]]
             self.sim_time_s = float(data.get("sim_time_s", 0.0))
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"{self.state_path}: corrupt sim world state: {exc}") from None
 
     def _save(self) -> None:
-        data = {
-            "version": STATE_VERSION,
-            "mat_seed": self.rig.mat_spec.seed,
-            "sim_time_s": self.sim_time_s,
-            "ties": [asdict(t) for t in self.ties],
-        }
+        data = {"version": STATE_VERSION, "mat_seed": self.rig.mat_spec.seed, "sim_time_s": self.sim_time_s,
+                "ties": [asdict(t) for t in self.ties]}
         write_json_atomically(self.state_path, data)

@@ -8,6 +8,7 @@ from motion.envelope import EnvelopeViolation, SafetyEnvelope
 from motion.move_cost import MoveProfile, move_time_s, path_time_s
 from motion.ordering import order_seed, order_ties
 from motion.path_time import PathTimeEstimate, estimate_path_time
+from motion.poses import tool_down_pose
 from motion.stations import (
     FieldOfView,
     Station,
@@ -16,7 +17,8 @@ from motion.stations import (
     next_station,
     plan_stations,
 )
-from motion.tie_motion import TieMotionParams, Waypoint, nearest_yaw, plan_tie_path, split_at_ties
+from motion.tie_motion import TieMotionParams, nearest_yaw, plan_tie_path, split_at_ties
+from motion.waypoint import Waypoint
 
 __all__ = [
     "EnvelopeViolation",
@@ -39,4 +41,5 @@ __all__ = [
     "plan_stations",
     "plan_tie_path",
     "split_at_ties",
+    "tool_down_pose",
 ]

@@ -106,6 +106,11 @@ class SafetyEnvelope:
             raise ValueError("tool points must be finite (K, 3) coordinates in the TCP frame")
         return arr, names
 
+    def _all_inside(self, points_base: NDArray[np.float64]) -> bool:
+        """Whether every (N, 3) point is in the box and high enough over the mat (the fast path of a check)."""
+        inside = np.all((points_base >= self.box_min_mm) & (points_base <= self.box_max_mm))
+        return bool(inside) and bool(np.all(self.height_above_mat_mm(points_base) >= self.min_height_above_mat_mm))
+
     def _worst(self, points_base: NDArray[np.float64], names: list[str]) -> tuple[float, str] | None:
         """The largest violation among the points, as (amount mm, description), or None."""
         lo, hi = np.asarray(self.box_min_mm), np.asarray(self.box_max_mm)
@@ -162,10 +167,13 @@ class SafetyEnvelope:
             fractions = np.linspace(0.0, 1.0, max(2, int(np.ceil(travel / self.sample_step_mm)) + 1))
         slerp = Slerp([0.0, 1.0], rotations)
         R = slerp(fractions).as_matrix()
+        t = (1.0 - fractions)[:, None] * A[:3, 3] + fractions[:, None] * B[:3, 3]
+        samples = np.einsum("sij,kj->ski", R, local) + t[:, None, :]  # (samples, carried points, 3)
+        if self._all_inside(samples.reshape(-1, 3)):
+            return
         worst: tuple[float, str, float] | None = None
-        for s, Rs in zip(fractions, R, strict=True):
-            t = (1.0 - s) * A[:3, 3] + s * B[:3, 3]
-            found = self._worst(local @ Rs.T + t, names)
+        for s, points in zip(fractions, samples, strict=True):
+            found = self._worst(points, names)
             if found is not None and (worst is None or found[0] > worst[0]):
                 worst = (found[0], found[1], float(s))
         if worst is not None:

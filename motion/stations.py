@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial import ConvexHull, QhullError
 
-from calibration.transforms import apply, invert, tool_down_pose
+from motion.poses import inverse, tool_down_pose, transform_points
 
 
 class StationUnreachableError(ValueError):
@@ -233,12 +233,12 @@ def plan_stations(region_base_mm: ArrayLike, fov: FieldOfView, camera_height_mm:
 
     samples = region_samples(poly, max(5.0, min(wa, wb) / 10))
     yaw = float(angle + yaw_offset)
-    T_camera_flange = invert(T_fc)
+    T_camera_flange = inverse(T_fc)
     stations: list[Station] = []
     for centre in centres:
         T_bc = tool_down_pose([centre[0], centre[1], mat_top_z_mm + camera_height_mm], yaw)
         local_corners = np.array([[-a, -b, 0.0], [a, -b, 0.0], [a, b, 0.0], [-a, b, 0.0]])
-        footprint = apply(T_bc, local_corners)[:, :2]
+        footprint = transform_points(T_bc, local_corners)[:, :2]
         station = Station(len(stations), T_bc, T_bc @ T_camera_flange, centre, yaw, (a, b), crossing_margin_mm,
                           footprint)
         if not np.any(station.well_inside(samples)):

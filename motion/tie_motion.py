@@ -9,7 +9,7 @@ For each tie the path is
     retract  straight up the tool axis back to ``travel_height_mm`` (blended into the next travel)
 
 Heights are measured from each tie point up base +Z (the gun's tool z points down onto the mat, the
-pose family of ``calibration.transforms.tool_down_pose``). A blend at a waypoint reaches ``blend`` mm
+pose family of ``motion.poses.tool_down_pose``). A blend at a waypoint reaches ``blend`` mm
 before it, so the blend radius is capped at ``travel_height_mm - approach_height_mm`` (the corner
 never dips to the approach height) and at half of each neighbouring segment (UR blends must not
 overlap). The gun turns about its axis to the crossing's yaw; since a tie is symmetric under a half
@@ -25,33 +25,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from calibration.transforms import tool_down_pose
-
-Purpose = Literal["travel", "approach", "descend", "tie", "retract"]
-
-
-@dataclass(frozen=True, eq=False)
-class Waypoint:
-    """One waypoint of a tie path. Mirrors ``drivers.ports.PathWaypoint`` plus ``purpose``.
-
-    ``T_base_tcp`` (4x4, mm) is the gun TCP target; ``speed_mm_s``/``accel_mm_s2`` govern the segment
-    that ends here; ``blend_mm`` is the blend radius around this waypoint (0 = exact stop).
-    """
-
-    T_base_tcp: NDArray[np.float64]
-    speed_mm_s: float
-    accel_mm_s2: float
-    blend_mm: float
-    purpose: Purpose
-
-    @property
-    def position_mm(self) -> NDArray[np.float64]:
-        return self.T_base_tcp[:3, 3]
+from motion.poses import tool_down_pose
+from motion.waypoint import Waypoint
 
 
 @dataclass(frozen=True)

@@ -16,12 +16,12 @@ from calibration.hand_eye import PoseSetTooNarrow
 from calibration.procedure import (
     CalibrationOutcome,
     CalibrationProcedure,
-    CalibrationTruth,
     ProcedureError,
     ValidationFailed,
 )
 from calibration.transforms import make_transform, rot_x, rot_y, rot_z
 from calibration.view_planning import ViewSpec, hand_eye_views, intrinsics_views, plan_flange_poses
+from mocks.calibration_scoring import CalibrationTruth, merge_metrics, score_procedure
 from mocks.chessboard import ChessboardScene, SimCalibrationCell
 from mocks.rig import SimRig
 
@@ -50,6 +50,11 @@ class Run:
     cell: SimCalibrationCell
     outcome: CalibrationOutcome
 
+    @property
+    def scored(self) -> dict:
+        """The outcome's metrics with the errors against the sim's truth added."""
+        return merge_metrics(self.outcome.metrics, score_procedure(self.procedure, TRUTH))
+
 
 @pytest.fixture(scope="module")
 def run() -> Run:
@@ -62,11 +67,12 @@ def run() -> Run:
     proc.run_frame_alignment(T_base_board_guess=B_GUESS)
     proc.run_hand_eye(HAND_EYE_POSES)
     proc.run_validation(VALIDATION_POSE)
-    return Run(proc, cell, proc.result(TRUTH))
+    return Run(proc, cell, proc.result())
 
 
 def test_sim_calibration_meets_every_target(run: Run) -> None:
-    m = run.outcome.metrics
+    assert "translation_error_mm" not in run.outcome.metrics["hand_eye"]  # the file's metrics hold no truth
+    m = run.scored
     assert m["intrinsics"]["rms_px"] <= 0.1
     assert abs(m["intrinsics"]["fx_error_pct"]) < 0.1  # from 1 % off to better than 0.1 %
     assert m["hand_eye"]["translation_error_mm"] <= 0.5
@@ -111,11 +117,11 @@ def test_papers_known_board_method_through_the_procedure(run: Run) -> None:
     proc = copy.copy(run.procedure)
     proc.hand_eye_method = "known_board"
     result = proc.run_hand_eye(HAND_EYE_POSES[:4])
-    m = proc.metrics(TRUTH)["hand_eye"]
+    m = merge_metrics(proc.metrics(), score_procedure(proc, TRUTH))["hand_eye"]
     assert result.method == "known_board"
     # It inherits the probed board's error through the lever arm: within a few mm, worse than "refined".
     assert m["translation_error_mm"] < 3.0
-    assert m["translation_error_mm"] > run.outcome.metrics["hand_eye"]["translation_error_mm"]
+    assert m["translation_error_mm"] > run.scored["hand_eye"]["translation_error_mm"]
 
 
 def test_steps_out_of_order_are_refused() -> None:

@@ -15,7 +15,6 @@ import pytest
 from rich.console import Console
 
 from calibration.calibration_file import check_matches_camera, load_calibration, save_calibration
-from calibration.transforms import tool_down_pose
 from cell.calibrate_command import add_calibrate_parser, add_validate_parser
 from cell.summary import JobSummary
 from cell.wizard_ports import ArmCameraPorts, TouchRequest, WizardAborted
@@ -27,6 +26,7 @@ from mocks.sim_arm import SimArm
 from mocks.sim_calibration import perturbed_calibration
 from mocks.sim_clock import SimClock
 from mocks.sim_operator import SimOperator
+from motion.poses import tool_down_pose
 
 Calibrated = tuple[Path, dict[str, Any], str]  # the saved file, its --json metrics, the printed text
 
@@ -88,7 +88,8 @@ def test_saved_file_is_a_usable_calibration(calibrated: Calibrated) -> None:
     check_matches_camera(cal, rig.camera_serial)
     assert abs(cal.intrinsics.fx - rig.intrinsics.fx) / rig.intrinsics.fx < 1e-3
     assert np.linalg.norm(cal.T_flange_camera[:3, 3] - rig.T_flange_camera[:3, 3]) < 0.5
-    assert cal.metrics["hand_eye"]["translation_error_mm"] <= 0.5
+    assert calibrated[1]["hand_eye"]["translation_error_mm"] <= 0.5  # scored in the --json metrics
+    assert "translation_error_mm" not in cal.metrics["hand_eye"]  # the file holds no simulator truth
 
 
 def test_validate_sim_fails_with_perturbed_and_passes_with_calibrated(
@@ -197,19 +198,25 @@ def test_scripted_input_ends_with_eof() -> None:
 
 
 def _sim_job(tmp_path: Path, config: dict[str, Any]) -> JobSummary:
-    from cell.config import parse_config
+    from cell.compose import parse_config
     from cell.job import start_job
 
     return start_job(parse_config(config), tmp_path / "run", rrd_path=None, console=Console(quiet=True)).summary
 
 
-def test_sim_run_misses_with_the_perturbed_calibration(tmp_path: Path) -> None:
-    s = _sim_job(tmp_path, {"sim": {"calibration": "perturbed"}})
-    assert s.ties_done is not None and s.ties_off_crossing is not None
-    attempts = s.ties_done + s.ties_off_crossing
-    # Visibly wrong: most ties land more than the 5 mm scoring radius off, or err by more than 2 mm.
-    assert attempts > 0
-    assert s.ties_off_crossing >= attempts / 2 or (s.tie_error_mm_max or 0.0) > 2.0
+def test_sim_run_misses_with_the_perturbed_calibration_and_does_not_call_it_a_success(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    run = subprocess.run([sys.executable, "-m", "cell.cli", "run", "--run-dir", str(tmp_path / "run"),
+                          "--sim-calibration", "perturbed", "--summary-json", str(tmp_path / "s.json")],
+                         capture_output=True, text=True, timeout=600)
+    s = json.loads((tmp_path / "s.json").read_text())
+    # Visibly wrong: most ties land beyond the nose's capture distance, or err by more than 2 mm; every tie
+    # fired is scored (no cut-off), so the worst error shows.
+    assert s["ties_off_crossing"] >= (s["ties_done"] + s["ties_off_crossing"]) / 2 or s["tie_error_mm_max"] > 2.0
+    assert s["tie_error_mm_max"] > 5.0
+    assert run.returncode == 1 and "not a success" in run.stderr and "off their crossing" in run.stderr
 
 
 def test_sim_run_ties_within_2_mm_with_the_wizards_file(calibrated: Calibrated, tmp_path: Path) -> None:

@@ -8,11 +8,11 @@ from pathlib import Path
 import pytest
 
 from calibration.calibration_file import calibration_from_known, save_calibration
-from calibration.transforms import tool_down_pose
 from cell.cli import main
 from mocks.rig import SimRig
 from mocks.sim_camera import MatScene, SimCamera
 from mocks.tof_artefacts import ToFArtefacts
+from motion.poses import tool_down_pose
 from vision.capture import write_capture
 
 
@@ -23,7 +23,7 @@ def test_all_failed_devices_are_listed_and_the_run_folder_is_not_left_behind(
                       f'[camera]\nkind = "replay"\nsource = "{tmp_path / "no-captures"}"\n')
     run_dir = tmp_path / "run"
     assert main(["run", "--config", str(config), "--run-dir", str(run_dir)]) == 2
-    out = capsys.readouterr().out
+    out = capsys.readouterr().err
     assert "these devices did not connect" in out
     assert "camera: DeviceNotFoundError" in out and "gun: DeviceNotFoundError" in out
     assert "usb-no-such-gun" in out
@@ -33,10 +33,11 @@ def test_all_failed_devices_are_listed_and_the_run_folder_is_not_left_behind(
 def test_a_station_outside_the_envelope_stops_the_job_before_any_motion(
         tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     config = tmp_path / "cell.toml"
-    config.write_text("[envelope]\nbox_max_mm = [1250.0, 800.0, 300.0]\n")  # stations fly higher than this
+    # The stations fly higher than this box.
+    config.write_text("[envelope]\nbox_min_mm = [150.0, -800.0, -420.0]\nbox_max_mm = [1250.0, 800.0, 300.0]\n")
     run_dir = tmp_path / "run"
     assert main(["run", "--config", str(config), "--run-dir", str(run_dir)]) == 2
-    out = capsys.readouterr().out
+    out = capsys.readouterr().err
     assert "station 0" in out and "z max" in out
     assert not run_dir.exists()
 
@@ -55,7 +56,7 @@ def _replay_config(tmp_path: Path, extra: str = "") -> Path:
 
 def test_a_real_camera_needs_a_calibration_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["run", "--config", str(_replay_config(tmp_path)), "--run-dir", str(tmp_path / "run")]) == 2
-    assert "needs a calibration" in capsys.readouterr().out
+    assert "needs a calibration" in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
 
 
@@ -71,4 +72,4 @@ def test_a_calibration_for_another_camera_or_too_old_is_refused(
     path = save_calibration(tmp_path / "calibration.json", cal)
     config = _replay_config(tmp_path, f'[calibration]\npath = "{path}"\n')
     assert main(["run", "--config", str(config), "--run-dir", str(tmp_path / "run")]) == 2
-    assert message in " ".join(capsys.readouterr().out.split())
+    assert message in " ".join(capsys.readouterr().err.split())

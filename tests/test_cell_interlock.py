@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from calibration.transforms import tool_down_pose
 from cell.interlock import InterlockError, check_ready_to_tie
 from drivers.ports import ArmStatus
+from motion.poses import tool_down_pose
 
 
 class _Arm:

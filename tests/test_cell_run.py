@@ -98,7 +98,7 @@ def test_replay_redetects_every_capture_and_explains_what_was_not_tied(default_r
 def test_a_second_run_into_the_same_folder_is_refused(default_run: Path) -> None:
     result = _cli("run", "--run-dir", str(default_run))
     assert result.returncode == 2
-    assert "already holds a run" in result.stdout
+    assert "already holds a run" in result.stderr and "already holds a run" not in result.stdout
 
 
 def _wait_for_ties(state_file: Path, count: int, process: subprocess.Popen[str], timeout_s: float = 300) -> None:

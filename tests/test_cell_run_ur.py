@@ -7,20 +7,23 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from cell.config import parse_config
+from cell.compose import load_config, parse_config
 from cell.job import start_job
 from mocks.rig import SimRig
 from mocks.sim_cell import home_flange_pose
 from mocks.ur_controller import controller_args, launch
 
 pytestmark = pytest.mark.slow
+EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "fake-ur-cell.toml"
 
 
 def test_the_job_over_ur_rtde_ties_the_whole_mat_once(tmp_path: Path) -> None:
     rig = SimRig()
     args = controller_args(T_base_flange=home_flange_pose(rig), reach_mm=rig.reach_mm, shoulder_mm=rig.shoulder_mm)
     with launch(time_scale=20.0, extra_args=args) as fake:
-        config = parse_config({"arm": {"kind": "ur", "host": fake.host}})
+        # The example configuration describes the simulated mat's site, as a UR arm's cell must.
+        example = load_config(EXAMPLE).model_dump(mode="json")
+        config = parse_config({**example, "arm": {**example["arm"], "host": fake.host}})
         result = start_job(config, tmp_path / "run", rrd_path=None, console=Console(quiet=True))
     s = result.summary
     assert result.fault is None and s.state == "done"

@@ -7,14 +7,14 @@ from pathlib import Path
 import pytest
 from rich.console import Console
 
-from cell.config import parse_config
+from cell.compose import parse_config
 from cell.job import resume_job, start_job
 from cell.journal import Journal, TieState
 from mocks.gun_firmware import McuFirmwareSim
 
 pytestmark = pytest.mark.slow
 
-CONFIG = {"gun": {"kind": "mcu", "simulate_firmware": True, "done_timeout_s": 0.4}}
+CONFIG = {"gun": {"kind": "sim-mcu", "done_timeout_s": 0.4}}
 
 
 def test_a_late_done_stops_the_job_and_resume_neither_loses_nor_doubles_the_tie(

@@ -51,7 +51,7 @@ def test_happy_path_walks_capture_to_done_and_logs_each_transition() -> None:
     log: list[str] = []
     machine = StateMachine([lambda t: log.append(f"{t.source.value}>{t.target.value}")])
     for event in (Event.START, Event.CAPTURED, Event.DETECTED, Event.ORDERED, Event.ARRIVED, Event.TIED,
-                  Event.ARRIVED, Event.STATION_CLEARED, Event.NEXT_STATION, Event.CAPTURED, Event.DETECTED,
+                  Event.ARRIVED, Event.STATION_CLEARED, Event.START, Event.CAPTURED, Event.DETECTED,
                   Event.NOTHING_TO_TIE, Event.MAT_DONE):
         machine.fire(event)
     assert machine.state is State.DONE and machine.finished

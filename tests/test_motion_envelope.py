@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from calibration.transforms import make_transform, rot_y, tool_down_pose
+from calibration.transforms import make_transform, rot_y
 from motion.envelope import EnvelopeViolation, SafetyEnvelope
+from motion.poses import tool_down_pose
 from motion.tie_motion import TieMotionParams, plan_tie_path
 
 MAT_TOP = -300.0

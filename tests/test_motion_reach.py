@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from calibration.transforms import tool_down_pose
+from motion.poses import tool_down_pose
 from motion.reach import ReachSphere
 
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from calibration.transforms import tool_down_pose
 from motion.envelope import SafetyEnvelope
 from motion.move_cost import MoveProfile, move_time_s
 from motion.path_time import estimate_path_time
+from motion.poses import tool_down_pose
 from motion.tie_motion import (
     TieMotionParams,
     Waypoint,

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from calibration.transforms import apply, invert, make_transform, rot_x, tool_down_pose
+from calibration.transforms import apply, invert, make_transform, rot_x
 from mocks.mat import GUN_CLEARANCE_MM, ClutterBox, Layer, Mat, MatSpec, build_mat
 from mocks.render_shading import Lighting
 from mocks.renderer import RenderedView, render_mat
@@ -21,6 +21,7 @@ from mocks.tof_artefacts import (
     SurfaceInfo,
     ToFArtefacts,
 )
+from motion.poses import tool_down_pose
 from vision.capture import CameraIntrinsics
 
 # Strong barrel distortion so that pinhole mistakes show up as several pixels at the image edge.

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from calibration.transforms import invert, rotation_angle_deg, tool_down_pose
+from calibration.transforms import invert, rotation_angle_deg
 from drivers.errors import DeviceNotConnectedError
 from drivers.ports import CameraPort
 from mocks.mat import MatSpec, build_mat
@@ -17,6 +17,7 @@ from mocks.rig import SimRig
 from mocks.scenes import INDEX_FILE, generate_suite, main, random_intrinsics, random_scene
 from mocks.sim_camera import MatScene, SceneRenderer, SimCamera
 from mocks.tof_artefacts import ToFArtefacts
+from motion.poses import tool_down_pose
 from vision.capture import CameraIntrinsics, read_capture
 from vision.scoring import read_truth
 

@@ -15,7 +15,7 @@ from collections.abc import Callable, Iterator
 import numpy as np
 import pytest
 
-from calibration.transforms import make_transform, rot_x, rot_z, rotation_angle_deg, tool_down_pose
+from calibration.transforms import make_transform, rot_x, rot_z, rotation_angle_deg
 from drivers.errors import (
     ArmFault,
     DeviceNotConnectedError,
@@ -28,6 +28,7 @@ from drivers.ports import ArmPort, PathWaypoint, Tool
 from drivers.ur_arm import ReachSphere, URArm
 from mocks.rig import SimRig
 from mocks.ur_controller import FakeControllerProcess, launch
+from motion.poses import tool_down_pose
 
 TIME_SCALE = 20.0
 RIG = SimRig()

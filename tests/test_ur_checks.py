@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 import pytest
 
-from calibration.transforms import make_transform, tool_down_pose
+from calibration.transforms import make_transform
 from drivers.errors import ArmFault, EmergencyStopError, ProtectiveStopError, ReachError
 from drivers.ur_checks import (
     ReachSphere,
@@ -19,6 +19,7 @@ from drivers.ur_checks import (
     state_error,
 )
 from drivers.ur_codes import RobotMode, RuntimeState, SafetyMode
+from motion.poses import tool_down_pose
 
 
 @dataclass

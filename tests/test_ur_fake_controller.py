@@ -20,8 +20,8 @@ import rtde_control
 import rtde_io
 import rtde_receive
 
-from calibration.transforms import tool_down_pose
 from mocks.ur_controller import FakeControllerError, FakeControllerProcess, controller_args, launch
+from motion.poses import tool_down_pose
 
 UNLOCK_DELAY_S = 40.0
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "ur_rtde_plain.py"

@@ -8,11 +8,12 @@ import struct
 import numpy as np
 import pytest
 
-from calibration.transforms import make_transform, rot_z, tool_down_pose
+from calibration.transforms import make_transform, rot_z
 from mocks.ur_controller.kinematics import ReachLimit, flange_from_joints, joints_from_flange
 from mocks.ur_controller.motion import Trapezoid, linear_motion
 from mocks.ur_controller.program import parse_script
 from mocks.ur_controller.wire import Recipe, input_type, output_type
+from motion.poses import tool_down_pose
 
 
 def test_trapezoid_reaches_speed_cruises_and_stops() -> None:

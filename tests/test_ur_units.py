@@ -10,8 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from calibration.transforms import make_transform, rot_x, rot_z, tool_down_pose
+from calibration.transforms import make_transform, rot_x, rot_z
 from drivers.ur_units import m_to_mm, mm_to_m, pose_from_ur, pose_to_ur
+from motion.poses import tool_down_pose
 
 coords = st.floats(-2000.0, 2000.0, allow_nan=False)
 quaternions = st.lists(st.floats(-1.0, 1.0, allow_nan=False), min_size=4, max_size=4).filter(

@@ -1,0 +1,142 @@
+"""The simulator as a plug-in of the cell: its device kinds, its ``[sim]`` section, and its world.
+
+``cell.compose`` registers these kinds beside the real ones; nothing else in the cell knows them. The
+simulated devices share one world (``SimCell``) per job: the mat, the clock, and the wire state in the
+run folder. A simulated camera or gun rides on whatever arm the cell has, the sim arm or a real UR
+driver talking to the fake controller, so one world scores both.
+
+Kinds: camera ``sim``; arm ``sim``; gun ``sim`` (ties in the world directly), ``sim-mcu`` and
+``sim-relay`` (the real serial driver against a firmware simulator on a pseudo-terminal, so the wire
+protocol is exercised).
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any, ClassVar, Literal
+
+import numpy as np
+from numpy.typing import NDArray
+from pydantic import Field
+
+from drivers.settings import (
+    ArmSettings,
+    CameraSettings,
+    GunSettings,
+    McuGunSettings,
+    Positive,
+    RelayGunSettings,
+    Settings,
+)
+from mocks.gun_nose import GunNose
+from mocks.sim_cell import SimCell, SimOptions, build_sim_cell
+
+SIM_ENVELOPE_MIN_MM = (150.0, -800.0, -420.0)
+SIM_ENVELOPE_MAX_MM = (1250.0, 800.0, 800.0)
+"""The safety box an integrator would configure for the simulated cell (base frame, mm)."""
+
+
+class SimWorldSettings(Settings):
+    """``[sim]``: which mat, how the camera misbehaves, the starting calibration, and the physical gun
+    nose that decides which crossings can really be tied (``nose_radius_mm``, ``nose_capture_mm``),
+    configured apart from the cell's clearance policy in ``[gun]`` (whose default, 60 mm, keeps a 5 mm
+    margin over this nose for the depth check's own error)."""
+
+    mat_seed: int = 7
+    clutter_count: Annotated[int, Field(ge=0)] = 2
+    missing_bar_fraction: Annotated[float, Field(ge=0, lt=0.5)] = 0.0
+    artefacts: Literal["none", "standard", "hard"] = "standard"
+    calibration: Literal["true", "perturbed"] = "true"
+    render_seed: int = 1
+    nose_radius_mm: Positive = 55.0
+    nose_capture_mm: Positive = 5.0
+
+    def options(self) -> SimOptions:
+        return SimOptions(mat_seed=self.mat_seed, clutter_count=self.clutter_count,
+                          missing_bar_fraction=self.missing_bar_fraction, artefacts=self.artefacts,
+                          render_seed=self.render_seed, nose=GunNose(self.nose_radius_mm, self.nose_capture_mm))
+
+
+class SimCameraSettings(CameraSettings):
+    physical: ClassVar[bool] = False
+    kind: Literal["sim"] = "sim"
+
+
+class SimArmSettings(ArmSettings):
+    physical: ClassVar[bool] = False
+    kind: Literal["sim"] = "sim"
+
+
+class SimGunSettings(GunSettings):
+    physical: ClassVar[bool] = False
+    kind: Literal["sim"] = "sim"
+
+
+class SimMcuGunSettings(McuGunSettings):
+    """The real MCU driver against the firmware simulator (no port: a pty is made for it)."""
+
+    physical: ClassVar[bool] = False
+    kind: Literal["sim-mcu"] = "sim-mcu"  # type: ignore[assignment]
+    port: str = "pty"
+
+
+class SimRelayGunSettings(RelayGunSettings):
+    """The real relay driver against a simulated LCUS-1 relay on a pty."""
+
+    physical: ClassVar[bool] = False
+    kind: Literal["sim-relay"] = "sim-relay"  # type: ignore[assignment]
+    port: str = "pty"
+
+
+class SimPlugin:
+    """The world of one job, built on first use from ``[sim]`` and the run folder."""
+
+    def __init__(self, settings: SimWorldSettings, run_dir: Path, stack: contextlib.ExitStack,
+                 external_arm: Any = None) -> None:
+        self.settings = settings
+        if external_arm is None:
+            self.cell: SimCell = build_sim_cell(settings.options(), run_dir)
+        else:
+            self.cell = build_sim_cell(settings.options(), run_dir, external_flange_pose=external_arm.flange_pose,
+                                       external_steady=lambda: external_arm.status().steady)
+        self._stack = stack
+
+    def camera(self) -> Any:
+        return self.cell.camera
+
+    def arm(self) -> Any:
+        if self.cell.arm is None:
+            raise RuntimeError("the sim world was built on an external arm")
+        return self.cell.arm
+
+    def gun(self, settings: GunSettings) -> Any:
+        if isinstance(settings, SimMcuGunSettings):
+            from drivers.gun_mcu import McuGun
+            from mocks.gun_firmware import McuFirmwareSim
+
+            port = self._stack.enter_context(McuFirmwareSim(self.cell.gun.land_tie)).port
+            return McuGun(port, ack_timeout_s=settings.ack_timeout_s, done_timeout_s=settings.done_timeout_s)
+        if isinstance(settings, SimRelayGunSettings):
+            from drivers.gun_relay import RelayGun
+            from mocks.gun_firmware import RelayFirmwareSim
+
+            port = self._stack.enter_context(RelayFirmwareSim(self.cell.gun.land_tie)).port
+            return RelayGun(port, pulse_s=settings.pulse_s)
+        return self.cell.gun
+
+    # -- the site as an integrator would have measured it ----------------------------------------------
+    def mat_outline_base_mm(self) -> NDArray[np.float64]:
+        return self.cell.mat_outline_base_mm()
+
+    def mat_top_z_mm(self) -> float:
+        return self.cell.mat_top_z_mm()
+
+    def clock(self) -> Callable[[], float]:
+        return self.cell.clock.now
+
+
+SIM_CAMERAS: tuple[type[CameraSettings], ...] = (SimCameraSettings,)
+SIM_ARMS: tuple[type[ArmSettings], ...] = (SimArmSettings,)
+SIM_GUNS: tuple[type[GunSettings], ...] = (SimGunSettings, SimMcuGunSettings, SimRelayGunSettings)

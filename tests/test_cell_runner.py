@@ -1,0 +1,340 @@
+"""The job runner on stub ports: every row of the state table and every fault path, in milliseconds.
+
+The last test checks the coverage itself: every (state, event) row of ``TRANSITIONS`` is walked by
+at least one of the scenarios here, so a new row without a runner test fails the suite.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cell.acceptance import AcceptanceRules
+from cell.interlock import InterlockError
+from cell.journal import FoundCrossing, TieState
+from cell.runner import FrameMismatchError, RunnerSettings
+from cell.state_machine import ACTIVE_STATES, TRANSITIONS, Event, State
+from drivers.errors import ArmFault, DeviceTimeoutError, GunJamError, GunTieUnconfirmedError, ProtectiveStopError
+from drivers.ports import TieResult
+from tests.runner_stubs import INTRINSICS, RunnerRig, grid, station
+from vision.capture import CameraIntrinsics
+
+CROSSINGS = grid([-250.0, -100.0, 50.0, 200.0, 300.0, 500.0, 650.0, 800.0], [-200.0, 0.0, 200.0])
+WALKED: set[tuple[State, Event]] = set()
+CALL_IN = {State.CAPTURE: "camera.capture", State.DETECT: "detect", State.ORDER: "arm.tcp_pose",
+           State.MOVE: "arm.move_path", State.TIE: "gun.tie", State.NEXT_GRID: "arm.move_path"}
+"""A port call each working state makes, to break it there."""
+
+
+def _rig(tmp_path: Path, crossings: np.ndarray = CROSSINGS, **kwargs: object) -> RunnerRig:
+    return RunnerRig(tmp_path, crossings, [station(0, 0.0), station(1, 600.0)], **kwargs)  # type: ignore[arg-type]
+
+
+def _run(rig: RunnerRig) -> State:
+    runner = rig.runner()
+    try:
+        return runner.run()
+    finally:
+        WALKED.update((t.source, t.event) for t in runner.machine.history)
+        rig.last_runner = runner  # type: ignore[attr-defined]
+
+
+def _states(rig: RunnerRig) -> dict[str, int]:
+    return rig.journal.counts()
+
+
+def _assert_every_crossing_tied_once(rig: RunnerRig) -> None:
+    assert _states(rig)["tied"] == len(CROSSINGS)
+    fired = np.array(rig.gun.fired_at)
+    assert len(fired) == len(CROSSINGS)
+    # Each tie fired at its crossing (the stub arm arrives exactly), and no crossing twice.
+    nearest = np.argmin(np.linalg.norm(fired[:, None, :] - CROSSINGS[None, :, :], axis=2), axis=1)
+    assert sorted(nearest.tolist()) == list(range(len(CROSSINGS)))
+    assert np.max(np.linalg.norm(fired - CROSSINGS[nearest], axis=1)) < 1e-6
+
+
+# -- the happy path and its variants ---------------------------------------------------------------------
+def test_two_stations_tie_every_crossing_once_at_its_pose(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    assert _run(rig) is State.DONE
+    _assert_every_crossing_tied_once(rig)
+    assert rig.journal.station_states() == {0: "done", 1: "done"}
+    assert rig.camera.frames == 2
+    assert rig.last_runner.fault is None  # type: ignore[attr-defined]
+
+
+def test_a_crossing_seen_by_both_stations_is_merged_and_owned_by_the_first(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    _run(rig)
+    owners = {tuple(np.round(c.position_mm)): c.station for c in rig.journal.crossings()}
+    assert owners[(300.0, 0.0, 0.0)] == 0 and owners[(500.0, 0.0, 0.0)] == 1
+    assert len(owners) == len(CROSSINGS)
+
+
+def test_a_station_with_nothing_to_tie_moves_on(tmp_path: Path) -> None:
+    rig = RunnerRig(tmp_path, grid([0.0], [0.0]), [station(0, 0.0), station(1, 1400.0)])
+    assert _run(rig) is State.DONE
+    assert ("order --nothing_to_tie--> next_grid" in " ".join(rig.recorder.transitions))
+
+
+def test_crossings_outside_the_envelope_are_skipped_with_the_reason(tmp_path: Path) -> None:
+    # The box ends at x = 700: the two crossings beyond it can't be reached (one is the station's last).
+    rig = _rig(tmp_path, envelope_box=((-1000.0, -1000.0, -50.0), (700.0, 1000.0, 1200.0)))
+    rig.stations = [station(0, 0.0), station(1, 520.0)]
+    assert _run(rig) is State.DONE
+    skipped = rig.journal.crossings(state=TieState.SKIPPED)
+    assert {round(c.position_mm[0]) for c in skipped} == {800.0}
+    assert all("outside the safety envelope" in c.note for c in skipped)
+    assert max(w.T_base_tcp[0, 3] for move in rig.arm.moves for w in move) <= 700.0  # nothing commanded beyond
+
+
+def test_a_crossing_without_room_for_the_nose_is_skipped_with_the_reason(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+
+    def box_beside_first(depth: np.ndarray) -> None:
+        depth[60:80, 40:50] = 600  # 100 mm above the mat, ~40 mm beside the crossing at (-250, 0)
+
+    rig.camera.depth_override = box_beside_first
+    assert _run(rig) is State.DONE
+    skipped = rig.journal.crossings(state=TieState.SKIPPED)
+    assert len(skipped) >= 1 and all("obstructed" in c.note for c in skipped)
+    assert tuple(np.round(skipped[0].position_mm)) == (-250.0, 0.0, 0.0)
+
+
+def test_low_confidence_and_rim_crossings_are_not_taken() -> None:
+    from cell.acceptance import SeenCrossings, accept_crossings
+
+    seen = SeenCrossings(uv=np.array([[80.0, 60.0], [5.0, 60.0], [80.0, 60.0], [100.0, 60.0]]),
+                         points_base_mm=np.array([[0.0, 0, 0], [-525, 0, 0], [300, 0, 0], [140, 0, 0]]),
+                         confidence=np.array([0.9, 0.9, 0.1, 0.9]), yaw_base_rad=np.zeros(4),
+                         image_size=(160, 120))
+    known = np.array([[141.0, 0.0, 0.0]])
+    verdict = accept_crossings(seen, station(0, 0.0), [], known, AcceptanceRules())
+    assert verdict.accepted.tolist() == [True, False, False, True]
+    assert verdict.new == (0,)  # the fourth is the known crossing seen again (within 25 mm)
+
+
+def test_a_gun_that_reports_a_failed_tie_is_journaled_failed(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.gun.results = [TieResult(ok=False, duration_s=0.8, fault_code="NOWIRE")]
+    assert _run(rig) is State.DONE
+    failed = rig.journal.crossings(state=TieState.FAILED)
+    assert len(failed) == 1 and failed[0].note == "NOWIRE"
+
+
+# -- resuming ---------------------------------------------------------------------------------------------
+def test_a_resumed_job_settles_unconfirmed_ties_then_replans_the_captured_station(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.journal.plan_stations(2)
+    found = [FoundCrossing(p, 0.0, 0.9) for p in CROSSINGS if p[0] <= 350.0]
+    ids = rig.journal.record_station_detections(0, found)
+    rig.journal.begin_tie(ids[0])
+    rig.inspector.wire_at = [found[0].position_mm]  # the killed run's tie did land
+    assert _run(rig) is State.DONE
+    assert rig.inspector.asked == 1
+    assert rig.journal.crossings()[0].note == "unconfirmed tie: inspection found wire"
+    assert rig.camera.frames == 1  # station 0 was not captured again
+    assert len(rig.gun.fired_at) == len(CROSSINGS) - 1
+    assert "idle --resume_station--> order" in rig.recorder.transitions[0]
+
+
+def test_an_unconfirmed_tie_without_wire_is_tied_again(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.journal.plan_stations(2)
+    ids = rig.journal.record_station_detections(0, [FoundCrossing(p, 0.0, 0.9) for p in CROSSINGS if p[0] <= 350])
+    rig.journal.begin_tie(ids[0])  # the killed run never fired it: the inspection finds no wire
+    assert _run(rig) is State.DONE
+    _assert_every_crossing_tied_once(rig)
+
+
+def test_a_finished_job_has_nothing_to_do(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.journal.plan_stations(2)
+    rig.journal.mark_station(0, "done")
+    rig.journal.mark_station(1, "done")
+    assert _run(rig) is State.DONE
+    assert rig.arm.moves == [] and rig.gun.fired_at == []
+
+
+def test_the_next_station_already_captured_is_replanned_not_recaptured(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.journal.plan_stations(2)
+    rig.journal.record_station_detections(0, [])
+    rig.journal.record_station_detections(1, [FoundCrossing(CROSSINGS[-1], 0.0, 0.9)])
+    assert _run(rig) is State.DONE
+    assert rig.camera.frames == 0 and len(rig.gun.fired_at) == 1
+
+
+# -- pauses -----------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("state", ACTIVE_STATES)
+def test_ctrl_c_pauses_and_the_operator_continues_to_the_end(tmp_path: Path, state: State) -> None:
+    rig = _rig(tmp_path)
+    rig.operator.continue_answers = [True]
+    rig.faults.raise_when(CALL_IN[state], rig.in_state(state), KeyboardInterrupt())
+    assert _run(rig) is State.DONE
+    assert rig.operator.asked == ["pause"] and rig.arm.stops >= 1
+    _assert_every_crossing_tied_once(rig)
+
+
+def test_ctrl_c_while_finishing_the_last_station_ends_the_job(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.operator.continue_answers = [True]
+
+    def interrupt_after_last_station() -> None:
+        if rig.journal.station_states() == {0: "done", 1: "done"}:
+            raise KeyboardInterrupt
+
+    runner = rig.runner()
+    runner.progress.station_done = interrupt_after_last_station  # type: ignore[method-assign]
+    try:
+        assert runner.run() is State.DONE
+    finally:
+        WALKED.update((t.source, t.event) for t in runner.machine.history)
+    assert (State.PAUSED, Event.MAT_DONE) in {(t.source, t.event) for t in runner.machine.history}
+
+
+def test_ctrl_c_and_the_operator_aborts(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.faults.raise_at("arm.move_path", 3, KeyboardInterrupt())
+    assert _run(rig) is State.ABORTED
+    assert rig.journal.crossings(state=TieState.STARTED) == []
+
+
+@pytest.mark.parametrize("state", ACTIVE_STATES)
+def test_a_second_ctrl_c_while_stopping_aborts_from_any_working_state(tmp_path: Path, state: State) -> None:
+    rig = _rig(tmp_path)
+    rig.faults.raise_when(CALL_IN[state], rig.in_state(state), KeyboardInterrupt())
+    rig.faults.raise_at("arm.stop", 1, KeyboardInterrupt())
+    assert _run(rig) is State.ABORTED
+    history = rig.last_runner.machine.history  # type: ignore[attr-defined]
+    assert (history[-1].source, history[-1].event) == (state, Event.ABORT)
+
+
+def test_ctrl_c_before_the_first_station_aborts(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.faults.raise_at("arm.select_tool", 1, KeyboardInterrupt())
+    assert _run(rig) is State.ABORTED
+    assert rig.arm.moves == [] and rig.arm.stops == 1
+
+
+# -- faults -----------------------------------------------------------------------------------------------
+def test_a_protective_stop_is_recovered_when_the_operator_confirms(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.operator.unlock_answers = [True]
+    rig.faults.raise_at("arm.move_path", 4, ProtectiveStopError("arm", "collision", code="C153"))
+    assert _run(rig) is State.DONE
+    assert rig.arm.unlocks == 1 and rig.operator.asked == ["unlock"]
+    _assert_every_crossing_tied_once(rig)
+
+
+def test_a_protective_stop_the_operator_does_not_clear_aborts(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.faults.raise_at("arm.move_path", 4, ProtectiveStopError("arm", "collision"))
+    assert _run(rig) is State.ABORTED
+    assert rig.arm.unlocks == 0
+    assert isinstance(rig.last_runner.fault, ProtectiveStopError)  # type: ignore[attr-defined]
+
+
+def test_an_unlock_the_controller_refuses_aborts_cleanly(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.operator.unlock_answers = [True]
+    rig.faults.raise_at("arm.move_path", 4, ProtectiveStopError("arm", "collision"))
+    rig.faults.raise_at("arm.unlock_protective_stop", 1, ArmFault("arm", "refused within 5 s of the stop"))
+    assert _run(rig) is State.ABORTED
+    assert "refused" in str(rig.last_runner.fault)  # type: ignore[attr-defined]
+
+
+def test_a_fault_while_continuing_a_pause_aborts(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.operator.continue_answers = [True]
+    rig.faults.raise_at("arm.move_path", 3, KeyboardInterrupt())
+    rig.journal.plan_stations(2)
+    original = rig.journal.station_states
+
+    def failing_after_pause() -> dict[int, str]:
+        if rig.operator.asked:  # the pause was answered: the journal's device (a NAS) is gone
+            raise DeviceTimeoutError("journal", "storage stopped answering")
+        return original()
+
+    rig.journal.station_states = failing_after_pause  # type: ignore[method-assign]
+    assert _run(rig) is State.ABORTED
+    assert (State.PAUSED, Event.FAULT) in WALKED
+
+
+@pytest.mark.parametrize("state", ACTIVE_STATES)
+def test_a_device_fault_stops_the_job_in_any_working_state(tmp_path: Path, state: State) -> None:
+    rig = _rig(tmp_path)
+    rig.faults.raise_when(CALL_IN[state], rig.in_state(state), DeviceTimeoutError("camera", "no answer"))
+    assert _run(rig) is State.ABORTED
+    history = rig.last_runner.machine.history  # type: ignore[attr-defined]
+    assert (history[-2].source, history[-2].event) == (state, Event.FAULT)
+    assert rig.journal.crossings(state=TieState.STARTED) == [] or state is State.TIE
+
+
+def test_a_fault_during_set_up_stops_before_any_motion(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.faults.raise_at("arm.select_tool", 1, DeviceTimeoutError("arm", "no answer"))
+    assert _run(rig) is State.ABORTED
+    assert rig.arm.moves == []
+
+
+def test_a_gun_jam_stops_the_job_with_the_tie_started(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.faults.raise_at("gun.tie", 2, GunJamError("gun", "jammed", code="JAM"))
+    assert _run(rig) is State.ABORTED
+    assert len(rig.journal.crossings(state=TieState.STARTED)) == 1  # the resume inspects it
+
+
+def test_a_tie_whose_outcome_is_unknown_stops_the_job_and_says_so(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.faults.raise_at("gun.tie", 1, GunTieUnconfirmedError("gun", 7, "no DONE"))
+    assert _run(rig) is State.ABORTED
+    assert len(rig.journal.crossings(state=TieState.STARTED)) == 1
+    assert any("outcome is unknown" in e for e in rig.recorder.events)
+
+
+def test_the_interlock_refuses_a_tie_when_the_arm_stopped_short(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.arm.stop_short_mm = 3.0
+    assert _run(rig) is State.ABORTED
+    assert isinstance(rig.last_runner.fault, InterlockError)  # type: ignore[attr-defined]
+    assert rig.gun.fired_at == []
+
+
+def test_a_camera_whose_frames_do_not_match_the_calibration_is_a_fault(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.camera.intrinsics = CameraIntrinsics(320, 240, 200.0, 200.0, 160.0, 120.0)
+    assert _run(rig) is State.ABORTED
+    assert isinstance(rig.last_runner.fault, FrameMismatchError)  # type: ignore[attr-defined]
+    assert INTRINSICS.width == 160
+
+
+@pytest.mark.parametrize("bug", [ZeroDivisionError("division by zero"), KeyError("u"), AttributeError("x")])
+def test_a_bug_stops_the_arm_and_propagates_with_its_traceback(tmp_path: Path, bug: Exception) -> None:
+    rig = _rig(tmp_path)
+    rig.faults.raise_at("detect", 2, bug)
+    runner = rig.runner()
+    with pytest.raises(type(bug)):
+        runner.run()
+    assert rig.arm.stops == 1 and runner.machine.state is State.DETECT
+    # The journal holds what every committed step made it: station 0 tied, station 1 not yet detected.
+    assert rig.journal.station_states() == {0: "done", 1: "pending"}
+    assert rig.journal.crossings(state=TieState.STARTED) == []
+
+
+def test_settings_reach_the_policy(tmp_path: Path) -> None:
+    rig = _rig(tmp_path, settings=RunnerSettings(acceptance=AcceptanceRules(min_confidence=0.95)))
+    assert _run(rig) is State.DONE
+    assert rig.journal.crossings() == [] and rig.gun.fired_at == []
+
+
+# -- the table, walked ----------------------------------------------------------------------------------
+def test_every_row_of_the_table_is_walked_by_a_runner_test(request: pytest.FixtureRequest) -> None:
+    """Runs last in this module (pytest keeps file order): every row must have been walked above."""
+    if request.config.getoption("keyword") or any("::" in arg for arg in request.config.args):
+        pytest.skip("only a run of the whole module walks the whole table")
+    missing = sorted(f"{s.value} --{e.value}-->" for (s, e) in TRANSITIONS if (s, e) not in WALKED)
+    assert not missing, f"rows of the state table no runner test walks: {missing}"
+
