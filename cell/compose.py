@@ -34,7 +34,7 @@ from cell.device_kinds import arm_reach, register_real_kinds
 from cell.devices import CellDevices, JobClock, Site, TieInspector
 from cell.evaluation import EvaluationScore, TieEvaluation
 from cell.registry import BuildContext, DeviceRegistry, Role
-from drivers.errors import DevicesNotConnectedError
+from drivers.errors import DeviceError, DevicesNotConnectedError
 from drivers.ports import ArmPort, CameraPort
 from mocks.cell_plugin import (
     SIM_ARMS,
@@ -127,7 +127,15 @@ def _clock(plugin: SimPlugin | None, arm: ArmPort) -> JobClock:
     if plugin.cell.arm is not None:
         return JobClock("sim", sim_now)
     arm_start = arm.status().time_s  # a real driver on a fake controller: its clock runs the motion
-    return JobClock("sim", lambda: sim_now() + (arm.status().time_s - arm_start))
+    last = [0.0]
+
+    def now() -> float:
+        """The world's time plus the controller's; the last known value once the controller is gone."""
+        with contextlib.suppress(DeviceError):
+            last[0] = arm.status().time_s - arm_start
+        return sim_now() + last[0]
+
+    return JobClock("sim", now)
 
 
 def _site(config: CellConfig, plugin: SimPlugin | None) -> Site:

@@ -8,28 +8,33 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import shutil
+import tempfile
 import time
 import uuid
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from rich.console import Console
 
+from calibration.atomic_file import write_json_atomically
 from calibration.calibration_file import CalibrationError, CellCalibration
 from cell.acceptance import AcceptanceRules
 from cell.compose import job_calibration, open_cell, parse_config
 from cell.config import CellConfig
 from cell.devices import CellDevices, TieInspector
 from cell.guarded_arm import GuardedArm
-from cell.journal import Journal, TieState
+from cell.journal import Journal, JournalDamaged, TieState
 from cell.operator import ConsoleOperator, operator_for
 from cell.progress import RunProgress
 from cell.recording import RunRecorder
 from cell.runner import JobRunner, RunnerSettings
 from cell.runner_ports import Operator
+from cell.signals import terminate_on_signals
 from cell.summary import JobSummary, print_summary, summarise, write_summary_json
 from drivers.errors import ArmFault, DeviceError, DevicesNotConnectedError, EmergencyStopError, ProtectiveStopError
 from drivers.ports import ArmPort, Tool
@@ -41,7 +46,8 @@ from motion.tie_planner import TiePathPlanner
 from vision import detect_capture, prepare_camera
 from vision.clearance import ClearanceParams
 
-CONFIG_SNAPSHOT = "config.json"
+RUN_FILE = "run.json"
+"""The run folder's identity: the job id and the configuration the job started with."""
 _SETUP_ERRORS = (DevicesNotConnectedError, CalibrationError, EnvelopeViolation, StationUnreachableError, ArmFault)
 
 
@@ -63,36 +69,82 @@ def default_run_dir() -> Path:
 
 def start_job(config: CellConfig, run_dir: Path, *, rrd_path: Path | None, console: Console,
               verbose: bool = False, unlock_confirmed: bool = False, operator: Operator | None = None) -> JobResult:
-    """A new job in a new (or empty) run folder. ``operator`` defaults to the terminal's user, if any."""
+    """A new job in a new (or empty) run folder. ``operator`` defaults to the terminal's user, if any.
+
+    Raises:
+        RunFolderError: the folder holds a run already, or is a file.
+    """
     run_dir = Path(run_dir)
-    if run_dir.exists() and any(run_dir.iterdir()):
-        raise RunFolderError(f"{run_dir} already holds a run; pick another --run-dir or use --resume {run_dir}")
-    created = not run_dir.exists()
-    run_dir.mkdir(parents=True, exist_ok=True)
+    _create_run_folder(run_dir, config)
     try:
-        (run_dir / CONFIG_SNAPSHOT).write_text(json.dumps(config.model_dump(mode="json"), indent=1))
-        journal = Journal(run_dir, create=True)
+        journal = Journal(run_dir, create=False, job_id=_job_id(run_dir))
         return _run(config, run_dir, journal, rrd_path or run_dir / "run.rrd", console, verbose, unlock_confirmed,
                     operator)
     except _SETUP_ERRORS:
         # Nothing was tied (the job failed while setting up): leave no half-made run folder behind.
-        if created:
-            shutil.rmtree(run_dir, ignore_errors=True)
-        else:
-            for child in run_dir.iterdir():
-                shutil.rmtree(child) if child.is_dir() else child.unlink()
+        shutil.rmtree(run_dir, ignore_errors=True)
         raise
+
+
+def _create_run_folder(run_dir: Path, config: CellConfig) -> None:
+    """Make the run folder whole or not at all: its identity and its journal are written in a staging
+    folder beside it, which is then renamed into place."""
+    if run_dir.is_file():
+        raise RunFolderError(f"{run_dir} is a file, not a run folder; pick another --run-dir")
+    if run_dir.exists() and any(run_dir.iterdir()):
+        raise RunFolderError(f"{run_dir} already holds a run; pick another --run-dir or use --resume {run_dir}")
+    run_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{run_dir.name}.", dir=run_dir.parent))
+    try:
+        job_id = str(uuid.uuid4())
+        write_json_atomically(staging / RUN_FILE, {"job_id": job_id, "created_utc": datetime.now(UTC).isoformat(),
+                                                   "config": config.model_dump(mode="json")})
+        Journal(staging, create=True, job_id=job_id).close()
+        if run_dir.exists():
+            run_dir.rmdir()
+        os.replace(staging, run_dir)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+
+
+def _read_run_file(run_dir: Path) -> dict[str, Any]:
+    """Raises RunFolderError: the folder has no readable run file."""
+    path = run_dir / RUN_FILE
+    if not run_dir.is_dir():
+        raise RunFolderError(f"{run_dir}: no such run folder")
+    try:
+        data = json.loads(path.read_text())
+        if not isinstance(data, dict) or not isinstance(data.get("job_id"), str) or "config" not in data:
+            raise ValueError("it lacks the job id or the configuration")
+        return data
+    except FileNotFoundError:
+        raise RunFolderError(f"{run_dir}: no {RUN_FILE}; is this a run folder?") from None
+    except ValueError as exc:
+        raise RunFolderError(f"{path} is damaged ({exc}); the job can't be resumed from it") from None
+
+
+def _job_id(run_dir: Path) -> str:
+    return str(_read_run_file(run_dir)["job_id"])
 
 
 def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbose: bool = False,
                unlock_confirmed: bool = False, operator: Operator | None = None) -> JobResult:
-    """Continue an interrupted job with the configuration it started with."""
+    """Continue an interrupted job with the configuration it started with.
+
+    Raises:
+        RunFolderError: not a run folder, or its run file is damaged.
+        JournalError: the journal is missing, or can't be trusted (then nothing is tied: guessing would
+            risk tying twice).
+    """
     run_dir = Path(run_dir)
-    snapshot = run_dir / CONFIG_SNAPSHOT
-    if not snapshot.is_file():
-        raise RunFolderError(f"{run_dir}: no {CONFIG_SNAPSHOT}; is this a run folder?")
-    config = parse_config(json.loads(snapshot.read_text()), source=str(snapshot))
-    journal = Journal(run_dir, create=False)
+    run = _read_run_file(run_dir)
+    config = parse_config(run["config"], source=str(run_dir / RUN_FILE))
+    try:
+        journal = Journal(run_dir, create=False, job_id=run["job_id"])
+    except JournalDamaged as exc:
+        raise JournalDamaged(f"{exc}. Nothing was tied. Survey the mat to rebuild the journal: "
+                             f"rebar-cell run --resume {run_dir} --survey") from None
     next_part = int(journal.get_meta("parts") or 0) + 1
     return _run(config, run_dir, journal, rrd_path or run_dir / f"run.part{next_part}.rrd", console, verbose,
                 unlock_confirmed, operator)
@@ -146,7 +198,7 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
         check_arm_ready(devices.arm, unlock_confirmed)
         calibration = job_calibration(config, devices)
         stations = _plan_stations(config, devices, calibration)
-        recorder = stack.enter_context(RunRecorder(rrd_path, recording_id=_recording_id(journal)))
+        recorder = stack.enter_context(RunRecorder(rrd_path, recording_id=journal.job_id))
         if devices.evaluation is not None:
             recorder.truth(devices.evaluation.true_tie_points())
         arm = GuardedArm(devices.arm, _envelope(devices), flange_points_mm=calibration.T_flange_camera[:3, 3][None, :])
@@ -166,7 +218,8 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
             detect=lambda capture: detect_capture(capture, method), settings=settings,
             clock=devices.clock.now, inspector=devices.inspector or _inspector(operator), operator=operator,
             evaluation=devices.evaluation)
-        state = runner.run()
+        with terminate_on_signals():
+            state = runner.run()
         wall = time.perf_counter() - wall_start
         software = runner.stats.software_s + (wall - runner.stats.wall_s)
         totals = _accumulate(journal, software, runner.stats.detect_s, runner.stats.plan_s, wall)
@@ -219,14 +272,6 @@ def _accumulate(journal: Journal, software_s: float, detect_s: float, plan_s: fl
               "plan_s": totals["plan_s"] + plan_s, "wall_s": totals["wall_s"] + wall_s}
     journal.set_meta("totals", totals)
     return totals
-
-
-def _recording_id(journal: Journal) -> str:
-    job_id = journal.get_meta("job_id")
-    if job_id is None:
-        job_id = str(uuid.uuid4())
-        journal.set_meta("job_id", job_id)
-    return str(job_id)
 
 
 def _plan_stations(config: CellConfig, devices: CellDevices, calibration: CellCalibration) -> tuple[Station, ...]:

@@ -3,14 +3,20 @@
 A tie is written as ``started`` (and committed) before the gun is triggered, and as ``tied`` or ``failed``
 after the gun answers. A process killed in between leaves the tie ``started``: on resume it is resolved
 by inspection or by the operator, never silently repeated or dropped.
+
+Every change is also an event in a hash chain anchored outside the database (``cell.journal_chain``), so
+a journal that lost its last changes, was altered, or belongs to another job is refused on resume
+instead of being trusted.
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import sqlite3
 import time
-from collections.abc import Iterable
+import uuid
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from enum import Enum
 from pathlib import Path
@@ -19,7 +25,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-SCHEMA_VERSION = 1
+from cell.journal_chain import GENESIS, Head, JournalDamaged, JournalError, event_hash, verify_chain
+
+SCHEMA_VERSION = 2
 JOURNAL_FILE = "journal.sqlite"
 
 _SCHEMA = """
@@ -36,13 +44,16 @@ CREATE TABLE IF NOT EXISTS crossings (
     confidence REAL NOT NULL,
     state TEXT NOT NULL CHECK (state IN ('planned', 'started', 'tied', 'failed', 'skipped')),
     note TEXT NOT NULL DEFAULT '',
+    attempts INTEGER NOT NULL DEFAULT 0,
     updated_at REAL NOT NULL
 );
+CREATE TABLE IF NOT EXISTS events (
+    seq INTEGER PRIMARY KEY,
+    kind TEXT NOT NULL,
+    payload TEXT NOT NULL,
+    hash TEXT NOT NULL
+);
 """
-
-
-class JournalError(RuntimeError):
-    """The journal is missing, of another version, or belongs to a different job."""
 
 
 class TieState(str, Enum):
@@ -66,7 +77,8 @@ class FoundCrossing:
 
 @dataclass(frozen=True)
 class JournalCrossing:
-    """A crossing the job knows about: tie point (base frame, mm), gun yaw (rad), and its tie state."""
+    """A crossing the job knows about: tie point (base frame, mm), gun yaw (rad), its tie state, and how
+    many times the gun was fired at it (``attempts``)."""
 
     id: int
     station: int
@@ -75,30 +87,66 @@ class JournalCrossing:
     confidence: float
     state: TieState
     note: str
+    attempts: int = 0
 
 
 class Journal:
-    """Open (creating if asked) the journal of one run folder."""
+    """Open the journal of one run folder: ``create`` a new one for job ``job_id``, or open an existing
+    one, checked against its chain, its head and (if given) the run folder's ``job_id``.
 
-    def __init__(self, run_dir: Path, create: bool) -> None:
-        self.path = Path(run_dir) / JOURNAL_FILE
+    Raises:
+        JournalError: no journal (or already one, when creating), another schema, or it can't be
+            trusted (``JournalDamaged``, with the reason).
+    """
+
+    def __init__(self, run_dir: Path, create: bool, job_id: str | None = None) -> None:
+        self.folder = Path(run_dir)
+        self.path = self.folder / JOURNAL_FILE
         if not create and not self.path.exists():
             raise JournalError(f"{self.path}: no journal here; is {run_dir} a run folder?")
         if create and self.path.exists():
             raise JournalError(f"{self.path}: a journal already exists; use --resume to continue that job")
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._db = sqlite3.connect(self.path, isolation_level=None)
-        self._db.execute("PRAGMA journal_mode=WAL")
-        self._db.execute("PRAGMA synchronous=FULL")
-        if create:
-            with self._transaction():
-                for statement in _SCHEMA.split(";"):
-                    if statement.strip():
-                        self._db.execute(statement)
-                self._set_meta("schema_version", SCHEMA_VERSION)
-        version = self.get_meta("schema_version")
-        if version != SCHEMA_VERSION:
-            raise JournalError(f"{self.path}: journal schema {version!r}, this program reads {SCHEMA_VERSION}")
+        self._seq, self._last_hash = 0, GENESIS
+        try:
+            self._db = sqlite3.connect(self.path, isolation_level=None)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA synchronous=FULL")
+            if create:
+                self._create(job_id or str(uuid.uuid4()))
+            else:
+                self._verify(job_id)
+        except sqlite3.DatabaseError as exc:
+            raise JournalDamaged(f"{self.path}: not a readable journal ({exc})") from None
+        self.job_id = str(self.get_meta("job_id"))
+
+    def _create(self, job_id: str) -> None:
+        with self._transaction():
+            for statement in _SCHEMA.split(";"):
+                if statement.strip():
+                    self._db.execute(statement)
+            self._set_meta("schema_version", SCHEMA_VERSION)
+            self._set_meta("job_id", job_id)
+
+    def _verify(self, job_id: str | None) -> None:
+        version = self._db.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+        if version is None or json.loads(version[0]) != SCHEMA_VERSION:
+            raise JournalError(f"{self.path}: journal schema {version and json.loads(version[0])!r}, this program "
+                               f"reads {SCHEMA_VERSION}")
+        events = self._db.execute("SELECT seq, kind, payload, hash FROM events ORDER BY seq").fetchall()
+        try:
+            replayed = verify_chain(events, Head.read(self.folder), job_id)
+        except JournalDamaged as exc:
+            raise JournalDamaged(f"{self.path} can't be trusted: {exc}") from None
+        if replayed.meta != {k: json.loads(v) for k, v in self._db.execute("SELECT key, value FROM meta")}:
+            raise JournalDamaged(f"{self.path} can't be trusted: its meta table differs from its events")
+        if replayed.stations != self.station_states():
+            raise JournalDamaged(f"{self.path} can't be trusted: its stations differ from its events")
+        rows = self._db.execute("SELECT id, station, x_mm, y_mm, z_mm, yaw_rad, confidence, state, note, attempts "
+                                "FROM crossings").fetchall()
+        if replayed.crossings != {r[0]: tuple(r[1:]) for r in rows}:
+            raise JournalDamaged(f"{self.path} can't be trusted: its crossings differ from its events")
+        self._seq, self._last_hash = (events[-1][0], events[-1][3]) if events else (0, GENESIS)
 
     def close(self) -> None:
         self._db.close()
@@ -120,19 +168,28 @@ class Journal:
 
     def _set_meta(self, key: str, value: Any) -> None:
         self._db.execute("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", (key, json.dumps(value)))
+        self._event("meta", {"key": key, "value": json.loads(json.dumps(value))})
 
     # -- stations ----------------------------------------------------------------------------------
     def plan_stations(self, count: int) -> None:
         with self._transaction():
-            self._db.executemany("INSERT OR IGNORE INTO stations (idx, state) VALUES (?, 'pending')",
-                                 [(i,) for i in range(count)])
+            known = self.station_states()
+            for i in range(count):
+                if i not in known:
+                    self._db.execute("INSERT INTO stations (idx, state) VALUES (?, 'pending')", (i,))
+                    self._event("station", {"idx": i, "state": "pending"})
 
     def station_states(self) -> dict[int, str]:
         return dict(self._db.execute("SELECT idx, state FROM stations ORDER BY idx").fetchall())
 
     def mark_station(self, index: int, state: str) -> None:
         with self._transaction():
-            self._db.execute("UPDATE stations SET state = ? WHERE idx = ?", (state, index))
+            self._mark_station(index, state)
+
+    def _mark_station(self, index: int, state: str) -> None:
+        if self._db.execute("UPDATE stations SET state = ? WHERE idx = ?", (state, index)).rowcount != 1:
+            raise JournalError(f"station {index} is not in the journal")
+        self._event("station", {"idx": index, "state": state})
 
     # -- crossings ---------------------------------------------------------------------------------
     def add_crossings(self, station: int, crossings: Iterable[FoundCrossing]) -> list[int]:
@@ -151,17 +208,20 @@ class Journal:
                 " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (station, x, y, z, float(c.yaw_rad), float(c.confidence), state.value, c.skip_reason or "", now))
             ids.append(int(cur.lastrowid or 0))
+            self._event("crossing", {"id": ids[-1], "station": station, "x": x, "y": y, "z": z,
+                                     "yaw": float(c.yaw_rad), "confidence": float(c.confidence),
+                                     "state": state.value, "note": c.skip_reason or ""})
         return ids
 
     def record_station_detections(self, station: int, crossings: Iterable[FoundCrossing]) -> list[int]:
         """Add a station's new crossings and mark it captured, in one transaction (all or nothing)."""
         with self._transaction():
             ids = self._insert_crossings(station, crossings)
-            self._db.execute("UPDATE stations SET state = 'captured' WHERE idx = ?", (station,))
+            self._mark_station(station, "captured")
         return ids
 
     def crossings(self, station: int | None = None, state: TieState | None = None) -> list[JournalCrossing]:
-        query = "SELECT id, station, x_mm, y_mm, z_mm, yaw_rad, confidence, state, note FROM crossings"
+        query = "SELECT id, station, x_mm, y_mm, z_mm, yaw_rad, confidence, state, note, attempts FROM crossings"
         clauses: list[str] = []
         args: list[object] = []
         if station is not None:
@@ -173,7 +233,7 @@ class Journal:
         if clauses:
             query += " WHERE " + " AND ".join(clauses)
         rows = self._db.execute(query + " ORDER BY id", args).fetchall()
-        return [JournalCrossing(r[0], r[1], np.array(r[2:5]), r[5], r[6], TieState(r[7]), r[8]) for r in rows]
+        return [JournalCrossing(r[0], r[1], np.array(r[2:5]), r[5], r[6], TieState(r[7]), r[8], r[9]) for r in rows]
 
     def known_positions(self) -> NDArray[np.float64]:
         rows = self._db.execute("SELECT x_mm, y_mm, z_mm FROM crossings ORDER BY id").fetchall()
@@ -190,6 +250,10 @@ class Journal:
     def finish_tie(self, crossing_id: int, ok: bool, note: str = "") -> None:
         self._move(crossing_id, TieState.STARTED, TieState.TIED if ok else TieState.FAILED, note)
 
+    def retry(self, crossing_id: int, note: str) -> None:
+        """Offer a failed tie again (the caller's policy decides how often): failed → planned."""
+        self._move(crossing_id, TieState.FAILED, TieState.PLANNED, note)
+
     def resolve_unconfirmed(self, crossing_id: int, tied: bool, note: str) -> None:
         """Settle a tie left ``started``: tied (wire found) or back to planned (no wire)."""
         self._move(crossing_id, TieState.STARTED, TieState.TIED if tied else TieState.PLANNED, note)
@@ -203,24 +267,36 @@ class Journal:
             cur = self._db.execute(
                 # Notes accumulate, so a crossing's history (e.g. "inspection found none", then tied) stays readable.
                 "UPDATE crossings SET state = ?, note = CASE WHEN ? = '' THEN note WHEN note = '' THEN ? "
-                "ELSE note || '; ' || ? END, updated_at = ? WHERE id = ? AND state = ?",
-                (new.value, note, note, note, time.time(), crossing_id, expected.value))
+                "ELSE note || '; ' || ? END, attempts = attempts + ?, updated_at = ? WHERE id = ? AND state = ?",
+                (new.value, note, note, note, int(new is TieState.STARTED), time.time(), crossing_id, expected.value))
             if cur.rowcount != 1:
                 row = self._db.execute("SELECT state FROM crossings WHERE id = ?", (crossing_id,)).fetchone()
                 found = row[0] if row else "no such crossing"
                 raise JournalError(f"crossing {crossing_id}: expected state '{expected.value}' to become "
                                    f"'{new.value}', found '{found}'")
+            note_now = self._db.execute("SELECT note FROM crossings WHERE id = ?", (crossing_id,)).fetchone()[0]
+            self._event("move", {"id": crossing_id, "from": expected.value, "to": new.value, "note": note_now})
 
-    def _transaction(self) -> _Transaction:
-        return _Transaction(self._db)
+    def _event(self, kind: str, payload: dict[str, Any]) -> None:
+        """Append one event to the chain (inside the caller's transaction)."""
+        seq = self._seq + 1
+        digest = event_hash(self._last_hash, seq, kind, payload)
+        self._db.execute("INSERT INTO events (seq, kind, payload, hash) VALUES (?, ?, ?, ?)",
+                         (seq, kind, json.dumps(payload, sort_keys=True), digest))
+        self._seq, self._last_hash = seq, digest
 
-
-class _Transaction:
-    def __init__(self, db: sqlite3.Connection) -> None:
-        self._db = db
-
-    def __enter__(self) -> None:
+    @contextlib.contextmanager
+    def _transaction(self) -> Iterator[None]:
+        """One atomic change; once committed, the chain's head is anchored beside the database."""
+        seq, last = self._seq, self._last_hash
         self._db.execute("BEGIN IMMEDIATE")
-
-    def __exit__(self, exc_type: object, *exc: object) -> None:
-        self._db.execute("ROLLBACK" if exc_type else "COMMIT")
+        try:
+            yield
+        except BaseException:
+            self._db.execute("ROLLBACK")
+            self._seq, self._last_hash = seq, last
+            raise
+        self._db.execute("COMMIT")
+        if self._seq != seq:
+            job = self._db.execute("SELECT value FROM meta WHERE key = 'job_id'").fetchone()
+            Head(json.loads(job[0]) if job else "", self._seq, self._last_hash).write(self.folder)

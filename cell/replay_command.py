@@ -61,7 +61,7 @@ def run_replay(args: argparse.Namespace) -> int:
 
 def _run_method(run_dir: Path) -> str:
     try:
-        return str(json.loads((run_dir / "config.json").read_text())["vision"]["method"])
+        return str(json.loads((run_dir / "run.json").read_text())["config"]["vision"]["method"])
     except (OSError, KeyError, ValueError):
         return "default"
 

@@ -6,9 +6,13 @@ machine's table alone. Every arm command goes through a GuardedArm (safety envel
 through the interlock (at the tie pose and still).
 
 Only device faults, envelope violations and interlock refusals are faults of the job: it stops, the
-journal stays true, and ``--resume`` carries on. Anything else is a bug: the arm is stopped, the
-journal is left as consistent as every committed step made it, and the exception propagates with its
-traceback.
+journal stays true, and ``--resume`` carries on. A termination signal (``cell.signals``) ends the job the
+same way, without asking. Anything else is a bug: the arm is stopped, the journal is left as consistent
+as every committed step made it, and the exception propagates with its traceback. Whenever the job
+stops, for whatever reason, the arm is commanded to stop and the gun's trigger off.
+
+A tie the gun reports failed is offered again, up to ``MAX_TIE_ATTEMPTS`` firings at that crossing in
+all (also on resume); after that it stays failed and is reported.
 """
 
 from __future__ import annotations
@@ -31,9 +35,10 @@ from cell.guarded_arm import GuardedArm
 from cell.interlock import InterlockError, check_ready_to_tie
 from cell.journal import FoundCrossing, Journal, JournalCrossing, TieState
 from cell.runner_ports import NullProgress, Operator, ProgressSink, Recorder, TiePlanner, UnattendedOperator
+from cell.signals import JobTerminated
 from cell.state_machine import Event, State, StateMachine, Transition
 from drivers.errors import DeviceError, ProtectiveStopError, TieOutcomeUnknownError
-from drivers.ports import CameraPort, GunPort, Tool
+from drivers.ports import CameraPort, GunPort, SwitchableGun, Tool
 from motion import order_ties
 from motion.envelope import EnvelopeViolation
 from motion.move_cost import MoveProfile
@@ -45,6 +50,8 @@ from vision.clearance import ClearanceParams, check_clearance
 _T = TypeVar("_T")
 JOB_FAULTS = (DeviceError, EnvelopeViolation, InterlockError)
 """What stops a job for the operator to recover from; anything else is a bug."""
+MAX_TIE_ATTEMPTS = 2
+"""How many times the gun may be fired at one crossing before it is reported failed."""
 Step = tuple[Event, str]
 
 
@@ -122,20 +129,25 @@ class JobRunner:
             with self._device():
                 self.arm.select_tool(Tool.GUN, self.calibration.T_flange_gun)
             self._resolve_unconfirmed_ties()
+            self._offer_failed_ties_again()
             self.machine.fire(*self._where_to_go_on())
             while not self.machine.finished:
                 self._step_or_recover()
         except KeyboardInterrupt:
-            self._stop_arm()
+            self._make_safe()
             self.machine.fire(Event.ABORT, "operator interrupt")
+        except JobTerminated as exc:
+            self._make_safe()
+            self.fault = exc
+            self.machine.fire(Event.ABORT, f"{exc}; resume with --resume")
         except JOB_FAULTS as exc:
-            self._stop_arm()
+            self._make_safe()
             self.fault = exc
             if self.machine.state is not State.FAULT:  # a second fault while recovering from the first
                 self.machine.fire(Event.FAULT, f"{type(exc).__name__}: {exc}")
             self.machine.fire(Event.ABORT, "job stopped after a fault; resume with --resume")
         except BaseException:
-            self._stop_arm()
+            self._make_safe()
             raise
         finally:
             self.stats.wall_s += time.perf_counter() - started
@@ -146,7 +158,7 @@ class JobRunner:
         try:
             self.machine.fire(*self._handlers[self.machine.state]())
         except KeyboardInterrupt:
-            self._stop_arm()
+            self._make_safe()
             self.machine.fire(Event.PAUSE, "operator interrupt: arm stopped")
             if not self.operator.continue_after_pause():
                 self.machine.fire(Event.ABORT, "operator aborted the job; resume it with --resume")
@@ -184,12 +196,18 @@ class JobRunner:
             return Event.RESUME_STATION, f"station {index}: re-planning what is left"
         return Event.START, f"station {index}"
 
-    def _stop_arm(self) -> None:
+    def _make_safe(self) -> None:
+        """Stop the arm and switch the gun's trigger off, as far as the devices still answer."""
         try:
             with self._device():
                 self.arm.stop()
         except DeviceError as exc:  # the stop stands as far as we can make it; say why the command failed
             self.progress.warn(f"could not command the arm to stop: {exc}")
+        if isinstance(self.gun, SwitchableGun):
+            try:
+                self.gun.switch_off()
+            except DeviceError as exc:
+                self.progress.warn(f"could not switch the gun off: {exc}")
 
     # -- the states' handlers ----------------------------------------------------------------------
     @property
@@ -286,6 +304,10 @@ class JobRunner:
 
     def _tie(self) -> Step:
         crossing = self._queue.pop(0)
+        assert self._at_tie is not None
+        with self._device():  # the interlock is the last thing before the fire, not only after the move
+            check_ready_to_tie(self.arm, self._at_tie, self.settings.at_pose_tolerance_mm)
+            before = self.arm.tcp_pose()
         self.journal.begin_tie(crossing.id)
         try:
             with self._device():
@@ -296,8 +318,16 @@ class JobRunner:
             self.recorder.event(text, level="ERROR")
             self.progress.warn(text)
             raise
+        with self._device():
+            drift = float(np.linalg.norm(self.arm.tcp_pose()[:3, 3] - before[:3, 3]))
+        if drift > self.settings.at_pose_tolerance_mm:
+            self.journal.finish_tie(crossing.id, ok=False, note=f"the arm moved {drift:.2f} mm during the tie")
+            raise InterlockError(f"the arm moved {drift:.2f} mm while the gun tied crossing {crossing.id}; the "
+                                 "tie is recorded failed")
         self.journal.finish_tie(crossing.id, ok=result.ok, note=result.fault_code or "")
         self.stats.ties_fired += 1
+        if not result.ok:
+            self._retry_or_report(crossing.id, result.fault_code or "the gun reported a failed tie")
         landed = self.evaluation.last_tie() if self.evaluation is not None else None
         self.recorder.tick(self.clock())
         self.recorder.tie(crossing.id, crossing.position_mm, result.ok, landed.error_mm if landed else None)
@@ -320,6 +350,15 @@ class JobRunner:
         self.recorder.tick(self.clock())
         return self._where_to_go_on()
 
+    def _retry_or_report(self, crossing_id: int, why: str) -> None:
+        """A failed tie goes back to the end of this station's queue while attempts remain."""
+        failed = next(c for c in self.journal.crossings(state=TieState.FAILED) if c.id == crossing_id)
+        if failed.attempts >= MAX_TIE_ATTEMPTS:
+            self.progress.warn(f"crossing {crossing_id} failed {failed.attempts} times ({why}); reported, not retried")
+            return
+        self.journal.retry(crossing_id, note=f"retried after: {why}")
+        self._queue.append(next(c for c in self.journal.crossings(state=TieState.PLANNED) if c.id == crossing_id))
+
     # -- resume --------------------------------------------------------------------------------------
     def _resolve_unconfirmed_ties(self) -> None:
         for crossing in self.journal.crossings(state=TieState.STARTED):
@@ -328,6 +367,16 @@ class JobRunner:
             self.journal.resolve_unconfirmed(crossing.id, tied=tied, note=note)
             self.recorder.event(f"crossing {crossing.id}: {note}", level="WARN")
             self.progress.warn(f"crossing {crossing.id}: {note}")
+
+    def _offer_failed_ties_again(self) -> None:
+        """A resume offers again the failed ties that still have attempts left, reopening their station."""
+        states = self.journal.station_states()
+        for crossing in self.journal.crossings(state=TieState.FAILED):
+            if crossing.attempts < MAX_TIE_ATTEMPTS:
+                self.journal.retry(crossing.id, note="offered again on resume")
+                if states.get(crossing.station) == "done":
+                    self.journal.mark_station(crossing.station, "captured")
+                    states[crossing.station] = "captured"
 
     # -- helpers -----------------------------------------------------------------------------------
     def _calibrated_intrinsics(self, capture: Capture) -> CameraIntrinsics:

@@ -175,6 +175,16 @@ class GunHealth:
 
 
 @runtime_checkable
+class SwitchableGun(Protocol):
+    """A gun whose trigger line the host drives and can drive off at any moment (a latching relay): the
+    cell calls this when it is told to stop, so that a dying host does not leave the trigger on."""
+
+    def switch_off(self) -> None:
+        """Drive the trigger off now; safe to call at any time, also from a signal handler's path."""
+        ...
+
+
+@runtime_checkable
 class GunPort(Protocol):
     """A rebar tying gun triggered by the host."""
 

@@ -159,6 +159,8 @@ class StubGun:
         self.arm = arm
         self.fired_at: list[NDArray[np.float64]] = []
         self.results: list[TieResult] = []
+        self.switched_off = 0
+        self.during_tie: Callable[[], None] | None = None
 
     def __enter__(self) -> Self:
         return self
@@ -169,7 +171,12 @@ class StubGun:
     def tie(self) -> TieResult:
         self.faults.check("gun.tie")
         self.fired_at.append((self.arm.T_base_flange @ T_FLANGE_GUN)[:3, 3].copy())
+        if self.during_tie is not None:
+            self.during_tie()
         return self.results.pop(0) if self.results else TieResult(ok=True, duration_s=0.8)
+
+    def switch_off(self) -> None:
+        self.switched_off += 1
 
     def health(self) -> Any:
         return None

@@ -60,7 +60,7 @@ def test_default_mat_is_tied_exactly_once_within_2mm(default_run: Path) -> None:
 
 def test_run_folder_holds_journal_captures_and_recording(default_run: Path) -> None:
     assert (default_run / "journal.sqlite").is_file()
-    assert (default_run / "config.json").is_file()
+    assert (default_run / "run.json").is_file() and (default_run / "journal.head").is_file()
     captures = sorted((default_run / "captures").iterdir())
     assert len(captures) == _summary(default_run / "summary.json")["stations"]
     assert all((c / "truth.json").is_file() and (c / "pose.json").is_file() for c in captures)

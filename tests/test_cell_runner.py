@@ -15,6 +15,7 @@ from cell.acceptance import AcceptanceRules
 from cell.interlock import InterlockError
 from cell.journal import FoundCrossing, TieState
 from cell.runner import FrameMismatchError, RunnerSettings
+from cell.signals import JobTerminated
 from cell.state_machine import ACTIVE_STATES, TRANSITIONS, Event, State
 from drivers.errors import ArmFault, DeviceTimeoutError, GunJamError, GunTieUnconfirmedError, ProtectiveStopError
 from drivers.ports import TieResult
@@ -114,14 +115,6 @@ def test_low_confidence_and_rim_crossings_are_not_taken() -> None:
     verdict = accept_crossings(seen, station(0, 0.0), [], known, AcceptanceRules())
     assert verdict.accepted.tolist() == [True, False, False, True]
     assert verdict.new == (0,)  # the fourth is the known crossing seen again (within 25 mm)
-
-
-def test_a_gun_that_reports_a_failed_tie_is_journaled_failed(tmp_path: Path) -> None:
-    rig = _rig(tmp_path)
-    rig.gun.results = [TieResult(ok=False, duration_s=0.8, fault_code="NOWIRE")]
-    assert _run(rig) is State.DONE
-    failed = rig.journal.crossings(state=TieState.FAILED)
-    assert len(failed) == 1 and failed[0].note == "NOWIRE"
 
 
 # -- resuming ---------------------------------------------------------------------------------------------
@@ -328,6 +321,75 @@ def test_settings_reach_the_policy(tmp_path: Path) -> None:
     rig = _rig(tmp_path, settings=RunnerSettings(acceptance=AcceptanceRules(min_confidence=0.95)))
     assert _run(rig) is State.DONE
     assert rig.journal.crossings() == [] and rig.gun.fired_at == []
+
+
+# -- stopping safely, the interlock, failed ties ------------------------------------------------------------
+def test_a_termination_signal_stops_the_arm_switches_the_gun_off_and_aborts(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.faults.raise_when("arm.move_path", rig.in_state(State.MOVE), JobTerminated("SIGTERM"))
+    assert _run(rig) is State.ABORTED
+    assert rig.arm.stops == 1 and rig.gun.switched_off == 1 and rig.operator.asked == []
+    assert "terminated by SIGTERM" in str(rig.last_runner.fault)  # type: ignore[attr-defined]
+    assert rig.journal.crossings(state=TieState.STARTED) == []
+
+
+def test_the_interlock_is_checked_again_immediately_before_the_fire(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    arrived = rig.arm.tcp_pose
+
+    def displaced_after_arrival() -> np.ndarray:
+        pose = arrived()
+        if rig.current is not None and rig.current.machine.state is State.TIE:
+            pose = pose.copy()
+            pose[0, 3] += 20.0  # someone pushed the arm 20 mm between the arrival and the fire
+        return pose
+
+    rig.arm.tcp_pose = displaced_after_arrival  # type: ignore[method-assign]
+    assert _run(rig) is State.ABORTED
+    assert isinstance(rig.last_runner.fault, InterlockError) and rig.gun.fired_at == []  # type: ignore[attr-defined]
+
+
+def test_an_arm_that_moves_during_the_tie_fails_the_tie_and_stops(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+
+    def push() -> None:
+        rig.arm.T_base_flange[1, 3] += 5.0
+
+    rig.gun.during_tie = push
+    assert _run(rig) is State.ABORTED
+    failed = rig.journal.crossings(state=TieState.FAILED)
+    assert len(failed) == 1 and "moved 5.00 mm during the tie" in failed[0].note
+    assert isinstance(rig.last_runner.fault, InterlockError)  # type: ignore[attr-defined]
+
+
+def test_a_failed_tie_is_tied_again_once(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.gun.results = [TieResult(ok=False, duration_s=0.8, fault_code="NOWIRE")]
+    assert _run(rig) is State.DONE
+    assert _states(rig)["tied"] == len(CROSSINGS) and _states(rig)["failed"] == 0
+    retried = [c for c in rig.journal.crossings() if c.attempts == 2]
+    assert len(retried) == 1 and "retried after: NOWIRE" in retried[0].note
+    assert len(rig.gun.fired_at) == len(CROSSINGS) + 1
+
+
+def test_a_tie_that_fails_twice_is_reported_not_tied_a_third_time(tmp_path: Path) -> None:
+    rig = _rig(tmp_path, crossings=grid([0.0], [0.0]))
+    rig.gun.results = [TieResult(ok=False, duration_s=0.8, fault_code="NOWIRE")] * 2
+    assert _run(rig) is State.DONE
+    (crossing,) = rig.journal.crossings()
+    assert (crossing.state, crossing.attempts) == (TieState.FAILED, 2) and len(rig.gun.fired_at) == 2
+
+
+def test_a_resume_offers_a_failed_tie_again_and_reopens_its_station(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.journal.plan_stations(2)
+    (cid,) = rig.journal.record_station_detections(0, [FoundCrossing(CROSSINGS[0], 0.0, 0.9)])
+    rig.journal.begin_tie(cid)
+    rig.journal.finish_tie(cid, ok=False, note="JAM")
+    rig.journal.mark_station(0, "done")
+    assert _run(rig) is State.DONE
+    again = next(c for c in rig.journal.crossings() if c.id == cid)
+    assert again.state is TieState.TIED and again.attempts == 2 and "offered again on resume" in again.note
 
 
 # -- the table, walked ----------------------------------------------------------------------------------
