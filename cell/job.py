@@ -217,7 +217,7 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
             # the gun's nose has no room for.
             detect=lambda capture: detect_capture(capture, method), settings=settings,
             clock=devices.clock.now, inspector=devices.inspector or _inspector(operator), operator=operator,
-            evaluation=devices.evaluation)
+            evaluation=devices.evaluation, mat_top_z_mm=devices.site.mat_top_z_mm)
         with terminate_on_signals():
             state = runner.run()
         wall = time.perf_counter() - wall_start

@@ -31,6 +31,7 @@ from calibration.calibration_file import CellCalibration
 from cell.acceptance import AcceptanceRules, SeenCrossings, accept_crossings, obstruction_reason
 from cell.devices import TieInspector
 from cell.evaluation import EvaluationPort
+from cell.frame_checks import FrameLimits, depth_bias_reason, stale_reason, torn_reason
 from cell.guarded_arm import GuardedArm
 from cell.interlock import InterlockError, check_ready_to_tie
 from cell.journal import FoundCrossing, Journal, JournalCrossing, TieState
@@ -59,6 +60,10 @@ class FrameMismatchError(DeviceError):
     """The camera delivers frames of another size than its calibration was made for."""
 
 
+class FrameRejectedError(DeviceError):
+    """The camera kept delivering frames unfit to tie from (stale, torn, biased) at one station."""
+
+
 @dataclass(frozen=True)
 class RunnerSettings:
     """The interlock's tolerance (mm), what a station accepts, the gun's room, the travel profile that
@@ -66,6 +71,7 @@ class RunnerSettings:
 
     at_pose_tolerance_mm: float = 0.5
     acceptance: AcceptanceRules = field(default_factory=AcceptanceRules)
+    frames: FrameLimits = field(default_factory=FrameLimits)
     clearance: ClearanceParams = field(default_factory=ClearanceParams)
     travel: MoveProfile = field(default_factory=MoveProfile)
 
@@ -92,7 +98,8 @@ class JobRunner:
                  stations: Sequence[Station], planner: TiePlanner, detect: Callable[[Capture], Detection],
                  journal: Journal, recorder: Recorder, run_dir: Path, settings: RunnerSettings,
                  clock: Callable[[], float], inspector: TieInspector, progress: ProgressSink | None = None,
-                 operator: Operator | None = None, evaluation: EvaluationPort | None = None) -> None:
+                 operator: Operator | None = None, evaluation: EvaluationPort | None = None,
+                 mat_top_z_mm: float | None = None) -> None:
         self.camera, self.arm, self.gun = camera, arm, gun
         self.calibration = calibration
         self.stations = list(stations)
@@ -107,6 +114,7 @@ class JobRunner:
         self.progress: ProgressSink = progress or NullProgress()
         self.operator: Operator = operator or UnattendedOperator()
         self.evaluation = evaluation
+        self.mat_top_z_mm = mat_top_z_mm
         self.stats = RunStats()
         self.machine = StateMachine([self._log_transition])
         self.fault: BaseException | None = None
@@ -118,6 +126,7 @@ class JobRunner:
         self._station_pos = 0
         self._at_tie: NDArray[np.float64] | None = None
         self._capture: Capture | None = None
+        self._rejected: list[str] = []  # why this station's frames were refused so far
 
     # -- the loop ----------------------------------------------------------------------------------
     def run(self) -> State:
@@ -224,6 +233,9 @@ class JobRunner:
             raw = self.camera.capture()
             T_base_flange = self.arm.flange_pose()
         sidecars = self.evaluation.capture_sidecars() if self.evaluation is not None else {}
+        problem = stale_reason(raw, self._capture) or torn_reason(raw.depth, self.settings.frames)
+        if problem:
+            return self._reject_frame(problem)
         T_base_camera = T_base_flange @ self.calibration.T_flange_camera
         capture = replace(raw, intrinsics=self._calibrated_intrinsics(raw), T_base_camera=T_base_camera,
                           T_base_flange=T_base_flange)
@@ -242,6 +254,10 @@ class JobRunner:
         self.stats.detect_s += time.perf_counter() - t0
         seen = SeenCrossings.from_detection(detection, capture.T_base_camera,
                                             (capture.intrinsics.width, capture.intrinsics.height))
+        if self.mat_top_z_mm is not None:
+            problem = depth_bias_reason(seen.points_base_mm, self.mat_top_z_mm, self.settings.frames)
+            if problem:
+                return self._reject_frame(problem)
         verdict = accept_crossings(seen, station, self.stations[self._station_pos + 1:],
                                    self.journal.known_positions(), self.settings.acceptance)
         new = []
@@ -254,6 +270,7 @@ class JobRunner:
             new.append(FoundCrossing(seen.points_base_mm[i], float(seen.yaw_base_rad[i]), float(seen.confidence[i]),
                                      reason))
         self.journal.record_station_detections(station.index, new)
+        self._rejected = []
         self.recorder.tick(self.clock())
         self.recorder.detections(station.index, seen.uv, seen.confidence.tolist(), seen.points_base_mm,
                                  verdict.accepted.tolist())
@@ -349,6 +366,16 @@ class JobRunner:
         self.progress.station_done()
         self.recorder.tick(self.clock())
         return self._where_to_go_on()
+
+    def _reject_frame(self, reason: str) -> Step:
+        """Take the station's frame again, up to the retry budget; then the camera has failed."""
+        self._rejected.append(reason)
+        self.recorder.event(f"station {self._station.index}: frame refused, {reason}", level="WARN")
+        self.progress.warn(f"station {self._station.index}: frame refused, {reason}")
+        if len(self._rejected) > self.settings.frames.retries:
+            raise FrameRejectedError("camera", f"station {self._station.index}: {len(self._rejected)} frames in a "
+                                               f"row refused ({'; '.join(self._rejected)})")
+        return Event.FRAME_REJECTED, reason
 
     def _retry_or_report(self, crossing_id: int, why: str) -> None:
         """A failed tie goes back to the end of this station's queue while attempts remain."""

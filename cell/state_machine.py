@@ -34,6 +34,7 @@ class Event(str, Enum):
     START = "start"                      # the next station's crossings are not known yet: capture it
     RESUME_STATION = "resume_station"    # the next station's crossings are known: plan what is left
     CAPTURED = "captured"
+    FRAME_REJECTED = "frame_rejected"    # the frame is stale, torn or biased: take another
     DETECTED = "detected"
     ORDERED = "ordered"                  # there are crossings to tie at this station
     NOTHING_TO_TIE = "nothing_to_tie"
@@ -56,6 +57,8 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     (State.IDLE, Event.RESUME_STATION): State.ORDER,
     (State.IDLE, Event.MAT_DONE): State.DONE,
     (State.CAPTURE, Event.CAPTURED): State.DETECT,
+    (State.CAPTURE, Event.FRAME_REJECTED): State.CAPTURE,
+    (State.DETECT, Event.FRAME_REJECTED): State.CAPTURE,
     (State.DETECT, Event.DETECTED): State.ORDER,
     (State.ORDER, Event.ORDERED): State.MOVE,
     (State.ORDER, Event.NOTHING_TO_TIE): State.NEXT_GRID,

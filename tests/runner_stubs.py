@@ -124,7 +124,8 @@ class StubArm:
 
 
 class StubCamera:
-    """A CameraPort returning a flat mat 700 mm below (depth uint16 mm); ``depth_override`` edits it."""
+    """A CameraPort returning a flat mat 700 mm below (depth uint16 mm, ±1 mm noise); ``depth_override``
+    edits it."""
 
     serial = "STUB-CAM"
 
@@ -144,7 +145,8 @@ class StubCamera:
         self.faults.check("camera.capture")
         self.frames += 1
         h, w = self.intrinsics.height, self.intrinsics.width
-        depth = np.full((h, w), int(CAMERA_HEIGHT_MM), dtype=np.uint16)
+        noise = np.random.default_rng(self.frames).integers(-1, 2, (h, w))  # a real sensor never repeats a frame
+        depth = (CAMERA_HEIGHT_MM + noise).astype(np.uint16)
         if self.depth_override is not None:
             self.depth_override(depth)
         return Capture(np.zeros((h, w, 3), np.uint8), depth, self.intrinsics, serial=self.serial,
@@ -320,5 +322,5 @@ class RunnerRig:
                                  stations=self.stations, planner=planner, detect=self.detector,
                                  journal=self.journal, recorder=self.recorder, run_dir=self.tmp,
                                  settings=self.settings, clock=lambda: 0.0, inspector=self.inspector,
-                                 operator=self.operator)
+                                 operator=self.operator, mat_top_z_mm=0.0)
         return self.current

@@ -159,3 +159,19 @@ def test_world_state_survives_reload(tmp_path: Path) -> None:
     again = SimWorld(rig, tmp_path / "w.json")
     assert again.score().ties_done == 1 and again.sim_time_s == 1.5
     assert again.has_wire_near(target + np.array([3.0, 0.0, 0.0]))
+
+
+def test_a_resume_refuses_a_journal_it_cannot_trust_and_offers_a_survey(default_run: Path, tmp_path: Path) -> None:
+    import shutil
+    import sqlite3
+
+    copy = tmp_path / "copy"
+    shutil.copytree(default_run, copy)
+    db = sqlite3.connect(copy / "journal.sqlite")
+    db.execute("UPDATE crossings SET state = 'planned' WHERE id = 3")  # someone "fixed" a tie by hand
+    db.commit()
+    db.close()
+    result = _cli("run", "--resume", str(copy))
+    assert result.returncode == 2
+    assert "can't be trusted" in result.stderr and f"rebar-cell run --resume {copy} --survey" in result.stderr
+    assert not list(copy.glob("run.part*.rrd"))  # nothing was started

@@ -14,7 +14,7 @@ import pytest
 from cell.acceptance import AcceptanceRules
 from cell.interlock import InterlockError
 from cell.journal import FoundCrossing, TieState
-from cell.runner import FrameMismatchError, RunnerSettings
+from cell.runner import FrameMismatchError, FrameRejectedError, RunnerSettings
 from cell.signals import JobTerminated
 from cell.state_machine import ACTIVE_STATES, TRANSITIONS, Event, State
 from drivers.errors import ArmFault, DeviceTimeoutError, GunJamError, GunTieUnconfirmedError, ProtectiveStopError
@@ -390,6 +390,65 @@ def test_a_resume_offers_a_failed_tie_again_and_reopens_its_station(tmp_path: Pa
     assert _run(rig) is State.DONE
     again = next(c for c in rig.journal.crossings() if c.id == cid)
     assert again.state is TieState.TIED and again.attempts == 2 and "offered again on resume" in again.note
+
+
+# -- frames unfit to tie from ------------------------------------------------------------------------------
+def test_a_stale_frame_is_taken_again(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    first = rig.camera.capture
+    frames: list[object] = []
+
+    def repeat_the_first_frame_once() -> object:
+        frame = first() if len(frames) != 1 else frames[0]
+        frames.append(frame)
+        return frame
+
+    rig.camera.capture = repeat_the_first_frame_once  # type: ignore[method-assign,assignment]
+    assert _run(rig) is State.DONE
+    _assert_every_crossing_tied_once(rig)
+    assert any("stale frame" in e for e in rig.recorder.events)
+
+
+def test_a_torn_frame_is_taken_again_and_a_camera_that_keeps_tearing_stops_the_job(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    torn = {"left": 1}
+
+    def tear(depth: np.ndarray) -> None:
+        if torn["left"]:
+            torn["left"] -= 1
+            depth[40:100, :] = 0
+
+    rig.camera.depth_override = tear
+    assert _run(rig) is State.DONE
+    assert any("half frame" in e for e in rig.recorder.events)
+    rig2 = _rig(tmp_path / "again")
+    rig2.camera.depth_override = lambda depth: depth.__setitem__((slice(0, 90), slice(None)), 0)
+    assert _run(rig2) is State.ABORTED
+    assert isinstance(rig2.last_runner.fault, FrameRejectedError)  # type: ignore[attr-defined]
+    assert rig2.camera.frames == 3 and rig2.gun.fired_at == []
+
+
+def test_a_depth_bias_burst_is_refused_not_tied_from(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    true_points = rig.detector.crossings.copy()
+    rig.detector.crossings = true_points + [0.0, 0.0, 25.0]  # the first frame's depth reads 25 mm short
+    seen = rig.detector.__call__
+
+    def biased_once(capture: object) -> object:
+        detection = seen(capture)  # type: ignore[arg-type]
+        rig.detector.crossings = true_points
+        return detection
+
+    rig.detector.__call__ = biased_once  # type: ignore[method-assign]
+    rig.current = None
+    runner = rig.runner()
+    runner.detect = biased_once  # type: ignore[assignment]
+    try:
+        assert runner.run() is State.DONE
+    finally:
+        WALKED.update((t.source, t.event) for t in runner.machine.history)
+    assert any("depth bias" in e for e in rig.recorder.events)
+    _assert_every_crossing_tied_once(rig)
 
 
 # -- the table, walked ----------------------------------------------------------------------------------
