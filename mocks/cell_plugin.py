@@ -30,6 +30,7 @@ from drivers.settings import (
     RelayGunSettings,
     Settings,
 )
+from mocks.faults import FaultDice, FaultPlan, FaultyArm, FaultyCamera, FaultyGun
 from mocks.gun_nose import GunNose
 from mocks.sim_cell import SimCell, SimOptions, build_sim_cell
 
@@ -52,6 +53,7 @@ class SimWorldSettings(Settings):
     render_seed: int = 1
     nose_radius_mm: Positive = 55.0
     nose_capture_mm: Positive = 5.0
+    faults: FaultPlan = FaultPlan()
 
     def options(self) -> SimOptions:
         return SimOptions(mat_seed=self.mat_seed, clutter_count=self.clutter_count,
@@ -102,16 +104,24 @@ class SimPlugin:
             self.cell = build_sim_cell(settings.options(), run_dir, external_flange_pose=external_arm.flange_pose,
                                        external_steady=lambda: external_arm.status().steady)
         self._stack = stack
+        plan = settings.faults
+        # Each part of a job draws its own faults: the world's tie count and clock tell the parts apart.
+        self.dice = None if plan.empty else FaultDice(
+            plan, (len(self.cell.world.ties), int(self.cell.world.sim_time_s * 1000)), log_dir=Path(run_dir))
 
     def camera(self) -> Any:
-        return self.cell.camera
+        return self.cell.camera if self.dice is None else FaultyCamera(self.cell.camera, self.dice)
 
     def arm(self) -> Any:
         if self.cell.arm is None:
             raise RuntimeError("the sim world was built on an external arm")
-        return self.cell.arm
+        return self.cell.arm if self.dice is None else FaultyArm(self.cell.arm, self.dice)
 
     def gun(self, settings: GunSettings) -> Any:
+        gun = self._gun(settings)
+        return gun if self.dice is None else FaultyGun(gun, self.dice, self.cell.gun.land_tie)
+
+    def _gun(self, settings: GunSettings) -> Any:
         if isinstance(settings, SimMcuGunSettings):
             from drivers.gun_mcu import McuGun
             from mocks.gun_firmware import McuFirmwareSim
