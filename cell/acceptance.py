@@ -1,10 +1,14 @@
-"""Which crossings a station takes: a pure policy, kept out of the runner so it can be tested by table.
+"""Which crossings a station takes, and which station ties each: a pure policy, tested by table.
 
-A station's detection sees more than it should tie. A crossing is taken when it is confident, clear of
-the image's rim (where a bar is clipped), and well inside this station's view, or, if no later station
-will see it well (its own station missed it), clear of a wider rim here. A crossing within the merge
-radius of one the job already knows is the same crossing seen again. Room for the gun's nose is
-checked on the depth image by ``vision.clearance``; this module only turns that result into a reason.
+A station's detection sees more than it should tie. A sighting counts when it is confident and clear of
+the image's rim (where a bar is clipped). Each crossing is tied from the station that has it well inside
+its view (its owner), where its estimate is best: the first station whose view holds it well, looking
+from this one on. A crossing first seen by an earlier station is recorded at once for its owner, so that
+a miss of the owner's own detection can't lose it; the owner's sighting, when it comes, refines its
+position. A crossing no station has well inside is taken where it is first seen clear of a wider rim.
+A sighting within the merge radius of a crossing the job knows is that crossing seen again. Room for the
+gun's nose is checked on the depth image by ``vision.clearance``; this module only turns that result
+into a reason.
 
 Frames: image pixels; base frame, mm, rad.
 """
@@ -61,35 +65,60 @@ class SeenCrossings:
 
 
 @dataclass(frozen=True)
+class KnownCrossing:
+    """A crossing the job already knows: its journal id, tie point (base, mm), owner station, and
+    whether it can still be refined (planned, not yet tied or skipped)."""
+
+    id: int
+    position_mm: NDArray[np.float64]
+    owner: int
+    open: bool
+
+
+@dataclass(frozen=True)
 class Acceptance:
-    """``accepted`` (N,): taken by this station; ``new``: the accepted ones the job did not know yet, in
-    detection order, with later sightings of one crossing dropped."""
+    """``accepted`` (N,): sightings that count; ``new``: (sighting, owner station index) for crossings the
+    job did not know, in detection order, one per crossing; ``refined``: (sighting, crossing id) where
+    this station is the owner of a known, still open crossing and its sighting replaces the estimate."""
 
     accepted: NDArray[np.bool_]
-    new: tuple[int, ...]
+    new: tuple[tuple[int, int], ...]
+    refined: tuple[tuple[int, int], ...] = ()
 
 
 def accept_crossings(seen: SeenCrossings, station: Station, later: Sequence[Station],
-                     known_base_mm: NDArray[np.float64], rules: AcceptanceRules) -> Acceptance:
-    """Which of a station's detections it takes, and which of those are new to the job."""
+                     known: Sequence[KnownCrossing], rules: AcceptanceRules) -> Acceptance:
+    """Which of a station's sightings count, which are new crossings (and who ties them), and which refine
+    a crossing this station owns."""
     if len(seen) == 0:
         return Acceptance(np.zeros(0, dtype=bool), ())
     width, height = seen.image_size
     points = seen.points_base_mm
-    seen_later = np.zeros(len(seen), dtype=bool)
+    owner = np.where(station.well_inside(points), station.index, -1)
     for other in later:
-        seen_later |= other.well_inside(points)
-    fallback = ~seen_later & _inside_image(seen.uv, width, height, rules.fallback_rim_factor * rules.edge_margin_px)
-    inside = _inside_image(seen.uv, width, height, rules.edge_margin_px) & (station.well_inside(points) | fallback)
-    accepted = inside & (seen.confidence >= rules.min_confidence)
-    taken = [np.asarray(known_base_mm, dtype=float).reshape(-1, 3)]
-    new: list[int] = []
+        owner = np.where((owner < 0) & other.well_inside(points), other.index, owner)
+    wide_rim = _inside_image(seen.uv, width, height, rules.fallback_rim_factor * rules.edge_margin_px)
+    owner = np.where((owner < 0) & wide_rim, station.index, owner)
+    accepted = (_inside_image(seen.uv, width, height, rules.edge_margin_px) & (owner >= 0)
+                & (seen.confidence >= rules.min_confidence))
+    known_points = np.array([k.position_mm for k in known]).reshape(-1, 3)
+    taken = [known_points]
+    new: list[tuple[int, int]] = []
+    refined: list[tuple[int, int]] = []
     for i in np.flatnonzero(accepted):
+        if len(known_points):
+            gaps = np.linalg.norm(known_points - points[i], axis=1)
+            k = int(np.argmin(gaps))
+            if gaps[k] <= rules.merge_radius_mm:
+                mine = known[k].owner == station.index and station.well_inside(points[i][None, :])[0]
+                if mine and known[k].open and all(j != known[k].id for _, j in refined):
+                    refined.append((int(i), known[k].id))
+                continue
         if _near_any(points[i], np.vstack(taken), rules.merge_radius_mm):
             continue
-        new.append(int(i))
+        new.append((int(i), int(owner[i])))
         taken.append(points[i][None, :])
-    return Acceptance(accepted, tuple(new))
+    return Acceptance(accepted, tuple(new), tuple(refined))
 
 
 def obstruction_reason(room: Clearance, params: ClearanceParams) -> str | None:

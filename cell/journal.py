@@ -66,13 +66,14 @@ class TieState(str, Enum):
 
 @dataclass(frozen=True)
 class FoundCrossing:
-    """A crossing as a station found it: tie point (base, mm), bar yaw (rad), confidence, and why it
-    must not be tied (None if it should be)."""
+    """A crossing as a station found it: tie point (base, mm), bar yaw (rad), confidence, why it must not
+    be tied (None if it should be), and the station that ties it (None: the one that found it)."""
 
     position_mm: NDArray[np.float64]
     yaw_rad: float
     confidence: float
     skip_reason: str | None = None
+    owner: int | None = None
 
 
 @dataclass(frozen=True)
@@ -201,22 +202,34 @@ class Journal:
         ids = []
         now = time.time()
         for c in crossings:
+            owner = station if c.owner is None else c.owner
             x, y, z = (float(v) for v in c.position_mm)
             state = TieState.PLANNED if c.skip_reason is None else TieState.SKIPPED
             cur = self._db.execute(
                 "INSERT INTO crossings (station, x_mm, y_mm, z_mm, yaw_rad, confidence, state, note, updated_at)"
                 " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (station, x, y, z, float(c.yaw_rad), float(c.confidence), state.value, c.skip_reason or "", now))
+                (owner, x, y, z, float(c.yaw_rad), float(c.confidence), state.value, c.skip_reason or "", now))
             ids.append(int(cur.lastrowid or 0))
-            self._event("crossing", {"id": ids[-1], "station": station, "x": x, "y": y, "z": z,
+            self._event("crossing", {"id": ids[-1], "station": owner, "x": x, "y": y, "z": z,
                                      "yaw": float(c.yaw_rad), "confidence": float(c.confidence),
                                      "state": state.value, "note": c.skip_reason or ""})
         return ids
 
-    def record_station_detections(self, station: int, crossings: Iterable[FoundCrossing]) -> list[int]:
-        """Add a station's new crossings and mark it captured, in one transaction (all or nothing)."""
+    def record_station_detections(self, station: int, crossings: Iterable[FoundCrossing],
+                                  refined: Iterable[tuple[int, FoundCrossing]] = ()) -> list[int]:
+        """Add a station's new crossings, replace the estimates of the planned crossings it ``refined``
+        (crossing id, its own sighting), and mark it captured, in one transaction (all or nothing)."""
         with self._transaction():
             ids = self._insert_crossings(station, crossings)
+            for crossing_id, sighting in refined:
+                x, y, z = (float(v) for v in sighting.position_mm)
+                changed = self._db.execute(
+                    "UPDATE crossings SET x_mm = ?, y_mm = ?, z_mm = ?, yaw_rad = ?, confidence = ? "
+                    "WHERE id = ? AND state = 'planned'",
+                    (x, y, z, float(sighting.yaw_rad), float(sighting.confidence), crossing_id)).rowcount
+                if changed == 1:
+                    self._event("refine", {"id": crossing_id, "x": x, "y": y, "z": z, "yaw": float(sighting.yaw_rad),
+                                           "confidence": float(sighting.confidence)})
             self._mark_station(station, "captured")
         return ids
 

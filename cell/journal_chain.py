@@ -81,6 +81,10 @@ class Replayed:
         elif kind == "crossing":
             self.crossings[int(p["id"])] = (int(p["station"]), p["x"], p["y"], p["z"], p["yaw"], p["confidence"],
                                             p["state"], p["note"], 0)
+        elif kind == "refine":
+            station, _, _, _, _, _, state, note, attempts = self.crossings[int(p["id"])]
+            self.crossings[int(p["id"])] = (station, p["x"], p["y"], p["z"], p["yaw"], p["confidence"], state, note,
+                                            attempts)
         elif kind == "move":
             station, x, y, z, yaw, conf, state, _, attempts = self.crossings[int(p["id"])]
             if state != p["from"]:

@@ -28,7 +28,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibration.calibration_file import CellCalibration
-from cell.acceptance import AcceptanceRules, SeenCrossings, accept_crossings, obstruction_reason
+from cell.acceptance import AcceptanceRules, KnownCrossing, SeenCrossings, accept_crossings, obstruction_reason
 from cell.devices import TieInspector
 from cell.evaluation import EvaluationPort
 from cell.frame_checks import FrameLimits, depth_bias_reason, stale_reason, torn_reason
@@ -258,18 +258,28 @@ class JobRunner:
             problem = depth_bias_reason(seen.points_base_mm, self.mat_top_z_mm, self.settings.frames)
             if problem:
                 return self._reject_frame(problem)
-        verdict = accept_crossings(seen, station, self.stations[self._station_pos + 1:],
-                                   self.journal.known_positions(), self.settings.acceptance)
+        known = [KnownCrossing(c.id, c.position_mm, c.station, c.state is TieState.PLANNED)
+                 for c in self.journal.crossings()]
+        verdict = accept_crossings(seen, station, self.stations[self._station_pos + 1:], known,
+                                   self.settings.acceptance)
         new = []
-        for i in verdict.new:
+        for i, owner in verdict.new:
             room = check_clearance(capture.depth, capture.intrinsics, detection.crossings[i], self.settings.clearance)
             reason = obstruction_reason(room, self.settings.clearance)
             if reason:
                 self.progress.warn(f"station {station.index}: crossing at "
                                    f"{np.round(seen.points_base_mm[i]).tolist()} skipped, {reason}")
             new.append(FoundCrossing(seen.points_base_mm[i], float(seen.yaw_base_rad[i]), float(seen.confidence[i]),
-                                     reason))
-        self.journal.record_station_detections(station.index, new)
+                                     reason, owner))
+        refined = [(crossing_id, FoundCrossing(seen.points_base_mm[i], float(seen.yaw_base_rad[i]),
+                                               float(seen.confidence[i]))) for i, crossing_id in verdict.refined]
+        self.journal.record_station_detections(station.index, new, refined)
+        for i, crossing_id in verdict.refined:  # the owner's own view decides whether the nose has room
+            room = check_clearance(capture.depth, capture.intrinsics, detection.crossings[i], self.settings.clearance)
+            reason = obstruction_reason(room, self.settings.clearance)
+            if reason:
+                self.journal.skip(crossing_id, note=reason)
+                self.progress.warn(f"station {station.index}: crossing {crossing_id} skipped, {reason}")
         self._rejected = []
         self.recorder.tick(self.clock())
         self.recorder.detections(station.index, seen.uv, seen.confidence.tolist(), seen.points_base_mm,

@@ -19,7 +19,7 @@ from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import Field
+from pydantic import BeforeValidator, Field
 
 from drivers.settings import (
     ArmSettings,
@@ -39,8 +39,13 @@ SIM_ENVELOPE_MAX_MM = (1250.0, 800.0, 800.0)
 """The safety box an integrator would configure for the simulated cell (base frame, mm)."""
 
 
+def _list_to_tuple(value: Any) -> Any:
+    return tuple(value) if isinstance(value, list) else value
+
+
 class SimWorldSettings(Settings):
-    """``[sim]``: which mat, how the camera misbehaves, the starting calibration, and the physical gun
+    """``[sim]``: which mat (``mat_size_mm``: its length along the mat's x and its width, the top layer's
+    extent), how the camera misbehaves, the starting calibration, and the physical gun
     nose that decides which crossings can really be tied (``nose_radius_mm``, ``nose_capture_mm``),
     configured apart from the cell's clearance policy in ``[gun]`` (whose default, 60 mm, keeps a 5 mm
     margin over this nose for the depth check's own error)."""
@@ -53,12 +58,14 @@ class SimWorldSettings(Settings):
     render_seed: int = 1
     nose_radius_mm: Positive = 55.0
     nose_capture_mm: Positive = 5.0
+    mat_size_mm: Annotated[tuple[Positive, Positive], BeforeValidator(_list_to_tuple)] = (1200.0, 800.0)
     faults: FaultPlan = FaultPlan()
 
     def options(self) -> SimOptions:
         return SimOptions(mat_seed=self.mat_seed, clutter_count=self.clutter_count,
                           missing_bar_fraction=self.missing_bar_fraction, artefacts=self.artefacts,
-                          render_seed=self.render_seed, nose=GunNose(self.nose_radius_mm, self.nose_capture_mm))
+                          render_seed=self.render_seed, nose=GunNose(self.nose_radius_mm, self.nose_capture_mm),
+                          mat_size_mm=self.mat_size_mm)
 
 
 class SimCameraSettings(CameraSettings):

@@ -37,12 +37,14 @@ class SimOptions:
     artefacts: str = "standard"
     render_seed: int = 1
     nose: GunNose = field(default_factory=GunNose)
+    mat_size_mm: tuple[float, float] = (1200.0, 800.0)
 
 
 def make_rig(options: SimOptions) -> SimRig:
     base = SimRig()
     spec: MatSpec = replace(base.mat_spec, seed=options.mat_seed, clutter_count=options.clutter_count,
-                            missing_bar_fraction=options.missing_bar_fraction)
+                            missing_bar_fraction=options.missing_bar_fraction, length_x_mm=options.mat_size_mm[0],
+                            width_y_mm=options.mat_size_mm[1])
     return replace(base, mat_spec=spec)
 
 

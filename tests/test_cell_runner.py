@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.acceptance import AcceptanceRules
+from cell.acceptance import AcceptanceRules, KnownCrossing
 from cell.interlock import InterlockError
 from cell.journal import FoundCrossing, TieState
 from cell.runner import FrameMismatchError, FrameRejectedError, RunnerSettings
@@ -111,10 +111,49 @@ def test_low_confidence_and_rim_crossings_are_not_taken() -> None:
                          points_base_mm=np.array([[0.0, 0, 0], [-525, 0, 0], [300, 0, 0], [140, 0, 0]]),
                          confidence=np.array([0.9, 0.9, 0.1, 0.9]), yaw_base_rad=np.zeros(4),
                          image_size=(160, 120))
-    known = np.array([[141.0, 0.0, 0.0]])
+    known = [KnownCrossing(7, np.array([141.0, 0.0, 0.0]), 0, True)]
     verdict = accept_crossings(seen, station(0, 0.0), [], known, AcceptanceRules())
     assert verdict.accepted.tolist() == [True, False, False, True]
-    assert verdict.new == (0,)  # the fourth is the known crossing seen again (within 25 mm)
+    assert verdict.new == ((0, 0),)  # the fourth is the known crossing seen again (within 25 mm) ...
+    assert verdict.refined == ((3, 7),)  # ... by its owner, whose sighting refines it
+
+
+def test_a_crossing_first_seen_early_is_recorded_for_the_station_that_ties_it() -> None:
+    """Seen at the rim of station 0 but well inside station 1: recorded now, owned by station 1; a
+    crossing no station holds well is taken where it is first seen clear of the wider rim."""
+    from cell.acceptance import SeenCrossings, accept_crossings
+
+    seen = SeenCrossings(uv=np.array([[135.0, 60.0], [80.0, 60.0]]),
+                         points_base_mm=np.array([[385.0, 0.0, 0.0], [0.0, 0.0, 0.0]]),
+                         confidence=np.array([0.9, 0.9]), yaw_base_rad=np.zeros(2), image_size=(160, 120))
+    verdict = accept_crossings(seen, station(0, 0.0), [station(1, 600.0)], [], AcceptanceRules())
+    assert verdict.new == ((0, 1), (1, 0))
+    alone = accept_crossings(seen, station(0, 0.0), [], [], AcceptanceRules())
+    assert alone.new == ((1, 0),)  # 385 is near the rim (u 135 > 160 - 1 - 3 * 20): nobody holds it well
+
+
+def test_a_crossing_the_owners_detection_misses_is_still_tied_from_the_early_sighting(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.stations = [station(0, 0.0), station(1, 700.0)]
+    seen = rig.detector.__call__
+    missed = np.array([390.0, 0.0, 0.0])  # seen by station 0 at its rim; station 1's detection misses it
+
+    def station_1_misses(capture: object) -> object:
+        detection = seen(capture)  # type: ignore[arg-type]
+        if rig.camera.frames == 2:
+            from vision.types import Detection
+            return Detection(tuple(c for c in detection.crossings if c.u > 40.0), detection.top_depth_mm, "stub")
+        return detection
+
+    rig.detector.crossings = np.vstack([rig.detector.crossings, missed])
+    runner = rig.runner()
+    runner.detect = station_1_misses  # type: ignore[assignment]
+    try:
+        assert runner.run() is State.DONE
+    finally:
+        WALKED.update((t.source, t.event) for t in runner.machine.history)
+    tied = {tuple(np.round(c.position_mm)): c.station for c in rig.journal.crossings(state=TieState.TIED)}
+    assert tied[(390.0, 0.0, 0.0)] == 1
 
 
 # -- resuming ---------------------------------------------------------------------------------------------

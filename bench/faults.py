@@ -1,0 +1,236 @@
+"""Fault campaign: randomized small jobs under injected faults, each resumed until done or refused.
+
+    python -m bench.faults --runs N --seed S --json OUT [--workers 2] [--keep DIR]
+
+Each run draws a small simulated mat and a fault plan (one to three kinds at seeded rates per
+opportunity, ``mocks.faults``), runs ``rebar-cell run`` in its own process (a SIGKILL must be able to
+kill it), and resumes it (confirming protective-stop unlocks, as an operator at the cell would) until
+it ends done, is refused, or runs out of parts. A journal-damage run has its journal damaged after the
+first part; a refused resume is then followed by the survey the refusal offers. The figures, from the
+simulator's wire state (the bench may read it; the product never does) and the job's own journal:
+
+- ``double_ties``: crossings with more than one wire;
+- ``lost_ties``: crossings the gun's nose could tie that carry no wire and that the job never reported
+  (skipped or failed, with a reason; or the whole job refused with its reason);
+- ``tracebacks``: parts that printed a Python traceback instead of a one-line error;
+- ``kinds``: how often each fault fired.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import sqlite3
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from mocks.faults import ALL_KINDS, JOURNAL_KINDS, PROCESS_KINDS, damage_journal, read_fault_log
+
+MAX_PARTS = 12
+PART_TIMEOUT_S = 600.0
+RATE_RANGE = {"default": (0.05, 0.25), "sigkill": (0.002, 0.01), "sigterm": (0.002, 0.01)}
+"""Per-opportunity rates: a tie or a move is an opportunity for a gun or arm fault; any device call one
+for a process signal (hundreds per part, hence the lower rates)."""
+
+
+@dataclass
+class RunOutcome:
+    index: int
+    kinds_planned: list[str]
+    parts: int
+    final: str
+    double_ties: int
+    lost_ties: int
+    tracebacks: int
+    fired: dict[str, int] = field(default_factory=dict)
+    seconds: float = 0.0
+    notes: list[str] = field(default_factory=list)
+
+
+def _plan(rng: np.random.Generator) -> tuple[dict[str, Any], list[str]]:
+    kinds = [str(k) for k in rng.choice(ALL_KINDS, size=int(rng.integers(1, 4)), replace=False)]
+    rates = {}
+    for kind in kinds:
+        if kind in JOURNAL_KINDS:
+            continue
+        lo, hi = RATE_RANGE.get(kind, RATE_RANGE["default"])
+        rates[kind] = round(float(rng.uniform(lo, hi)), 4)
+    return {"seed": int(rng.integers(1 << 30)), "rates": rates}, kinds
+
+
+def _config(rng: np.random.Generator, plan: dict[str, Any]) -> str:
+    size = [800.0, 600.0] if rng.random() < 0.7 else [1000.0, 700.0]
+    lines = ["[sim]", f"mat_seed = {int(rng.integers(1 << 20))}", f"render_seed = {int(rng.integers(1 << 20))}",
+             f"clutter_count = {int(rng.integers(0, 2))}", f"mat_size_mm = [{size[0]}, {size[1]}]",
+             "[sim.faults]", f"seed = {plan['seed']}", "[sim.faults.rates]"]
+    lines += [f"{kind} = {rate}" for kind, rate in plan["rates"].items()]
+    return "\n".join(lines) + "\n"
+
+
+def _cli(*args: str) -> subprocess.CompletedProcess[str]:
+    try:
+        return subprocess.run([sys.executable, "-m", "cell.cli", *args], capture_output=True, text=True,
+                              timeout=PART_TIMEOUT_S, env={**os.environ, "PYTHONWARNINGS": "ignore"})
+    except subprocess.TimeoutExpired as exc:
+        return subprocess.CompletedProcess(exc.cmd, -9, str(exc.stdout or ""), f"timed out: {exc.stderr or ''}")
+
+
+def run_one(index: int, seed: int, work: Path) -> RunOutcome:
+    """One randomized job, resumed until it ends; scored from the sim's wire state and the journal."""
+    started = time.perf_counter()
+    rng = np.random.default_rng([seed, index])
+    plan, kinds = _plan(rng)
+    folder = work / f"run{index:04d}"
+    folder.mkdir(parents=True)
+    config = folder / "cell.toml"
+    config.write_text(_config(rng, plan))
+    run_dir = folder / "job"
+    outcome = RunOutcome(index, kinds, 0, "", 0, 0, 0)
+    result = _cli("run", "--config", str(config), "--run-dir", str(run_dir))
+    outcome.parts, refused = 1, False
+    outcome.tracebacks += "Traceback" in result.stderr
+    if "journal_damage" in kinds and result.returncode != 0 and (run_dir / "journal.sqlite").exists():
+        how = ("truncate_wal", "garbage", "foreign")[int(rng.integers(3))]
+        foreign = _foreign_journal(work, index) if how == "foreign" else None
+        damage_journal(run_dir, how, rng, foreign)  # type: ignore[arg-type]
+        outcome.notes.append(f"journal damaged: {how}")
+    while result.returncode != 0 and outcome.parts < MAX_PARTS and run_dir.exists():
+        if "can't be trusted" in result.stderr:
+            refused = True
+            result = _cli("run", "--resume", str(run_dir), "--survey", "--unlock-protective-stop")
+        else:
+            result = _cli("run", "--resume", str(run_dir), "--unlock-protective-stop")
+        outcome.parts += 1
+        outcome.tracebacks += "Traceback" in result.stderr
+        if result.returncode == 2 and "can't be trusted" not in result.stderr and "--survey" not in " ".join(
+                str(a) for a in result.args):
+            outcome.notes.append(result.stderr.strip().splitlines()[-1] if result.stderr.strip() else "exit 2")
+            break
+    outcome.final = "done" if result.returncode == 0 else ("refused" if refused else f"exit {result.returncode}")
+    if not run_dir.exists():
+        outcome.final = "not started"
+    else:
+        outcome.double_ties, outcome.lost_ties = _score(run_dir, refused=outcome.final == "refused")
+        outcome.fired = _fired(run_dir)
+    outcome.seconds = time.perf_counter() - started
+    return outcome
+
+
+def _foreign_journal(work: Path, index: int) -> Path:
+    """Another job's run folder, whose journal a person might copy in by mistake."""
+    other = work / f"foreign{index:04d}"
+    if not (other / "job" / "journal.sqlite").exists():
+        _cli("run", "--config", str(_small_config(other)), "--run-dir", str(other / "job"))
+    return other / "job"
+
+
+def _small_config(folder: Path) -> Path:
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / "cell.toml"
+    path.write_text("[sim]\nmat_size_mm = [800.0, 600.0]\nclutter_count = 0\n")
+    return path
+
+
+def _fired(run_dir: Path) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for entry in read_fault_log(run_dir):
+        out[entry["kind"]] = out.get(entry["kind"], 0) + 1
+    return out
+
+
+def _score(run_dir: Path, refused: bool) -> tuple[int, int]:
+    """(double ties, lost ties) from the sim's wire state and the journal's reports. A job whose resume
+    was refused told the operator why, for every crossing it had not tied: none of them is lost."""
+    from mocks.cell_plugin import SimWorldSettings
+    from mocks.sim_cell import make_rig
+    from mocks.sim_world import SimWorld
+
+    run = json.loads((run_dir / "run.json").read_text())
+    settings = SimWorldSettings.model_validate(run["config"]["sim"])
+    state = run_dir / "sim_world.json"
+    with tempfile.TemporaryDirectory() as tmp:
+        copy = Path(tmp) / "w.json"
+        shutil.copy2(state, copy)
+        world = SimWorld(make_rig(settings.options()), copy, settings.options().nose)
+    score = world.score()
+    if refused:
+        return score.double_ties, 0
+    reported = _reported_positions(run_dir)
+    untied = [c for c in world.nose.reachable(world.mat) if c.index not in world.tied_crossings()]
+    tree = cKDTree(reported) if len(reported) else None
+    lost = 0
+    for crossing in untied:
+        point = (world.mat.T_base_mat @ np.array([*crossing.tie_point_mm, 1.0]))[:3]
+        lost += tree is None or tree.query(point)[0] > 25.0
+    return score.double_ties, lost
+
+
+def _reported_positions(run_dir: Path) -> np.ndarray:
+    """Crossings the journal reports as not tied, with a reason (skipped or failed)."""
+    try:
+        db = sqlite3.connect(f"file:{run_dir / 'journal.sqlite'}?mode=ro", uri=True)
+        rows = db.execute("SELECT x_mm, y_mm, z_mm FROM crossings WHERE state IN ('skipped', 'failed') "
+                          "AND note != ''").fetchall()
+        db.close()
+    except sqlite3.DatabaseError:
+        return np.zeros((0, 3))
+    return np.array(rows, dtype=float).reshape(-1, 3)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="python -m bench.faults", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--runs", type=int, default=20, help="randomized jobs (default 20)")
+    parser.add_argument("--seed", type=int, default=0, help="campaign seed")
+    parser.add_argument("--json", type=Path, help="write the figures here")
+    parser.add_argument("--workers", type=int, default=2, help="jobs run at once (default 2)")
+    parser.add_argument("--keep", type=Path, help="keep every run folder under this folder")
+    args = parser.parse_args(argv)
+    work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="rebar-faults-"))
+    work.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    outcomes: list[RunOutcome] = []
+    with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
+        futures = [pool.submit(run_one, i, args.seed, work) for i in range(args.runs)]
+        for future in futures:
+            outcome = future.result()
+            outcomes.append(outcome)
+            flag = "" if not (outcome.double_ties or outcome.lost_ties or outcome.tracebacks) else "  <-- PROBLEM"
+            print(f"run {outcome.index:4d}: {outcome.final:9s} parts {outcome.parts:2d} double {outcome.double_ties} "
+                  f"lost {outcome.lost_ties} tracebacks {outcome.tracebacks} faults {outcome.fired} "
+                  f"({outcome.seconds:.0f} s){flag}", flush=True)
+    kinds: dict[str, int] = {kind: 0 for kind in ALL_KINDS}
+    for outcome in outcomes:
+        for kind, count in outcome.fired.items():
+            kinds[kind] += count
+        if any(note.startswith("journal damaged") for note in outcome.notes):
+            kinds["journal_damage"] += 1
+    figures = {
+        "runs": len(outcomes), "seed": args.seed,
+        "double_ties": sum(o.double_ties for o in outcomes), "lost_ties": sum(o.lost_ties for o in outcomes),
+        "tracebacks": sum(o.tracebacks for o in outcomes), "kinds": kinds,
+        "finals": {f: sum(1 for o in outcomes if o.final == f) for f in sorted({o.final for o in outcomes})},
+        "parts": sum(o.parts for o in outcomes), "seconds": round(time.perf_counter() - started, 1),
+        "problem_runs": [o.__dict__ for o in outcomes if o.double_ties or o.lost_ties or o.tracebacks],
+        "process_kinds": list(PROCESS_KINDS),
+    }
+    print(json.dumps({k: v for k, v in figures.items() if k != "problem_runs"}, indent=1))
+    if args.json:
+        args.json.write_text(json.dumps(figures, indent=1))
+    if not args.keep:
+        shutil.rmtree(work, ignore_errors=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
