@@ -118,7 +118,7 @@ class Journal:
             else:
                 self._verify(job_id)
         except sqlite3.DatabaseError as exc:
-            raise JournalDamaged(f"{self.path}: not a readable journal ({exc})") from None
+            raise JournalDamaged(f"{self.path} can't be trusted: not a readable journal ({exc})") from None
         self.job_id = str(self.get_meta("job_id"))
 
     def _create(self, job_id: str) -> None:
