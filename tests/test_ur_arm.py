@@ -203,12 +203,12 @@ def test_target_beyond_reach_protective_stops_on_the_controller(arm: URArm, fake
 
 def test_target_beyond_reach_is_refused_by_the_driver_when_it_knows_the_reach(fake: FakeControllerProcess,
                                                                               shared_arm: URArm) -> None:
-    shared_arm._reach = ReachSphere(RIG.shoulder_mm, RIG.reach_mm)
+    shared_arm._motion.reach = ReachSphere(RIG.shoulder_mm, RIG.reach_mm)
     try:
         with pytest.raises(ReachError, match="beyond the 1300 mm reach"):
             shared_arm.move_path([PathWaypoint(tool_down_pose([1400.0, 0.0, 400.0]), 250.0, 1200.0)])
     finally:
-        shared_arm._reach = None
+        shared_arm._motion.reach = None
     assert fake.state()["safety_mode"] == "NORMAL"
 
 
@@ -283,7 +283,7 @@ def test_stall_during_a_move_raises_and_stops_the_arm(arm: URArm, fake: FakeCont
 def test_dropped_connection_is_rebuilt(arm: URArm, fake: FakeControllerProcess) -> None:
     reconnects = arm.reconnects
     fake.fault("drop")
-    _wait(lambda: arm._receive is None or not arm._receive.isConnected())
+    _wait(lambda: arm._link.receive is None or not arm._link.receive.isConnected())
     arm.move_linear(_offset_by(arm.tcp_pose(), 15.0), 200.0, 1000.0)
     assert arm.reconnects == reconnects + 1
 
