@@ -61,10 +61,23 @@ class URDashboard:
                 return str(client.receive()).strip()
             except RuntimeError as exc:
                 if attempt == 2:
-                    raise DeviceNotConnectedError(DEVICE, f"dashboard on {self.host}: {exc}") from exc
-                client.disconnect()
-                client.connect(self._timeout_ms)
+                    raise DeviceNotConnectedError(DEVICE, f"dashboard on {self.host}: {command!r} failed again "
+                                                          f"after a reconnect: {exc}") from exc
+                log.warning("dashboard on %s dropped (%s); reconnecting once", self.host, exc)
+                self._reconnect(client, command, exc)
         raise AssertionError("unreachable")
+
+    def _reconnect(self, client: Any, command: str, why: RuntimeError) -> None:
+        """Reconnect ``client``; it stays the client, so a later call tries again once the server is back."""
+        try:
+            client.disconnect()
+            client.connect(self._timeout_ms)
+        except RuntimeError as exc:  # ur_rtde raises bare RuntimeErrors ("End of file", "Connection refused")
+            raise DeviceNotConnectedError(DEVICE, f"dashboard on {self.host} dropped during {command!r} ({why}) "
+                                                  f"and the reconnect failed: {exc}") from exc
+        if not client.isConnected():
+            raise DeviceNotConnectedError(DEVICE, f"dashboard on {self.host} dropped during {command!r} ({why}) "
+                                                  "and did not accept a reconnect")
 
     def disconnect(self) -> None:
         """Close the connection; never raises (closing must not mask the error that led here)."""

@@ -297,6 +297,14 @@ def test_drop_during_a_linear_move_resumes_it_on_the_line(arm: URArm, fake: Fake
     np.testing.assert_allclose(arm.tcp_pose(), target, atol=0.01)
 
 
+def test_failing_dashboard_reconnect_is_a_device_error(arm: URArm, fake: FakeControllerProcess) -> None:
+    fake.fault("dashboard_offline", 1.0)  # the dashboard drops and refuses to greet for 1 s
+    with pytest.raises(DeviceNotConnectedError, match="dashboard on .*reconnect"):
+        arm.release_brakes()  # RUNNING already: it only closes the safety popup, over the dashboard
+    time.sleep(1.1)
+    arm.release_brakes()  # the dashboard is back: the next call reconnects
+
+
 def test_lost_controller_raises_not_connected(shared_arm: URArm) -> None:
     with launch(time_scale=TIME_SCALE) as own, URArm(own.host, reconnect_attempts=2,
                                                      reconnect_backoff_s=0.05) as arm:

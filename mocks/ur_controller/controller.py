@@ -37,6 +37,7 @@ class FakeController:
         self._program_lock = threading.Lock()
         self.stopped = threading.Event()
         self._offline_until = 0.0
+        self._dashboard_offline_until = 0.0
         self._listeners: list[Listener] = []
 
     # ----- lifecycle ---------------------------------------------------------------------------------
@@ -64,9 +65,13 @@ class FakeController:
         self.model.power_off()
         self.stopped.set()
 
-    def drop_connections(self) -> int:
-        """Close every client connection except the fault port's (the listeners keep accepting)."""
-        return sum(lst.drop_all() for lst in self._listeners if lst.name != "control")
+    def drop_connections(self, only: str | None = None) -> int:
+        """Close every client connection except the fault port's (the listeners keep accepting).
+
+        ``only`` names one listener ("rtde", "dashboard", "script") to drop alone.
+        """
+        return sum(lst.drop_all() for lst in self._listeners
+                   if lst.name != "control" and (only is None or lst.name == only))
 
     # ----- programs ------------------------------------------------------------------------------------
     def run_script(self, script: str) -> None:
@@ -129,7 +134,7 @@ class FakeController:
 
     # ----- dashboard -----------------------------------------------------------------------------------
     def _serve_dashboard(self, sock: socket.socket) -> None:
-        if time.monotonic() < self._offline_until:
+        if time.monotonic() < max(self._offline_until, self._dashboard_offline_until):
             return
         sock.sendall(b"Connected: Universal Robots Dashboard Server\n")
         reader = sock.makefile("r", encoding="utf-8", newline="\n")
@@ -238,6 +243,9 @@ class FakeController:
             case ["fault", "offline", seconds]:
                 self._offline_until = time.monotonic() + float(seconds)
                 return f"ok dropped {self.drop_connections()}"
+            case ["fault", "dashboard_offline", seconds]:
+                self._dashboard_offline_until = time.monotonic() + float(seconds)
+                return f"ok dropped {self.drop_connections('dashboard')}"
             case ["teach_push", dx, dy, dz]:
                 if not m.hand_guide(np.array([float(dx), float(dy), float(dz)])):
                     raise ValueError("the arm is not in teach mode (or is moving)")
@@ -245,7 +253,7 @@ class FakeController:
                 pass
             case _:
                 raise ValueError(f"unknown command {line!r}; try: state, fault protective_stop|estop|drop|"
-                                 "stall_stream <s>|offline <s>, clear estop, teach_push <dx> <dy> <dz>, shutdown")
+                                 "stall_stream <s>|offline <s>|dashboard_offline <s>, clear estop, teach_push <dx> <dy> <dz>, shutdown")
         return "ok"
 
     def emergency_stopped(self) -> bool:
