@@ -25,7 +25,11 @@ class RobotMode(IntEnum):
 
 
 class SafetyMode(IntEnum):
-    """RTDE ``safety_mode``; the dashboard's ``safetystatus`` answers ``Safetystatus: <name>``."""
+    """RTDE ``safety_mode`` and ``safety_status``; the dashboard answers ``Safetystatus: <name>``.
+
+    ``safety_status`` (e-Series) has two values ``safety_mode`` lacks: 12 and 13, which ``safety_mode``
+    reports as SAFEGUARD_STOP.
+    """
 
     NORMAL = 1
     REDUCED = 2
@@ -43,6 +47,9 @@ class SafetyMode(IntEnum):
 
 
 EMERGENCY_SAFETY_MODES = frozenset({SafetyMode.SYSTEM_EMERGENCY_STOP, SafetyMode.ROBOT_EMERGENCY_STOP})
+#: The safety modes in which a program runs and the arm moves. REDUCED is a normal operating mode with
+#: lower limits (speed, force, momentum), entered by a safety input or a safety plane, not a stop.
+MOTION_SAFETY_MODES = frozenset({SafetyMode.NORMAL, SafetyMode.REDUCED})
 
 
 class RuntimeState(IntEnum):

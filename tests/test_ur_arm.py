@@ -31,6 +31,9 @@ from mocks.ur_controller import FakeControllerProcess, launch
 
 TIME_SCALE = 20.0
 RIG = SimRig()
+#: The fake settles within ±0.03 mm per axis of each target, as a real arm does (its repeatability),
+#: so poses are compared to the driver's own arrival tolerance, never exactly.
+POSE_TOL_MM = 0.1
 
 
 def _wait(condition: Callable[[], bool], timeout_s: float = 5.0) -> None:
@@ -80,8 +83,9 @@ def test_urarm_is_an_arm_port(arm: URArm) -> None:
 
 def test_pose_reads_in_mm_and_matches_the_controller(arm: URArm, fake: FakeControllerProcess) -> None:
     T = arm.tcp_pose()
-    np.testing.assert_allclose(T, np.asarray(fake.state()["T_base_tcp"]), atol=1e-9)
-    np.testing.assert_allclose(T, tool_down_pose([600.0, -100.0, 400.0]), atol=1e-9)
+    np.testing.assert_allclose(T, np.asarray(fake.state()["actual_T_base_tcp"]), atol=0.01)  # sample jitter only
+    np.testing.assert_allclose(T, tool_down_pose([600.0, -100.0, 400.0]), atol=POSE_TOL_MM)
+    assert not np.allclose(T, tool_down_pose([600.0, -100.0, 400.0]), atol=1e-6)  # a real arm is never exact
     assert arm.current_tool == Tool.FLANGE
 
 
@@ -89,8 +93,8 @@ def test_move_linear_arrives_at_the_target(arm: URArm, fake: FakeControllerProce
     target = make_transform(rot_z(0.3) @ np.diag([1.0, -1.0, -1.0]), [650.0, 20.0, 350.0])
     arm.move_linear(target, 250.0, 1200.0)
     T = arm.tcp_pose()
-    assert np.linalg.norm(T[:3, 3] - target[:3, 3]) < 0.01
-    assert rotation_angle_deg(T[:3, :3], target[:3, :3]) < 0.01
+    assert np.linalg.norm(T[:3, 3] - target[:3, 3]) < POSE_TOL_MM
+    assert rotation_angle_deg(T[:3, :3], target[:3, :3]) < 0.05
     assert arm.status().steady
     assert not fake.state()["moving"]
 
@@ -102,7 +106,7 @@ def test_move_path_passes_the_waypoints_and_ends_on_the_last(arm: URArm, fake: F
     paths_before = fake.state()["commands"].get("45", 0)
     arm.move_path(waypoints)
     assert fake.state()["commands"]["45"] == paths_before + 1
-    assert np.linalg.norm(arm.tcp_pose()[:3, 3] - corners[-1][:3, 3]) < 0.05  # 6-digit script precision
+    assert np.linalg.norm(arm.tcp_pose()[:3, 3] - corners[-1][:3, 3]) < POSE_TOL_MM
 
 
 def test_select_tool_sets_the_tcp_and_flange_pose_stays_exact(arm: URArm, fake: FakeControllerProcess) -> None:
@@ -111,8 +115,8 @@ def test_select_tool_sets_the_tcp_and_flange_pose_stays_exact(arm: URArm, fake: 
     arm.select_tool(Tool.CAMERA, T_flange_tool)
     state = fake.state()
     np.testing.assert_allclose(np.asarray(state["T_flange_tcp"]), T_flange_tool, atol=1e-9)
-    _wait(lambda: np.allclose(arm.tcp_pose(), flange_before @ T_flange_tool, atol=1e-6))
-    np.testing.assert_allclose(arm.flange_pose(), np.asarray(state["T_base_flange"]), atol=1e-6)
+    _wait(lambda: np.allclose(arm.tcp_pose(), flange_before @ T_flange_tool, atol=0.02))
+    np.testing.assert_allclose(arm.flange_pose(), np.asarray(state["T_base_flange"]), atol=POSE_TOL_MM)
     assert arm.current_tool == Tool.CAMERA
 
 
@@ -121,10 +125,10 @@ def test_moves_with_a_tool_put_the_tool_on_the_target(arm: URArm, fake: FakeCont
     target = tool_down_pose([700.0, 50.0, 150.0], yaw_rad=0.5)
     arm.move_linear(target, 300.0, 1500.0)
     state = fake.state()
-    np.testing.assert_allclose(np.asarray(state["T_base_tcp"]), target, atol=1e-6)
+    np.testing.assert_allclose(np.asarray(state["T_base_tcp"]), target, atol=1e-6)  # the commanded pose
     # the flange sits 260 mm above the gun tip, along the tool's (downward) z axis
-    np.testing.assert_allclose(arm.flange_pose()[:3, 3], [700.0, 50.0, 410.0], atol=1e-6)
-    np.testing.assert_allclose(arm.flange_pose(), np.asarray(state["T_base_flange"]), atol=1e-6)
+    np.testing.assert_allclose(arm.flange_pose()[:3, 3], [700.0, 50.0, 410.0], atol=POSE_TOL_MM)
+    np.testing.assert_allclose(arm.flange_pose(), np.asarray(state["T_base_flange"]), atol=POSE_TOL_MM)
 
 
 def test_teach_mode_follows_the_hand_and_refuses_moves(arm: URArm, fake: FakeControllerProcess) -> None:
@@ -133,7 +137,7 @@ def test_teach_mode_follows_the_hand_and_refuses_moves(arm: URArm, fake: FakeCon
     try:
         assert fake.state()["teach_mode"]
         fake.command("teach_push 0 25 0")
-        _wait(lambda: arm.tcp_pose()[1, 3] == pytest.approx(before[1, 3] + 25.0))
+        _wait(lambda: arm.tcp_pose()[1, 3] == pytest.approx(before[1, 3] + 25.0, abs=0.02))
         with pytest.raises(ArmFault, match="teach mode"):
             arm.move_linear(before, 100.0, 500.0)
     finally:
@@ -177,7 +181,7 @@ def test_protective_stop_raises_and_needs_an_unlock(arm: URArm, fake: FakeContro
     assert arm.status().protective_stop
     _unlock_when_allowed(arm, fake)
     arm.move_linear(_offset_by(home, 30.0), 200.0, 1000.0)
-    assert arm.tcp_pose()[0, 3] == pytest.approx(home[0, 3] + 30.0, abs=0.01)
+    assert arm.tcp_pose()[0, 3] == pytest.approx(home[0, 3] + 30.0, abs=POSE_TOL_MM)
 
 
 def test_protective_stop_during_a_move_raises_at_once(arm: URArm, fake: FakeControllerProcess) -> None:
@@ -197,7 +201,7 @@ def test_target_beyond_reach_protective_stops_on_the_controller(arm: URArm, fake
     with pytest.raises(ProtectiveStopError):
         arm.move_linear(far, 250.0, 1200.0)
     assert "beyond reach" in " ".join(fake.state()["log"])
-    assert arm.tcp_pose()[0, 3] == pytest.approx(600.0)  # it never moved
+    assert arm.tcp_pose()[0, 3] == pytest.approx(600.0, abs=POSE_TOL_MM)  # it never moved
     _unlock_when_allowed(arm, fake)
 
 
@@ -294,7 +298,7 @@ def test_drop_during_a_linear_move_resumes_it_on_the_line(arm: URArm, fake: Fake
     threading.Timer(0.2, fake.fault, args=("drop",)).start()
     arm.move_linear(target, 20.0, 1000.0)  # 15 s of simulated motion, 0.75 s in real time
     assert arm.reconnects == reconnects + 1  # the drop came mid-move
-    np.testing.assert_allclose(arm.tcp_pose(), target, atol=0.01)
+    np.testing.assert_allclose(arm.tcp_pose(), target, atol=POSE_TOL_MM)
 
 
 def test_failing_dashboard_reconnect_is_a_device_error(arm: URArm, fake: FakeControllerProcess) -> None:

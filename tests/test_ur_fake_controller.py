@@ -7,6 +7,7 @@ real client accepts it here, the driver's tests exercise the real client code pa
 from __future__ import annotations
 
 import math
+import re
 import subprocess
 import sys
 import time
@@ -19,11 +20,15 @@ import pytest
 import rtde_control
 import rtde_io
 import rtde_receive
+from scipy.spatial.transform import Rotation
 
 from calibration.transforms import tool_down_pose
 from mocks.ur_controller import FakeControllerError, FakeControllerProcess, controller_args, launch
 
 UNLOCK_DELAY_S = 40.0
+#: The fake reports a real arm's noise: settled poses within ±0.03 mm per axis of the target, and
+#: micrometre jitter per sample. Comparisons allow 0.1 mm (1e-4 m), the project driver's tolerance.
+POSE_TOL_M = 1e-4
 EXAMPLE = Path(__file__).resolve().parents[1] / "examples" / "ur_rtde_plain.py"
 
 
@@ -60,10 +65,13 @@ def test_acceptance_read_pose_movel_50mm_and_robotmode(clients: tuple) -> None:
     target = list(before)
     target[0] += 0.050
     assert control.moveL(target, 0.25, 1.2)
-    _wait(lambda: abs(receive.getActualTCPPose()[0] - target[0]) < 1e-9)
+    _wait(lambda: abs(receive.getActualTCPPose()[0] - target[0]) < POSE_TOL_M and control.isSteady())
     after = receive.getActualTCPPose()
-    assert math.dist(before[:3], after[:3]) == pytest.approx(0.050, abs=1e-9)
-    assert after[3:] == pytest.approx(before[3:], abs=1e-12)
+    assert math.dist(before[:3], after[:3]) == pytest.approx(0.050, abs=POSE_TOL_M)
+    # Compare rotations, not rotation vectors: tool-down is a half turn, and a noisy half turn's
+    # rotation vector flips sign from one sample to the next (on a real UR too).
+    turned = Rotation.from_rotvec(after[3:]) * Rotation.from_rotvec(before[3:]).inv()
+    assert turned.magnitude() < 1e-3
     assert dashboard.robotmode() == "Robotmode: RUNNING"
 
 
@@ -73,7 +81,9 @@ def test_plain_example_script_passes_against_the_fake() -> None:
         result = subprocess.run([sys.executable, str(EXAMPLE), own.host], capture_output=True, text=True,
                                 timeout=60)
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "moved 50.000 mm; dashboard: Robotmode: RUNNING" in result.stdout
+    moved = re.search(r"moved (\d+\.\d+) mm; dashboard: Robotmode: RUNNING", result.stdout)
+    assert moved is not None, result.stdout
+    assert float(moved.group(1)) == pytest.approx(50.0, abs=0.1)
 
 
 def test_receive_interface_serves_its_default_variables(clients: tuple, fake: FakeControllerProcess) -> None:
@@ -85,7 +95,8 @@ def test_receive_interface_serves_its_default_variables(clients: tuple, fake: Fa
     t0 = receive.getTimestamp()
     _wait(lambda: receive.getTimestamp() > t0)
     state = fake.state()
-    assert receive.getActualTCPPose()[:3] == pytest.approx([v / 1000 for v in state["tcp_mm"]], abs=1e-9)
+    actual_mm = np.asarray(state["actual_T_base_tcp"])[:3, 3]
+    assert receive.getActualTCPPose()[:3] == pytest.approx((actual_mm / 1000).tolist(), abs=1e-5)  # jitter only
 
 
 def test_path_moves_with_blends_end_on_the_last_waypoint(clients: tuple, fake: FakeControllerProcess) -> None:
@@ -101,21 +112,21 @@ def test_path_moves_with_blends_end_on_the_last_waypoint(clients: tuple, fake: F
     before = fake.state()["commands"].get("45", 0)
     assert control.moveL(path)
     assert fake.state()["commands"]["45"] == before + 1
-    _wait(lambda: receive.getActualTCPPose()[:2] == pytest.approx([start[0], start[1] + 0.04], abs=1e-6))
+    _wait(lambda: receive.getActualTCPPose()[:2] == pytest.approx([start[0], start[1] + 0.04], abs=POSE_TOL_M))
     assert control.isSteady()
 
 
 def test_movej_setTcp_and_tcp_offset_read_back(clients: tuple) -> None:
     receive, control, _ = clients
     assert control.moveJ([0.2, 0.7, 0.35, math.pi, 0.0, 0.0], 1.0, 2.0)
-    _wait(lambda: receive.getActualQ()[0] == pytest.approx(0.2, abs=1e-9))
+    _wait(lambda: receive.getActualQ()[0] == pytest.approx(0.2, abs=1e-3) and control.isSteady())
     flange = receive.getActualTCPPose()
     assert control.setTcp([0.0, 0.0, 0.2, 0.0, 0.0, 0.0])
     assert control.getTCPOffset() == pytest.approx([0.0, 0.0, 0.2, 0.0, 0.0, 0.0])
     # the tool points down, so a 200 mm TCP offset along tool z is 200 mm lower in base z
-    _wait(lambda: receive.getActualTCPPose()[2] == pytest.approx(flange[2] - 0.2, abs=1e-9))
+    _wait(lambda: receive.getActualTCPPose()[2] == pytest.approx(flange[2] - 0.2, abs=1e-5))
     assert control.setTcp([0.0] * 6)
-    _wait(lambda: receive.getActualTCPPose()[2] == pytest.approx(flange[2], abs=1e-9))
+    _wait(lambda: receive.getActualTCPPose()[2] == pytest.approx(flange[2], abs=1e-5))
 
 
 def test_async_move_can_be_stopped_with_stopl(clients: tuple) -> None:
@@ -206,12 +217,12 @@ def test_start_pose_and_reach_come_from_the_command_line() -> None:
         control = rtde_control.RTDEControlInterface(own.host)
         try:
             pose = receive.getActualTCPPose()
-            assert pose[:3] == pytest.approx([0.45, 0.12, 0.3], abs=1e-9)
+            assert pose[:3] == pytest.approx([0.45, 0.12, 0.3], abs=POSE_TOL_M)
             far = list(pose)
             far[0] = 0.75  # 0.77 m from the shoulder: beyond this fake's 700 mm reach
             assert not control.moveL(far, 0.25, 1.2)
             _wait(receive.isProtectiveStopped)  # this stream may lag the control interface's by a sample
-            assert receive.getActualTCPPose()[0] == pytest.approx(0.45)
+            assert receive.getActualTCPPose()[0] == pytest.approx(0.45, abs=POSE_TOL_M)
         finally:
             control.disconnect()
             receive.disconnect()

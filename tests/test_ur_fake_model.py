@@ -9,9 +9,13 @@ import numpy as np
 import pytest
 
 from calibration.transforms import make_transform, rot_z, tool_down_pose
+from drivers.ur_codes import RobotMode, RuntimeState, SafetyMode
 from mocks.ur_controller.kinematics import ReachLimit, flange_from_joints, joints_from_flange
-from mocks.ur_controller.motion import Trapezoid, linear_motion
-from mocks.ur_controller.program import parse_script
+from mocks.ur_controller.model import ModelConfig, RobotModel, default_flange_pose
+from mocks.ur_controller.motion import PolylineCurve, Trapezoid, linear_motion
+from mocks.ur_controller.program import ControlProgram, ScriptError, check_blends, parse_script
+from mocks.ur_controller.realtime import pack_packet, unpack_packet
+from mocks.ur_controller.rtde_view import NoiseModel
 from mocks.ur_controller.wire import Recipe, input_type, output_type
 
 
@@ -111,3 +115,75 @@ def test_parse_script_finds_offset_and_injected_path() -> None:
     assert offset == 24
     assert [e.target[0] for e in path] == [0.6, 0.65]
     assert path[0].blend == 0.01 and path[1].blend == 0.0 and path[0].is_pose
+
+
+def test_parse_script_refuses_what_it_cannot_read_instead_of_dropping_it() -> None:
+    head = "def rtde_control():\n    def exec_move_path():\n        # inject move path\n"
+    with pytest.raises(ScriptError, match="syntax error in the injected path, line 2"):
+        parse_script(head + "\tmovel(p[0.6,-0.1,0.4,3.1,0,0],a=1.2,v=0.25,r=0)\n\tmovel(p[0.6,,0.4],a=1)\n"
+                            "    end\nend\n")
+    with pytest.raises(ScriptError, match="not ur_rtde's control script"):
+        parse_script("def my_program():\n  textmsg(1)\nend\n")
+    offset, path = parse_script(head + "\tmovel(p[0.6,-0.1,0.4,3.1,0,0],a=1.2,v=0.25,r=0)\n    end\n    x = 1\nend\n")
+    assert offset == 0 and len(path) == 1  # the injection ends at the first line that is not tab-indented
+
+
+def test_blends_may_use_at_most_half_of_each_adjacent_segment() -> None:
+    start = tool_down_pose([600.0, 0.0, 400.0])
+    a, b, c = (tool_down_pose(p) for p in ([640.0, 0.0, 400.0], [640.0, 40.0, 400.0], [700.0, 40.0, 400.0]))
+    assert check_blends(start, [(a, 100, 500, 20.0), (b, 100, 500, 20.0), (c, 100, 500, 0.0)]) is None
+    problem = check_blends(start, [(a, 100, 500, 20.0), (b, 100, 500, 20.5), (c, 100, 500, 0.0)])
+    assert problem is not None and "waypoint 1" in problem and "overlapping blends" in problem
+    assert check_blends(start, [(a, 100, 500, 0.0), (b, 100, 500, 500.0)]) is None  # the last one ends at rest
+
+
+def test_polyline_pose_tolerates_float_error_at_segment_ends() -> None:
+    poses = [tool_down_pose([0.6 * 1000, -0.1 * 1000, 400.0]), tool_down_pose([639.999, -99.9986, 400.0]),
+             tool_down_pose([599.999, -59.9986, 400.0])]
+    curve = PolylineCurve(poses)
+    for s in np.linspace(0.0, curve.length, 1001):  # used to raise from Slerp on f = 1 + 1e-16
+        curve.pose(float(s))
+
+
+def _model(**kw: object) -> RobotModel:
+    return RobotModel(ModelConfig(T_base_flange=default_flange_pose(), **kw))  # type: ignore[arg-type]
+
+
+def test_reduced_mode_caps_the_speed_of_new_moves_and_allows_programs() -> None:
+    far = tool_down_pose([600.0, 200.0, 400.0])  # 300 mm from the start
+    durations = {}
+    for status in (SafetyMode.NORMAL, SafetyMode.REDUCED):
+        model = _model(reduced_tcp_speed_mm_s=100.0)
+        program = ControlProgram(model, "def rtde_control():\nend\n")  # not started: its command handlers only
+        if status != SafetyMode.NORMAL:
+            model.enter_safety(status)
+        assert model.ready_for_motion() and model.runtime_state == RuntimeState.PLAYING
+        assert program._start_linear(far, 1000.0, 100000.0)
+        durations[status] = model._motion.t_end - model._motion.t0  # type: ignore[union-attr]
+    assert durations[SafetyMode.REDUCED] == pytest.approx(durations[SafetyMode.NORMAL] * 10.0, rel=0.05)
+
+
+def test_a_lesser_stop_never_replaces_an_emergency_stop() -> None:
+    model = _model()
+    model.emergency_stop()
+    model.protective_stop()
+    model.enter_safety(SafetyMode.SAFEGUARD_STOP)
+    assert model.safety_status == SafetyMode.ROBOT_EMERGENCY_STOP and model.robot_mode == RobotMode.POWER_OFF
+    assert not model.clear_safety("clear safety") and model.clear_emergency_stop()
+    assert model.safety_status == SafetyMode.NORMAL and model.robot_mode == RobotMode.POWER_OFF
+
+
+def test_settled_pose_offsets_stay_within_the_repeatability() -> None:
+    noise = NoiseModel(repeatability_mm=0.03)
+    rng = np.random.default_rng(3)
+    offsets = np.array([noise.settle_offset(rng) for _ in range(500)])
+    assert np.all(np.abs(offsets[:, :3]) <= 0.03) and np.std(offsets[:, :3]) > 0.01
+
+
+@pytest.mark.parametrize(("major", "size"), [(3, 1108), (5, 1220)])
+def test_realtime_packet_sizes_match_the_controller_generation(major: int, size: int) -> None:
+    model = _model()
+    packet = pack_packet(model.snapshot(), major)
+    length, values = unpack_packet(packet)
+    assert len(packet) == length == size
+    assert values[94] == RobotMode.RUNNING

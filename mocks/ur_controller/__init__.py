@@ -53,6 +53,7 @@ class FakeControllerProcess:
     control_port: int
     process: subprocess.Popen[str]
     stderr_log: Any = None  # a temporary file holding the fake's stderr (never a pipe: it could fill up)
+    control_host: str = ""  # the fault port's (loopback) address; the robot ports' host when empty
 
     def command(self, line: str, timeout_s: float = 5.0) -> str:
         """Send one line to the fault port and return its one-line answer.
@@ -61,7 +62,7 @@ class FakeControllerProcess:
             FakeControllerError: the fake answered ``error: ...``.
             OSError: the fault port is unreachable.
         """
-        with socket.create_connection((self.host, self.control_port), timeout=timeout_s) as sock:
+        with socket.create_connection((self.control_host or self.host, self.control_port), timeout=timeout_s) as sock:
             sock.sendall((line.strip() + "\n").encode())
             reply = sock.makefile("r", encoding="utf-8").readline().strip()
         if reply.startswith("error:"):
@@ -69,7 +70,9 @@ class FakeControllerProcess:
         return reply
 
     def fault(self, name: str, *args: object) -> str:
-        """Inject a fault: ``protective_stop``, ``estop``, ``drop``, ``stall_stream <s>``, ``offline <s>``."""
+        """Inject a fault: ``protective_stop``, ``estop [system]``, ``safety <STATUS>``, ``drop``,
+        ``stall_stream <s>``, ``offline <s>``, ``dashboard_offline <s>``, ``compile_error [n]``
+        (see docs/ur-fake-controller.md)."""
         return self.command(" ".join(["fault", name, *map(str, args)]))
 
     def clear_estop(self) -> str:
@@ -173,6 +176,8 @@ def spawn(host: str | None = None, *, time_scale: float = 1.0, control_port: int
         fake = FakeControllerProcess(address, control_port, proc, stderr_log)
         line = _read_ready_line(proc, ready_timeout_s)
         if line.startswith("READY"):
+            fields = dict(word.split("=", 1) for word in line.split()[2:] if "=" in word)
+            fake.control_host = fields.get("control_host", address)
             return fake
         with contextlib.suppress(subprocess.TimeoutExpired):
             proc.wait(timeout=2.0)

@@ -1,7 +1,8 @@
 """``python -m mocks.ur_controller --host 127.0.0.N``: run a fake UR controller until told to stop.
 
-Prints one line ``READY <host> control_port=<P>`` on stdout once every port listens, so a parent
-process can wait for it instead of sleeping. Exits 98 if a port on that address is taken.
+Prints one line ``READY <host> control_port=<P> control_host=<H>`` on stdout once every port listens,
+so a parent process can wait for it instead of sleeping. Exits 98 if a port on that address is taken,
+2 if the address is not loopback and ``--allow-remote`` was not given.
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ from drivers.ur_units import pose_from_ur
 from mocks.ur_controller.controller import DEFAULT_CONTROL_PORT, FakeController
 from mocks.ur_controller.kinematics import ReachLimit
 from mocks.ur_controller.model import ModelConfig, RobotModel, default_flange_pose
+from mocks.ur_controller.rtde_view import NoiseModel
 
 
 def _floats(text: str, n: int) -> list[float]:
@@ -33,6 +35,9 @@ def _floats(text: str, n: int) -> list[float]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m mocks.ur_controller", description=__doc__.splitlines()[0])
     p.add_argument("--host", required=True, help="loopback address to serve on, e.g. 127.0.0.2")
+    p.add_argument("--allow-remote", action="store_true",
+                   help="serve the robot ports on a non-loopback address (unauthenticated: anyone who reaches it "
+                        "can drive the fake); the fault port stays on 127.0.0.1")
     p.add_argument("--time-scale", type=float, default=1.0, help="simulated seconds per wall second")
     p.add_argument("--control-port", type=int, default=DEFAULT_CONTROL_PORT, help="fault-injection port")
     p.add_argument("--initial-pose", type=lambda s: _floats(s, 6), default=None,
@@ -48,7 +53,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help="simulated seconds after a protective stop before an unlock is accepted")
     p.add_argument("--polyscope-version", default="5.15.2.112")
     p.add_argument("--no-remote-control", action="store_true",
-                   help="answer 'is in remote control' with false (the client then refuses to connect)")
+                   help="start in Local control: 'is in remote control' answers false, the dashboard refuses "
+                        "play/stop/power/brake/unlock commands and no program is taken from the network")
+    p.add_argument("--fieldbus-registers", action="store_true",
+                   help="input registers 0..23 are held by a fieldbus adapter (clients must use the upper range)")
+    p.add_argument("--reduced-speed-mm-s", type=float, default=750.0,
+                   help="TCP speed limit of moves started in REDUCED safety mode")
+    p.add_argument("--repeatability-mm", type=float, default=0.03,
+                   help="each move settles within +-this of its target per axis (0: exact poses)")
+    p.add_argument("--noise-seed", type=int, default=None, help="seed of the pose and speed noise")
     p.add_argument("--exit-with-parent", action="store_true",
                    help="shut down when stdin reaches end of file (the parent process died or closed it)")
     return p
@@ -78,8 +91,16 @@ def main(argv: list[str] | None = None) -> int:
         unlock_delay_s=args.unlock_delay_s,
         polyscope_version=args.polyscope_version,
         remote_control=not args.no_remote_control,
+        reduced_tcp_speed_mm_s=args.reduced_speed_mm_s,
+        noise=NoiseModel(repeatability_mm=args.repeatability_mm),
+        noise_seed=args.noise_seed,
     )
-    controller = FakeController(args.host, RobotModel(config), args.control_port)
+    try:
+        controller = FakeController(args.host, RobotModel(config), args.control_port,
+                                    allow_remote=args.allow_remote, fieldbus_registers=args.fieldbus_registers)
+    except ValueError as exc:
+        print(exc, file=sys.stderr)
+        return 2
     try:
         controller.start()
     except OSError as exc:
@@ -89,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, lambda *_: controller.shutdown())
     if args.exit_with_parent:
         threading.Thread(target=_exit_on_stdin_eof, args=(controller,), daemon=True).start()
-    print(f"READY {args.host} control_port={args.control_port}", flush=True)
+    print(f"READY {args.host} control_port={args.control_port} control_host={controller.control_host}", flush=True)
     while not controller.stopped.wait(0.05):
         pass
     return 0

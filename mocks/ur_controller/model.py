@@ -6,7 +6,8 @@ safety timing (trapezoids, the 5 s unlock lock-out, power-up delays) is in simul
 stream itself runs at the client's requested rate in real time, because the client's read deadline is
 real time.
 
-Poses inside are the project's (4x4, mm); conversion to UR units happens when a snapshot is packed.
+Poses inside are the project's (4x4, mm) and exact (the commanded motion); what RTDE reports adds a
+real arm's noise (``rtde_view``). Safety statuses follow the table in ``safety``.
 """
 
 from __future__ import annotations
@@ -20,20 +21,20 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 from calibration.transforms import invert, rotation_angle_deg
-from drivers.ur_codes import (
-    EMERGENCY_SAFETY_MODES,
-    RobotMode,
-    RobotStatusBit,
-    RuntimeState,
-    SafetyMode,
-    SafetyStatusBit,
-)
-from drivers.ur_units import pose_to_ur
-from mocks.ur_controller.kinematics import ReachLimit, flange_from_joints, joints_from_flange
+from drivers.ur_codes import MOTION_SAFETY_MODES, RobotMode, RobotStatusBit, RuntimeState, SafetyMode
+from mocks.ur_controller import safety
+from mocks.ur_controller.kinematics import ReachLimit, flange_from_joints
 from mocks.ur_controller.motion import Motion
+from mocks.ur_controller.rtde_view import (
+    CONSTANT_VALUES,
+    SPEED_DT_S,
+    NoiseModel,
+    add_jitter,
+    offset_pose,
+    pose_values,
+)
 from mocks.ur_controller.wire import register_index
 
 Matrix4 = NDArray[np.float64]
@@ -41,22 +42,6 @@ Matrix4 = NDArray[np.float64]
 _JOINT_MODE_RUNNING, _JOINT_MODE_IDLE, _JOINT_MODE_POWER_OFF = 253, 255, 239
 _OUT_INT_NAMES = [f"output_int_register_{i}" for i in range(48)]
 _OUT_DOUBLE_NAMES = [f"output_double_register_{i}" for i in range(48)]
-PROTECTIVE_STOP_DECEL_MM_S2 = 20000.0
-_ZEROS6 = [0.0] * 6
-# RTDE outputs this fake holds constant (currents, voltages, I/O, payload ...).
-_CONSTANT_VALUES: dict[str, Any] = {
-    "target_qdd": _ZEROS6, "target_current": _ZEROS6, "target_moment": _ZEROS6, "actual_qdd": _ZEROS6,
-    "actual_current": [0.5] * 6, "actual_moment": _ZEROS6, "joint_control_output": _ZEROS6,
-    "actual_TCP_force": _ZEROS6, "actual_digital_input_bits": 0, "joint_temperatures": [32.0] * 6,
-    "actual_execution_time": 0.2, "actual_tool_accelerometer": [0.0, 0.0, 9.81],
-    "speed_scaling": 1.0, "target_speed_fraction": 1.0, "actual_momentum": 0.0,
-    "actual_main_voltage": 48.0, "actual_robot_voltage": 48.0, "actual_robot_current": 1.2,
-    "actual_joint_voltage": [48.0] * 6, "actual_digital_output_bits": 0,
-    "standard_analog_input0": 0.0, "standard_analog_input1": 0.0,
-    "standard_analog_output0": 0.0, "standard_analog_output1": 0.0,
-    "ft_raw_wrench": _ZEROS6, "payload": 0.0, "payload_cog": [0.0, 0.0, 0.0], "payload_inertia": _ZEROS6,
-    "output_bit_registers0_to_31": 0, "output_bit_registers32_to_63": 0,
-}
 
 
 class SimClock:
@@ -77,7 +62,11 @@ class SimClock:
 
 @dataclass
 class ModelConfig:
-    """Start-up settings of the fake robot (mm, radians, simulated seconds)."""
+    """Start-up settings of the fake robot (mm, mm/s, radians, simulated seconds).
+
+    ``reduced_tcp_speed_mm_s`` caps the TCP speed of moves started in REDUCED mode (UR's default
+    reduced limit). ``noise`` is the arm's measurement noise; ``noise_seed`` makes it repeatable.
+    """
 
     T_base_flange: Matrix4
     reach: ReachLimit = field(default_factory=ReachLimit)
@@ -89,6 +78,9 @@ class ModelConfig:
     polyscope_version: str = "5.15.2.112"
     serial_number: str = "20245500123"
     remote_control: bool = True
+    reduced_tcp_speed_mm_s: float = 750.0
+    noise: NoiseModel = field(default_factory=NoiseModel)
+    noise_seed: int | None = None
 
 
 class RobotModel:
@@ -102,11 +94,13 @@ class RobotModel:
         self._T_flange_tcp = np.eye(4)
         self._motion: Motion | None = None
         self.robot_mode = config.start_mode
-        self.safety_mode = SafetyMode.NORMAL
+        self.safety_status = SafetyMode.NORMAL
+        self.remote_control = config.remote_control
         self._pstop_time: float | None = None
         self._mode_change: tuple[RobotMode, float] | None = None
         self.teach_mode = False
         self.runtime_state = RuntimeState.STOPPED
+        self.runtime_error: str | None = None  # the last program error, as PolyScope's popup would show it
         self.program_generation = 0
         self.out_int = [0] * 48
         self.out_double = [0.0] * 48
@@ -115,9 +109,11 @@ class RobotModel:
         self.stall_until = 0.0  # wall-clock (monotonic) time until which RTDE data is withheld
         self.log: deque[str] = deque(maxlen=200)
         self.command_counts: dict[int, int] = {}
+        self._rng = np.random.default_rng(config.noise_seed)
+        self._offset_from = np.zeros(6)  # the arm's deviation from the commanded pose (rtde_view.NoiseModel)
+        self._offset_to = config.noise.settle_offset(self._rng)
         self._snapshot: tuple[float, dict[str, Any]] | None = None
         self._static_part: dict[str, Any] | None = None  # pose-derived values while nothing moves
-        self.on_program_halt: Callable[[], None] | None = None
 
     # ----- time and pose ---------------------------------------------------------------------------
     def _invalidate(self) -> None:
@@ -128,10 +124,16 @@ class RobotModel:
     def now(self) -> float:
         return self.clock.now()
 
+    @property
+    def safety_mode(self) -> SafetyMode:
+        """RTDE ``safety_mode``: ``safety_status`` with the e-Series-only stops folded into SAFEGUARD_STOP."""
+        return safety.rule(self.safety_status).mode
+
     def _advance(self, t: float) -> None:
         if self._motion is not None and self._motion.done(t):
             self._flange = self._motion.tcp_pose(t) @ invert(self._motion.T_flange_tcp)
             self._motion = None
+            self._offset_from = self._offset_to
             self._invalidate()
         if self._mode_change is not None and t >= self._mode_change[1]:
             self.robot_mode = self._mode_change[0]
@@ -142,7 +144,16 @@ class RobotModel:
             return self._motion.tcp_pose(t) @ invert(self._motion.T_flange_tcp)
         return self._flange
 
+    def _offset_at(self, t: float) -> NDArray[np.float64]:
+        """The arm's deviation from the commanded pose: it drifts to each move's new rest offset en route."""
+        motion = self._motion
+        if motion is None or motion.t_end <= motion.t0:
+            return self._offset_from if motion is None else self._offset_to
+        f = min(max((t - motion.t0) / (motion.t_end - motion.t0), 0.0), 1.0)
+        return self._offset_from + f * (self._offset_to - self._offset_from)
+
     def flange_pose(self) -> Matrix4:
+        """The commanded flange pose now (exact, no measurement noise)."""
         with self.lock:
             t = self.now()
             self._advance(t)
@@ -178,9 +189,15 @@ class RobotModel:
 
     # ----- motion ------------------------------------------------------------------------------------
     def ready_for_motion(self) -> bool:
+        """Whether a program may run and the arm move: RUNNING, with safety NORMAL or REDUCED."""
         with self.lock:
             self._advance(self.now())
-            return self.robot_mode == RobotMode.RUNNING and self.safety_mode == SafetyMode.NORMAL
+            return self.robot_mode == RobotMode.RUNNING and self.safety_status in MOTION_SAFETY_MODES
+
+    def tcp_speed_limit_mm_s(self) -> float | None:
+        """The TCP speed limit in force for new moves (REDUCED mode), None when there is none."""
+        with self.lock:
+            return self.config.reduced_tcp_speed_mm_s if self.safety_status == SafetyMode.REDUCED else None
 
     def start_motion(self, build: Callable[[Matrix4, float, Matrix4], Motion], flange_targets: list[Matrix4],
                      ) -> bool:
@@ -199,12 +216,15 @@ class RobotModel:
             for T in flange_targets:
                 if not self.config.reach.contains(T):
                     d = self.config.reach.distance_mm(T)
-                    self._protective_stop(t, f"target {d:.0f} mm from the shoulder, beyond reach "
-                                             f"{self.config.reach.reach_mm:.0f} mm")
+                    self._enter_safety(t, SafetyMode.PROTECTIVE_STOP,
+                                       f"target {d:.0f} mm from the shoulder, beyond reach "
+                                       f"{self.config.reach.reach_mm:.0f} mm")
                     return False
             start_tcp = self._flange_at(t) @ self._T_flange_tcp
             self._flange = self._flange_at(t)
+            self._offset_from = self._offset_at(t)
             self._motion = build(start_tcp, t, self._T_flange_tcp.copy())
+            self._offset_to = self.config.noise.settle_offset(self._rng)
             self.log.append(f"motion {self._motion.kind} for {self._motion.t_end - t:.3f} s")
             return True
 
@@ -221,77 +241,104 @@ class RobotModel:
             t = self.now()
             return self._motion.progress_index(t) if self._motion is not None else -1
 
-    # ----- safety and modes ----------------------------------------------------------------------------
-    def _halt_program(self) -> None:
-        self.runtime_state = RuntimeState.STOPPED
-        self.program_generation += 1
-
-    def _protective_stop(self, t: float, reason: str) -> None:
-        self._invalidate()
-        if self.safety_mode in EMERGENCY_SAFETY_MODES:
-            return
-        if self._motion is not None:
-            self._motion = self._motion.stopped(t, PROTECTIVE_STOP_DECEL_MM_S2)
-        self.safety_mode = SafetyMode.PROTECTIVE_STOP
-        self._pstop_time = t
-        self._halt_program()
-        self.log.append(f"protective stop: {reason}")
-
-    def protective_stop(self, reason: str = "injected") -> None:
-        with self.lock:
-            t = self.now()
-            self._advance(t)
-            self._protective_stop(t, reason)
-
-    def emergency_stop(self) -> None:
+    def fail_program(self, error: str) -> None:
+        """A runtime error in the program (PolyScope's popup): it stops, and so does the arm."""
         with self.lock:
             self._invalidate()
-            t = self.now()
-            self._advance(t)
-            if self._motion is not None:
+            self.runtime_error = error
+            self.runtime_state = RuntimeState.STOPPED
+            self.program_generation += 1
+            self.log.append(f"runtime error: {error}")
+        self.stop_motion(safety.RULES[SafetyMode.PROTECTIVE_STOP].stop_decel_mm_s2 or 0.0)
+
+    # ----- safety and modes ----------------------------------------------------------------------------
+    def _enter_safety(self, t: float, status: SafetyMode, reason: str) -> None:
+        """Apply ``status``'s rule (callers hold the lock); a lesser stop never replaces a graver one."""
+        self._invalidate()
+        current, new = safety.rule(self.safety_status), safety.rule(status)
+        if current.is_stop and new.severity <= current.severity:
+            self.log.append(f"safety {status.name} ignored: already {self.safety_status.name}")
+            return
+        if new.stop_decel_mm_s2 is not None and self._motion is not None:
+            if new.stop_decel_mm_s2 == float("inf"):
                 self._flange = self._flange_at(t)
+                self._offset_from = self._offset_at(t)
                 self._motion = None
-            self.safety_mode = SafetyMode.ROBOT_EMERGENCY_STOP
+            else:
+                self._motion = self._motion.stopped(t, new.stop_decel_mm_s2)
+        if new.program == "stopped" and self.runtime_state in (RuntimeState.PLAYING, RuntimeState.PAUSED):
+            self.runtime_state = RuntimeState.STOPPED
+            self.program_generation += 1
+        elif new.program == "paused" and self.runtime_state == RuntimeState.PLAYING:
+            self.runtime_state = RuntimeState.PAUSED
+        if new.powers_off:
             self.robot_mode = RobotMode.POWER_OFF
             self._mode_change = None
             self.teach_mode = False
-            self._halt_program()
-            self.log.append("emergency stop")
+        if status == SafetyMode.PROTECTIVE_STOP:
+            self._pstop_time = t
+        self.safety_status = status
+        self.log.append(f"safety {status.name}: {reason}")
 
-    def clear_emergency_stop(self) -> bool:
-        """Release the e-stop button; the arm stays powered off until powered on and brakes released."""
+    def enter_safety(self, status: SafetyMode, reason: str = "injected") -> None:
         with self.lock:
-            self._invalidate()
-            if self.safety_mode not in EMERGENCY_SAFETY_MODES:
-                return False
-            self.safety_mode = SafetyMode.NORMAL
-            self.log.append("emergency stop released")
-            return True
+            t = self.now()
+            self._advance(t)
+            self._enter_safety(t, status, reason)
 
-    def unlock_protective_stop(self) -> tuple[bool, str]:
+    def clear_safety(self, action: str) -> bool:
+        """Leave the current safety status by ``action`` (a ``safety`` action name); False if that is not
+        how it is left. A paused program resumes; a stopped one stays stopped."""
         with self.lock:
             self._invalidate()
             t = self.now()
-            if self.safety_mode != SafetyMode.PROTECTIVE_STOP or self._pstop_time is None:
+            self._advance(t)
+            if safety.rule(self.safety_status).cleared_by != action:
+                return False
+            if self._motion is not None:
+                self._flange = self._flange_at(t)
+                self._motion = None
+            self.log.append(f"safety {self.safety_status.name} cleared by {action}")
+            self.safety_status = SafetyMode.NORMAL
+            self._pstop_time = None
+            if self.runtime_state == RuntimeState.PAUSED:
+                self.runtime_state = RuntimeState.PLAYING
+            return True
+
+    def protective_stop(self, reason: str = "injected") -> None:
+        self.enter_safety(SafetyMode.PROTECTIVE_STOP, reason)
+
+    def emergency_stop(self, system: bool = False) -> None:
+        """The robot's e-stop button (or, with ``system``, the cell's e-stop circuit)."""
+        self.enter_safety(SafetyMode.SYSTEM_EMERGENCY_STOP if system else SafetyMode.ROBOT_EMERGENCY_STOP,
+                          "emergency stop")
+
+    def clear_emergency_stop(self) -> bool:
+        """Release the e-stop button; the arm stays powered off until powered on and brakes released."""
+        return self.clear_safety(safety.RELEASE_ESTOP)
+
+    def restart_safety(self) -> str:
+        """Dashboard ``restart safety``: clears a violation or fault; the arm comes back powered off."""
+        self.clear_safety(safety.RESTART_SAFETY)
+        return "Restarting safety"
+
+    def unlock_protective_stop(self) -> tuple[bool, str]:
+        with self.lock:
+            t = self.now()
+            if self.safety_status != SafetyMode.PROTECTIVE_STOP or self._pstop_time is None:
                 return False, "Cannot unlock protective stop: the robot is not protective stopped"
             if t - self._pstop_time < self.config.unlock_delay_s:
                 return False, (f"Cannot unlock protective stop until {self.config.unlock_delay_s:.0f}s after "
                                "occurrence. Always inspect cause of protective stop before unlocking")
-            self._advance(t)
-            if self._motion is not None:
-                self._flange = self._flange_at(t)
-                self._motion = None
-            self.safety_mode = SafetyMode.NORMAL
-            self._pstop_time = None
-            self.log.append("protective stop unlocked")
+            self.clear_safety(safety.UNLOCK)
             return True, "Protective stop releasing"
 
     def power_on(self) -> str:
         with self.lock:
             self._invalidate()
             self._advance(self.now())
-            if self.safety_mode in EMERGENCY_SAFETY_MODES:
-                return "Powering on"  # the controller accepts the command but the e-stop keeps it off
+            if safety.rule(self.safety_status).powers_off:
+                return "Powering on"  # the controller accepts the command but the stop keeps it off
             if self.robot_mode in (RobotMode.POWER_OFF,):
                 self.robot_mode = RobotMode.POWER_ON
                 self._mode_change = (RobotMode.IDLE, self.now() + self.config.power_up_s)
@@ -302,14 +349,17 @@ class RobotModel:
             self._invalidate()
             self.robot_mode = RobotMode.POWER_OFF
             self._mode_change = None
-            self._halt_program()
+            self.runtime_state = RuntimeState.STOPPED
+            self.program_generation += 1
             return "Powering off"
 
     def brake_release(self) -> str:
         with self.lock:
             self._invalidate()
             self._advance(self.now())
-            if self.robot_mode == RobotMode.POWER_OFF and self.safety_mode == SafetyMode.NORMAL:
+            if safety.rule(self.safety_status).powers_off:
+                return "Brake releasing"
+            if self.robot_mode == RobotMode.POWER_OFF:
                 self.power_on()
                 self._mode_change = (RobotMode.RUNNING, self.now() + self.config.power_up_s
                                      + self.config.brake_release_s)
@@ -343,19 +393,7 @@ class RobotModel:
                 robot |= 1 << RobotStatusBit.POWER_ON
             if self.runtime_state == RuntimeState.PLAYING:
                 robot |= 1 << RobotStatusBit.PROGRAM_RUNNING
-            safety = 0
-            sm = self.safety_mode
-            if sm == SafetyMode.NORMAL:
-                safety |= 1 << SafetyStatusBit.NORMAL_MODE
-            if sm == SafetyMode.PROTECTIVE_STOP:
-                safety |= 1 << SafetyStatusBit.PROTECTIVE_STOPPED
-                safety |= 1 << SafetyStatusBit.STOPPED_DUE_TO_SAFETY
-            if sm in EMERGENCY_SAFETY_MODES:
-                bit = (SafetyStatusBit.ROBOT_EMERGENCY_STOPPED if sm == SafetyMode.ROBOT_EMERGENCY_STOP
-                       else SafetyStatusBit.SYSTEM_EMERGENCY_STOPPED)
-                safety |= (1 << bit) | (1 << SafetyStatusBit.EMERGENCY_STOPPED)
-                safety |= 1 << SafetyStatusBit.STOPPED_DUE_TO_SAFETY
-            return robot, safety
+            return robot, safety.status_bits(self.safety_status)
 
     def snapshot(self) -> dict[str, Any]:
         """Every RTDE output value at this instant, in UR units (cached for a millisecond of wall time)."""
@@ -367,18 +405,20 @@ class RobotModel:
             self._advance(t)
             part = self._static_part if self._motion is None else None
             if part is None:
-                part = self._pose_values(t)
+                part = pose_values(self._flange_at(t), self._flange_at(max(t - SPEED_DT_S, 0.0)),
+                                   self._T_flange_tcp, self._motion is not None, self._offset_at(t))
                 if self._motion is None:
                     self._static_part = part
             robot_bits, safety_bits = self.status_bits()
             joint_mode = {RobotMode.RUNNING: _JOINT_MODE_RUNNING, RobotMode.IDLE: _JOINT_MODE_IDLE,
                           RobotMode.POWER_ON: _JOINT_MODE_IDLE}.get(self.robot_mode, _JOINT_MODE_POWER_OFF)
-            values = dict(_CONSTANT_VALUES)
+            values = dict(CONSTANT_VALUES)
             values.update(part)
+            add_jitter(values, self.config.noise, self._rng)
             values.update({
                 "timestamp": t,
                 "robot_mode": int(self.robot_mode), "joint_mode": [joint_mode] * 6,
-                "safety_mode": int(self.safety_mode), "safety_status": int(self.safety_mode),
+                "safety_mode": int(self.safety_mode), "safety_status": int(self.safety_status),
                 "runtime_state": int(self.runtime_state),
                 "robot_status_bits": robot_bits, "safety_status_bits": safety_bits,
             })
@@ -386,27 +426,6 @@ class RobotModel:
             values.update(zip(_OUT_DOUBLE_NAMES, self.out_double, strict=True))
             self._snapshot = (wall, values)
             return values
-
-    def _pose_values(self, t: float) -> dict[str, Any]:
-        """The pose-derived RTDE values at ``t``: TCP pose and speed, joints (UR units)."""
-        dt = 0.004
-        flange = self._flange_at(t)
-        flange_before = self._flange_at(max(t - dt, 0.0))
-        tcp = flange @ self._T_flange_tcp
-        tcp_before = flange_before @ self._T_flange_tcp
-        pose = pose_to_ur(tcp)
-        speed = [0.0] * 6
-        q = joints_from_flange(flange).tolist()
-        qd = [0.0] * 6
-        if self._motion is not None:
-            before = pose_to_ur(tcp_before)
-            lin = [(a - b) / dt for a, b in zip(pose[:3], before[:3], strict=True)]
-            omega = (Rotation.from_matrix(tcp[:3, :3] @ tcp_before[:3, :3].T).as_rotvec() / dt).tolist()
-            speed = lin + omega
-            qd = ((np.asarray(q) - joints_from_flange(flange_before)) / dt).tolist()
-        return {"target_q": q, "target_qd": qd, "actual_q": q, "actual_qd": qd,
-                "actual_TCP_pose": pose, "actual_TCP_speed": speed, "target_TCP_pose": pose,
-                "target_TCP_speed": speed}
 
     def write_inputs(self, values: dict[str, Any]) -> None:
         """Apply one RTDE input package (all of its fields at once, as the controller does)."""
@@ -422,7 +441,11 @@ class RobotModel:
                     self.in_double[reg[2]] = float(value)
 
     def state(self) -> dict[str, Any]:
-        """A JSON-friendly summary for the fault-injection port (mm and degrees, the project's units)."""
+        """A JSON-friendly summary for the fault-injection port (mm and degrees, the project's units).
+
+        ``T_base_tcp`` is the commanded pose (exact); ``actual_T_base_tcp`` what the arm reports, without
+        the per-sample jitter.
+        """
         with self.lock:
             t = self.now()
             self._advance(t)
@@ -432,11 +455,15 @@ class RobotModel:
                 "time_s": t,
                 "robot_mode": self.robot_mode.name,
                 "safety_mode": self.safety_mode.name,
+                "safety_status": self.safety_status.name,
                 "runtime_state": self.runtime_state.name,
+                "runtime_error": self.runtime_error,
+                "remote_control": self.remote_control,
                 "teach_mode": self.teach_mode,
                 "moving": self._motion is not None,
                 "T_base_flange": flange.tolist(),
                 "T_base_tcp": tcp.tolist(),
+                "actual_T_base_tcp": (offset_pose(flange, self._offset_at(t)) @ self._T_flange_tcp).tolist(),
                 "T_flange_tcp": self._T_flange_tcp.tolist(),
                 "tcp_mm": tcp[:3, 3].tolist(),
                 "tcp_tilt_deg": rotation_angle_deg(np.eye(3), tcp[:3, :3]),

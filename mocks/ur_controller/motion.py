@@ -133,7 +133,7 @@ class PolylineCurve(Curve):
         i = int(np.searchsorted(self._starts, s, side="right") - 1)
         i = min(max(i, 0), len(self._lengths) - 1)
         seg = self._lengths[i]
-        f = (s - self._starts[i]) / seg if seg > 0 else 1.0
+        f = min(max((s - self._starts[i]) / seg, 0.0), 1.0) if seg > 0 else 1.0  # float error can leave [0, 1]
         a, b = self._poses[i], self._poses[i + 1]
         T = np.eye(4)
         T[:3, :3] = self._slerps[i]([f]).as_matrix()[0]

@@ -11,11 +11,19 @@ the same RTDE registers:
 * ``output_int_register_2``: async progress (op id bits 24-30, counter 16-22, running bit 15).
 
 From the script text we take only two things: the register offset (0, or 24 with
-``FLAG_UPPER_RANGE_REGISTERS``) and the path that ``moveL(path)`` injects after ``# inject move path``.
+``FLAG_UPPER_RANGE_REGISTERS``) and the path that ``moveL(path)`` injects after ``# inject move path``
+(tab-indented lines, up to the first line that is not). Anything the fake cannot read there, or a
+program that is not ur_rtde's control script, is a ``ScriptError``: the program does not start, as a
+real controller refuses a script that does not compile, instead of running with part of a path dropped.
+
+A real controller also refuses overlapping blends at run time: a blend radius larger than half of
+either segment it joins stops the program ("overlapping blends") before the arm enters it. The fake
+checks that when a path starts (``check_blends``).
 """
 
 from __future__ import annotations
 
+import itertools
 import re
 import threading
 import time
@@ -58,28 +66,68 @@ class PathEntry:
     blend: float
 
 
+class ScriptError(ValueError):
+    """An uploaded script the fake cannot run (it would not compile, or it is not ur_rtde's)."""
+
+
+CONTROL_SCRIPT_HEADER = "def rtde_control():"
+_SIGNAL_LINE = re.compile(r"^\tsignal_async_progress\(\d+\)\s*$")
+#: Rounding slack for the blend check: ur_rtde writes path values with 6 significant digits (<= 1 µm
+#: at the arm's reach), so a radius of exactly half a segment may come out a hair above it.
+BLEND_TOLERANCE_MM = 0.01
+
+
 def parse_script(text: str) -> tuple[int, list[PathEntry]]:
-    """The register offset and the injected path of an uploaded control script."""
+    """The register offset and the injected path of an uploaded control script.
+
+    Raises:
+        ScriptError: not ur_rtde's control script, or an injected path line the fake cannot read.
+    """
+    if not text.lstrip().startswith(CONTROL_SCRIPT_HEADER):
+        first = text.lstrip().split("\n", 1)[0][:60]
+        raise ScriptError(f"program {first!r} is not ur_rtde's control script; the fake runs no other URScript")
     offset = 24 if re.search(r"# int register offset\n\s*24", text) else 0
     path: list[PathEntry] = []
     marker = text.find("# inject move path\n")
     if marker >= 0:
-        for line in text[marker:].splitlines()[1:]:
-            stripped = line.strip()
-            if stripped.startswith("signal_async_progress("):
+        for k, line in enumerate(text[marker:].splitlines()[1:], start=1):
+            if not line.startswith("\t"):
+                break  # the end of what the client injected
+            if _SIGNAL_LINE.match(line):
                 continue
             m = _PATH_LINE.match(line)
             if m is None:
-                break
-            path.append(PathEntry(m.group(1), m.group(2) == "p", tuple(float(v) for v in m.group(3).split(",")),
-                                  float(m.group(4)), float(m.group(5)), float(m.group(6))))
+                raise ScriptError(f"syntax error in the injected path, line {k}: {line.strip()[:80]!r}")
+            try:
+                entry = PathEntry(m.group(1), m.group(2) == "p", tuple(float(v) for v in m.group(3).split(",")),
+                                  float(m.group(4)), float(m.group(5)), float(m.group(6)))
+            except ValueError as exc:
+                raise ScriptError(f"bad number in the injected path, line {k}: {line.strip()[:80]!r}") from exc
+            path.append(entry)
     return offset, path
+
+
+def check_blends(start_tcp: np.ndarray, targets: list[tuple[np.ndarray, float, float, float]]) -> str | None:
+    """Why a linear path with blends would stop the program (None if it would not).
+
+    ``targets`` are (T_base_tcp 4x4 mm, speed, accel, blend mm); the blend of the last waypoint is
+    ignored (the path ends at rest). A blend may use at most half of each segment it joins.
+    """
+    points = [np.asarray(start_tcp)[:3, 3], *(np.asarray(T)[:3, 3] for T, *_ in targets)]
+    lengths = [float(np.linalg.norm(b - a)) for a, b in itertools.pairwise(points)]
+    for k, (_, _, _, blend) in enumerate(targets[:-1]):
+        limit = 0.5 * min(lengths[k], lengths[k + 1])
+        if blend > limit + BLEND_TOLERANCE_MM:
+            return (f"overlapping blends: the blend radius {blend:.2f} mm at waypoint {k} exceeds half of an "
+                    f"adjacent segment ({lengths[k]:.2f} mm before, {lengths[k + 1]:.2f} mm after)")
+    return None
 
 
 class ControlProgram(threading.Thread):
     """One run of the control script; ends when stopped (command 255), halted by safety, or replaced."""
 
     def __init__(self, model: RobotModel, script: str) -> None:
+        """Raises ScriptError (before anything changes) if the script cannot run."""
         super().__init__(name="ur-fake-program", daemon=True)
         self.model = model
         self.offset, self.path = parse_script(script)
@@ -95,7 +143,12 @@ class ControlProgram(threading.Thread):
     def _alive(self) -> bool:
         m = self.model
         with m.lock:
-            return m.program_generation == self.generation and m.runtime_state == RuntimeState.PLAYING
+            return m.program_generation == self.generation and m.runtime_state in (RuntimeState.PLAYING,
+                                                                                    RuntimeState.PAUSED)
+
+    def _paused(self) -> bool:
+        with self.model.lock:
+            return self.model.runtime_state == RuntimeState.PAUSED
 
     def _in_int(self, i: int) -> int:
         with self.model.lock:
@@ -130,6 +183,9 @@ class ControlProgram(threading.Thread):
         self._set_int(0, 1)
         executing = False
         while self._alive():
+            if self._paused():  # a safeguard stop: the program holds until it is reset
+                time.sleep(CYCLE_S)
+                continue
             if self._async_motion and not self.model.moving():
                 self._async_motion = False
                 self._async_progress(-1)
@@ -161,6 +217,11 @@ class ControlProgram(threading.Thread):
         while self._alive() and self.model.moving():
             time.sleep(CYCLE_S)
 
+    def _limited(self, speed_mm_s: float) -> float:
+        """``speed_mm_s`` within the TCP speed limit of the safety mode in force (REDUCED lowers it)."""
+        limit = self.model.tcp_speed_limit_mm_s()
+        return speed_mm_s if limit is None else min(speed_mm_s, limit)
+
     def _pose_args(self) -> tuple[np.ndarray, float, float, bool]:
         """Registers 0..5 as a pose (mm), 6 speed and 7 accel (mm/s, mm/s²), int 1 async."""
         pose = pose_from_ur([self._in_double(i) for i in range(6)])
@@ -172,6 +233,7 @@ class ControlProgram(threading.Thread):
 
     def _start_linear(self, T_tcp_target: np.ndarray, speed: float, accel: float, blend: float = 0.0) -> bool:
         offset = self.model.T_flange_tcp
+        speed = self._limited(speed)
         return self.model.start_motion(
             lambda start, t0, off: linear_motion(start, [(T_tcp_target, speed, accel, blend)], t0, off),
             [T_tcp_target @ invert(offset)])
@@ -200,7 +262,11 @@ class ControlProgram(threading.Thread):
         targets = []
         for e in linear:
             T = pose_from_ur(list(e.target)) if e.is_pose else flange_from_joints(np.array(e.target)) @ offset
-            targets.append((T, m_to_mm(e.speed), m_to_mm(e.accel), m_to_mm(e.blend)))
+            targets.append((T, self._limited(m_to_mm(e.speed)), m_to_mm(e.accel), m_to_mm(e.blend)))
+        overlap = check_blends(self.model.tcp_pose(), targets)
+        if overlap is not None:
+            self.model.fail_program(overlap)
+            return False
         return self.model.start_motion(
             lambda start, t0, off: linear_motion(start, targets, t0, off),
             [T @ invert(offset) for T, *_ in targets])

@@ -3,6 +3,12 @@
 The client reads exactly one reply per request and nothing unasked, so replies go out only in answer
 to requests, and data only after the reply to ``S`` (start). Streaming keeps its own wall-clock
 schedule at the requested frequency; it is withheld only while a ``stall_stream`` fault is active.
+
+As a real controller, it accepts only what it can serve: protocol version 2 (the framing it speaks;
+version 1 differs), and an output frequency up to the controller's cycle rate: 125 Hz on a CB3
+(software major version 3 or less), 500 Hz on an e-Series. A refused output setup answers recipe id 0,
+``S`` then fails, and the connection is closed so the client sees it at once instead of waiting for
+data that never comes.
 """
 
 from __future__ import annotations
@@ -31,7 +37,12 @@ from mocks.ur_controller.wire import (
     split_names,
 )
 
-MAX_FREQUENCY_HZ = 500.0
+SUPPORTED_PROTOCOL_VERSIONS = frozenset({2})
+
+
+def max_frequency_hz(major_version: int) -> float:
+    """The highest RTDE output rate of a controller of this major software version (its cycle rate)."""
+    return 125.0 if major_version <= 3 else 500.0
 
 
 class InputOwnership:
@@ -39,13 +50,20 @@ class InputOwnership:
 
     def __init__(self) -> None:
         self._owners: dict[str, socket.socket] = {}
+        self._reserved: dict[str, str] = {}
         self._lock = threading.Lock()
 
-    def claim(self, sock: socket.socket, names: list[str]) -> list[str]:
-        """Claim ``names`` for ``sock``; returns the names held by another live connection (none claimed)."""
+    def reserve(self, names: tuple[str, ...], holder: str) -> None:
+        """Hold ``names`` for good on behalf of ``holder`` (a fieldbus adapter configured on the robot)."""
         with self._lock:
-            busy = [n for n in names if n in self._owners and self._owners[n] is not sock
-                    and _alive(self._owners[n])]
+            self._reserved.update(dict.fromkeys(names, holder))
+
+    def claim(self, sock: socket.socket, names: list[str]) -> list[str]:
+        """Claim ``names`` for ``sock``; returns the names held by another live connection or reserved
+        (then none is claimed)."""
+        with self._lock:
+            busy = [n for n in names if n in self._reserved or (
+                n in self._owners and self._owners[n] is not sock and _alive(self._owners[n]))]
             if not busy:
                 for n in names:
                     self._owners[n] = sock
@@ -77,6 +95,8 @@ class RtdeSession:
         self.period = 1 / 125.0
         self.input_recipes: dict[int, Recipe] = {}
         self.started = False
+        self.refused = False  # the output setup was refused: the connection closes once start fails
+        self._start_refused = False
         self._buf = bytearray()
 
     def serve(self) -> None:
@@ -93,6 +113,8 @@ class RtdeSession:
                         return
                     self._buf += data
                     self._handle_packets()
+                    if self.refused and self._start_refused:
+                        return  # the client has read the failed start; now it sees the connection close
                 if self.started and time.monotonic() >= next_send:
                     if time.monotonic() >= self.model.stall_until and self.outputs is not None:
                         self.sock.sendall(self.outputs.pack(self.model.snapshot()))
@@ -101,6 +123,10 @@ class RtdeSession:
                         next_send = time.monotonic() + self.period  # fell behind: do not burst
         finally:
             self.inputs.release(self.sock)
+
+    def _log(self, line: str) -> None:
+        with self.model.lock:
+            self.model.log.append(line)
 
     def _handle_packets(self) -> None:
         while len(self._buf) >= HEADER.size:
@@ -116,16 +142,25 @@ class RtdeSession:
     def _handle(self, kind: int, payload: bytes) -> None:
         send = self.sock.sendall
         if kind == REQUEST_PROTOCOL_VERSION:
-            send(packet(kind, b"\x01"))
+            (requested,) = struct.unpack_from(">H", payload) if len(payload) >= 2 else (0,)
+            accepted = requested in SUPPORTED_PROTOCOL_VERSIONS
+            if not accepted:
+                self._log(f"RTDE protocol version {requested} refused")
+            send(packet(kind, b"\x01" if accepted else b"\x00"))
         elif kind == GET_URCONTROL_VERSION:
             send(packet(kind, struct.pack(">IIII", *self.version)))
         elif kind == CONTROL_PACKAGE_SETUP_OUTPUTS:
             (frequency,) = struct.unpack_from(">d", payload)
             names = split_names(payload[8:])
             types = [output_type(n) or "NOT_FOUND" for n in names]
-            if "NOT_FOUND" not in types and names:
+            limit = max_frequency_hz(self.version[0])
+            if not 0 < frequency <= limit:
+                self.refused = True
+                self._log(f"RTDE output setup refused: {frequency:g} Hz is outside (0, {limit:g}] Hz "
+                                      f"for software {'.'.join(map(str, self.version))}")
+            elif "NOT_FOUND" not in types and names:
                 self.outputs = Recipe.build(1, names, types)
-                self.period = 1.0 / min(max(frequency, 1.0), MAX_FREQUENCY_HZ)
+                self.period = 1.0 / frequency
             send(packet(kind, bytes([1 if self.outputs else 0]) + ",".join(types).encode()))
         elif kind == CONTROL_PACKAGE_SETUP_INPUTS:
             names = split_names(payload)
@@ -140,6 +175,7 @@ class RtdeSession:
             send(packet(kind, bytes([recipe_id]) + ",".join(types).encode()))
         elif kind == CONTROL_PACKAGE_START:
             self.started = self.outputs is not None
+            self._start_refused = not self.started
             send(packet(kind, b"\x01" if self.started else b"\x00"))
         elif kind == CONTROL_PACKAGE_PAUSE:
             self.started = False

@@ -1,0 +1,98 @@
+"""The fake's fault-injection port: one command line in, one answer line out (``ok``, JSON or ``error:``).
+
+A real controller has no such port. It is unauthenticated, so it always binds a loopback address
+(see ``controller.control_host_for``), whatever address the robot ports serve on.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import threading
+import time
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from mocks.ur_controller import safety
+
+if TYPE_CHECKING:
+    from mocks.ur_controller.controller import FakeController
+
+USAGE = ("state, fault protective_stop|estop [system]|safety <STATUS>|drop|stall_stream <s>|offline <s>|"
+         "dashboard_offline <s>|compile_error [n], clear estop|safety, mode local|remote, "
+         "teach_push <dx> <dy> <dz>, shutdown")
+
+
+def serve_fault_port(controller: FakeController, sock: socket.socket) -> None:
+    reader = sock.makefile("r", encoding="utf-8", newline="\n")
+    for raw in reader:
+        line = raw.strip()
+        if not line:
+            continue
+        try:
+            reply = fault_reply(controller, line)
+        except (ValueError, RuntimeError) as exc:
+            reply = f"error: {exc}"
+        sock.sendall((reply + "\n").encode())
+        if line == "shutdown":
+            threading.Thread(target=controller.shutdown, daemon=True).start()
+            return
+
+
+def fault_reply(controller: FakeController, line: str) -> str:
+    """Carry out one fault-port command and return its answer.
+
+    Raises:
+        ValueError: an unknown command or argument, or one that does not apply now.
+    """
+    m = controller.model
+    match line.split():
+        case ["state"]:
+            state = m.state()
+            state["connections"] = controller.connection_counts()
+            state["register_offset"] = controller.register_offset()
+            return json.dumps(state)
+        case ["fault", "protective_stop"]:
+            m.protective_stop("injected by the fault port")
+        case ["fault", "estop"]:
+            m.emergency_stop()
+        case ["fault", "estop", "system"]:
+            m.emergency_stop(system=True)
+        case ["fault", "safety", name]:
+            m.enter_safety(safety.parse_status(name), "injected by the fault port")
+        case ["clear", "estop"]:
+            if not m.clear_emergency_stop():
+                raise ValueError("the arm is not emergency-stopped")
+        case ["clear", "safety"]:
+            if not m.clear_safety(safety.CLEAR_SAFETY):
+                status = m.safety_status
+                how = safety.rule(status).cleared_by or "nothing to clear"
+                raise ValueError(f"safety status {status.name} is not cleared this way ({how})")
+        case ["fault", "stall_stream", seconds]:
+            m.stall_until = time.monotonic() + float(seconds)
+        case ["fault", "drop"]:
+            return f"ok dropped {controller.drop_connections()}"
+        case ["fault", "offline", seconds]:
+            controller.offline_until = time.monotonic() + float(seconds)
+            return f"ok dropped {controller.drop_connections()}"
+        case ["fault", "dashboard_offline", seconds]:
+            controller.dashboard_offline_until = time.monotonic() + float(seconds)
+            return f"ok dropped {controller.drop_connections('dashboard')}"
+        case ["fault", "compile_error", *count]:
+            controller.compile_errors_pending = int(count[0]) if count else 1
+        case ["mode", "local" | "remote" as mode]:
+            with m.lock:
+                m.remote_control = mode == "remote"
+                m.log.append(f"control mode: {mode}")
+        case ["teach_push", dx, dy, dz]:
+            if not m.hand_guide(np.array([float(dx), float(dy), float(dz)])):
+                raise ValueError("the arm is not in teach mode (or is moving)")
+        case ["shutdown"]:
+            pass
+        case _:
+            raise ValueError(f"unknown command {line!r}; try: {USAGE}")
+    return "ok"
+
+
+__all__ = ["USAGE", "fault_reply", "serve_fault_port"]
