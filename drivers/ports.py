@@ -69,7 +69,7 @@ class ArmStatus:
 
     @property
     def ready_for_motion(self) -> bool:
-        return self.mode == "RUNNING" and self.safety == "NORMAL"
+        return self.mode == "RUNNING" and self.safety in ("NORMAL", "REDUCED")  # REDUCED: lower limits, not a stop
 
 
 @dataclass(frozen=True)

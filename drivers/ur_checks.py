@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 
 from calibration.transforms import invert, rotation_angle_deg
 from drivers.errors import ArmFault, EmergencyStopError, ProtectiveStopError, ReachError
-from drivers.ur_codes import RobotMode, RuntimeState, SafetyMode, robot_mode_name, safety_mode_name
+from drivers.ur_codes import MOTION_SAFETY_MODES, RobotMode, RuntimeState, robot_mode_name, safety_mode_name
 from motion.reach import ReachSphere
 
 DEVICE = "arm"
@@ -34,9 +34,10 @@ def check_reach(reach: ReachSphere, targets_tcp: Sequence[NDArray[np.float64]],
 
 
 def blocks_motion(receive: Any) -> bool:
-    """Whether the state on an ``RTDEReceiveInterface`` forbids motion (stop, not RUNNING, not NORMAL)."""
+    """Whether the state on an ``RTDEReceiveInterface`` forbids motion: a stop, not RUNNING, or a safety
+    mode other than NORMAL and REDUCED (REDUCED only lowers the controller's limits)."""
     return bool(receive.isEmergencyStopped() or receive.isProtectiveStopped()
-                or int(receive.getSafetyMode()) != SafetyMode.NORMAL
+                or int(receive.getSafetyMode()) not in MOTION_SAFETY_MODES
                 or int(receive.getRobotMode()) != RobotMode.RUNNING)
 
 
@@ -49,7 +50,7 @@ def state_error(receive: Any, action: str) -> ArmFault:
     if receive.isProtectiveStopped():
         return ProtectiveStopError(DEVICE, f"{action}: the arm is in a protective stop; unlock it once the "
                                            "operator has confirmed the cell is safe", code=safety_mode_name(safety))
-    if safety != SafetyMode.NORMAL:
+    if safety not in MOTION_SAFETY_MODES:
         return ArmFault(DEVICE, f"{action}: safety status is {safety_mode_name(safety)}",
                         code=safety_mode_name(safety))
     if mode != RobotMode.RUNNING:

@@ -15,7 +15,7 @@ from collections.abc import Callable
 
 from drivers.errors import ArmFault, DeviceTimeoutError
 from drivers.ur_checks import blocks_motion, state_error
-from drivers.ur_codes import RobotMode, RuntimeState, SafetyMode
+from drivers.ur_codes import MOTION_SAFETY_MODES, RobotMode, RuntimeState
 from drivers.ur_link import URLink
 from drivers.ur_stream import StateStream
 
@@ -142,5 +142,5 @@ class Readiness:
             raise ArmFault(DEVICE, f"the controller refused to unlock the protective stop: {reply}",
                            code="UNLOCK_REFUSED")
         link.dashboard.call("close safety popup")
-        self.wait_for("unlock", lambda: stream.safety_mode() == SafetyMode.NORMAL)
+        self.wait_for("unlock", lambda: stream.safety_mode() in MOTION_SAFETY_MODES)
         return True

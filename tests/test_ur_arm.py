@@ -196,6 +196,34 @@ def test_protective_stop_during_a_move_raises_at_once(arm: URArm, fake: FakeCont
     _unlock_when_allowed(arm, fake)
 
 
+def test_reduced_safety_mode_is_an_operating_mode_not_a_stop(arm: URArm, fake: FakeControllerProcess) -> None:
+    home = arm.tcp_pose()
+    fake.fault("safety", "REDUCED")  # a safety plane or the reduced-mode input: lower limits, motion allowed
+    try:
+        _wait(lambda: arm.status().safety == "REDUCED")
+        status = arm.status()
+        assert status.ready_for_motion and not status.protective_stop
+        arm.move_linear(_offset_by(home, 20.0), 200.0, 1000.0)
+        arm.move_path([PathWaypoint(_offset_by(home, 20.0, 20.0), 200.0, 1000.0, blend_mm=5.0),
+                       PathWaypoint(home, 200.0, 1000.0)])
+        assert np.linalg.norm(arm.tcp_pose()[:3, 3] - home[:3, 3]) < POSE_TOL_MM
+    finally:
+        fake.command("clear safety")
+    _wait(lambda: arm.status().safety == "NORMAL")
+
+
+def test_safety_stops_other_than_reduced_refuse_motion_with_their_name(arm: URArm, fake: FakeControllerProcess) -> None:
+    fake.fault("safety", "SAFEGUARD_STOP")  # a light curtain: the program pauses until the safeguard resets
+    try:
+        with pytest.raises(ArmFault, match="SAFEGUARD_STOP") as info:
+            arm.move_linear(_offset_by(arm.tcp_pose(), 10.0), 200.0, 1000.0)
+        assert info.value.code == "SAFEGUARD_STOP"
+    finally:
+        fake.command("clear safety")
+    _wait(lambda: arm.status().ready_for_motion)
+    arm.move_linear(_offset_by(arm.tcp_pose(), 10.0), 200.0, 1000.0)  # the paused script resumed
+
+
 def test_target_beyond_reach_protective_stops_on_the_controller(arm: URArm, fake: FakeControllerProcess) -> None:
     far = tool_down_pose([1400.0, 0.0, 400.0])
     with pytest.raises(ProtectiveStopError):

@@ -59,10 +59,13 @@ def test_state_error_names_the_reason(state: Snapshot, error: type, text: str) -
     assert text in str(exc) and str(exc).startswith("arm: move:")
 
 
-def test_only_running_and_normal_allows_motion() -> None:
+def test_only_running_with_normal_or_reduced_safety_allows_motion() -> None:
     assert not blocks_motion(Snapshot())
+    assert not blocks_motion(Snapshot(safety=SafetyMode.REDUCED))  # a normal operating mode, lower limits
     assert blocks_motion(Snapshot(mode=RobotMode.IDLE))
-    assert blocks_motion(Snapshot(safety=SafetyMode.PROTECTIVE_STOP))
+    for stop in (SafetyMode.PROTECTIVE_STOP, SafetyMode.SAFEGUARD_STOP, SafetyMode.RECOVERY, SafetyMode.VIOLATION,
+                 SafetyMode.FAULT, SafetyMode.SYSTEM_EMERGENCY_STOP):
+        assert blocks_motion(Snapshot(safety=stop)), stop.name
 
 
 def test_motion_limits() -> None:
