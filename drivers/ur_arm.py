@@ -60,6 +60,8 @@ class URArm:
         reach: if given, targets beyond it raise ``ReachError`` before anything moves.
         mode_timeout_s: deadline for power-on, brake release and unlock to take effect.
         stop_decel_mm_s2: deceleration used by ``stop()``.
+        upper_range_registers: use RTDE registers 24..47 instead of 0..23, when a fieldbus adapter
+            (EtherNet/IP, PROFINET, MODBUS) configured on the controller holds the lower ones.
     """
 
     def __init__(
@@ -78,6 +80,7 @@ class URArm:
         reach: ReachSphere | None = None,
         mode_timeout_s: float = 30.0,
         stop_decel_mm_s2: float = 2000.0,
+        upper_range_registers: bool = False,
     ) -> None:
         self.host = host
         self._tcp_offsets = {tool: np.asarray(T, float) for tool, T in (tcp_offsets or {}).items()}
@@ -85,7 +88,7 @@ class URArm:
         self._tool: Tool | None = None
         self._link = URLink(host, connect_timeout_s=connect_timeout_s, frequency_hz=frequency_hz,
                             reconnect_attempts=reconnect_attempts, reconnect_backoff_s=reconnect_backoff_s,
-                            on_connected=self._on_connected)
+                            upper_range_registers=upper_range_registers, on_connected=self._on_connected)
         self._stream = StateStream(self._link, stale_after_s)
         self._readiness = Readiness(self._link, self._stream, open_control=self._open_control,
                                     after_restart=self._reassert_tcp, mode_timeout_s=mode_timeout_s)

@@ -31,6 +31,10 @@ ALLOWED_CALLS = frozenset({
 })
 
 
+#: ur_rtde's ``RTDEControlInterface.Flags`` values (fixed in its C++ API), so the parent needs no import.
+FLAG_UPLOAD_SCRIPT, FLAG_UPPER_RANGE_REGISTERS = 0x01, 0x08
+
+
 class ControlProcessError(Exception):
     """The control process failed; ``timeout`` tells a missed deadline from a dead process."""
 
@@ -43,7 +47,14 @@ class ControlProcessError(Exception):
 class ControlProcess:
     """A running child that holds one ``RTDEControlInterface`` to ``host``."""
 
-    def __init__(self, host: str, frequency_hz: float, start_timeout_s: float) -> None:
+    def __init__(self, host: str, frequency_hz: float, start_timeout_s: float, flags: int = FLAG_UPLOAD_SCRIPT) -> None:
+        """Start the child and build ``RTDEControlInterface(host, frequency_hz, flags)`` in it.
+
+        ``flags`` are ur_rtde's ``RTDEControlInterface.Flags`` (an int bit mask).
+
+        Raises:
+            ControlProcessError: the interface could not be built within ``start_timeout_s``.
+        """
         parent, child = socket.socketpair()
         self._sock = parent
         self._buf = b""
@@ -57,7 +68,7 @@ class ControlProcess:
         finally:
             child.close()
         try:
-            self.call("__init__", host, frequency_hz, timeout_s=start_timeout_s)
+            self.call("__init__", host, frequency_hz, flags, timeout_s=start_timeout_s)
         except BaseException:
             self.kill()
             raise
@@ -129,7 +140,7 @@ def _serve(fd: int) -> int:
             if name == "__init__":
                 import rtde_control
 
-                control = rtde_control.RTDEControlInterface(args[0], float(args[1]))
+                control = rtde_control.RTDEControlInterface(args[0], float(args[1]), int(args[2]))
                 value: Any = True
             elif name in ALLOWED_CALLS and control is not None:
                 value = getattr(control, name)(*args)

@@ -5,6 +5,10 @@ stream, and ``RTDEControlInterface`` (30004 inputs + the script uploaded on 3000
 last runs in a child process (``drivers.ur_control_process``). A dead host must fail in seconds, not
 minutes, so every port is probed with the connect deadline first. A dropped link is rebuilt from
 scratch, with bounded retries and exponential back-off, never half-patched.
+
+With ``upper_range_registers`` both RTDE clients use registers 24..47 (ur_rtde's
+``FLAG_UPPER_RANGE_REGISTERS``), for a controller whose lower registers a fieldbus adapter
+(EtherNet/IP, PROFINET, MODBUS) already holds; ur_rtde otherwise fails with "already in use".
 """
 
 from __future__ import annotations
@@ -16,7 +20,12 @@ from collections.abc import Callable
 from typing import Any
 
 from drivers.errors import ArmFault, DeviceNotConnectedError, DeviceTimeoutError
-from drivers.ur_control_process import ControlProcess, ControlProcessError
+from drivers.ur_control_process import (
+    FLAG_UPLOAD_SCRIPT,
+    FLAG_UPPER_RANGE_REGISTERS,
+    ControlProcess,
+    ControlProcessError,
+)
 from drivers.ur_dashboard import URDashboard
 
 log = logging.getLogger(__name__)
@@ -40,6 +49,7 @@ class URLink:
         frequency_hz: float,
         reconnect_attempts: int,
         reconnect_backoff_s: float,
+        upper_range_registers: bool,
         on_connected: Callable[[], None],
     ) -> None:
         self.host = host
@@ -47,6 +57,7 @@ class URLink:
         self._frequency_hz = frequency_hz
         self._reconnect_attempts = reconnect_attempts
         self._reconnect_backoff_s = reconnect_backoff_s
+        self.upper_range_registers = upper_range_registers
         self._on_connected = on_connected
         self.dashboard = URDashboard(host, connect_timeout_s)
         self.receive: Any = None
@@ -88,7 +99,8 @@ class URLink:
             self.probe(port)
         self.dashboard.connect()
         try:
-            self.receive = rtde_receive.RTDEReceiveInterface(self.host, self._frequency_hz)
+            self.receive = rtde_receive.RTDEReceiveInterface(self.host, self._frequency_hz, [], False,
+                                                             self.upper_range_registers)
         except RuntimeError as exc:
             raise DeviceNotConnectedError(DEVICE, f"RTDE stream from {self.host}: {exc}") from exc
         self._on_connected()
@@ -99,8 +111,9 @@ class URLink:
         Raises:
             DeviceNotConnectedError: the interface could not be started.
         """
+        flags = FLAG_UPLOAD_SCRIPT | (FLAG_UPPER_RANGE_REGISTERS if self.upper_range_registers else 0)
         try:
-            self.control = ControlProcess(self.host, self._frequency_hz,
+            self.control = ControlProcess(self.host, self._frequency_hz, flags=flags,
                                           start_timeout_s=self._connect_timeout_s + 10.0)
         except ControlProcessError as exc:
             raise DeviceNotConnectedError(DEVICE, f"control interface on {self.host}: {exc}") from exc

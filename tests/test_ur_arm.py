@@ -348,6 +348,28 @@ def test_lost_controller_raises_not_connected(shared_arm: URArm) -> None:
             arm.status()  # stays failed, with the reason, until the arm is opened again
 
 
+def test_upper_range_registers_leave_a_fieldbus_its_lower_registers() -> None:
+    with launch(time_scale=TIME_SCALE, extra_args=["--fieldbus-registers"]) as own:
+        with pytest.raises(DeviceNotConnectedError, match="already in use"), URArm(own.host):
+            pass  # the lower input registers belong to the fieldbus
+        with URArm(own.host, upper_range_registers=True) as arm:
+            assert own.state()["register_offset"] == 24
+            home = arm.tcp_pose()
+            arm.move_linear(_offset_by(home, 15.0), 200.0, 1000.0)
+            arm.move_path([PathWaypoint(home, 200.0, 1000.0)])
+            assert np.linalg.norm(arm.tcp_pose()[:3, 3] - home[:3, 3]) < POSE_TOL_MM
+
+
+def test_control_flags_match_ur_rtde() -> None:
+    import rtde_control
+
+    from drivers.ur_control_process import FLAG_UPLOAD_SCRIPT, FLAG_UPPER_RANGE_REGISTERS
+
+    flags = rtde_control.RTDEControlInterface.Flags
+    assert (FLAG_UPLOAD_SCRIPT, FLAG_UPPER_RANGE_REGISTERS) == (int(flags.FLAG_UPLOAD_SCRIPT),
+                                                                 int(flags.FLAG_UPPER_RANGE_REGISTERS))
+
+
 def test_connecting_to_nothing_fails_fast_and_cleanly() -> None:
     t0 = time.monotonic()
     with pytest.raises(DeviceNotConnectedError, match="cannot reach"), URArm("127.0.0.254", connect_timeout_s=1.0):
