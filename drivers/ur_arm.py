@@ -60,6 +60,7 @@ class URArm:
         reach: if given, targets beyond it raise ``ReachError`` before anything moves.
         mode_timeout_s: deadline for power-on, brake release and unlock to take effect.
         stop_decel_mm_s2: deceleration used by ``stop()``.
+        path_start_timeout_s: deadline for a path move's script re-upload to run (ur_rtde has none).
         upper_range_registers: use RTDE registers 24..47 instead of 0..23, when a fieldbus adapter
             (EtherNet/IP, PROFINET, MODBUS) configured on the controller holds the lower ones.
     """
@@ -80,6 +81,7 @@ class URArm:
         reach: ReachSphere | None = None,
         mode_timeout_s: float = 30.0,
         stop_decel_mm_s2: float = 2000.0,
+        path_start_timeout_s: float = 5.0,
         upper_range_registers: bool = False,
     ) -> None:
         self.host = host
@@ -95,7 +97,8 @@ class URArm:
         self._motion = MotionSupervisor(
             self._link, self._stream, self._readiness, T_flange_tcp=lambda: self._T_flange_tcp, reach=reach,
             position_tolerance_mm=position_tolerance_mm, angle_tolerance_deg=angle_tolerance_deg,
-            settle_timeout_s=settle_timeout_s, stop_decel_mm_s2=stop_decel_mm_s2)
+            settle_timeout_s=settle_timeout_s, stop_decel_mm_s2=stop_decel_mm_s2,
+            path_start_timeout_s=path_start_timeout_s)
 
     # ----- connection ------------------------------------------------------------------------------------
     def __enter__(self) -> Self:
@@ -219,7 +222,8 @@ class URArm:
         Not resumed after a dropped link: restarting from the first waypoint would retrace the path.
 
         Raises:
-            ValueError: empty path, or a speed, acceleration or blend outside the controller's limits.
+            ValueError: empty path, a speed, acceleration or blend outside the controller's limits, or
+                a blend radius over half of a segment it joins (the blends would overlap).
             ReachError, ProtectiveStopError, EmergencyStopError, ArmFault, DeviceTimeoutError,
             DeviceNotConnectedError.
         """

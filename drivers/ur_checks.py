@@ -5,6 +5,7 @@ argument is an RTDE value (noted).
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from typing import Any
@@ -20,6 +21,9 @@ from motion.reach import ReachSphere
 DEVICE = "arm"
 # ur_rtde's own limits for moveL (it raises beyond them); here in mm.
 MAX_TOOL_SPEED_MM_S, MAX_TOOL_ACCEL_MM_S2, MAX_BLEND_MM = 3000.0, 150000.0, 2000.0
+#: ur_rtde writes path values with 6 significant digits (<= 1 µm at the arm's reach); a trimmed blend
+#: keeps this much below the limit so rounding cannot push it over.
+BLEND_ROUNDING_MM = 0.002
 
 
 def check_reach(reach: ReachSphere, targets_tcp: Sequence[NDArray[np.float64]],
@@ -76,6 +80,32 @@ def check_motion_limits(speed_mm_s: float, accel_mm_s2: float, blend_mm: float) 
         raise ValueError(f"tool acceleration must be in (0, {MAX_TOOL_ACCEL_MM_S2:.0f}] mm/s², got {accel_mm_s2}")
     if not 0 <= blend_mm <= MAX_BLEND_MM:
         raise ValueError(f"blend radius must be in [0, {MAX_BLEND_MM:.0f}] mm, got {blend_mm}")
+
+
+def fit_blends(start_tcp: NDArray[np.float64], targets_tcp: Sequence[NDArray[np.float64]],
+               blends_mm: Sequence[float], slack_mm: float) -> list[float]:
+    """The blend radii (mm) the controller will accept: at most half of either segment each one joins.
+
+    A UR controller stops the program on overlapping blends. It measures the first segment from its
+    set-point (``start_tcp`` here: RTDE ``target_TCP_pose``), while a planner caps blends at half a
+    segment measured from the arm's *reported* pose, which differs by the arm's repeatability. An
+    excess within ``slack_mm`` is that artefact and is trimmed; a larger one is a planning error and is
+    refused. The last waypoint's blend is returned unchanged (the path ends at rest). Poses 4x4, mm.
+
+    Raises:
+        ValueError: a blend exceeds half of an adjacent segment by more than ``slack_mm``.
+    """
+    points = [np.asarray(start_tcp, float)[:3, 3], *(np.asarray(T, float)[:3, 3] for T in targets_tcp)]
+    lengths = [float(np.linalg.norm(b - a)) for a, b in itertools.pairwise(points)]
+    fitted = [float(b) for b in blends_mm]
+    for k, blend in enumerate(fitted[:-1]):
+        limit = 0.5 * min(lengths[k], lengths[k + 1])
+        if blend > limit + slack_mm:
+            raise ValueError(f"blend radius {blend:.2f} mm at waypoint {k} exceeds half of an adjacent segment "
+                             f"({lengths[k]:.2f} mm before, {lengths[k + 1]:.2f} mm after): the blends would "
+                             "overlap and the controller would stop the program")
+        fitted[k] = min(blend, max(limit - BLEND_ROUNDING_MM, 0.0))
+    return fitted
 
 
 def segment_time(T_from: NDArray[np.float64], T_to: NDArray[np.float64], speed: float, accel: float) -> float:

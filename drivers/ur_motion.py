@@ -6,6 +6,12 @@ only notices a dead link after its 300 s execution timeout. So every move starts
 e-stop raises at once, a stalled stream stops the arm and raises, a move that ends short of its
 target raises, and a move that overruns twice its estimated time plus 10 s is stopped and raises.
 
+A path move has one more wait: ur_rtde's ``moveL(path)`` stops the control script, re-uploads it
+with the path injected, and then waits for it to run with no deadline at all. A controller that
+refuses the script (it does not compile, the arm is in Local control) would hang the driver, so that
+call gets ``path_start_timeout_s``; past it the wedged control interface is killed and the program
+stopped from the dashboard, so the arm cannot start the path late.
+
 "Arrived" means steady (``ur_checks.is_steady``) and within ``position_tolerance_mm`` and
 ``angle_tolerance_deg`` of the target: a real arm settles a few hundredths of a millimetre from
 where it was sent (its repeatability), never exactly on it.
@@ -23,7 +29,14 @@ from numpy.typing import NDArray
 from calibration.transforms import rotation_angle_deg
 from drivers.errors import ArmFault, DeviceNotConnectedError, DeviceTimeoutError
 from drivers.ports import PathWaypoint
-from drivers.ur_checks import blocks_motion, check_motion_limits, check_reach, is_steady, segment_time
+from drivers.ur_checks import (
+    blocks_motion,
+    check_motion_limits,
+    check_reach,
+    fit_blends,
+    is_steady,
+    segment_time,
+)
 from drivers.ur_codes import RuntimeState
 from drivers.ur_link import URLink
 from drivers.ur_readiness import Readiness
@@ -58,6 +71,7 @@ class MotionSupervisor:
         angle_tolerance_deg: float,
         settle_timeout_s: float,
         stop_decel_mm_s2: float,
+        path_start_timeout_s: float,
     ) -> None:
         self._link = link
         self._stream = stream
@@ -68,6 +82,7 @@ class MotionSupervisor:
         self._ang_tol_deg = angle_tolerance_deg
         self._settle_timeout_s = settle_timeout_s
         self._stop_decel_mm_s2 = stop_decel_mm_s2
+        self.path_start_timeout_s = path_start_timeout_s
         self.teach = False
 
     # ----- the moves ------------------------------------------------------------------------------------
@@ -95,24 +110,47 @@ class MotionSupervisor:
         """A blended path with ur_rtde's ``moveL(path)``; not resumed after a dropped link (it would retrace)."""
         if not waypoints:
             raise ValueError("a path needs at least one waypoint")
-        rows = []
         for wp in waypoints:
             check_motion_limits(wp.speed_mm_s, wp.accel_mm_s2, wp.blend_mm)
-            rows.append([*pose_to_ur(wp.T_base_tcp), mm_to_m(wp.speed_mm_s), mm_to_m(wp.accel_mm_s2),
-                         mm_to_m(wp.blend_mm)])
-        rows[-1][8] = 0.0  # the path ends at rest on its last waypoint
         self._check_reach([wp.T_base_tcp for wp in waypoints])
-        previous = self._tcp_pose()
+        receive = self._stream.sample()
+        previous = pose_from_ur(receive.getActualTCPPose())
+        # The controller measures the first segment from its set-point, not from where the arm reports it is.
+        setpoint = pose_from_ur(receive.getTargetTCPPose())
+        blends = fit_blends(setpoint, [wp.T_base_tcp for wp in waypoints], [wp.blend_mm for wp in waypoints],
+                            slack_mm=self._pos_tol_mm)
+        blends[-1] = 0.0  # the path ends at rest on its last waypoint
+        rows = [[*pose_to_ur(wp.T_base_tcp), mm_to_m(wp.speed_mm_s), mm_to_m(wp.accel_mm_s2), mm_to_m(blend)]
+                for wp, blend in zip(waypoints, blends, strict=True)]
         estimate = 0.0
         for wp in waypoints:
             estimate += segment_time(previous, wp.T_base_tcp, wp.speed_mm_s, wp.accel_mm_s2)
             previous = wp.T_base_tcp
         try:
-            self.run("move_path", lambda: bool(self._link.ctl("moveL", rows, True)), waypoints[-1].T_base_tcp,
-                     estimate)
+            self.run("move_path", lambda: self._start_path(rows), waypoints[-1].T_base_tcp, estimate)
         except ConnectionLost as exc:
             raise ArmFault(DEVICE, "the link dropped during a path move and was restored; the arm stopped "
                                    "part-way and the path was not resumed") from exc
+
+    def _start_path(self, rows: list[list[float]]) -> bool:
+        """``moveL(path, async)`` with a deadline on its script re-upload (see the module docstring).
+
+        Raises:
+            DeviceTimeoutError: the re-uploaded script was not running within ``path_start_timeout_s``.
+        """
+        timeout_s = self.path_start_timeout_s
+        try:
+            return bool(self._link.ctl("moveL", rows, True, timeout_s=timeout_s))
+        except DeviceTimeoutError as exc:
+            try:  # the control process is gone; the dashboard still reaches the controller
+                self._link.dashboard.call("stop")
+            except DeviceNotConnectedError as stop_exc:
+                log.warning("could not stop the program of %s from the dashboard: %s", self._link.host, stop_exc)
+            raise DeviceTimeoutError(
+                DEVICE, f"move_path: ur_rtde's control script, re-uploaded with the path, was not running within "
+                        f"{timeout_s:.1f} s (did the controller refuse to compile it? see its log); the program "
+                        "was stopped so the arm cannot start the path late, and motion control reopens on the "
+                        "next move") from exc
 
     def _tcp_pose(self) -> NDArray[np.float64]:
         return pose_from_ur(self._stream.sample().getActualTCPPose())

@@ -161,6 +161,36 @@ def test_bad_targets_and_paths_are_refused(arm: URArm) -> None:
         arm.move_path([PathWaypoint(arm.tcp_pose(), 100.0, 500.0, blend_mm=-1.0)])
 
 
+def test_overlapping_blends_are_refused_before_anything_moves(arm: URArm, fake: FakeControllerProcess) -> None:
+    start = arm.tcp_pose()
+    corners = [_offset_by(start, 40.0), _offset_by(start, 40.0, 40.0), _offset_by(start, 0.0, 40.0)]
+    paths_before = fake.state()["commands"].get("45", 0)
+    with pytest.raises(ValueError, match="waypoint 0 exceeds half"):
+        arm.move_path([PathWaypoint(T, 200.0, 1000.0, blend_mm=30.0) for T in corners])
+    assert fake.state()["commands"].get("45", 0) == paths_before
+
+
+def test_a_blend_of_half_a_segment_planned_from_the_reported_pose_is_accepted(
+        arm: URArm, fake: FakeControllerProcess) -> None:
+    """As the cell plans: from where the arm reports it is, each blend capped at exactly half a segment.
+    The controller measures from its set-point, up to the repeatability away; the driver fits the blend."""
+    for _ in range(20):  # until the arm settled noticeably off its set-point (a fresh offset per move)
+        state = fake.state()
+        off = np.asarray(state["actual_T_base_tcp"])[:3, 3] - np.asarray(state["T_base_tcp"])[:3, 3]
+        if np.linalg.norm(off) > 0.025:
+            break
+        arm.move_linear(_offset_by(arm.tcp_pose(), 1.0), 200.0, 1000.0)
+    start = arm.tcp_pose()
+    away = -off / np.linalg.norm(off)  # the first segment, seen from the set-point, is shorter than planned
+    first = start.copy()
+    first[:3, 3] += 40.0 * away
+    second = first.copy()
+    second[:3, 3] += 40.0 * np.cross(away, [0.0, 0.0, 1.0]) / np.linalg.norm(np.cross(away, [0.0, 0.0, 1.0]))
+    arm.move_path([PathWaypoint(first, 200.0, 1000.0, blend_mm=20.0), PathWaypoint(second, 200.0, 1000.0)])
+    assert fake.state()["runtime_error"] is None
+    assert np.linalg.norm(arm.tcp_pose()[:3, 3] - second[:3, 3]) < POSE_TOL_MM
+
+
 def _unlock_when_allowed(arm: URArm, fake: FakeControllerProcess) -> None:
     stopped_at = fake.state()["time_s"]
     _wait(lambda: fake.state()["time_s"] > stopped_at + UNLOCK_DELAY_S, timeout_s=6.0)
@@ -279,6 +309,23 @@ def test_script_stopped_from_the_dashboard_is_not_restarted_behind_the_operators
     arm.move_linear(_offset_by(arm.tcp_pose(), 10.0), 200.0, 1000.0)
 
 
+def test_path_move_whose_script_never_runs_times_out_clearly(arm: URArm, fake: FakeControllerProcess) -> None:
+    home = arm.tcp_pose()
+    fake.fault("compile_error")  # the controller refuses the next script: ur_rtde would wait for it forever
+    arm._motion.path_start_timeout_s = 1.5  # the constructor's path_start_timeout_s, shortened for this arm
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(DeviceTimeoutError, match="re-uploaded with the path.*not running within 1.5 s"):
+            arm.move_path([PathWaypoint(_offset_by(home, 20.0), 200.0, 1000.0)])
+        assert time.monotonic() - t0 < 5.0
+    finally:
+        arm._motion.path_start_timeout_s = 5.0
+    assert "compile error" in fake.state()["runtime_error"]
+    assert np.linalg.norm(arm.tcp_pose()[:3, 3] - home[:3, 3]) < POSE_TOL_MM  # nothing moved
+    arm.move_path([PathWaypoint(_offset_by(home, 20.0), 200.0, 1000.0)])  # control is reopened on the next move
+    assert arm.tcp_pose()[0, 3] == pytest.approx(home[0, 3] + 20.0, abs=POSE_TOL_MM)
+
+
 def test_short_stream_stall_is_ridden_out(arm: URArm, fake: FakeControllerProcess) -> None:
     reconnects = arm.reconnects
     fake.fault("stall_stream", 0.4)
@@ -366,8 +413,8 @@ def test_control_flags_match_ur_rtde() -> None:
     from drivers.ur_control_process import FLAG_UPLOAD_SCRIPT, FLAG_UPPER_RANGE_REGISTERS
 
     flags = rtde_control.RTDEControlInterface.Flags
-    assert (FLAG_UPLOAD_SCRIPT, FLAG_UPPER_RANGE_REGISTERS) == (int(flags.FLAG_UPLOAD_SCRIPT),
-                                                                 int(flags.FLAG_UPPER_RANGE_REGISTERS))
+    assert int(flags.FLAG_UPLOAD_SCRIPT) == FLAG_UPLOAD_SCRIPT
+    assert int(flags.FLAG_UPPER_RANGE_REGISTERS) == FLAG_UPPER_RANGE_REGISTERS
 
 
 def test_connecting_to_nothing_fails_fast_and_cleanly() -> None:

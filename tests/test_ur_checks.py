@@ -14,6 +14,7 @@ from drivers.ur_checks import (
     blocks_motion,
     check_motion_limits,
     check_reach,
+    fit_blends,
     is_steady,
     segment_time,
     state_error,
@@ -89,3 +90,17 @@ def test_standstill_and_segment_time() -> None:
     assert not is_steady([0.001, 0.0, 0.0, 0.0, 0.0, 0.0])
     a, b = tool_down_pose([0.0, 0.0, 0.0]), tool_down_pose([100.0, 0.0, 0.0])
     assert segment_time(a, b, 50.0, 100.0) == pytest.approx(2.0 + 1.0)
+
+
+def test_blends_over_half_a_segment_are_trimmed_within_the_slack_and_refused_beyond() -> None:
+    start, a, b = (tool_down_pose(p) for p in ([0.0, 0.0, 0.0], [40.0, 0.0, 0.0], [40.0, 10.0, 0.0]))
+    assert fit_blends(start, [a, b], [4.0, 0.0], slack_mm=0.1) == [4.0, 0.0]
+    # planned as exactly half (5 mm) from a pose the arm reports 0.04 mm nearer the first waypoint
+    near = tool_down_pose([0.04, 0.0, 0.0])
+    trimmed = fit_blends(near, [a, b], [5.0, 0.0], slack_mm=0.1)[0]
+    assert trimmed == pytest.approx(5.0 - 0.002)  # 10 mm after it: that side limits; rounding margin kept
+    assert fit_blends(near, [tool_down_pose([10.0, 0.0, 0.0]), b], [5.0, 0.0], slack_mm=0.1)[0] == \
+        pytest.approx(0.5 * 9.96 - 0.002)
+    with pytest.raises(ValueError, match="waypoint 0 exceeds half"):
+        fit_blends(start, [a, b], [6.0, 0.0], slack_mm=0.1)
+    assert fit_blends(start, [a, b], [0.0, 99.0], slack_mm=0.1) == [0.0, 99.0]  # the last one ends at rest
