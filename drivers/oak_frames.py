@@ -14,7 +14,7 @@ from datetime import timedelta
 import depthai as dai
 import numpy as np
 
-from drivers.errors import DeviceTimeoutError
+from drivers.errors import DeviceNotConnectedError, DeviceTimeoutError
 from vision.capture import CameraIntrinsics, Capture, CaptureError
 
 RGB_STREAM = "rgb"
@@ -205,6 +205,7 @@ def next_group(
 
     Raises:
         DeviceTimeoutError: no suitable group arrived within ``timeout_s`` seconds.
+        DeviceNotConnectedError: the queue is closed (depthai closes it when the device drops).
     """
     deadline = time.monotonic() + timeout_s
     dropped = 0
@@ -212,7 +213,11 @@ def next_group(
         remaining = deadline - time.monotonic()
         if remaining <= 0:
             break
-        message = queue.get(timedelta(seconds=remaining))
+        try:
+            message = queue.get(timedelta(seconds=remaining))
+        except (dai.MessageQueue.QueueException, RuntimeError) as exc:  # QueueException is no RuntimeError
+            raise DeviceNotConnectedError(device, f"frame queue {queue.getName()!r}: {exc} (the camera dropped "
+                                                  "off the bus or the network?)") from exc
         if message is None:
             break
         if not isinstance(message, dai.MessageGroup):

@@ -14,7 +14,7 @@ import depthai as dai
 import numpy as np
 import pytest
 
-from drivers.errors import DeviceTimeoutError
+from drivers.errors import DeviceError, DeviceNotConnectedError, DeviceTimeoutError
 from drivers.oak_frames import (
     capture_from_frames,
     capture_from_group,
@@ -153,6 +153,16 @@ def test_no_group_in_time_is_a_device_timeout(
     with pytest.raises(DeviceTimeoutError, match="no synced"):
         next_group(out, timeout_s=0.1)
     assert time.monotonic() - started < 1.0
+
+
+def test_a_closed_queue_is_a_device_error_not_a_depthai_exception() -> None:
+    # depthai closes its output queues when the device drops (a USB unplug, a PoE link loss) and then
+    # raises MessageQueue.QueueException, which is no RuntimeError: the cell would not see a device fault.
+    queue = dai.MessageQueue("sync", 4, False)
+    queue.close()
+    with pytest.raises(DeviceNotConnectedError, match="frame queue .sync.: MessageQueue was closed") as info:
+        next_group(queue, timeout_s=0.5)
+    assert isinstance(info.value, DeviceError) and isinstance(info.value.__cause__, dai.MessageQueue.QueueException)
 
 
 def calibration() -> dai.CalibrationHandler:
