@@ -94,6 +94,19 @@ class GunLinkLostDuringTieError(TieOutcomeUnknownError, DeviceNotConnectedError)
         self.seq = seq
 
 
+class GunResetDuringTieError(TieOutcomeUnknownError, GunFault):
+    """The MCU reset (or lost its armed state) while tie ``seq`` was in flight, and its fire counter
+    says the tie fired, or cannot say that it did not. It is never re-sent: inspect the crossing.
+
+    ``fired`` is True when the counter shows the tie fired, None when the MCU cannot tell.
+    """
+
+    def __init__(self, device: str, seq: int, message: str, *, fired: bool | None) -> None:
+        super().__init__(device, message, "RESET")
+        self.seq = seq
+        self.fired = fired
+
+
 class DevicesNotConnectedError(ConnectionError):
     """Several devices failed to connect at start-up; the message lists each one's failure."""
 

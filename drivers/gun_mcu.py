@@ -1,19 +1,25 @@
 """The tying gun behind a microcontroller that speaks the line protocol in docs/gun-mcu-protocol.md.
 
 The MCU owns the trigger timing and the safety (pulse cap, one tie per sequence number, watchdog);
-this driver owns the host's half: it retries a tie only until the MCU acknowledges it, never after,
-and says plainly when a tie's outcome is unknown.
+this driver owns the host's half. It retries a tie only while it can prove the tie did not fire:
+before each ``T`` it PINGs and notes the MCU's boot id and persistent fire counter (protocol 2), and
+whenever an answer is missing or the MCU comes back reset (``DISARMED``, no ACK, the link dropped
+before the ACK) it asks again and compares. An unchanged counter means nothing fired and the tie may
+be sent again with a new seq; a counter that moved, or an MCU that cannot tell, raises a
+``TieOutcomeUnknownError`` and the tie is never re-sent.
+
+Connecting waits out an MCU that resets when the port opens (DTR on most USB boards) for up to
+``boot_timeout_s``; a port that vanished (USB unplug) is re-opened, a bounded number of times, on
+the next call.
 """
 
 from __future__ import annotations
 
 import logging
-import re
 import secrets
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import NoReturn, Self
 
 import serial
@@ -24,75 +30,55 @@ from drivers.errors import (
     DeviceProtocolError,
     DeviceTimeoutError,
     GunFault,
-    GunJamError,
     GunLinkLostDuringTieError,
+    GunResetDuringTieError,
     GunTieUnconfirmedError,
 )
+from drivers.gun_mcu_protocol import (
+    BADCMD,
+    DISARMED,
+    MAX_LINE_BYTES,
+    READY,
+    SEQ_MAX,
+    McuReply,
+    McuStatus,
+    fault_for,
+    parse_reply,
+)
 from drivers.ports import GunHealth, TieResult
-from drivers.serial_port import SERIAL_IO_ERRORS, open_serial
+from drivers.serial_port import SERIAL_IO_ERRORS, open_serial, reopen
 
 log = logging.getLogger(__name__)
 
-SEQ_MAX = 2**31 - 1
-MAX_LINE_BYTES = 64
 #: The port's read timeout: the longest a read blocks before the deadline is checked again. Fixed,
 #: because changing pyserial's timeout re-runs tcsetattr, which some USB-UART drivers pass to the chip.
 READ_POLL_S = 0.01
-JAM = "JAM"
-DISARMED = "DISARMED"
-BADCMD = "BADCMD"
-READY = "READY"
-#: Every code the MCU documents; others are still passed on as a GunFault carrying the code.
-FAULT_CODES = frozenset({JAM, "NOWIRE", "OVERCURRENT", "PULSECAP", "LOWBATT", "BUSY", DISARMED, BADCMD})
-
-_REPLY = re.compile(r"^(?:(ACK) (\d{1,10})|(DONE) (\d{1,10}) (\d{1,7})|(ERR) (\d{1,10}) ([A-Z_]{1,16})|"
-                    r"(PONG) ([A-Z_]{1,16}))$")
+__all__ = ["McuGun", "McuReply", "fault_for", "parse_reply"]
 
 
-@dataclass(frozen=True)
-class McuReply:
-    """One parsed line from the MCU: ``kind`` is ACK, DONE, ERR or PONG."""
-
-    kind: str
-    seq: int = 0
-    ms: int = 0
-    code: str = ""
+NO_ACK, DISARMED_REPLY, LINK_LOST = "no ACK", "DISARMED", "link lost"
 
 
-def parse_reply(line: bytes) -> McuReply | None:
-    """Parse one MCU line (without its newline); None if it is not a valid protocol line."""
-    try:
-        text = line.decode("ascii").rstrip("\r")
-    except UnicodeDecodeError:
-        return None
-    m = _REPLY.match(text)
-    if m is None:
-        return None
-    if m.group(1):
-        return McuReply("ACK", seq=int(m.group(2)))
-    if m.group(3):
-        return McuReply("DONE", seq=int(m.group(4)), ms=int(m.group(5)))
-    if m.group(6):
-        return McuReply("ERR", seq=int(m.group(7)), code=m.group(8))
-    return McuReply("PONG", code=m.group(10))
+class _Ambiguous(Exception):
+    """Internal: a tie got no conclusive answer (``kind``: NO_ACK, DISARMED_REPLY, LINK_LOST); whether
+    it fired must be asked of the MCU. ``sent``: ``T`` left the host at least once."""
 
-
-def fault_for(device: str, code: str, what: str) -> GunFault:
-    """The exception for an MCU fault code: GunJamError for JAM, GunFault otherwise."""
-    if code == JAM:
-        return GunJamError(device, f"{what}: the gun is jammed; clear the nose before the next tie", code)
-    return GunFault(device, f"{what}: the gun reported {code}", code)
+    def __init__(self, kind: str, why: str, *, sent: bool) -> None:
+        super().__init__(why)
+        self.kind, self.why, self.sent = kind, why, sent
 
 
 class McuGun:
     """A tying gun triggered through the MCU line protocol. Implements ``GunPort``.
 
     ``port`` is a serial device (``/dev/serial/by-id/...``) or a pyserial URL. Times are seconds:
-    ``ack_timeout_s`` per attempt to get ``ACK``; ``done_timeout_s`` from the ACK to ``DONE``/``ERR``
-    (keep it above the MCU's 1.5 s pulse cap); ``retries`` extra attempts before the ACK only;
-    ``ping_interval_s`` is the longest quiet spell before a tie is preceded by a ``PING`` (keep it
-    below the MCU's 3 s watchdog). ``first_seq`` fixes the first sequence number (tests); by default
-    it is random, so a restarted host does not reuse the seq the MCU just saw.
+    ``ack_timeout_s`` per attempt to get ``ACK`` (and ``PONG``); ``done_timeout_s`` from the ACK to
+    ``DONE``/``ERR`` (keep it above the MCU's 1.5 s pulse cap); ``retries`` extra attempts before the
+    ACK only; ``boot_timeout_s`` how long an MCU that has just reset may take to answer (its
+    bootloader); ``reopen_attempts`` and ``reopen_interval_s`` bound re-opening a port that vanished.
+    ``allow_protocol_1`` accepts firmware without a boot id and fire counter (then every ambiguous tie
+    is reported as of unknown outcome). ``first_seq`` fixes the first sequence number (tests); by
+    default it is random, so a restarted host does not reuse the seq the MCU just saw.
     """
 
     def __init__(
@@ -103,16 +89,20 @@ class McuGun:
         ack_timeout_s: float = 0.2,
         done_timeout_s: float = 2.0,
         retries: int = 2,
-        ping_interval_s: float = 1.0,
+        boot_timeout_s: float = 3.0,
+        reopen_attempts: int = 5,
+        reopen_interval_s: float = 0.5,
+        allow_protocol_1: bool = False,
         max_noise_lines: int = 16,
         write_timeout_s: float = 0.5,
         first_seq: int | None = None,
         device: str = "gun",
     ) -> None:
-        if ack_timeout_s <= 0 or done_timeout_s <= 0 or write_timeout_s <= 0:
+        if min(ack_timeout_s, done_timeout_s, write_timeout_s, boot_timeout_s) <= 0:
             raise ValueError("timeouts must be positive")
-        if retries < 0 or max_noise_lines < 0:
-            raise ValueError("retries and max_noise_lines must be >= 0")
+        if retries < 0 or max_noise_lines < 0 or reopen_attempts < 1 or reopen_interval_s < 0:
+            raise ValueError("retries and max_noise_lines must be >= 0, reopen_attempts >= 1, "
+                             "reopen_interval_s >= 0")
         if first_seq is not None and not 1 <= first_seq <= SEQ_MAX:
             raise ValueError(f"first_seq must be in 1..{SEQ_MAX}, got {first_seq}")
         self.port = port
@@ -121,37 +111,53 @@ class McuGun:
         self._ack_timeout_s = ack_timeout_s
         self._done_timeout_s = done_timeout_s
         self._retries = retries
-        self._ping_interval_s = ping_interval_s
+        self._boot_timeout_s = boot_timeout_s
+        self._reopen_attempts = reopen_attempts
+        self._reopen_interval_s = reopen_interval_s
+        self._allow_protocol_1 = allow_protocol_1
         self._max_noise = max_noise_lines
         self._write_timeout_s = write_timeout_s
         self._seq = first_seq if first_seq is not None else secrets.randbelow(SEQ_MAX) + 1
         self._ser: serial.SerialBase | None = None
         self._rx = bytearray()
-        self._last_heard = float("-inf")
+        self._opened = False  # between __enter__ and __exit__, even while the link is down
         self._lost: str | None = None
+        self.mcu_status: McuStatus | None = None  # the last PONG
         self._lock = threading.Lock()
 
     # ---- connection -------------------------------------------------------------------------
 
     def __enter__(self) -> Self:
-        """Open the port and PING the MCU (which arms it).
+        """Open the port and PING the MCU (which arms it), waiting up to ``boot_timeout_s`` for it to boot.
 
         Raises:
             DeviceNotFoundError: no such port.
             DeviceNotConnectedError: the port cannot be opened or dropped at once.
-            DeviceTimeoutError: the port opened but no MCU answered PING.
-            DeviceProtocolError: something answered, but not in this protocol.
+            DeviceTimeoutError: the port opened but no MCU answered PING within the boot budget.
+            DeviceProtocolError: something answered, but not in this protocol (or protocol 1, not allowed).
         """
+        with self._lock:
+            self._connect()
+        self._opened = True
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._opened = False
+        self._lost = None
+        self._close()
+
+    def _connect(self) -> None:
         self._ser = open_serial(self.port, device=self.device, baudrate=self._baudrate,
                                 timeout_s=READ_POLL_S, write_timeout_s=self._write_timeout_s)
         self._rx.clear()
         self._lost = None
-        with released_on_failure(self._close), self._lock:
-            self._ping()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self._close()
+        with released_on_failure(self._close):
+            status = self._ping(self._boot_timeout_s)
+            if status.protocol < 2 and not self._allow_protocol_1:
+                raise DeviceProtocolError(
+                    self.device, f"the MCU on {self.port} speaks protocol 1 (its PONG has no boot id and fire "
+                    "counter), so a tie cut short by a reset could be fired twice; flash protocol 2 firmware "
+                    "(docs/gun-mcu-protocol.md) or pass allow_protocol_1=True")
 
     def _close(self) -> None:
         ser, self._ser = self._ser, None
@@ -161,6 +167,20 @@ class McuGun:
             except SERIAL_IO_ERRORS as exc:
                 log.debug("closing %s: %s", self.port, exc)
 
+    def _ensure_open(self) -> None:
+        """The port open, re-opened (bounded) if it vanished earlier.
+
+        Raises:
+            DeviceNotConnectedError: never opened, closed, or it cannot be re-opened.
+        """
+        if self._ser is not None:
+            return
+        if not self._opened:
+            raise DeviceNotConnectedError(self.device, f"{self.port} is not open; use the gun as a context manager")
+        why = self._lost or "closed"
+        reopen(self._connect, port=self.port, device=self.device, why=why, attempts=self._reopen_attempts,
+               interval_s=self._reopen_interval_s)
+
     # ---- GunPort ----------------------------------------------------------------------------
 
     def tie(self) -> TieResult:
@@ -169,39 +189,44 @@ class McuGun:
         Raises:
             GunJamError: the gun reported JAM (``.code == "JAM"``).
             GunFault: the gun reported another fault, or was not READY before the tie.
-            GunTieUnconfirmedError: ACKed but no DONE/ERR within ``done_timeout_s`` (outcome unknown).
-            GunLinkLostDuringTieError: the link dropped after the ACK (outcome unknown).
-            DeviceTimeoutError: no ACK after all attempts (the MCU never acknowledged).
-            DeviceNotConnectedError: the gun is not open or the link dropped before the ACK.
-            DeviceProtocolError: too many unparseable lines.
+            GunTieUnconfirmedError: ACKed (or fired, by its counter) but no DONE/ERR came (outcome unknown).
+            GunLinkLostDuringTieError: the link dropped after the tie was sent and could not be
+                re-opened to ask, or dropped after the ACK (outcome unknown).
+            GunResetDuringTieError: the MCU reset mid-tie and its counter says it fired, or it cannot tell.
+            DeviceTimeoutError: no ACK, and the MCU's fire counter proves the tie did not fire.
+            DeviceNotConnectedError: not open, or the link is down and cannot be re-opened (nothing sent).
+            DeviceProtocolError: too many unparseable lines, or the MCU rejected ``T`` as a bad command.
         """
         with self._lock:
-            self._require_open()
-            if time.monotonic() - self._last_heard > self._ping_interval_s:
-                self._ping_ready("before tie")
-            seq = self._take_seq()
-            try:
-                return self._tie_once(seq)
-            except GunFault as exc:
-                if exc.code != DISARMED:
-                    raise
-            log.warning("%s: tie %d refused (DISARMED); re-arming, retrying with a new seq", self.port, seq)
-            self._ping_ready("re-arming after DISARMED")
-            return self._tie_once(self._take_seq())
+            self._ensure_open()
+            baseline = self._ready_status("before tie")
+            for attempt in (1, 2):
+                seq = self._take_seq()
+                try:
+                    return self._tie_once(seq)
+                except _Ambiguous as amb:
+                    baseline = self._verify(seq, baseline, amb, may_retry=attempt == 1)
+                    log.warning("%s: tie %d did not fire (%s; fire counter unchanged); retrying with a new seq",
+                                self.port, seq, amb.why)
+            raise AssertionError("unreachable: the second attempt returns or raises")
 
     def health(self) -> GunHealth:
         """PING the MCU: ready when it answers ``PONG READY``. Link problems give ``ready=False``.
 
+        A port that vanished is re-opened first (bounded).
+
         Raises:
-            DeviceNotConnectedError: the gun was never opened, was closed, or lost its link earlier.
+            DeviceNotConnectedError: the gun was never opened, or was closed.
         """
         with self._lock:
-            self._require_open()
+            if not self._opened:
+                raise DeviceNotConnectedError(self.device, f"{self.port} is not open")
             try:
-                state = self._ping()
+                self._ensure_open()
+                status = self._ready_status(None)
             except (DeviceTimeoutError, DeviceProtocolError, DeviceNotConnectedError) as exc:
                 return GunHealth(ready=False, detail=f"{type(exc).__name__}: {exc.message}")
-            return GunHealth(ready=state == READY, detail=f"PONG {state}")
+            return GunHealth(ready=status.state == READY, detail=f"PONG {status.state}")
 
     @property
     def next_seq(self) -> int:
@@ -215,43 +240,68 @@ class McuGun:
         self._seq = 1 if seq >= SEQ_MAX else seq + 1
         return seq
 
-    def _ping(self) -> str:
-        """Send PING (re-sending on silence) and return the PONG state."""
-        for _ in range(1 + self._retries):
+    def _ping(self, budget_s: float) -> McuStatus:
+        """Send PING (again after each silent ``ack_timeout_s``) until a PONG or ``budget_s`` has passed."""
+        deadline = time.monotonic() + budget_s
+        attempts = 0
+        while True:
+            attempts += 1
             self._send(b"PING\n")
-            reply = self._await(lambda r: r.kind == "PONG", time.monotonic() + self._ack_timeout_s, "PONG")
+            wait_until = time.monotonic() + self._ack_timeout_s  # the first PING always gets its full wait
+            reply = self._await(lambda r: r.kind == "PONG", wait_until if attempts == 1 else min(wait_until, deadline),
+                                "PONG")
             if reply is not None:
-                return reply.code
-        raise DeviceTimeoutError(
-            self.device, f"no PONG from {self.port} after {1 + self._retries} PINGs "
-            f"({self._ack_timeout_s:.3g} s each); is the MCU powered and on this port?")
+                status = McuStatus(reply.code, reply.boot, reply.fires)
+                if self.mcu_status is not None and status.reset_since(self.mcu_status):
+                    log.warning("%s: the MCU has reset since the last exchange (boot %s -> %s)", self.port,
+                                self.mcu_status.boot, status.boot)
+                self.mcu_status = status
+                return status
+            if time.monotonic() >= deadline:
+                raise DeviceTimeoutError(
+                    self.device, f"no PONG from {self.port} after {attempts} PINGs within {budget_s:.3g} s; "
+                    "is the MCU powered, booted and on this port?")
 
-    def _ping_ready(self, what: str) -> None:
-        state = self._ping()
-        if state != READY:
-            raise fault_for(self.device, state, f"{what}: gun not ready")
+    def _ready_status(self, what: str | None) -> McuStatus:
+        """PING (re-opening a link lost meanwhile); with ``what``, require READY. The status is a tie's baseline."""
+        try:
+            status = self._ping(self._ack_timeout_s * (1 + self._retries))
+        except DeviceNotConnectedError:
+            self._ensure_open()  # the link dropped before anything was sent: re-open and ask again
+            status = self._ping(self._ack_timeout_s * (1 + self._retries))
+        if what is not None and status.state != READY:
+            raise fault_for(self.device, status.state, f"{what}: gun not ready")
+        return status
 
     def _tie_once(self, seq: int) -> TieResult:
+        """Send ``T seq`` (resending the same seq until ACK) and wait for its end.
+
+        Raises:
+            _Ambiguous: no ACK, DISARMED, or the link dropped before the ACK: ask the MCU.
+        """
         started = time.monotonic()
         final: McuReply | None = None
         acked_at: float | None = None
         attempts = 1 + self._retries
+        sent = False
         for attempt in range(attempts):
             if attempt:
                 log.warning("%s: no ACK for tie %d; resending the same seq (attempt %d/%d)",
                             self.port, seq, attempt + 1, attempts)
-            self._send(f"T {seq}\n".encode())
-            reply = self._await(lambda r: r.seq == seq and r.kind in ("ACK", "DONE", "ERR"),
-                                time.monotonic() + self._ack_timeout_s, f"ACK {seq}")
+            try:
+                self._send(f"T {seq}\n".encode())
+                sent = True
+                reply = self._await(lambda r: r.seq == seq and r.kind in ("ACK", "DONE", "ERR"),
+                                    time.monotonic() + self._ack_timeout_s, f"ACK {seq}")
+            except DeviceNotConnectedError as exc:
+                raise _Ambiguous(LINK_LOST, f"link lost before the ACK ({exc.message})", sent=sent) from exc
             if reply is not None:
                 acked_at = time.monotonic()
                 if reply.kind != "ACK":
                     final = reply  # the ACK was lost, the result was not
                 break
         if acked_at is None:
-            raise DeviceTimeoutError(
-                self.device, f"no ACK for tie {seq} after {attempts} attempts of "
-                f"{self._ack_timeout_s:.3g} s; the gun never acknowledged and most likely did not fire")
+            raise _Ambiguous(NO_ACK, f"no ACK after {attempts} attempts of {self._ack_timeout_s:.3g} s", sent=True)
         if final is None:
             try:
                 final = self._await(lambda r: r.seq == seq and r.kind in ("DONE", "ERR"),
@@ -269,15 +319,72 @@ class McuGun:
             log.debug("%s: tie %d done in %d ms (host saw %.3f s)", self.port, seq, final.ms,
                       time.monotonic() - started)
             return TieResult(ok=True, duration_s=final.ms / 1000.0)
+        if final.code == DISARMED:
+            raise _Ambiguous(DISARMED_REPLY, "the MCU answered DISARMED (a reset, or its watchdog)", sent=True)
         if final.code == BADCMD:
             raise DeviceProtocolError(self.device, f"the MCU rejected 'T {seq}' as a bad command")
         raise fault_for(self.device, final.code, f"tie {seq}")
+
+    def _verify(self, seq: int, baseline: McuStatus, amb: _Ambiguous, *, may_retry: bool) -> McuStatus:
+        """Ask the MCU whether tie ``seq`` fired; return the new baseline if it provably did not and a
+        retry is allowed.
+
+        Raises:
+            GunResetDuringTieError, GunTieUnconfirmedError, GunLinkLostDuringTieError: it may have fired.
+            DeviceTimeoutError: no ACK, and the fire counter proves it did not fire.
+            DeviceNotConnectedError: the link is down and could not be re-opened, and nothing was sent,
+                or it provably did not fire but this was the retry.
+            GunFault: it provably did not fire, but the MCU is not ready (or this was the retry).
+        """
+        what = f"tie {seq}: {amb.why}"
+        try:
+            if amb.kind == LINK_LOST:
+                self._ensure_open()  # re-opening PINGs with the boot budget
+                now = self.mcu_status
+                assert now is not None
+            else:
+                now = self._ping(self._boot_timeout_s)  # it may be rebooting
+        except (DeviceTimeoutError, DeviceNotConnectedError, DeviceProtocolError) as exc:
+            if not amb.sent:
+                raise DeviceNotConnectedError(self.device, f"{what}; nothing was sent ({exc.message})") from exc
+            error = GunLinkLostDuringTieError if amb.kind == LINK_LOST else GunTieUnconfirmedError
+            raise error(self.device, seq, f"{what}, and the MCU could not be asked whether it fired "
+                                          f"({exc.message}); TIE STATE UNKNOWN, inspect the crossing") from exc
+        fired, reset = now.fired_since(baseline), now.reset_since(baseline)
+        if fired is None:
+            raise GunResetDuringTieError(
+                self.device, seq, f"{what}; this protocol-1 MCU has no fire counter, so whether the tie fired "
+                "cannot be told; TIE STATE UNKNOWN (not re-sent), inspect the crossing", fired=None)
+        counter = f"fire counter {baseline.fires} -> {now.fires}"
+        if fired:
+            if reset:
+                raise GunResetDuringTieError(
+                    self.device, seq, f"{what}; the MCU reset (boot {baseline.boot} -> {now.boot}) after the tie "
+                    f"fired ({counter}); TIE STATE UNKNOWN (not re-sent), inspect the crossing", fired=True)
+            raise GunTieUnconfirmedError(
+                self.device, seq, f"{what}; the tie fired ({counter}) but its answer was lost; TIE STATE "
+                "UNKNOWN (not re-sent), inspect the crossing")
+        proof = (f"the MCU reset (boot {baseline.boot} -> {now.boot}) and its " if reset else "its ") + \
+            f"fire counter is unchanged ({now.fires}): the gun did not fire"
+        if amb.kind == NO_ACK and not reset:
+            raise DeviceTimeoutError(self.device, f"{what}; {proof}; is the MCU ignoring ties?")
+        if not may_retry:
+            if amb.kind == NO_ACK:
+                raise DeviceTimeoutError(self.device, f"{what} again; {proof}")
+            if amb.kind == LINK_LOST:
+                raise DeviceNotConnectedError(self.device, f"{what} again; {proof}")
+            raise GunFault(self.device, f"{what} again; {proof}; giving up", DISARMED)
+        if now.state != READY:
+            raise fault_for(self.device, now.state, f"{what}; {proof}, and it is not ready")
+        return now
+
+    # ---- lines ------------------------------------------------------------------------------
 
     def _await(self, wanted: Callable[[McuReply], bool], deadline: float, what: str) -> McuReply | None:
         """Read lines until one satisfies ``wanted`` (a predicate) or ``deadline`` passes (None).
 
         Unparseable lines count against ``max_noise_lines``; valid lines that are not wanted (stale
-        answers to earlier exchanges) are skipped.
+        answers to earlier exchanges, a BOOT banner) are skipped.
         """
         noise = 0
         while True:
@@ -294,7 +401,10 @@ class McuGun:
                         f"while waiting for {what} (last: {line[:MAX_LINE_BYTES]!r}); "
                         "wrong port or baud rate?")
                 continue
-            self._last_heard = time.monotonic()
+            if reply.noise:
+                log.warning("%s: dropped %d noise bytes before %s", self.port, reply.noise, reply.kind)
+            if reply.kind == "BOOT":
+                log.warning("%s: the MCU reset (boot %s, fire counter %s)", self.port, reply.boot, reply.fires)
             if wanted(reply):
                 return reply
             log.info("%s: skipped stale %s while waiting for %s", self.port, line, what)
@@ -307,10 +417,11 @@ class McuGun:
                 line = bytes(self._rx[:end])
                 del self._rx[: end + 1]
                 return line
-            if len(self._rx) > MAX_LINE_BYTES:
-                line = bytes(self._rx)
-                self._rx.clear()
-                return line  # an over-long run without a newline: noise
+            if len(self._rx) > 2 * MAX_LINE_BYTES:
+                cut = len(self._rx) - MAX_LINE_BYTES
+                line = bytes(self._rx[:cut])
+                del self._rx[:cut]
+                return line  # an over-long run without a newline is noise; its tail may start a reply
             remaining = deadline - time.monotonic()
             if remaining <= 0:
                 return None
@@ -337,9 +448,7 @@ class McuGun:
 
     def _require_open(self) -> serial.SerialBase:
         if self._ser is None:
-            if self._lost is not None:
-                why = f"link to {self.port} was lost earlier ({self._lost})"
-            else:
-                why = f"{self.port} is not open; use the gun as a context manager"
+            why = (f"link to {self.port} was lost earlier ({self._lost})" if self._lost is not None
+                   else f"{self.port} is not open; use the gun as a context manager")
             raise DeviceNotConnectedError(self.device, why)
         return self._ser

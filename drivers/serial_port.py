@@ -12,12 +12,19 @@ pyserial URLs (``loop://``, ``socket://host:port``, ``rfc2217://...``) are accep
 from __future__ import annotations
 
 import errno
+import logging
 import termios
+import time
+from collections.abc import Callable
+from typing import TypeVar
 
 import serial
 from serial.tools import list_ports
 
-from drivers.errors import DeviceNotConnectedError, DeviceNotFoundError
+from drivers.errors import DeviceError, DeviceNotConnectedError, DeviceNotFoundError
+
+log = logging.getLogger(__name__)
+T = TypeVar("T")
 
 #: What a read, write, flush or close on an open pyserial port can raise when the device goes away.
 #: ``flush()`` calls ``termios.tcdrain`` and lets ``termios.error`` (not an OSError) escape.
@@ -78,3 +85,33 @@ def _present_ports() -> str:
     except OSError:
         return "(could not list)"
     return ", ".join(names) if names else "none"
+
+
+def reopen(connect: Callable[[], T], *, port: str, device: str, why: str, attempts: int,
+           interval_s: float) -> T:
+    """Call ``connect`` (open the port and greet the device) until it succeeds, at most ``attempts`` times.
+
+    A USB adapter that was unplugged comes back under the same ``/dev/serial/by-id/`` name, once the
+    kernel has enumerated it again (typically 0.5-2 s). ``why`` says how the link was lost, for the
+    message; ``interval_s`` is the pause between attempts.
+
+    Raises:
+        DeviceNotConnectedError: every attempt failed; the message has the first failure and the last.
+    """
+    started = time.monotonic()
+    last: DeviceError | None = None
+    for attempt in range(1, attempts + 1):
+        try:
+            result = connect()
+        except DeviceError as exc:
+            last = exc
+            log.warning("%s: re-opening %s failed (attempt %d/%d): %s", device, port, attempt, attempts, exc)
+            if attempt < attempts:
+                time.sleep(interval_s)
+            continue
+        log.warning("%s: re-opened %s (attempt %d) after: %s", device, port, attempt, why)
+        return result
+    raise DeviceNotConnectedError(
+        device, f"link to {port} was lost earlier ({why}) and re-opening it failed {attempts} times over "
+        f"{time.monotonic() - started:.1f} s (last: {last.message if last else 'none'}); check the cable and "
+        "that the adapter enumerates again")

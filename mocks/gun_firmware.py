@@ -1,8 +1,9 @@
 """Firmware simulators for the two tying-gun dialects, on a pty, with fault injection.
 
-``McuFirmwareSim`` plays the MCU of docs/gun-mcu-protocol.md; ``RelayFirmwareSim`` plays an LCUS-1
-USB relay. Both call ``on_fire()`` exactly once per real tie (never for a repeated seq), which is how
-the simulated world scores ties, and both keep a ``ByteLog`` of the exchange in ``.log``.
+``McuFirmwareSim`` plays the MCU of docs/gun-mcu-protocol.md (protocol 2, or 1 on request);
+``RelayFirmwareSim`` plays an LCUS-1 USB relay. Both call ``on_fire()`` exactly once per real tie (never
+for a repeated seq), which is how the simulated world scores ties, and both keep a ``ByteLog`` of the
+exchange in ``.log``.
 
 Fault injection methods are safe to call from the test thread while the peer runs.
 """
@@ -24,11 +25,16 @@ def _no_fire() -> None:
 
 
 class McuFirmwareSim(PtyPeer):
-    """The tying-gun MCU: ACK at once, DONE after ``cycle_ms``, one tie per seq, watchdog, pulse cap.
+    """The tying-gun MCU of protocol 2: ACK at once, DONE after ``cycle_ms``, one tie per seq, watchdog,
+    pulse cap, and what survives a reset: a boot id and a fire counter in (simulated) non-volatile memory.
 
     ``cycle_ms`` is how long the simulated gun takes to tie; above ``pulse_cap_ms`` it ends in
     ``ERR PULSECAP``. ``watchdog_s`` is the host-silence limit after which the MCU disarms. The MCU
-    starts disarmed; the host's first ``PING`` arms it.
+    starts disarmed; the host's first ``PING`` arms it. ``protocol=1`` plays the older firmware whose
+    ``PONG`` carries no boot id and fire counter (and which sends no ``BOOT`` line).
+
+    A reset (``reset()``, a DTR pulse at open, a brown-out, a re-plug) loses everything in RAM: armed,
+    the last seq and its answer, a cycle in progress. The boot id changes and the fire counter stays.
     """
 
     def __init__(
@@ -38,15 +44,24 @@ class McuFirmwareSim(PtyPeer):
         cycle_ms: int = 30,
         pulse_cap_ms: int = 1500,
         watchdog_s: float = 3.0,
+        protocol: int = 2,
+        boot_id: int = 1,
+        fire_counter: int = 0,
     ) -> None:
         super().__init__()
+        if protocol not in (1, 2):
+            raise ValueError(f"protocol must be 1 or 2, got {protocol}")
         self.on_fire = on_fire
         self.cycle_ms = cycle_ms
         self.pulse_cap_ms = pulse_cap_ms
         self.watchdog_s = watchdog_s
+        self.protocol = protocol
+        self.boot_id = boot_id  # non-volatile: incremented at every boot
+        self.fire_counter = fire_counter  # non-volatile: incremented before every trigger pulse
         self.armed = False
         self.fired_seqs: list[int] = []
         self.watchdog_trips = 0
+        self.resets = 0
         self._lock = threading.Lock()
         self._rx = b""
         self._last_heard = time.monotonic()
@@ -63,6 +78,12 @@ class McuFirmwareSim(PtyPeer):
         self._disconnect_after_ack = False
         self._silent = False
         self._unplug_after: float | None = None
+        self._booting_until = 0.0
+        self._reset_after_fire: float | None = None
+        self._disarm_next = False
+        self._reset_on_tie: float | None = None
+        self._garbage_final = b""
+        self._generation = 0  # bumped at each reset: a cycle scheduled before it never finishes
 
     # ---- fault injection (call from the test) -----------------------------------------------
 
@@ -110,11 +131,63 @@ class McuFirmwareSim(PtyPeer):
         """Write bytes to the host now (a boot banner, noise)."""
         self._write(data)
 
+    def reset(self, boot_s: float = 0.0) -> None:
+        """Reset now (a DTR pulse as the host opens the port, a brown-out, the reset button).
+
+        RAM is lost; the MCU is deaf for ``boot_s`` (its bootloader), then announces ``BOOT``.
+        """
+        with self._lock:
+            self._reboot(boot_s)
+
+    def reset_on_next_tie(self, boot_s: float = 0.3) -> None:
+        """The MCU resets as the next ``T`` arrives, before acting on it: nothing fires."""
+        with self._lock:
+            self._reset_on_tie = boot_s
+
+    def garbage_before_next_final(self, data: bytes) -> None:
+        """Send ``data`` (noise without a newline, say) just before the next tie's DONE/ERR line."""
+        with self._lock:
+            self._garbage_final = data
+
+    def disarm_before_next_tie(self) -> None:
+        """The watchdog trips just before the next ``T`` arrives: it is refused DISARMED (nothing fires)."""
+        with self._lock:
+            self._disarm_next = True
+
+    def reset_after_next_fire(self, boot_s: float = 0.5, *, lose_ack: bool = True) -> None:
+        """The next tie fires, then the MCU resets before its DONE (with ``lose_ack``, its ACK is lost too)."""
+        with self._lock:
+            self._reset_after_fire = boot_s
+            if lose_ack:
+                self._lose_acks += 1
+
     @property
     def fire_count(self) -> int:
         return len(self.fired_seqs)
 
+    @property
+    def booting(self) -> bool:
+        return time.monotonic() < self._booting_until
+
     # ---- firmware ---------------------------------------------------------------------------
+
+    def _reboot(self, boot_s: float) -> None:
+        """Callers hold ``_lock``."""
+        self.resets += 1
+        self._generation += 1
+        self.boot_id += 1
+        self.armed = False
+        self._last_seq = self._last_final = None
+        self._running = False
+        self._repeat_waiting = 0
+        self._rx = b""
+        self._booting_until = time.monotonic() + boot_s
+        if self.protocol >= 2:
+            self._schedule(boot_s, lambda: self._reply(f"BOOT {self.boot_id} {self.fire_counter}"))
+
+    def _on_replug(self) -> None:
+        with self._lock:
+            self._reboot(0.05)  # powered from USB: a re-plug is a power-up
 
     def _reply(self, line: str) -> None:
         with self._lock:
@@ -122,6 +195,8 @@ class McuFirmwareSim(PtyPeer):
         self._write(garbage + line.encode("ascii") + b"\n")
 
     def _on_bytes(self, data: bytes) -> None:
+        if self.booting:
+            return  # the bootloader does not listen to the protocol
         self._rx += data
         while b"\n" in self._rx:
             raw, self._rx = self._rx.split(b"\n", 1)
@@ -129,6 +204,10 @@ class McuFirmwareSim(PtyPeer):
         if len(self._rx) > 64:
             self._rx = b""
             self._reply("ERR 0 BADCMD")
+
+    def _pong(self) -> str:
+        state = self._latched or ("BUSY" if self._running else "READY")
+        return f"PONG {state}" if self.protocol == 1 else f"PONG {state} {self.boot_id} {self.fire_counter}"
 
     def _on_line(self, raw: bytes) -> None:
         with self._lock:
@@ -138,14 +217,20 @@ class McuFirmwareSim(PtyPeer):
         if text == "PING":
             self._heard()
             self.armed = True
-            state = self._latched or ("BUSY" if self._running else "READY")
-            self._reply(f"PONG {state}")
+            self._reply(self._pong())
             return
         parts = text.split(" ")
         if len(parts) == 2 and parts[0] == "T" and parts[1].isdigit() and 1 <= int(parts[1]) <= SEQ_MAX:
             with self._lock:
                 if self._ignore_ties:
                     self._ignore_ties -= 1
+                    return
+                if self._disarm_next:
+                    self._disarm_next, self.armed = False, False
+                    self.watchdog_trips += 1
+                if self._reset_on_tie is not None:
+                    boot_s, self._reset_on_tie = self._reset_on_tie, None
+                    self._reboot(boot_s)
                     return
             self._heard()
             self._on_tie(int(parts[1]))
@@ -186,12 +271,18 @@ class McuFirmwareSim(PtyPeer):
             self._reply(self._last_final.decode())
             return
         self._last_seq, self._last_final, self._running = seq, None, True
+        self.fire_counter += 1  # committed to non-volatile memory before the trigger moves
         self.fired_seqs.append(seq)
         self.on_fire()
         with self._lock:
             failure, self._fail_next = self._fail_next, None
             delay, self._done_delay_s = self._done_delay_s, 0.0
+            reset_s, self._reset_after_fire = self._reset_after_fire, None
         self._ack(seq)
+        if reset_s is not None:
+            with self._lock:
+                self._reboot(reset_s)  # mid-cycle: no DONE will ever come for this seq
+            return
         if self.cycle_ms > self.pulse_cap_ms:
             final, cycle_s = f"ERR {seq} PULSECAP", self.pulse_cap_ms / 1000
         elif failure is not None:
@@ -200,11 +291,18 @@ class McuFirmwareSim(PtyPeer):
                 self._latched = failure[0]
         else:
             final, cycle_s = f"DONE {seq} {self.cycle_ms}", self.cycle_ms / 1000
-        self._schedule(cycle_s + delay, lambda: self._finish(final))
+        generation = self._generation
+        self._schedule(cycle_s + delay, lambda: self._finish(final, generation))
 
-    def _finish(self, final: str) -> None:
+    def _finish(self, final: str, generation: int) -> None:
+        if generation != self._generation:
+            return  # the MCU reset during the cycle
         self._last_final = final.encode()
         self._running = False
+        with self._lock:
+            garbage, self._garbage_final = self._garbage_final, b""
+        if garbage:
+            self._write(garbage)
         for _ in range(1 + self._repeat_waiting):
             self._reply(final)
         self._repeat_waiting = 0

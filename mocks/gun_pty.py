@@ -1,8 +1,13 @@
 """A device peer on a pseudo-terminal, and the golden byte log of what crossed it.
 
-The real driver opens the pty's slave side with the real ``serial.Serial`` (by its ``/dev/pts/N``
-name); the simulated firmware reads and writes the master side in a thread. So the tests exercise the
-driver's real pyserial calls, byte for byte, with no fake serial class in between.
+The real driver opens the pty's slave side with the real ``serial.Serial``; the simulated firmware
+reads and writes the master side in a thread. So the tests exercise the driver's real pyserial calls,
+byte for byte, with no fake serial class in between.
+
+``port`` is a stable name for the device, a symlink to the current ``/dev/pts/N``, as udev's
+``/dev/serial/by-id/...`` link is for a real adapter: ``unplug()`` removes it and closes the pty (the
+host's reads and writes fail, re-opening finds no such port), ``replug()`` makes a new pty and points
+the link at it (as re-plugging the adapter does, under a new ``/dev/ttyUSBn``).
 """
 
 from __future__ import annotations
@@ -12,7 +17,9 @@ import heapq
 import itertools
 import os
 import select
+import shutil
 import struct
+import tempfile
 import termios
 import threading
 import time
@@ -84,7 +91,9 @@ class PtyPeer:
     def __init__(self) -> None:
         self._master, self._slave = os.openpty()
         tty.setraw(self._slave)
-        self.port = os.ttyname(self._slave)
+        self._dir = tempfile.mkdtemp(prefix="rebar-serial-by-id-")
+        self.port = os.path.join(self._dir, f"usb-rebar_{type(self).__name__}-if00")
+        os.symlink(os.ttyname(self._slave), self.port)
         self.log = ByteLog()
         self._io_lock = threading.RLock()
         self._stop = threading.Event()
@@ -100,23 +109,52 @@ class PtyPeer:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
+    @property
+    def pts_name(self) -> str | None:
+        """The current ``/dev/pts/N`` behind ``port`` (None while unplugged)."""
+        with self._io_lock:
+            return os.ttyname(self._slave) if self._slave >= 0 else None
+
     def stop(self) -> None:
-        """Stop the thread and close both ends of the pty (idempotent)."""
+        """Stop the thread, close both ends of the pty and remove the port's name (idempotent)."""
         self._stop.set()
         if self._thread.is_alive() and threading.current_thread() is not self._thread:
             self._thread.join(timeout=2.0)
         self._drain()
         self._on_stop()
         with self._io_lock:
-            self._close_master()
-            if self._slave >= 0:
-                os.close(self._slave)
-                self._slave = -1
+            self._close_pty()
+        shutil.rmtree(self._dir, ignore_errors=True)
 
     def disconnect(self) -> None:
         """Pull the plug: close the master side now. The host's next read or write fails with EIO."""
         with self._io_lock:
             self._close_master()
+
+    def unplug(self) -> None:
+        """Pull the USB cable: the port's name disappears and the pty closes (until ``replug()``)."""
+        with self._io_lock:
+            self._close_pty()
+            if os.path.lexists(self.port):
+                os.unlink(self.port)
+
+    def replug(self) -> None:
+        """Plug the cable back in: a new pty under the same ``port`` name; the device powers up afresh."""
+        with self._io_lock:
+            self._close_pty()
+            self._master, self._slave = os.openpty()
+            tty.setraw(self._slave)
+            if os.path.lexists(self.port):
+                os.unlink(self.port)
+            os.symlink(os.ttyname(self._slave), self.port)
+            self.connected = True
+        self._on_replug()
+
+    def _close_pty(self) -> None:
+        self._close_master()
+        if self._slave >= 0:
+            os.close(self._slave)
+            self._slave = -1
 
     def host_unread(self) -> int:
         """How many bytes the device sent that the host has not read yet (the slave's input queue)."""
@@ -151,13 +189,15 @@ class PtyPeer:
                 wait = self.tick_s
                 if self._timers:
                     wait = max(0.0, min(wait, self._timers[0][0] - time.monotonic()))
+            data = b""
             if fd < 0:
-                return
-            try:
-                ready, _, _ = select.select([fd], [], [], wait)
-                data = os.read(fd, 4096) if ready else b""
-            except (OSError, ValueError):
-                return  # the master was closed under us (disconnect)
+                self._stop.wait(wait)  # unplugged: the device is unpowered, the cable may come back
+            else:
+                try:
+                    ready, _, _ = select.select([fd], [], [], wait)
+                    data = os.read(fd, 4096) if ready else b""
+                except (OSError, ValueError):
+                    data = b""  # the master was closed under us (disconnect, unplug)
             if data:
                 self.log.record("host", data)
                 self._on_bytes(data)
@@ -193,3 +233,6 @@ class PtyPeer:
 
     def _on_stop(self) -> None:
         """Hook run once the thread has stopped, before the pty closes."""
+
+    def _on_replug(self) -> None:
+        """Hook run after ``replug()``: the device powered up again."""

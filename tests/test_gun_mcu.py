@@ -33,7 +33,8 @@ def sim(fires: Fires) -> Iterator[McuFirmwareSim]:
 
 
 def make_gun(sim: McuFirmwareSim, **kw: float) -> McuGun:
-    opts: dict[str, float] = {"ack_timeout_s": 0.15, "done_timeout_s": 0.3, "ping_interval_s": 5.0}
+    opts: dict[str, float] = {"ack_timeout_s": 0.15, "done_timeout_s": 0.3, "boot_timeout_s": 1.5,
+                              "reopen_attempts": 3, "reopen_interval_s": 0.05}
     opts.update(kw)
     return McuGun(sim.port, first_seq=SEQ, **opts)  # type: ignore[arg-type]
 
@@ -45,10 +46,12 @@ def test_normal_tie_acks_then_done_and_fires_once(sim: McuFirmwareSim, fires: Fi
     assert result.ok and result.duration_s == pytest.approx(0.030)
     assert fires.count == 1
     assert sim.log.transcript() == [
-        "> PING", "< PONG READY",
+        "> PING", "< PONG READY 1 0",  # connect: the MCU's boot id and fire counter
+        "> PING", "< PONG READY 1 0",  # before the tie: the baseline its outcome is checked against
         f"> T {SEQ}", f"< ACK {SEQ}", f"< DONE {SEQ} 30",
     ]
-    assert sim.log.sent_by("host") == f"PING\nT {SEQ}\n".encode()
+    assert sim.log.sent_by("host") == f"PING\nPING\nT {SEQ}\n".encode()
+    assert sim.fire_counter == 1
 
 
 def test_consecutive_ties_use_increasing_seqs(sim: McuFirmwareSim, fires: Fires) -> None:
@@ -70,7 +73,7 @@ def test_retry_before_ack_when_the_t_line_was_lost(sim: McuFirmwareSim, fires: F
         sim.ignore_next_ties(1)
         assert gun.tie().ok
     assert fires.count == 1
-    assert sim.log.transcript()[2:] == [f"> T {SEQ}", f"> T {SEQ}", f"< ACK {SEQ}", f"< DONE {SEQ} 30"]
+    assert sim.log.transcript()[4:] == [f"> T {SEQ}", f"> T {SEQ}", f"< ACK {SEQ}", f"< DONE {SEQ} 30"]
 
 
 def test_lost_ack_resend_of_same_seq_never_fires_twice(sim: McuFirmwareSim, fires: Fires) -> None:
@@ -87,9 +90,9 @@ def test_lost_ack_resend_of_same_seq_never_fires_twice(sim: McuFirmwareSim, fire
 def test_no_ack_after_all_retries_is_a_timeout(sim: McuFirmwareSim, fires: Fires) -> None:
     with make_gun(sim, retries=2) as gun:
         sim.ignore_next_ties(3)
-        with pytest.raises(DeviceTimeoutError, match="no ACK") as info:
+        with pytest.raises(DeviceTimeoutError, match="no ACK.*fire counter is unchanged") as info:
             gun.tie()
-    assert not isinstance(info.value, TieOutcomeUnknownError)
+    assert not isinstance(info.value, TieOutcomeUnknownError)  # the counter proves it did not fire
     assert sim.log.sent_by("host").count(f"T {SEQ}\n".encode()) == 3
     assert fires.count == 0
 
@@ -110,7 +113,7 @@ def test_late_done_is_unconfirmed_and_never_retried(sim: McuFirmwareSim, fires: 
 
 
 def test_jam_raises_gun_jam_error_with_code_and_latches(sim: McuFirmwareSim, fires: Fires) -> None:
-    with make_gun(sim, ping_interval_s=0.0) as gun:
+    with make_gun(sim) as gun:
         sim.fail_next_tie("JAM")
         with pytest.raises(GunJamError) as info:
             gun.tie()
@@ -156,14 +159,15 @@ def test_too_much_garbage_is_a_protocol_error(sim: McuFirmwareSim) -> None:
             gun.tie()
 
 
-def test_disconnect_before_tie_is_not_connected(sim: McuFirmwareSim) -> None:
+def test_disconnect_before_tie_is_not_connected(sim: McuFirmwareSim, fires: Fires) -> None:
     with make_gun(sim) as gun:
-        sim.disconnect()
-        with pytest.raises(DeviceNotConnectedError) as info:
+        sim.unplug()  # and it stays out
+        with pytest.raises(DeviceNotConnectedError, match="re-opening it failed 3 times") as info:
             gun.tie()
-        assert not isinstance(info.value, TieOutcomeUnknownError)
+        assert not isinstance(info.value, TieOutcomeUnknownError)  # it failed before the T was sent
         with pytest.raises(DeviceNotConnectedError, match="lost earlier"):
             gun.tie()
+    assert fires.count == 0
 
 
 def test_disconnect_after_ack_is_outcome_unknown(sim: McuFirmwareSim, fires: Fires) -> None:
@@ -190,29 +194,33 @@ def test_ping_health(sim: McuFirmwareSim) -> None:
 def test_silent_port_fails_to_connect_and_releases_it(sim: McuFirmwareSim) -> None:
     sim.go_silent()
     with pytest.raises(DeviceTimeoutError, match="no PONG"):
-        make_gun(sim).__enter__()
+        make_gun(sim, boot_timeout_s=0.3).__enter__()
     sim.go_silent(False)
     with make_gun(sim) as gun:  # the failed connect released its exclusive lock
         assert gun.health().ready
 
 
-def test_watchdog_disarm_is_rearmed_and_retried_with_new_seq(fires: Fires) -> None:
+def test_a_watchdog_disarm_while_idle_is_healed_by_the_pre_tie_ping(fires: Fires) -> None:
     with McuFirmwareSim(fires, watchdog_s=0.05) as sim, make_gun(sim) as gun:
-        time.sleep(0.12)  # host silent longer than the watchdog, shorter than ping_interval_s
+        time.sleep(0.12)  # host silent longer than the watchdog
         assert not sim.armed
         assert gun.tie().ok
     assert sim.watchdog_trips >= 1
-    assert sim.fired_seqs == [SEQ + 1]
+    assert sim.fired_seqs == [SEQ]
     assert sim.log.transcript()[2:] == [
+        "> PING", "< PONG READY 1 0", f"> T {SEQ}", f"< ACK {SEQ}", f"< DONE {SEQ} 30"]
+
+
+def test_disarmed_with_an_unchanged_fire_counter_is_retried_with_a_new_seq(sim: McuFirmwareSim, fires: Fires) -> None:
+    with make_gun(sim) as gun:
+        sim.disarm_before_next_tie()  # the watchdog trips between the PING and the T
+        assert gun.tie().ok
+    assert sim.fired_seqs == [SEQ + 1] and fires.count == 1
+    assert sim.log.transcript()[4:] == [
         f"> T {SEQ}", f"< ACK {SEQ}", f"< ERR {SEQ} DISARMED",
-        "> PING", "< PONG READY", f"> T {SEQ + 1}", f"< ACK {SEQ + 1}", f"< DONE {SEQ + 1} 30",
+        "> PING", "< PONG READY 1 0",  # same boot, same counter: it did not fire
+        f"> T {SEQ + 1}", f"< ACK {SEQ + 1}", f"< DONE {SEQ + 1} 30",
     ]
-
-
-def test_idle_link_is_pinged_before_a_tie(sim: McuFirmwareSim) -> None:
-    with make_gun(sim, ping_interval_s=0.0) as gun:
-        gun.tie()
-    assert sim.log.transcript()[2:4] == ["> PING", "< PONG READY"]
 
 
 def test_exclusive_open_and_missing_port(sim: McuFirmwareSim) -> None:
@@ -233,7 +241,10 @@ def test_use_before_connect_raises() -> None:
 @pytest.mark.parametrize(
     ("line", "kind"),
     [(b"ACK 5", "ACK"), (b"DONE 5 700\r", "DONE"), (b"ERR 5 JAM", "ERR"), (b"PONG READY", "PONG"),
-     (b"ACK", None), (b"DONE 5", None), (b"ack 5", None), (b"\xff\xfe", None), (b"ERR 5 jam", None)],
+     (b"PONG READY 3 120", "PONG"), (b"BOOT 3 120", "BOOT"), (b"\x00DONE 5 700", "DONE"),
+     (b"BOOT v1.2 ok\xffACK 5", "ACK"),
+     (b"ACK", None), (b"DONE 5", None), (b"ack 5", None), (b"\xff\xfe", None), (b"ERR 5 jam", None),
+     (b"DONE 5 700 junk", None), (b"PONG READY 3", None)],
 )
 def test_parse_reply(line: bytes, kind: str | None) -> None:
     reply = parse_reply(line)
