@@ -107,6 +107,16 @@ class GunResetDuringTieError(TieOutcomeUnknownError, GunFault):
         self.fired = fired
 
 
+class RelayPulseInterruptedError(TieOutcomeUnknownError, GunFault):
+    """A signal (``signum``: SIGTERM, SIGHUP) cut relay pulse ``seq`` short: the relay was switched OFF at
+    once, but the trigger had been closed for part of the pulse, so the tie may be half made."""
+
+    def __init__(self, device: str, seq: int, message: str, signum: int) -> None:
+        super().__init__(device, message, "INTERRUPTED")
+        self.seq = seq
+        self.signum = signum
+
+
 class DevicesNotConnectedError(ConnectionError):
     """Several devices failed to connect at start-up; the message lists each one's failure."""
 

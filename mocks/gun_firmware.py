@@ -383,14 +383,26 @@ class RelayFirmwareSim(PtyPeer):
             self.pulses.append(RelayPulse(ch, self._on_since.pop(ch), now))
 
     def disconnect(self) -> None:
+        """The USB link drops (the board stays powered: a latched relay stays ON)."""
         self._record_left_on()
         super().disconnect()
 
-    def _on_stop(self) -> None:
+    def unplug(self) -> None:
+        """The cable comes out: the board loses power and the relay drops out (OFF)."""
         self._record_left_on()
+        super().unplug()
+        now = time.monotonic()
+        for ch, since in list(self._on_since.items()):
+            self.pulses.append(RelayPulse(ch, since, now))
+        self._on_since.clear()
+        self._state = dict.fromkeys(self._state, False)
 
     def _record_left_on(self) -> None:
         if self.left_on is None:
             self.left_on = any(self._state.values())
-            for ch, since in self._on_since.items():
-                self.pulses.append(RelayPulse(ch, since, None))
+
+    def _on_stop(self) -> None:
+        self._record_left_on()
+        for ch, since in self._on_since.items():
+            self.pulses.append(RelayPulse(ch, since, None))
+        self._on_since.clear()

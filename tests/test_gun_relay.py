@@ -113,8 +113,8 @@ def test_bad_checksum_frames_are_ignored(sim: RelayFirmwareSim, fires: Fires) ->
     assert sim.bad_frames == 2 and sim.is_on() and fires.count == 1
 
 
-def test_disconnect_raises_and_warns_the_relay_may_be_latched(sim: RelayFirmwareSim) -> None:
-    gun = RelayGun(sim.port, pulse_s=PULSE_S, settle_s=0.0)
+def test_a_dropped_link_fails_the_next_tie_cleanly_and_warns_at_exit(sim: RelayFirmwareSim) -> None:
+    gun = RelayGun(sim.port, pulse_s=PULSE_S, settle_s=0.0, reopen_attempts=2, reopen_interval_s=0.05)
     with gun:
         assert gun.health().ready
         sim.disconnect()
@@ -122,10 +122,21 @@ def test_disconnect_raises_and_warns_the_relay_may_be_latched(sim: RelayFirmware
         while gun.health().ready and time.monotonic() < deadline:
             time.sleep(0.01)
         assert not gun.health().ready
-        with pytest.raises(DeviceNotConnectedError, match="LATCHED ON"):
-            gun.tie()
-        with pytest.raises(DeviceNotConnectedError, match="at exit"):
+        with pytest.raises(DeviceNotConnectedError, match="re-opening it failed 2 times"):
+            gun.tie()  # no ON was sent: the port was gone before the pulse
+        with pytest.raises(DeviceNotConnectedError, match="at exit.*LATCHED ON"):
             gun.__exit__(None, None, None)
+
+
+def test_an_off_that_cannot_be_sent_after_a_pulse_says_the_relay_may_be_latched(sim: RelayFirmwareSim) -> None:
+    def sleep(seconds: float) -> None:
+        if seconds == PULSE_S:
+            sim.disconnect()  # the link dies mid-pulse and does not come back
+            time.sleep(0.2)  # the kernel hangs the pty up asynchronously
+
+    gun = RelayGun(sim.port, pulse_s=PULSE_S, settle_s=0.0, reopen_attempts=2, reopen_interval_s=0.05, sleep=sleep)
+    with pytest.raises(DeviceNotConnectedError, match="OFF after a pulse .*LATCHED ON.*re-opening it failed"), gun:
+        gun.tie()
 
 
 def test_use_before_connect_raises() -> None:
