@@ -20,43 +20,37 @@ import secrets
 import threading
 import time
 from collections.abc import Callable
-from typing import NoReturn, Self
-
-import serial
+from typing import Self
 
 from drivers.connection import released_on_failure
 from drivers.errors import (
     DeviceNotConnectedError,
     DeviceProtocolError,
     DeviceTimeoutError,
-    GunFault,
     GunLinkLostDuringTieError,
-    GunResetDuringTieError,
     GunTieUnconfirmedError,
 )
+from drivers.gun_mcu_link import READ_POLL_S, McuLink
 from drivers.gun_mcu_protocol import (
     BADCMD,
     DISARMED,
-    MAX_LINE_BYTES,
+    DISARMED_REPLY,
+    LINK_LOST,
+    NO_ACK,
     READY,
     SEQ_MAX,
     McuReply,
     McuStatus,
     fault_for,
+    judge_unanswered_tie,
     parse_reply,
 )
 from drivers.ports import GunHealth, TieResult
-from drivers.serial_port import SERIAL_IO_ERRORS, open_serial, reopen
+from drivers.serial_port import open_serial, reopen
 
 log = logging.getLogger(__name__)
 
-#: The port's read timeout: the longest a read blocks before the deadline is checked again. Fixed,
-#: because changing pyserial's timeout re-runs tcsetattr, which some USB-UART drivers pass to the chip.
-READ_POLL_S = 0.01
 __all__ = ["McuGun", "McuReply", "fault_for", "parse_reply"]
-
-
-NO_ACK, DISARMED_REPLY, LINK_LOST = "no ACK", "DISARMED", "link lost"
 
 
 class _Ambiguous(Exception):
@@ -118,10 +112,8 @@ class McuGun:
         self._max_noise = max_noise_lines
         self._write_timeout_s = write_timeout_s
         self._seq = first_seq if first_seq is not None else secrets.randbelow(SEQ_MAX) + 1
-        self._ser: serial.SerialBase | None = None
-        self._rx = bytearray()
+        self._link: McuLink | None = None
         self._opened = False  # between __enter__ and __exit__, even while the link is down
-        self._lost: str | None = None
         self.mcu_status: McuStatus | None = None  # the last PONG
         self._lock = threading.Lock()
 
@@ -143,14 +135,16 @@ class McuGun:
 
     def __exit__(self, *exc: object) -> None:
         self._opened = False
-        self._lost = None
         self._close()
+        self._link = None
 
     def _connect(self) -> None:
-        self._ser = open_serial(self.port, device=self.device, baudrate=self._baudrate,
-                                timeout_s=READ_POLL_S, write_timeout_s=self._write_timeout_s)
-        self._rx.clear()
-        self._lost = None
+        if self._link is not None:
+            self._link.close()
+        ser = open_serial(self.port, device=self.device, baudrate=self._baudrate, timeout_s=READ_POLL_S,
+                          write_timeout_s=self._write_timeout_s)
+        self._link = McuLink(ser, port=self.port, device=self.device, max_noise_lines=self._max_noise,
+                             write_timeout_s=self._write_timeout_s)
         with released_on_failure(self._close):
             status = self._ping(self._boot_timeout_s)
             if status.protocol < 2 and not self._allow_protocol_1:
@@ -160,12 +154,8 @@ class McuGun:
                     "(docs/gun-mcu-protocol.md) or pass allow_protocol_1=True")
 
     def _close(self) -> None:
-        ser, self._ser = self._ser, None
-        if ser is not None:
-            try:
-                ser.close()
-            except SERIAL_IO_ERRORS as exc:
-                log.debug("closing %s: %s", self.port, exc)
+        if self._link is not None:
+            self._link.close()
 
     def _ensure_open(self) -> None:
         """The port open, re-opened (bounded) if it vanished earlier.
@@ -173,11 +163,12 @@ class McuGun:
         Raises:
             DeviceNotConnectedError: never opened, closed, or it cannot be re-opened.
         """
-        if self._ser is not None:
+        link = self._link
+        if link is not None and link.lost is None:
             return
         if not self._opened:
             raise DeviceNotConnectedError(self.device, f"{self.port} is not open; use the gun as a context manager")
-        why = self._lost or "closed"
+        why = (link.lost if link is not None else None) or "closed"
         reopen(self._connect, port=self.port, device=self.device, why=why, attempts=self._reopen_attempts,
                interval_s=self._reopen_interval_s)
 
@@ -330,11 +321,9 @@ class McuGun:
         retry is allowed.
 
         Raises:
-            GunResetDuringTieError, GunTieUnconfirmedError, GunLinkLostDuringTieError: it may have fired.
-            DeviceTimeoutError: no ACK, and the fire counter proves it did not fire.
-            DeviceNotConnectedError: the link is down and could not be re-opened, and nothing was sent,
-                or it provably did not fire but this was the retry.
-            GunFault: it provably did not fire, but the MCU is not ready (or this was the retry).
+            GunTieUnconfirmedError, GunLinkLostDuringTieError: the MCU could not be asked (after a send).
+            DeviceNotConnectedError: the link is down and could not be re-opened, and nothing was sent.
+            as ``judge_unanswered_tie``: the answer says it fired, or cannot say, or forbids a retry.
         """
         what = f"tie {seq}: {amb.why}"
         try:
@@ -350,105 +339,18 @@ class McuGun:
             error = GunLinkLostDuringTieError if amb.kind == LINK_LOST else GunTieUnconfirmedError
             raise error(self.device, seq, f"{what}, and the MCU could not be asked whether it fired "
                                           f"({exc.message}); TIE STATE UNKNOWN, inspect the crossing") from exc
-        fired, reset = now.fired_since(baseline), now.reset_since(baseline)
-        if fired is None:
-            raise GunResetDuringTieError(
-                self.device, seq, f"{what}; this protocol-1 MCU has no fire counter, so whether the tie fired "
-                "cannot be told; TIE STATE UNKNOWN (not re-sent), inspect the crossing", fired=None)
-        counter = f"fire counter {baseline.fires} -> {now.fires}"
-        if fired:
-            if reset:
-                raise GunResetDuringTieError(
-                    self.device, seq, f"{what}; the MCU reset (boot {baseline.boot} -> {now.boot}) after the tie "
-                    f"fired ({counter}); TIE STATE UNKNOWN (not re-sent), inspect the crossing", fired=True)
-            raise GunTieUnconfirmedError(
-                self.device, seq, f"{what}; the tie fired ({counter}) but its answer was lost; TIE STATE "
-                "UNKNOWN (not re-sent), inspect the crossing")
-        proof = (f"the MCU reset (boot {baseline.boot} -> {now.boot}) and its " if reset else "its ") + \
-            f"fire counter is unchanged ({now.fires}): the gun did not fire"
-        if amb.kind == NO_ACK and not reset:
-            raise DeviceTimeoutError(self.device, f"{what}; {proof}; is the MCU ignoring ties?")
-        if not may_retry:
-            if amb.kind == NO_ACK:
-                raise DeviceTimeoutError(self.device, f"{what} again; {proof}")
-            if amb.kind == LINK_LOST:
-                raise DeviceNotConnectedError(self.device, f"{what} again; {proof}")
-            raise GunFault(self.device, f"{what} again; {proof}; giving up", DISARMED)
-        if now.state != READY:
-            raise fault_for(self.device, now.state, f"{what}; {proof}, and it is not ready")
+        judge_unanswered_tie(self.device, seq, what, baseline, now, amb.kind, may_retry=may_retry)
         return now
 
     # ---- lines ------------------------------------------------------------------------------
 
-    def _await(self, wanted: Callable[[McuReply], bool], deadline: float, what: str) -> McuReply | None:
-        """Read lines until one satisfies ``wanted`` (a predicate) or ``deadline`` passes (None).
-
-        Unparseable lines count against ``max_noise_lines``; valid lines that are not wanted (stale
-        answers to earlier exchanges, a BOOT banner) are skipped.
-        """
-        noise = 0
-        while True:
-            line = self._read_line(deadline)
-            if line is None:
-                return None
-            reply = parse_reply(line)
-            if reply is None:
-                noise += 1
-                log.warning("%s: skipped unparseable line %r while waiting for %s", self.port, line, what)
-                if noise > self._max_noise:
-                    raise DeviceProtocolError(
-                        self.device, f"more than {self._max_noise} unparseable lines from {self.port} "
-                        f"while waiting for {what} (last: {line[:MAX_LINE_BYTES]!r}); "
-                        "wrong port or baud rate?")
-                continue
-            if reply.noise:
-                log.warning("%s: dropped %d noise bytes before %s", self.port, reply.noise, reply.kind)
-            if reply.kind == "BOOT":
-                log.warning("%s: the MCU reset (boot %s, fire counter %s)", self.port, reply.boot, reply.fires)
-            if wanted(reply):
-                return reply
-            log.info("%s: skipped stale %s while waiting for %s", self.port, line, what)
-
-    def _read_line(self, deadline: float) -> bytes | None:
-        ser = self._require_open()
-        while True:
-            end = self._rx.find(b"\n")
-            if end >= 0:
-                line = bytes(self._rx[:end])
-                del self._rx[: end + 1]
-                return line
-            if len(self._rx) > 2 * MAX_LINE_BYTES:
-                cut = len(self._rx) - MAX_LINE_BYTES
-                line = bytes(self._rx[:cut])
-                del self._rx[:cut]
-                return line  # an over-long run without a newline is noise; its tail may start a reply
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
-                return None
-            try:  # returns as soon as a byte is there, else after READ_POLL_S
-                chunk = ser.read(max(1, ser.in_waiting))
-            except SERIAL_IO_ERRORS as exc:
-                self._link_lost(f"read failed: {exc}")
-            self._rx += chunk
+    def _io(self) -> McuLink:
+        if self._link is None:
+            raise DeviceNotConnectedError(self.device, f"{self.port} is not open; use the gun as a context manager")
+        return self._link
 
     def _send(self, data: bytes) -> None:
-        ser = self._require_open()
-        try:
-            ser.write(data)
-            ser.flush()
-        except serial.SerialTimeoutException as exc:
-            self._link_lost(f"write timed out after {self._write_timeout_s:.3g} s ({exc})")
-        except SERIAL_IO_ERRORS as exc:
-            self._link_lost(f"write failed: {exc}")
+        self._io().send(data)
 
-    def _link_lost(self, why: str) -> NoReturn:
-        self._lost = why
-        self._close()
-        raise DeviceNotConnectedError(self.device, f"link to {self.port} lost: {why}")
-
-    def _require_open(self) -> serial.SerialBase:
-        if self._ser is None:
-            why = (f"link to {self.port} was lost earlier ({self._lost})" if self._lost is not None
-                   else f"{self.port} is not open; use the gun as a context manager")
-            raise DeviceNotConnectedError(self.device, why)
-        return self._ser
+    def _await(self, wanted: Callable[[McuReply], bool], deadline: float, what: str) -> McuReply | None:
+        return self._io().await_reply(wanted, deadline, what)

@@ -12,7 +12,14 @@ from __future__ import annotations
 import re
 from dataclasses import dataclass
 
-from drivers.errors import GunFault, GunJamError
+from drivers.errors import (
+    DeviceNotConnectedError,
+    DeviceTimeoutError,
+    GunFault,
+    GunJamError,
+    GunResetDuringTieError,
+    GunTieUnconfirmedError,
+)
 
 PROTOCOL_VERSION = 2
 SEQ_MAX = 2**31 - 1
@@ -22,6 +29,8 @@ JAM = "JAM"
 DISARMED = "DISARMED"
 BADCMD = "BADCMD"
 READY = "READY"
+#: How a tie can end without a conclusive answer (docs/gun-mcu-protocol.md, host rule 4).
+NO_ACK, DISARMED_REPLY, LINK_LOST = "no ACK", "DISARMED", "link lost"
 #: Every code the MCU documents; others are still passed on as a GunFault carrying the code.
 FAULT_CODES = frozenset({JAM, "NOWIRE", "OVERCURRENT", "PULSECAP", "LOWBATT", "BUSY", DISARMED, BADCMD})
 
@@ -98,3 +107,46 @@ def fault_for(device: str, code: str, what: str) -> GunFault:
     if code == JAM:
         return GunJamError(device, f"{what}: the gun is jammed; clear the nose before the next tie", code)
     return GunFault(device, f"{what}: the gun reported {code}", code)
+
+
+def judge_unanswered_tie(device: str, seq: int, what: str, baseline: McuStatus, now: McuStatus, kind: str, *,
+                         may_retry: bool) -> None:
+    """Decide, from the MCU's status before (``baseline``) and after (``now``) an unanswered tie, whether
+    it may be sent again: return if it provably did not fire and a retry is allowed, raise otherwise.
+
+    ``kind`` is how the tie ended (NO_ACK, DISARMED_REPLY, LINK_LOST); ``what`` describes it for messages.
+    This is the table in docs/gun-mcu-protocol.md (host rule 4).
+
+    Raises:
+        GunResetDuringTieError: it fired and the MCU reset, or a protocol-1 MCU cannot tell.
+        GunTieUnconfirmedError: it fired but every answer was lost.
+        DeviceTimeoutError: no ACK from an MCU that did not reset: it did not fire (not retried).
+        DeviceNotConnectedError, GunFault: it did not fire, but this was already the retry, or the MCU
+            is not ready.
+    """
+    fired, reset = now.fired_since(baseline), now.reset_since(baseline)
+    if fired is None:
+        raise GunResetDuringTieError(
+            device, seq, f"{what}; this protocol-1 MCU has no fire counter, so whether the tie fired cannot be "
+            "told; TIE STATE UNKNOWN (not re-sent), inspect the crossing", fired=None)
+    counter = f"fire counter {baseline.fires} -> {now.fires}"
+    if fired:
+        if reset:
+            raise GunResetDuringTieError(
+                device, seq, f"{what}; the MCU reset (boot {baseline.boot} -> {now.boot}) after the tie fired "
+                f"({counter}); TIE STATE UNKNOWN (not re-sent), inspect the crossing", fired=True)
+        raise GunTieUnconfirmedError(
+            device, seq, f"{what}; the tie fired ({counter}) but its answer was lost; TIE STATE UNKNOWN "
+            "(not re-sent), inspect the crossing")
+    proof = (f"the MCU reset (boot {baseline.boot} -> {now.boot}) and its " if reset else "its ") + \
+        f"fire counter is unchanged ({now.fires}): the gun did not fire"
+    if kind == NO_ACK and not reset:
+        raise DeviceTimeoutError(device, f"{what}; {proof}; is the MCU ignoring ties?")
+    if not may_retry:
+        if kind == NO_ACK:
+            raise DeviceTimeoutError(device, f"{what} again; {proof}")
+        if kind == LINK_LOST:
+            raise DeviceNotConnectedError(device, f"{what} again; {proof}")
+        raise GunFault(device, f"{what} again; {proof}; giving up", DISARMED)
+    if now.state != READY:
+        raise fault_for(device, now.state, f"{what}; {proof}, and it is not ready")

@@ -10,10 +10,11 @@ import json
 import socket
 import threading
 import time
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from calibration.transforms import rotation_angle_deg
 from mocks.ur_controller import safety
 
 if TYPE_CHECKING:
@@ -49,9 +50,7 @@ def fault_reply(controller: FakeController, line: str) -> str:
     m = controller.model
     match line.split():
         case ["state"]:
-            state = m.state()
-            state["connections"] = controller.connection_counts()
-            state["register_offset"] = controller.register_offset()
+            state = describe(controller)
             return json.dumps(state)
         case ["fault", "protective_stop"]:
             m.protective_stop("injected by the fault port")
@@ -95,4 +94,38 @@ def fault_reply(controller: FakeController, line: str) -> str:
     return "ok"
 
 
-__all__ = ["USAGE", "fault_reply", "serve_fault_port"]
+def describe(controller: FakeController) -> dict[str, Any]:
+    """The fake's own view for ``state`` (mm and degrees, the project's units), JSON-friendly.
+
+    ``T_base_tcp`` is the commanded pose (exact); ``actual_T_base_tcp`` what the arm reports, without the
+    per-sample jitter.
+    """
+    m = controller.model
+    flange, tcp, actual = m.poses()
+    with m.lock:
+        return {
+            "time_s": m.now(),
+            "robot_mode": m.robot_mode.name,
+            "safety_mode": m.safety_mode.name,
+            "safety_status": m.safety_status.name,
+            "runtime_state": m.runtime_state.name,
+            "runtime_error": m.runtime_error,
+            "remote_control": m.remote_control,
+            "teach_mode": m.teach_mode,
+            "moving": m.moving(),
+            "T_base_flange": flange.tolist(),
+            "T_base_tcp": tcp.tolist(),
+            "actual_T_base_tcp": actual.tolist(),
+            "T_flange_tcp": m.T_flange_tcp.tolist(),
+            "tcp_mm": tcp[:3, 3].tolist(),
+            "tcp_tilt_deg": rotation_angle_deg(np.eye(3), tcp[:3, :3]),
+            "reach_mm": m.config.reach.reach_mm,
+            "stalled": time.monotonic() < m.stall_until,
+            "commands": {str(k): v for k, v in sorted(m.command_counts.items())},
+            "log": list(m.log)[-20:],
+            "connections": controller.connection_counts(),
+            "register_offset": controller.register_offset(),
+        }
+
+
+__all__ = ["USAGE", "describe", "fault_reply", "serve_fault_port"]

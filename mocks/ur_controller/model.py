@@ -16,71 +16,31 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from calibration.transforms import invert, rotation_angle_deg
-from drivers.ur_codes import MOTION_SAFETY_MODES, RobotMode, RobotStatusBit, RuntimeState, SafetyMode
+from calibration.transforms import invert
+from drivers.ur_codes import MOTION_SAFETY_MODES, RobotMode, RuntimeState, SafetyMode
 from mocks.ur_controller import safety
-from mocks.ur_controller.kinematics import ReachLimit, flange_from_joints
+from mocks.ur_controller.config import ModelConfig, SimClock, default_flange_pose
 from mocks.ur_controller.motion import Motion
 from mocks.ur_controller.rtde_view import (
     CONSTANT_VALUES,
     SPEED_DT_S,
-    NoiseModel,
     add_jitter,
+    joint_mode,
     offset_pose,
     pose_values,
+    robot_status_bits,
 )
 from mocks.ur_controller.wire import register_index
 
 Matrix4 = NDArray[np.float64]
 
-_JOINT_MODE_RUNNING, _JOINT_MODE_IDLE, _JOINT_MODE_POWER_OFF = 253, 255, 239
 _OUT_INT_NAMES = [f"output_int_register_{i}" for i in range(48)]
 _OUT_DOUBLE_NAMES = [f"output_double_register_{i}" for i in range(48)]
-
-
-class SimClock:
-    """Simulated seconds since start, running ``scale`` times faster than the wall clock."""
-
-    def __init__(self, scale: float) -> None:
-        if scale <= 0:
-            raise ValueError(f"time scale must be positive, got {scale}")
-        self.scale = scale
-        self._t0 = time.monotonic()
-
-    def now(self) -> float:
-        return (time.monotonic() - self._t0) * self.scale
-
-    def real_seconds(self, sim_seconds: float) -> float:
-        return sim_seconds / self.scale
-
-
-@dataclass
-class ModelConfig:
-    """Start-up settings of the fake robot (mm, mm/s, radians, simulated seconds).
-
-    ``reduced_tcp_speed_mm_s`` caps the TCP speed of moves started in REDUCED mode (UR's default
-    reduced limit). ``noise`` is the arm's measurement noise; ``noise_seed`` makes it repeatable.
-    """
-
-    T_base_flange: Matrix4
-    reach: ReachLimit = field(default_factory=ReachLimit)
-    time_scale: float = 1.0
-    start_mode: RobotMode = RobotMode.RUNNING
-    unlock_delay_s: float = 5.0
-    power_up_s: float = 1.0
-    brake_release_s: float = 1.0
-    polyscope_version: str = "5.15.2.112"
-    serial_number: str = "20245500123"
-    remote_control: bool = True
-    reduced_tcp_speed_mm_s: float = 750.0
-    noise: NoiseModel = field(default_factory=NoiseModel)
-    noise_seed: int | None = None
 
 
 class RobotModel:
@@ -179,15 +139,6 @@ class RobotModel:
             self._T_flange_tcp = np.array(T_flange_tcp, dtype=float)
             self.log.append("set_tcp")
 
-    def teleport_flange(self, T_base_flange: Matrix4) -> None:
-        """Put the flange at a pose at once (a test and script convenience; refused while moving)."""
-        with self.lock:
-            self._invalidate()
-            if self.moving():
-                raise RuntimeError("cannot set the pose while the arm moves")
-            self._flange = np.array(T_base_flange, dtype=float)
-
-    # ----- motion ------------------------------------------------------------------------------------
     def ready_for_motion(self) -> bool:
         """Whether a program may run and the arm move: RUNNING, with safety NORMAL or REDUCED."""
         with self.lock:
@@ -235,11 +186,6 @@ class RobotModel:
             self._advance(t)
             if self._motion is not None:
                 self._motion = self._motion.stopped(t, decel)
-
-    def motion_progress(self) -> int:
-        with self.lock:
-            t = self.now()
-            return self._motion.progress_index(t) if self._motion is not None else -1
 
     def fail_program(self, error: str) -> None:
         """A runtime error in the program (PolyScope's popup): it stops, and so does the arm."""
@@ -388,12 +334,7 @@ class RobotModel:
     def status_bits(self) -> tuple[int, int]:
         """``(robot_status_bits, safety_status_bits)`` as RTDE reports them."""
         with self.lock:
-            robot = 0
-            if self.robot_mode in (RobotMode.POWER_ON, RobotMode.IDLE, RobotMode.RUNNING, RobotMode.BACKDRIVE):
-                robot |= 1 << RobotStatusBit.POWER_ON
-            if self.runtime_state == RuntimeState.PLAYING:
-                robot |= 1 << RobotStatusBit.PROGRAM_RUNNING
-            return robot, safety.status_bits(self.safety_status)
+            return robot_status_bits(self.robot_mode, self.runtime_state), safety.status_bits(self.safety_status)
 
     def snapshot(self) -> dict[str, Any]:
         """Every RTDE output value at this instant, in UR units (cached for a millisecond of wall time)."""
@@ -410,14 +351,12 @@ class RobotModel:
                 if self._motion is None:
                     self._static_part = part
             robot_bits, safety_bits = self.status_bits()
-            joint_mode = {RobotMode.RUNNING: _JOINT_MODE_RUNNING, RobotMode.IDLE: _JOINT_MODE_IDLE,
-                          RobotMode.POWER_ON: _JOINT_MODE_IDLE}.get(self.robot_mode, _JOINT_MODE_POWER_OFF)
             values = dict(CONSTANT_VALUES)
             values.update(part)
             add_jitter(values, self.config.noise, self._rng)
             values.update({
                 "timestamp": t,
-                "robot_mode": int(self.robot_mode), "joint_mode": [joint_mode] * 6,
+                "robot_mode": int(self.robot_mode), "joint_mode": [joint_mode(self.robot_mode)] * 6,
                 "safety_mode": int(self.safety_mode), "safety_status": int(self.safety_status),
                 "runtime_state": int(self.runtime_state),
                 "robot_status_bits": robot_bits, "safety_status_bits": safety_bits,
@@ -440,46 +379,15 @@ class RobotModel:
                 elif reg[1] == "double":
                     self.in_double[reg[2]] = float(value)
 
-    def state(self) -> dict[str, Any]:
-        """A JSON-friendly summary for the fault-injection port (mm and degrees, the project's units).
-
-        ``T_base_tcp`` is the commanded pose (exact); ``actual_T_base_tcp`` what the arm reports, without
-        the per-sample jitter.
-        """
+    def poses(self) -> tuple[Matrix4, Matrix4, Matrix4]:
+        """``(T_base_flange, T_base_tcp, actual_T_base_tcp)`` now (mm): the commanded poses, and the pose
+        the arm reports without its per-sample jitter."""
         with self.lock:
             t = self.now()
             self._advance(t)
             flange = self._flange_at(t)
-            tcp = flange @ self._T_flange_tcp
-            return {
-                "time_s": t,
-                "robot_mode": self.robot_mode.name,
-                "safety_mode": self.safety_mode.name,
-                "safety_status": self.safety_status.name,
-                "runtime_state": self.runtime_state.name,
-                "runtime_error": self.runtime_error,
-                "remote_control": self.remote_control,
-                "teach_mode": self.teach_mode,
-                "moving": self._motion is not None,
-                "T_base_flange": flange.tolist(),
-                "T_base_tcp": tcp.tolist(),
-                "actual_T_base_tcp": (offset_pose(flange, self._offset_at(t)) @ self._T_flange_tcp).tolist(),
-                "T_flange_tcp": self._T_flange_tcp.tolist(),
-                "tcp_mm": tcp[:3, 3].tolist(),
-                "tcp_tilt_deg": rotation_angle_deg(np.eye(3), tcp[:3, :3]),
-                "reach_mm": self.config.reach.reach_mm,
-                "stalled": time.monotonic() < self.stall_until,
-                "commands": {str(k): v for k, v in sorted(self.command_counts.items())},
-                "log": list(self.log)[-20:],
-            }
+            actual = offset_pose(flange, self._offset_at(t)) @ self._T_flange_tcp
+            return flange.copy(), flange @ self._T_flange_tcp, actual
 
 
-def default_flange_pose() -> Matrix4:
-    """The fake's default start pose: tool pointing down, 600 mm in front of the base, 400 mm up."""
-    T = np.eye(4)
-    T[:3, :3] = np.diag([1.0, -1.0, -1.0])
-    T[:3, 3] = [600.0, -100.0, 400.0]
-    return T
-
-
-__all__ = ["ModelConfig", "RobotModel", "SimClock", "default_flange_pose", "flange_from_joints"]
+__all__ = ["ModelConfig", "RobotModel", "SimClock", "default_flange_pose"]

@@ -16,6 +16,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from drivers.ur_codes import RobotMode, RobotStatusBit, RuntimeState
 from drivers.ur_units import MM_PER_M, pose_to_ur
 from mocks.ur_controller.kinematics import joints_from_flange
 
@@ -107,3 +108,18 @@ def add_jitter(values: dict[str, Any], noise: NoiseModel, rng: np.random.Generat
     speed[3:] += rng.normal(0.0, noise.speed_jitter_rad_s, 3)
     qd = np.asarray(values["actual_qd"], float) + rng.normal(0.0, noise.speed_jitter_rad_s, 6)
     values.update(actual_TCP_pose=pose.tolist(), actual_TCP_speed=speed.tolist(), actual_qd=qd.tolist())
+
+
+def robot_status_bits(robot_mode: RobotMode, runtime_state: RuntimeState) -> int:
+    """RTDE ``robot_status_bits``: powered, and a program running."""
+    bits = 0
+    if robot_mode in (RobotMode.POWER_ON, RobotMode.IDLE, RobotMode.RUNNING, RobotMode.BACKDRIVE):
+        bits |= 1 << RobotStatusBit.POWER_ON
+    if runtime_state == RuntimeState.PLAYING:
+        bits |= 1 << RobotStatusBit.PROGRAM_RUNNING
+    return bits
+
+
+def joint_mode(robot_mode: RobotMode) -> int:
+    """RTDE ``joint_mode`` of every joint for a robot mode (253 running, 255 idle, 239 powered off)."""
+    return {RobotMode.RUNNING: 253, RobotMode.IDLE: 255, RobotMode.POWER_ON: 255}.get(robot_mode, 239)
