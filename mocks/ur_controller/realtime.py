@@ -11,7 +11,7 @@ It is a plausible packet for a client that parses the stream, not a certified on
 from __future__ import annotations
 
 import struct
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from typing import Any
 
 CB3_DOUBLES, E_SERIES_DOUBLES = 138, 152
@@ -22,44 +22,37 @@ def stream_rate_hz(major_version: int) -> float:
     return 125.0 if major_version <= 3 else 500.0
 
 
-def _vec(values: Mapping[str, Any], name: str, n: int = 6) -> list[float]:
-    value = values.get(name)
-    if value is None:
-        return [0.0] * n
-    items = list(value) if isinstance(value, Sequence) else [value]
-    return [float(v) for v in items[:n]] + [0.0] * (n - len(items))
+#: The packet after its length field: (RTDE name, element count), or (None, count) for zeros. The
+#: e-Series appends ``_E_SERIES_TAIL``.
+_LAYOUT: tuple[tuple[str | None, int], ...] = (
+    ("timestamp", 1), ("target_q", 6), ("target_qd", 6), ("target_qdd", 6), ("target_current", 6),
+    ("target_moment", 6), ("actual_q", 6), ("actual_qd", 6), ("actual_current", 6), ("joint_control_output", 6),
+    ("actual_TCP_pose", 6), ("actual_TCP_speed", 6), ("actual_TCP_force", 6), ("target_TCP_pose", 6),
+    ("target_TCP_speed", 6), ("actual_digital_input_bits", 1), ("joint_temperatures", 6),
+    ("actual_execution_time", 1), (None, 1), ("robot_mode", 1), ("joint_mode", 6), ("safety_mode", 1),
+    (None, 6), ("actual_tool_accelerometer", 3), (None, 6), ("speed_scaling", 1), ("actual_momentum", 1),
+    (None, 2), ("actual_main_voltage", 1), ("actual_robot_voltage", 1), ("actual_robot_current", 1),
+    ("actual_joint_voltage", 6), ("actual_digital_output_bits", 1), ("runtime_state", 1), (None, 6),
+)
+_E_SERIES_TAIL: tuple[tuple[str | None, int], ...] = (
+    ("safety_status", 1), (None, 3), ("payload", 1), ("payload_cog", 3), ("payload_inertia", 6))
+_PACKERS = {major: struct.Struct(f">i{n}d") for major, n in ((3, CB3_DOUBLES), (5, E_SERIES_DOUBLES))}
 
 
 def pack_packet(values: Mapping[str, Any], major_version: int) -> bytes:
     """One real-time packet from an RTDE snapshot (UR units, as ``RobotModel.snapshot`` gives)."""
-    v = values
-    doubles: list[float] = [float(v.get("timestamp", 0.0))]
-    for name in ("target_q", "target_qd", "target_qdd", "target_current", "target_moment", "actual_q",
-                 "actual_qd", "actual_current", "joint_control_output", "actual_TCP_pose", "actual_TCP_speed",
-                 "actual_TCP_force", "target_TCP_pose", "target_TCP_speed"):
-        doubles += _vec(v, name)
-    doubles.append(float(v.get("actual_digital_input_bits", 0)))
-    doubles += _vec(v, "joint_temperatures")
-    doubles += [float(v.get("actual_execution_time", 0.0)), 0.0]  # controller timer, test value
-    doubles.append(float(v.get("robot_mode", 0)))
-    doubles += _vec(v, "joint_mode")
-    doubles.append(float(v.get("safety_mode", 0)))
-    doubles += [0.0] * 6
-    doubles += _vec(v, "actual_tool_accelerometer", 3)
-    doubles += [0.0] * 6
-    doubles += [float(v.get("speed_scaling", 1.0)), float(v.get("actual_momentum", 0.0)), 0.0, 0.0]
-    doubles += [float(v.get("actual_main_voltage", 0.0)), float(v.get("actual_robot_voltage", 0.0)),
-                float(v.get("actual_robot_current", 0.0))]
-    doubles += _vec(v, "actual_joint_voltage")
-    doubles += [float(v.get("actual_digital_output_bits", 0)), float(v.get("runtime_state", 0))]
-    doubles += [0.0] * 6  # elbow position and velocity
-    if major_version > 3:
-        doubles += [float(v.get("safety_status", 0)), 0.0, 0.0, 0.0, float(v.get("payload", 0.0))]
-        doubles += _vec(v, "payload_cog", 3) + _vec(v, "payload_inertia")
-    expected = CB3_DOUBLES if major_version <= 3 else E_SERIES_DOUBLES
-    assert len(doubles) == expected, len(doubles)
-    body = struct.pack(f">{len(doubles)}d", *doubles)
-    return struct.pack(">i", 4 + len(body)) + body
+    layout = _LAYOUT if major_version <= 3 else _LAYOUT + _E_SERIES_TAIL
+    packer = _PACKERS[3 if major_version <= 3 else 5]
+    doubles: list[float] = []
+    for name, n in layout:
+        value = values.get(name) if name is not None else None
+        if value is None:
+            doubles.extend([0.0] * n)
+        elif n == 1:
+            doubles.append(value)
+        else:
+            doubles.extend(value)
+    return packer.pack(packer.size, *doubles)
 
 
 def unpack_packet(data: bytes) -> tuple[int, list[float]]:

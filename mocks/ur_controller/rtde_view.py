@@ -100,14 +100,12 @@ def pose_values(flange: Matrix4, flange_before: Matrix4, T_flange_tcp: Matrix4, 
 
 def add_jitter(values: dict[str, Any], noise: NoiseModel, rng: np.random.Generator) -> None:
     """Add per-sample encoder noise to the ``actual_*`` pose, speed and joint fields, in place (UR units)."""
-    pose = np.asarray(values["actual_TCP_pose"], float)
-    pose[:3] += rng.normal(0.0, noise.jitter_mm / MM_PER_M, 3)
-    pose[3:] += rng.normal(0.0, noise.jitter_rad, 3)
-    speed = np.asarray(values["actual_TCP_speed"], float)
-    speed[:3] += rng.normal(0.0, noise.speed_jitter_mm_s / MM_PER_M, 3)
-    speed[3:] += rng.normal(0.0, noise.speed_jitter_rad_s, 3)
-    qd = np.asarray(values["actual_qd"], float) + rng.normal(0.0, noise.speed_jitter_rad_s, 6)
-    values.update(actual_TCP_pose=pose.tolist(), actual_TCP_speed=speed.tolist(), actual_qd=qd.tolist())
+    sigma = np.array([noise.jitter_mm / MM_PER_M] * 3 + [noise.jitter_rad] * 3
+                     + [noise.speed_jitter_mm_s / MM_PER_M] * 3 + [noise.speed_jitter_rad_s] * 9)
+    z = rng.standard_normal(18) * sigma  # one draw per sample: this runs at up to 500 Hz per stream
+    values["actual_TCP_pose"] = (np.asarray(values["actual_TCP_pose"], float) + z[:6]).tolist()
+    values["actual_TCP_speed"] = (np.asarray(values["actual_TCP_speed"], float) + z[6:12]).tolist()
+    values["actual_qd"] = (np.asarray(values["actual_qd"], float) + z[12:]).tolist()
 
 
 def robot_status_bits(robot_mode: RobotMode, runtime_state: RuntimeState) -> int:
