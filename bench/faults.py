@@ -83,7 +83,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess[str]:
         return subprocess.run([sys.executable, "-m", "cell.cli", *args], capture_output=True, text=True,
                               timeout=PART_TIMEOUT_S, env={**os.environ, "PYTHONWARNINGS": "ignore"})
     except subprocess.TimeoutExpired as exc:
-        return subprocess.CompletedProcess(exc.cmd, -9, str(exc.stdout or ""), f"timed out: {exc.stderr or ''}")
+        return subprocess.CompletedProcess(exc.cmd, -9, "", f"timed out after {PART_TIMEOUT_S:.0f} s")
 
 
 def run_one(index: int, seed: int, work: Path) -> RunOutcome:

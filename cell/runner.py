@@ -214,7 +214,7 @@ class JobRunner:
             self.progress.warn(f"could not command the arm to stop: {exc}")
         if isinstance(self.gun, SwitchableGun):
             try:
-                self.gun.switch_off()
+                self.gun.emergency_off()
             except DeviceError as exc:
                 self.progress.warn(f"could not switch the gun off: {exc}")
 

@@ -19,9 +19,6 @@ from numpy.typing import NDArray
 from motion.waypoint import Waypoint
 from vision.capture import Capture
 
-PathWaypoint = Waypoint
-"""The arm's path waypoint is the planner's ``motion.waypoint.Waypoint``: one type, no conversion."""
-
 
 @runtime_checkable
 class CameraPort(Protocol):
@@ -73,7 +70,7 @@ class ArmStatus:
 
     @property
     def ready_for_motion(self) -> bool:
-        return self.mode == "RUNNING" and self.safety == "NORMAL"
+        return self.mode == "RUNNING" and self.safety in ("NORMAL", "REDUCED")  # REDUCED: lower limits, not a stop
 
 
 @runtime_checkable
@@ -179,7 +176,7 @@ class SwitchableGun(Protocol):
     """A gun whose trigger line the host drives and can drive off at any moment (a latching relay): the
     cell calls this when it is told to stop, so that a dying host does not leave the trigger on."""
 
-    def switch_off(self) -> None:
+    def emergency_off(self) -> None:
         """Drive the trigger off now; safe to call at any time, also from a signal handler's path."""
         ...
 

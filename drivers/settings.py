@@ -86,6 +86,7 @@ class URArmSettings(ArmSettings):
     host: str
     connect_timeout_s: Positive = 5.0
     upper_registers: bool = False
+    path_start_timeout_s: Positive = 5.0
 
 
 # -- guns --------------------------------------------------------------------------------------------
@@ -104,6 +105,8 @@ class McuGunSettings(GunSettings):
     port: str
     ack_timeout_s: Positive = 0.2
     done_timeout_s: Positive = 2.0
+    boot_timeout_s: Positive = 3.0
+    allow_protocol_1: bool = False
 
 
 class RelayGunSettings(GunSettings):
@@ -112,6 +115,7 @@ class RelayGunSettings(GunSettings):
     kind: Literal["relay"] = "relay"
     port: str
     pulse_s: Annotated[float, Field(gt=0, le=1.0)] = 0.35
+    guard: bool = True
 
 
 REAL_CAMERAS: tuple[type[CameraSettings], ...] = (OakCameraSettings, ReplayCameraSettings)

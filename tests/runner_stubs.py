@@ -177,7 +177,7 @@ class StubGun:
             self.during_tie()
         return self.results.pop(0) if self.results else TieResult(ok=True, duration_s=0.8)
 
-    def switch_off(self) -> None:
+    def emergency_off(self) -> None:
         self.switched_off += 1
 
     def health(self) -> Any:
