@@ -1,0 +1,97 @@
+"""What stands on the mat, as seen: the highest surface in each cell of a plan grid (base frame, mm).
+
+A move between two neighbouring ties can stay low (one blended up-over-down hop) only if nothing stands
+higher between them than the bars it passes over. The map is built from the depth of every capture
+(points in the base frame), keeps per cell a robust top (the k-th highest point, so a few flying pixels
+can't raise it), and answers how high the gun's nose must be to pass along a segment with a given
+clearance radius. A cell no capture has seen is unknown, and a hop over unknown ground is refused (the
+caller then goes up to its travel height instead).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+KEEP_POINTS = 3
+"""Per cell, the height kept is the third highest point seen: one or two flying pixels don't count."""
+
+
+@dataclass
+class HeightMap:
+    """A grid of ``cell_mm`` squares from ``origin_xy_mm`` (base XY, mm), ``shape`` (ny, nx). ``tops``
+    holds, per cell, the ``KEEP_POINTS`` highest z seen (base, mm; -inf where fewer were seen)."""
+
+    origin_xy_mm: NDArray[np.float64]
+    cell_mm: float
+    shape: tuple[int, int]
+    tops: NDArray[np.float64] = field(init=False)
+
+    def __post_init__(self) -> None:
+        if not self.cell_mm > 0 or min(self.shape) < 1:
+            raise ValueError(f"a height map needs a positive cell and shape, got {self.cell_mm} and {self.shape}")
+        self.origin_xy_mm = np.asarray(self.origin_xy_mm, dtype=float).reshape(2)
+        self.tops = np.full((*self.shape, KEEP_POINTS), -np.inf)
+
+    @classmethod
+    def covering(cls, outline_xy_mm: ArrayLike, cell_mm: float = 10.0, margin_mm: float = 200.0) -> HeightMap:
+        """A map over an outline's bounding box grown by ``margin_mm``."""
+        outline = np.asarray(outline_xy_mm, dtype=float).reshape(-1, 2)
+        lo, hi = outline.min(axis=0) - margin_mm, outline.max(axis=0) + margin_mm
+        nx, ny = (int(np.ceil(v)) for v in (hi - lo) / cell_mm)
+        return cls(lo, float(cell_mm), (max(ny, 1), max(nx, 1)))
+
+    def add_points(self, points_base_mm: ArrayLike) -> None:
+        """Fold (N, 3) base-frame points into the map (points outside it are ignored)."""
+        pts = np.asarray(points_base_mm, dtype=float).reshape(-1, 3)
+        pts = pts[np.all(np.isfinite(pts), axis=1)]
+        ij = np.floor((pts[:, :2] - self.origin_xy_mm) / self.cell_mm).astype(int)
+        ny, nx = self.shape
+        inside = (ij[:, 0] >= 0) & (ij[:, 0] < nx) & (ij[:, 1] >= 0) & (ij[:, 1] < ny)
+        ij, z = ij[inside], pts[inside, 2]
+        if not len(z):
+            return
+        flat = ij[:, 1] * nx + ij[:, 0]
+        order = np.lexsort((-z, flat))
+        flat, z = flat[order], z[order]
+        first = np.r_[True, flat[1:] != flat[:-1]]
+        rank = np.arange(len(flat)) - np.maximum.accumulate(np.where(first, np.arange(len(flat)), 0))
+        keep = rank < KEEP_POINTS
+        cells = self.tops.reshape(-1, KEEP_POINTS)
+        candidates = np.full((len(cells), KEEP_POINTS), -np.inf)
+        candidates[flat[keep], rank[keep]] = z[keep]
+        merged = np.sort(np.concatenate([cells, candidates], axis=1), axis=1)[:, ::-1][:, :KEEP_POINTS]
+        self.tops = merged.reshape(self.tops.shape)
+
+    def top_mm(self) -> NDArray[np.float64]:
+        """(ny, nx) the robust top per cell (base z, mm); NaN where the cell is unknown."""
+        top = self.tops[..., KEEP_POINTS - 1]
+        return np.where(np.isfinite(top), top, np.nan)
+
+    def highest_along(self, a_xy_mm: ArrayLike, b_xy_mm: ArrayLike, radius_mm: float) -> float:
+        """The highest known surface within ``radius_mm`` of the plan segment a-b (base z, mm); +inf if any
+        cell there is unknown (a hop must not pass over ground nobody has seen)."""
+        a, b = np.asarray(a_xy_mm, dtype=float)[:2], np.asarray(b_xy_mm, dtype=float)[:2]
+        lo = np.minimum(a, b) - radius_mm
+        hi = np.maximum(a, b) + radius_mm
+        i0, j0 = np.floor((lo - self.origin_xy_mm) / self.cell_mm).astype(int)
+        i1, j1 = np.floor((hi - self.origin_xy_mm) / self.cell_mm).astype(int)
+        ny, nx = self.shape
+        if i0 < 0 or j0 < 0 or i1 >= nx or j1 >= ny:
+            return float("inf")
+        ii, jj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1))
+        centres = self.origin_xy_mm + (np.stack([ii, jj], axis=-1) + 0.5) * self.cell_mm
+        near = _distance_to_segment(centres.reshape(-1, 2), a, b) <= radius_mm + self.cell_mm * 0.7072
+        tops = self.top_mm()[jj, ii].reshape(-1)[near]
+        if not len(tops) or np.any(np.isnan(tops)):
+            return float("inf")
+        return float(np.max(tops))
+
+
+def _distance_to_segment(points: NDArray[np.float64], a: NDArray[np.float64],
+                         b: NDArray[np.float64]) -> NDArray[np.float64]:
+    ab = b - a
+    t = np.clip(((points - a) @ ab) / max(float(ab @ ab), 1e-12), 0.0, 1.0)
+    return np.asarray(np.linalg.norm(points - (a + t[:, None] * ab), axis=1))

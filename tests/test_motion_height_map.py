@@ -1,0 +1,47 @@
+"""The height map: robust tops per cell, unknown ground refused, the highest surface along a hop."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from motion.height_map import HeightMap
+
+
+def _flat(z: float = 0.0) -> HeightMap:
+    hm = HeightMap.covering([[0.0, 0.0], [400.0, 300.0]], cell_mm=10.0, margin_mm=50.0)
+    xs, ys = np.meshgrid(np.arange(-45.0, 450.0, 3.0), np.arange(-45.0, 350.0, 3.0))
+    hm.add_points(np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, z)]))
+    return hm
+
+
+def test_a_flat_mat_is_as_high_as_its_top_everywhere() -> None:
+    hm = _flat(-330.0)
+    assert np.nanmax(hm.top_mm()) == pytest.approx(-330.0) and not np.any(np.isnan(hm.top_mm()))
+    assert hm.highest_along([50.0, 50.0], [300.0, 200.0], 40.0) == pytest.approx(-330.0)
+
+
+def test_a_box_between_two_ties_raises_the_hop_but_not_beside_it() -> None:
+    hm = _flat(0.0)
+    xs, ys = np.meshgrid(np.arange(180.0, 220.0, 2.0), np.arange(100.0, 140.0, 2.0))
+    hm.add_points(np.column_stack([xs.ravel(), ys.ravel(), np.full(xs.size, 120.0)]))
+    assert hm.highest_along([50.0, 120.0], [350.0, 120.0], 30.0) == pytest.approx(120.0)
+    assert hm.highest_along([50.0, 250.0], [350.0, 250.0], 30.0) == pytest.approx(0.0)
+    # The nose's radius reaches the box from a line that passes 40 mm beside it.
+    assert hm.highest_along([50.0, 180.0], [350.0, 180.0], 45.0) == pytest.approx(120.0)
+
+
+def test_two_flying_pixels_do_not_raise_a_cell_but_three_real_points_do() -> None:
+    hm = _flat(0.0)
+    hm.add_points([[100.5, 100.5, 300.0], [101.0, 101.0, 280.0]])
+    assert hm.highest_along([90.0, 100.0], [110.0, 100.0], 5.0) == pytest.approx(0.0)
+    hm.add_points([[102.0, 102.0, 250.0]])
+    assert hm.highest_along([90.0, 100.0], [110.0, 100.0], 5.0) == pytest.approx(250.0)
+
+
+def test_ground_nobody_has_seen_is_refused() -> None:
+    hm = HeightMap.covering([[0.0, 0.0], [400.0, 300.0]], cell_mm=10.0, margin_mm=50.0)
+    hm.add_points([[x, 55.0, 0.0] for x in np.arange(0.0, 400.0, 1.0) for _ in range(3)])  # one row of cells
+    assert hm.highest_along([20.0, 55.0], [380.0, 55.0], 2.0) == pytest.approx(0.0)
+    assert hm.highest_along([0.0, 55.0], [390.0, 55.0], 30.0) == float("inf")  # rows beside it unseen
+    assert hm.highest_along([0.0, 55.0], [900.0, 55.0], 2.0) == float("inf")  # off the map
