@@ -134,7 +134,8 @@ def test_async_move_can_be_stopped_with_stopl(clients: tuple) -> None:
     start = receive.getActualTCPPose()
     target = list(start)
     target[2] -= 0.3
-    assert control.moveL(target, 0.1, 0.5, True)
+    # 15 s of controller time (0.75 s at the test's time scale): long enough to stop it under CI load.
+    assert control.moveL(target, 0.02, 0.5, True)
     _wait(lambda: not control.isSteady())
     control.stopL(2.0)
     assert control.isSteady()
