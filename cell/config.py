@@ -42,7 +42,10 @@ class ConfigError(ValueError):
 
 
 class MotionConfig(Settings):
-    """Speeds (mm/s), accelerations (mm/s²) and clearances (mm) of the tie cycle."""
+    """Speeds (mm/s), accelerations (mm/s²) and clearances (mm) of the tie cycle. ``touch_off``: where the
+    arm can, the descent ends on contact with the top bar (from ``touch_off_start_mm`` above the
+    predicted tie point to ``touch_off_overtravel_mm`` below it, at ``touch_off_speed_mm_s``); a contact
+    more than ``contact_drift_limit_mm`` from the prediction pauses the job."""
 
     travel_speed_mm_s: Positive = 250.0
     travel_accel_mm_s2: Positive = 1200.0
@@ -54,6 +57,11 @@ class MotionConfig(Settings):
     station_speed_mm_s: Positive = 300.0
     station_accel_mm_s2: Positive = 1000.0
     at_pose_tolerance_mm: Annotated[float, Field(gt=0, le=MAX_AT_POSE_TOLERANCE_MM)] = 0.5
+    touch_off: bool = True
+    touch_off_start_mm: Annotated[float, Field(gt=0, le=30.0)] = 10.0
+    touch_off_overtravel_mm: Annotated[float, Field(gt=0, le=15.0)] = 8.0
+    touch_off_speed_mm_s: Annotated[float, Field(gt=0, le=50.0)] = 25.0
+    contact_drift_limit_mm: Annotated[float, Field(gt=0, le=10.0)] = 3.0
 
 
 class EnvelopeConfig(Settings):

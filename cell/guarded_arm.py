@@ -14,7 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibration.transforms import invert
-from drivers.ports import ArmPort, ArmStatus, Tool
+from drivers.ports import ArmPort, ArmStatus, Contact, ContactSensingArm, Tool
 from motion.envelope import SafetyEnvelope
 from motion.waypoint import Waypoint
 
@@ -70,6 +70,23 @@ class GuardedArm:
     def check_pose(self, T_base_tcp: NDArray[np.float64], label: str) -> None:
         """Check one pose of the current tool, with the flange points it carries (raises EnvelopeViolation)."""
         self._envelope.check_pose(T_base_tcp, label, tool_points_tcp_mm=self._tool_points_in_tcp())
+
+    def move_until_contact(self, T_base_tcp_end: NDArray[np.float64], speed_mm_s: float,
+                           accel_mm_s2: float) -> Contact:
+        """A guarded move, checked against the envelope to its far end before it is sent.
+
+        Raises:
+            EnvelopeViolation: the move would leave the envelope.
+            TypeError: the arm can't end a move on contact.
+        """
+        if not isinstance(self._arm, ContactSensingArm):
+            raise TypeError(f"{type(self._arm).__name__} can't end a move on contact")
+        self.check_path([Waypoint(T_base_tcp_end, speed_mm_s, accel_mm_s2, 0.0, "descend")])
+        return self._arm.move_until_contact(T_base_tcp_end, speed_mm_s, accel_mm_s2)
+
+    @property
+    def senses_contact(self) -> bool:
+        return isinstance(self._arm, ContactSensingArm)
 
     def stop(self) -> None:
         self._arm.stop()

@@ -42,7 +42,7 @@ from motion.envelope import EnvelopeViolation, SafetyEnvelope
 from motion.move_cost import MoveProfile
 from motion.stations import FieldOfView, Station, StationUnreachableError, plan_stations
 from motion.tie_motion import TieMotionParams
-from motion.tie_planner import TiePathPlanner
+from motion.tie_planner import TiePathPlanner, TouchOff
 from vision import detect_capture, prepare_camera
 from vision.clearance import ClearanceParams
 
@@ -175,7 +175,10 @@ def runner_settings(config: CellConfig) -> RunnerSettings:
         acceptance=AcceptanceRules(edge_margin_px=config.stations.edge_margin_px, min_confidence=run.min_confidence,
                                    merge_radius_mm=run.merge_radius_mm),
         clearance=ClearanceParams(radius_mm=gun.clearance_radius_mm, max_height_mm=gun.clearance_height_mm),
-        travel=MoveProfile(motion.travel_speed_mm_s, motion.travel_accel_mm_s2))
+        travel=MoveProfile(motion.travel_speed_mm_s, motion.travel_accel_mm_s2),
+        touch_off=TouchOff(start_above_mm=motion.touch_off_start_mm, overtravel_mm=motion.touch_off_overtravel_mm,
+                           speed_mm_s=motion.touch_off_speed_mm_s, drift_limit_mm=motion.contact_drift_limit_mm)
+        if motion.touch_off else None)
 
 
 def tie_planner(config: CellConfig) -> TiePathPlanner:

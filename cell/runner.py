@@ -44,6 +44,7 @@ from motion import order_ties
 from motion.envelope import EnvelopeViolation
 from motion.move_cost import MoveProfile
 from motion.stations import Station
+from motion.tie_planner import TouchOff
 from vision import Detection
 from vision.capture import CameraIntrinsics, Capture, write_capture
 from vision.clearance import ClearanceParams, check_clearance
@@ -64,6 +65,15 @@ class FrameRejectedError(DeviceError):
     """The camera kept delivering frames unfit to tie from (stale, torn, biased) at one station."""
 
 
+class ContactDriftError(Exception):
+    """The gun's nose met the bar (or nothing) too far from where the depth said it would: the
+    calibration no longer holds. The job pauses; the operator recalibrates, or skips this crossing."""
+
+    def __init__(self, crossing_id: int, message: str) -> None:
+        super().__init__(message)
+        self.crossing_id = crossing_id
+
+
 @dataclass(frozen=True)
 class RunnerSettings:
     """The interlock's tolerance (mm), what a station accepts, the gun's room, the travel profile that
@@ -74,6 +84,7 @@ class RunnerSettings:
     frames: FrameLimits = field(default_factory=FrameLimits)
     clearance: ClearanceParams = field(default_factory=ClearanceParams)
     travel: MoveProfile = field(default_factory=MoveProfile)
+    touch_off: TouchOff | None = None
 
 
 @dataclass
@@ -85,6 +96,7 @@ class RunStats:
     device_s: float = 0.0
     wall_s: float = 0.0
     ties_fired: int = 0
+    contact_drifts_mm: list[float] = field(default_factory=list)
 
     @property
     def software_s(self) -> float:
@@ -127,6 +139,7 @@ class JobRunner:
         self._at_tie: NDArray[np.float64] | None = None
         self._capture: Capture | None = None
         self._rejected: list[str] = []  # why this station's frames were refused so far
+        self._contact_drift: dict[int, float] = {}  # crossing id -> contact height minus predicted (mm)
 
     # -- the loop ----------------------------------------------------------------------------------
     def run(self) -> State:
@@ -172,6 +185,16 @@ class JobRunner:
             if not self.operator.continue_after_pause():
                 self.machine.fire(Event.ABORT, "operator aborted the job; resume it with --resume")
                 return
+            self._go_on()
+        except ContactDriftError as exc:
+            self._make_safe()
+            self.machine.fire(Event.PAUSE, str(exc))
+            self.progress.warn(str(exc))
+            if not self.operator.continue_after_pause():
+                self.fault = exc
+                self.machine.fire(Event.ABORT, "job stopped: recalibrate (rebar-cell calibrate), then --resume")
+                return
+            self.journal.skip(exc.crossing_id, note=f"{exc}; skipped on the operator's word")
             self._go_on()
         except ProtectiveStopError as exc:
             self.fault = exc
@@ -309,12 +332,18 @@ class JobRunner:
 
     def _move_to_tie(self) -> Step:
         crossing = self._queue[0]
+        touch = self.settings.touch_off if self.arm.senses_contact else None
         with self._device():
             now = self.arm.tcp_pose()
-        waypoints = self.planner.approach(now, crossing.position_mm, crossing.yaw_rad)
-        T_tie = np.asarray(waypoints[-1].T_base_tcp)
+        if touch is None:
+            waypoints = self.planner.approach(now, crossing.position_mm, crossing.yaw_rad)
+            T_tie = np.asarray(waypoints[-1].T_base_tcp)
+        else:
+            waypoints, T_tie = self.planner.approach_for_touch(now, crossing.position_mm, crossing.yaw_rad, touch)
         try:
             self.arm.check_path(waypoints)
+            if touch is not None:
+                self.arm.check_pose(touch.end(T_tie), f"touch-off of crossing {crossing.id}")
         except EnvelopeViolation as exc:
             self.journal.skip(crossing.id, note=f"outside the safety envelope: {exc}")
             self.recorder.event(f"crossing {crossing.id} skipped: {exc}", level="WARN")
@@ -326,8 +355,33 @@ class JobRunner:
         with self._device():
             self.arm.move_path(waypoints)
             self._at_tie = T_tie
+            if touch is not None:
+                T_tie = self._touch_down(crossing, T_tie, touch)
+                self._at_tie = T_tie
             check_ready_to_tie(self.arm, T_tie, self.settings.at_pose_tolerance_mm)
         return Event.ARRIVED, f"crossing {crossing.id}"
+
+    def _touch_down(self, crossing: JournalCrossing, T_tie: NDArray[np.float64],
+                    touch: TouchOff) -> NDArray[np.float64]:
+        """End the descent on the bar; the tie pose's height is where the nose met it.
+
+        Raises:
+            ContactDriftError: no contact within the overtravel, or one beyond the drift limit.
+        """
+        contact = self.arm.move_until_contact(touch.end(T_tie), touch.speed_mm_s, touch.accel_mm_s2)
+        if not contact.touched:
+            raise ContactDriftError(crossing.id, f"crossing {crossing.id}: the gun met no bar within "
+                                                 f"{touch.overtravel_mm:.0f} mm below the predicted tie point")
+        drift = float(contact.T_base_tcp[2, 3] - T_tie[2, 3])
+        self._contact_drift[crossing.id] = drift
+        self.stats.contact_drifts_mm.append(drift)
+        if abs(drift) > touch.drift_limit_mm:
+            raise ContactDriftError(crossing.id, f"crossing {crossing.id}: the gun met the bar {drift:+.1f} mm from "
+                                                 f"the predicted height (limit ±{touch.drift_limit_mm:.1f} mm): the "
+                                                 "depth calibration has drifted")
+        touched = np.array(T_tie, dtype=float)
+        touched[2, 3] = contact.T_base_tcp[2, 3]
+        return touched
 
     def _tie(self) -> Step:
         crossing = self._queue.pop(0)
@@ -346,12 +400,15 @@ class JobRunner:
             self.progress.warn(text)
             raise
         with self._device():
-            drift = float(np.linalg.norm(self.arm.tcp_pose()[:3, 3] - before[:3, 3]))
-        if drift > self.settings.at_pose_tolerance_mm:
-            self.journal.finish_tie(crossing.id, ok=False, note=f"the arm moved {drift:.2f} mm during the tie")
-            raise InterlockError(f"the arm moved {drift:.2f} mm while the gun tied crossing {crossing.id}; the "
+            moved = float(np.linalg.norm(self.arm.tcp_pose()[:3, 3] - before[:3, 3]))
+        if moved > self.settings.at_pose_tolerance_mm:
+            self.journal.finish_tie(crossing.id, ok=False, note=f"the arm moved {moved:.2f} mm during the tie")
+            raise InterlockError(f"the arm moved {moved:.2f} mm while the gun tied crossing {crossing.id}; the "
                                  "tie is recorded failed")
-        self.journal.finish_tie(crossing.id, ok=result.ok, note=result.fault_code or "")
+        drift = self._contact_drift.pop(crossing.id, None)
+        contact_note = "" if drift is None else f"contact {drift:+.2f} mm from the predicted height"
+        self.journal.finish_tie(crossing.id, ok=result.ok,
+                                note="; ".join(n for n in (result.fault_code or "", contact_note) if n))
         self.stats.ties_fired += 1
         if not result.ok:
             self._retry_or_report(crossing.id, result.fault_code or "the gun reported a failed tie")

@@ -9,6 +9,7 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+from motion.tie_planner import TouchOff
 from motion.waypoint import Waypoint
 from vision.capture import Capture
 
@@ -19,6 +20,11 @@ class TiePlanner(Protocol):
     def approach(self, T_base_tcp_now: NDArray[np.float64], tie_point_mm: NDArray[np.float64],
                  bar_yaw_rad: float) -> list[Waypoint]:
         """Retract (if at a tie), travel, approach and descend: the last waypoint is the tie pose."""
+        ...
+
+    def approach_for_touch(self, T_base_tcp_now: NDArray[np.float64], tie_point_mm: NDArray[np.float64],
+                           bar_yaw_rad: float, touch: TouchOff) -> tuple[list[Waypoint], NDArray[np.float64]]:
+        """The approach ending above the predicted tie pose, where the touch-off starts; and that pose."""
         ...
 
     def retract(self, T_base_tie: NDArray[np.float64]) -> list[Waypoint]: ...

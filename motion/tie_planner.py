@@ -9,9 +9,37 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from dataclasses import dataclass, replace
+
 from motion.poses import tool_down_pose
 from motion.tie_motion import TieMotionParams, plan_tie_path, split_at_ties, yaw_of
 from motion.waypoint import Waypoint
+
+
+@dataclass(frozen=True)
+class TouchOff:
+    """The last part of the descent as a guarded move that ends on contact with the top bar: it starts
+    ``start_above_mm`` above the predicted tie point and may go ``overtravel_mm`` below it, at
+    ``speed_mm_s`` / ``accel_mm_s2``. A contact more than ``drift_limit_mm`` from the prediction means
+    the depth calibration no longer holds."""
+
+    start_above_mm: float = 10.0
+    overtravel_mm: float = 8.0
+    speed_mm_s: float = 25.0
+    accel_mm_s2: float = 500.0
+    drift_limit_mm: float = 3.0
+
+    def start(self, T_base_tie: NDArray[np.float64]) -> NDArray[np.float64]:
+        return _raised(T_base_tie, self.start_above_mm)
+
+    def end(self, T_base_tie: NDArray[np.float64]) -> NDArray[np.float64]:
+        return _raised(T_base_tie, -self.overtravel_mm)
+
+
+def _raised(T: NDArray[np.float64], dz_mm: float) -> NDArray[np.float64]:
+    out = np.array(T, dtype=float)
+    out[2, 3] += dz_mm
+    return out
 
 
 class TiePathPlanner:
@@ -28,6 +56,14 @@ class TiePathPlanner:
         path = plan_tie_path(np.asarray(tie_point_mm, dtype=float)[None, :], [bar_yaw_rad], T_base_tcp_now,
                              self.params)
         return list(split_at_ties(path)[0])
+
+    def approach_for_touch(self, T_base_tcp_now: NDArray[np.float64], tie_point_mm: NDArray[np.float64],
+                           bar_yaw_rad: float, touch: TouchOff) -> tuple[list[Waypoint], NDArray[np.float64]]:
+        """The approach, ending ``touch.start_above_mm`` above the predicted tie pose, and that pose."""
+        waypoints = self.approach(T_base_tcp_now, tie_point_mm, bar_yaw_rad)
+        T_tie = np.asarray(waypoints[-1].T_base_tcp)
+        waypoints[-1] = replace(waypoints[-1], T_base_tcp=touch.start(T_tie))
+        return waypoints, T_tie
 
     def retract(self, T_base_tie: NDArray[np.float64]) -> list[Waypoint]:
         """Straight up the tool axis to the travel height, stopping there."""

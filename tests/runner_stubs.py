@@ -22,7 +22,7 @@ from calibration.transforms import invert, make_transform
 from cell.guarded_arm import GuardedArm
 from cell.journal import Journal
 from cell.runner import JobRunner, RunnerSettings
-from drivers.ports import ArmStatus, TieResult, Tool
+from drivers.ports import ArmStatus, Contact, TieResult, Tool
 from motion.envelope import SafetyEnvelope
 from motion.poses import tool_down_pose
 from motion.stations import Station
@@ -121,6 +121,27 @@ class StubArm:
         self.faults.check("arm.unlock_protective_stop")
         self.unlocks += 1
         self.protective_stop = False
+
+
+class ContactStubArm(StubArm):
+    """A StubArm that can end a move on contact: the bars' tops lie ``surface_z_mm`` high (base z)."""
+
+    def __init__(self, faults: Faults, T_base_flange: NDArray[np.float64], surface_z_mm: float = 0.0) -> None:
+        super().__init__(faults, T_base_flange)
+        self.surface_z_mm = surface_z_mm
+        self.contacts = 0
+
+    def move_until_contact(self, T_base_tcp_end: NDArray[np.float64], speed_mm_s: float,
+                           accel_mm_s2: float) -> Contact:
+        self.faults.check("arm.move_until_contact")
+        start = self.T_base_flange @ self.T_flange_tcp
+        end = np.array(T_base_tcp_end, dtype=float)
+        touched = end[2, 3] <= self.surface_z_mm <= start[2, 3]
+        if touched:
+            end[2, 3] = self.surface_z_mm
+            self.contacts += 1
+        self.T_base_flange = end @ invert(self.T_flange_tcp)
+        return Contact(touched, end)
 
 
 class StubCamera:

@@ -15,6 +15,7 @@ from cell.acceptance import AcceptanceRules, KnownCrossing
 from cell.interlock import InterlockError
 from cell.journal import FoundCrossing, TieState
 from cell.runner import FrameMismatchError, FrameRejectedError, RunnerSettings
+from motion.tie_planner import TouchOff
 from cell.signals import JobTerminated
 from cell.state_machine import ACTIVE_STATES, TRANSITIONS, Event, State
 from drivers.errors import ArmFault, DeviceTimeoutError, GunJamError, GunTieUnconfirmedError, ProtectiveStopError
@@ -429,6 +430,38 @@ def test_a_resume_offers_a_failed_tie_again_and_reopens_its_station(tmp_path: Pa
     assert _run(rig) is State.DONE
     again = next(c for c in rig.journal.crossings() if c.id == cid)
     assert again.state is TieState.TIED and again.attempts == 2 and "offered again on resume" in again.note
+
+
+# -- touch-off ---------------------------------------------------------------------------------------------
+def _touch_rig(tmp_path: Path, surface_z_mm: float) -> RunnerRig:
+    from tests.runner_stubs import ContactStubArm
+
+    rig = _rig(tmp_path, settings=RunnerSettings(touch_off=TouchOff()))
+    rig.arm = ContactStubArm(rig.faults, rig.arm.T_base_flange, surface_z_mm)
+    rig.gun.arm = rig.arm
+    return rig
+
+
+def test_touch_off_ties_at_the_height_where_the_nose_met_the_bar(tmp_path: Path) -> None:
+    rig = _touch_rig(tmp_path, surface_z_mm=1.5)  # the bars are 1.5 mm higher than the depth said
+    assert _run(rig) is State.DONE
+    assert rig.arm.contacts == len(CROSSINGS)  # type: ignore[attr-defined]
+    fired = np.array(rig.gun.fired_at)
+    assert np.allclose(fired[:, 2], 1.5)
+    assert all("contact +1.50 mm from the predicted height" in c.note for c in rig.journal.crossings())
+
+
+@pytest.mark.parametrize(("surface_z_mm", "message"), [(-5.0, "met the bar -5.0 mm from the predicted height"),
+                                                        (-20.0, "met no bar within 8 mm")])
+def test_a_contact_far_from_the_prediction_pauses_the_job(tmp_path: Path, surface_z_mm: float, message: str) -> None:
+    rig = _touch_rig(tmp_path, surface_z_mm)
+    assert _run(rig) is State.ABORTED  # nobody at the terminal: the job stops for a recalibration
+    assert message in str(rig.last_runner.fault) and rig.gun.fired_at == []  # type: ignore[attr-defined]
+    rig2 = _touch_rig(tmp_path / "attended", surface_z_mm)
+    rig2.operator.continue_answers = [True] * 100  # the operator says go on: each such crossing is skipped
+    assert _run(rig2) is State.DONE
+    skipped = rig2.journal.crossings(state=TieState.SKIPPED)
+    assert len(skipped) == len(CROSSINGS) and all("skipped on the operator's word" in c.note for c in skipped)
 
 
 # -- frames unfit to tie from ------------------------------------------------------------------------------
