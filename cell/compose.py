@@ -174,7 +174,8 @@ class SimEvaluation:
         return EvaluationScore(crossings_true=s.crossings_true, ties_done=s.ties_done, ties_missed=s.ties_missed,
                                ties_lost=s.ties_lost, double_ties=s.double_ties,
                                ties_off_crossing=s.ties_off_crossing, tie_error_mm_mean=s.tie_error_mm_mean,
-                               tie_error_mm_p95=s.tie_error_mm_p95, tie_error_mm_max=s.tie_error_mm_max)
+                               tie_error_mm_p95=s.tie_error_mm_p95, tie_error_mm_max=s.tie_error_mm_max,
+                               off_crossing=tuple(TieEvaluation(np.array(p), None, e) for p, e in s.off_crossing))
 
     def note_time(self, now_s: float) -> None:
         self._cell.world.note_time(now_s)

@@ -41,6 +41,8 @@ class EvaluationScore:
     tie_error_mm_mean: float | None
     tie_error_mm_p95: float | None
     tie_error_mm_max: float | None
+    off_crossing: tuple[TieEvaluation, ...] = ()
+    """Every tie whose wire caught no crossing: where it landed and how far from the nearest one."""
 
 
 class EvaluationPort(Protocol):

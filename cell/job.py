@@ -27,6 +27,7 @@ from cell.acceptance import AcceptanceRules
 from cell.compose import job_calibration, open_cell, parse_config
 from cell.config import CellConfig
 from cell.devices import CellDevices, TieInspector
+from cell.evaluation import EvaluationScore
 from cell.guarded_arm import GuardedArm
 from cell.journal import Journal, JournalDamaged, TieState
 from cell.operator import ConsoleOperator, operator_for
@@ -235,13 +236,33 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
         summary = summarise(state=state.value, stations=len(stations), journal_counts=journal.counts(), score=score,
                             clock=devices.clock, job_time_s=job_time, software_time_s=totals["software_s"],
                             detect_time_s=totals["detect_s"], plan_time_s=totals["plan_s"],
-                            parts=int(journal.get_meta("parts")))
+                            parts=int(journal.get_meta("parts")), failed_ties=_failed_ties(journal),
+                            off_crossing_ties=_off_crossing_ties(journal, score))
     fault = None if runner.fault is None else f"{type(runner.fault).__name__}: {runner.fault}"
     print_summary(console, summary)
     if fault:
         console.print(f"[red]The job stopped: {fault}[/red]\nResume it with: rebar-cell run --resume {run_dir}")
     write_summary_json(run_dir / "summary.json", summary)
     return JobResult(summary, run_dir, rrd_path, fault)
+
+
+def _failed_ties(journal: Journal) -> tuple[dict[str, Any], ...]:
+    return tuple({"id": c.id, "position_mm": np.round(c.position_mm, 2).tolist(), "note": c.note}
+                 for c in journal.crossings(state=TieState.FAILED))
+
+
+def _off_crossing_ties(journal: Journal, score: EvaluationScore | None) -> tuple[dict[str, Any], ...]:
+    """The evaluation's off-crossing ties, each with the journal's crossing the cell meant to tie there."""
+    if score is None or not score.off_crossing:
+        return ()
+    tied = journal.crossings(state=TieState.TIED)
+    points = np.array([c.position_mm for c in tied]).reshape(-1, 3)
+    out = []
+    for tie in score.off_crossing:
+        gaps = np.linalg.norm(points - tie.landed_mm, axis=1) if len(points) else np.zeros(0)
+        meant = tied[int(np.argmin(gaps))].id if len(gaps) and float(gaps.min()) <= 25.0 else None
+        out.append({"landed_mm": np.round(tie.landed_mm, 2).tolist(), "error_mm": tie.error_mm, "crossing_id": meant})
+    return tuple(out)
 
 
 def _inspector(operator: object) -> TieInspector:

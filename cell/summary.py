@@ -46,6 +46,11 @@ class JobSummary:
     detect_time_s: float
     plan_time_s: float
     parts: int
+    failed_ties: tuple[dict[str, Any], ...] = ()
+    """The ties the gun reported failed: journal id, tie point (base, mm), the journal's note."""
+    off_crossing_ties: tuple[dict[str, Any], ...] = ()
+    """(A simulator's evaluation only) ties whose wire caught no crossing: where the tip was (base, mm), the
+    nearest crossing's distance (mm), and the journal's crossing the cell meant to tie (None if unclear)."""
 
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
@@ -65,7 +70,8 @@ class JobSummary:
 
 def summarise(*, state: str, stations: int, journal_counts: dict[str, int], score: EvaluationScore | None,
               clock: JobClock, job_time_s: float, software_time_s: float, detect_time_s: float,
-              plan_time_s: float, parts: int) -> JobSummary:
+              plan_time_s: float, parts: int, failed_ties: tuple[dict[str, Any], ...] = (),
+              off_crossing_ties: tuple[dict[str, Any], ...] = ()) -> JobSummary:
     ties_done = score.ties_done if score is not None else journal_counts.get("tied", 0)
     hours = job_time_s / 3600.0
     return JobSummary(
@@ -91,6 +97,8 @@ def summarise(*, state: str, stations: int, journal_counts: dict[str, int], scor
         detect_time_s=detect_time_s,
         plan_time_s=plan_time_s,
         parts=parts,
+        failed_ties=failed_ties,
+        off_crossing_ties=off_crossing_ties,
     )
 
 
@@ -105,6 +113,8 @@ def print_summary(console: Console, summary: JobSummary) -> None:
     for key, value in summary.to_json().items():
         if key == "state" or (value is None and key in ("sim_time_s", "wall_time_s")):
             continue
+        if isinstance(value, tuple):
+            value = len(value)
         if isinstance(value, float):
             text = f"{value:,.3f}" if abs(value) < 100 else f"{value:,.1f}"
         else:

@@ -66,6 +66,9 @@ class WorldScore:
     tie_error_mm_mean: float | None
     tie_error_mm_p95: float | None
     tie_error_mm_max: float | None
+    off_crossing: tuple[tuple[tuple[float, float, float], float | None], ...] = ()
+    """Each tie whose wire caught nothing: where the gun's tip was (base, mm) and how far from the nearest
+    crossing it could tie (mm)."""
 
 
 class SimWorld:
@@ -152,6 +155,7 @@ class SimWorld:
             tie_error_mm_mean=float(np.mean(errors)) if errors.size else None,
             tie_error_mm_p95=float(np.percentile(errors, 95)) if errors.size else None,
             tie_error_mm_max=float(np.max(errors)) if errors.size else None,
+            off_crossing=tuple((t.position_mm, t.error_mm) for t in self.ties if not t.caught),
         )
 
     def _load(self) -> None:

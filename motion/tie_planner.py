@@ -6,10 +6,10 @@ path per crossing: the retract from the last tie, the travel, the approach and t
 
 from __future__ import annotations
 
+from dataclasses import dataclass, replace
+
 import numpy as np
 from numpy.typing import NDArray
-
-from dataclasses import dataclass, replace
 
 from motion.poses import tool_down_pose
 from motion.tie_motion import TieMotionParams, plan_tie_path, split_at_ties, yaw_of

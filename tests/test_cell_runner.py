@@ -15,11 +15,11 @@ from cell.acceptance import AcceptanceRules, KnownCrossing
 from cell.interlock import InterlockError
 from cell.journal import FoundCrossing, TieState
 from cell.runner import FrameMismatchError, FrameRejectedError, RunnerSettings
-from motion.tie_planner import TouchOff
 from cell.signals import JobTerminated
 from cell.state_machine import ACTIVE_STATES, TRANSITIONS, Event, State
 from drivers.errors import ArmFault, DeviceTimeoutError, GunJamError, GunTieUnconfirmedError, ProtectiveStopError
 from drivers.ports import TieResult
+from motion.tie_planner import TouchOff
 from tests.runner_stubs import INTRINSICS, RunnerRig, grid, station
 from vision.capture import CameraIntrinsics
 
