@@ -191,10 +191,9 @@ def job_calibration(config: CellConfig, devices: CellDevices) -> CellCalibration
         raise CalibrationFileMissing(
             "a run with a real camera needs a calibration: run `rebar-cell calibrate`, then set "
             "[calibration] path in the configuration")
-    from mocks.rig import SimRig
     from mocks.sim_calibration import perturbed_calibration, true_calibration
 
-    rig = SimRig()
+    rig = config.sim.rig()  # this world's truth: the oracle knows its true tool offsets
     return perturbed_calibration(rig) if config.sim.calibration == "perturbed" else true_calibration(rig)
 
 

@@ -31,7 +31,9 @@ from drivers.settings import (
     Settings,
 )
 from mocks.gun_nose import GunNose
-from mocks.sim_cell import SimCell, SimOptions, build_sim_cell
+from mocks.rig import SimRig
+from mocks.sim_cell import SimCell, SimOptions, build_sim_cell, make_rig
+from mocks.sim_errors import SimErrors
 
 SIM_ENVELOPE_MIN_MM = (150.0, -800.0, -420.0)
 SIM_ENVELOPE_MAX_MM = (1250.0, 800.0, 800.0)
@@ -39,10 +41,13 @@ SIM_ENVELOPE_MAX_MM = (1250.0, 800.0, 800.0)
 
 
 class SimWorldSettings(Settings):
-    """``[sim]``: which mat, how the camera misbehaves, the starting calibration, and the physical gun
+    """``[sim]``: which mat, how the camera misbehaves, the starting calibration, the physical gun
     nose that decides which crossings can really be tied (``nose_radius_mm``, ``nose_capture_mm``),
     configured apart from the cell's clearance policy in ``[gun]`` (whose default, 60 mm, keeps a 5 mm
-    margin over this nose for the depth check's own error)."""
+    margin over this nose for the depth check's own error), and the world's systematic errors:
+    ``errors = "realistic"`` draws one physical cell's (ToF depth and registration, arm kinematics, tool
+    offsets, board print; ``mocks.sim_errors``) from ``error_seed``, the same world for the calibration
+    wizard and for a job; ``"ideal"`` has none of them, only the sensors' zero-mean noise."""
 
     mat_seed: int = 7
     clutter_count: Annotated[int, Field(ge=0)] = 2
@@ -52,11 +57,22 @@ class SimWorldSettings(Settings):
     render_seed: int = 1
     nose_radius_mm: Positive = 55.0
     nose_capture_mm: Positive = 5.0
+    errors: Literal["ideal", "realistic"] = "realistic"
+    error_seed: int = 0
+
+    def sim_errors(self) -> SimErrors:
+        """The world's systematic errors, drawn from ``error_seed``."""
+        return SimErrors.of(self.errors, self.error_seed)
 
     def options(self) -> SimOptions:
         return SimOptions(mat_seed=self.mat_seed, clutter_count=self.clutter_count,
                           missing_bar_fraction=self.missing_bar_fraction, artefacts=self.artefacts,
-                          render_seed=self.render_seed, nose=GunNose(self.nose_radius_mm, self.nose_capture_mm))
+                          render_seed=self.render_seed, nose=GunNose(self.nose_radius_mm, self.nose_capture_mm),
+                          errors=self.sim_errors())
+
+    def rig(self) -> SimRig:
+        """The world's TRUE rig (for the oracle calibration and the wizard's sim cell; never the cell's)."""
+        return make_rig(self.options())
 
 
 class SimCameraSettings(CameraSettings):

@@ -1,7 +1,10 @@
 """The simulated RGB-D camera on the arm: a ``CameraPort`` that renders the scene from the arm's pose.
 
 The camera sits on the flange at the TRUE ``T_flange_camera`` (from ``SimRig``), so every frame is
-rendered from ``flange_pose() @ T_flange_camera`` with the TRUE intrinsics. The cell never sees those
+rendered from ``flange_pose() @ T_flange_camera`` with the TRUE intrinsics, where ``flange_pose`` is the
+arm's TRUE flange (``SimArm.true_flange_pose``). Every depth frame, whatever the scene, then goes through
+the physical ToF camera's systematic errors (``mocks.sensor_errors``: range offset, scale, wiggling,
+multipath, and the depth-to-colour registration error) of the world's ``SimErrors``. The cell never sees those
 values: it computes its own camera pose from its calibration. A capture carries no truth: what the
 renderer knew about the last frame stays here (``last_truth``), for the simulator's evaluation port.
 
@@ -21,6 +24,8 @@ from drivers.errors import DeviceNotConnectedError
 from mocks.mat import Mat
 from mocks.renderer import RenderedView, render_mat
 from mocks.rig import SIM_CAMERA_SERIAL
+from mocks.sensor_errors import ToFDepthModel
+from mocks.sim_errors import SimErrors
 from mocks.tof_artefacts import ToFArtefacts
 from vision.capture import CameraIntrinsics, Capture
 
@@ -58,12 +63,13 @@ class SimCamera:
         serial: the device serial written into every capture.
         clock: returns the timestamp (s) for a capture; the sim's clock.
         seed: seeds the sensor noise, so a run is reproducible.
+        errors: the world's systematic errors; the camera applies their depth part (None: ideal).
     """
 
     def __init__(self, scene: SceneRenderer, flange_pose: Callable[[], NDArray[np.float64]],
                  T_flange_camera: NDArray[np.float64], intrinsics: CameraIntrinsics,
                  serial: str = SIM_CAMERA_SERIAL, clock: Callable[[], float] | None = None,
-                 seed: int = 0) -> None:
+                 seed: int = 0, errors: SimErrors | None = None) -> None:
         T = np.asarray(T_flange_camera, dtype=np.float64)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ValueError(f"T_flange_camera must be a finite 4x4 matrix, got shape {T.shape}")
@@ -74,6 +80,7 @@ class SimCamera:
         self._serial = serial
         self._clock = clock if clock is not None else (lambda: 0.0)
         self._seed = seed
+        self._tof = ToFDepthModel(errors if errors is not None else SimErrors.ideal())
         self._rng: np.random.Generator | None = None
         self.frames_taken = 0
         self.last_truth: dict[str, Any] | None = None
@@ -107,5 +114,6 @@ class SimCamera:
         view = self._scene.render(T_base_camera, self._intrinsics, self._rng)
         self.frames_taken += 1
         self.last_truth = {**view.truth, "frame": self.frames_taken}
-        return Capture(rgb=view.rgb, depth=view.depth, intrinsics=self._intrinsics, serial=self._serial,
+        depth = self._tof.apply(view.depth, self._intrinsics)
+        return Capture(rgb=view.rgb, depth=depth, intrinsics=self._intrinsics, serial=self._serial,
                        timestamp_s=float(self._clock()), T_base_flange=T_base_flange)

@@ -1,8 +1,10 @@
 """The simulated cell assembled: world, clock, arm, camera and gun, sharing one simulated clock.
 
-The camera renders from, and the gun ties at, the arm's ACTUAL flange pose through the rig's TRUE tool
-offsets. ``flange_pose`` can come from any arm port (the sim arm, or the real UR driver talking to the
-fake controller), so the same world scores both.
+The camera renders from, and the gun ties at, the arm's TRUE flange pose through the rig's TRUE tool
+offsets; the sim arm reports its nominal model of it, as a real one does. With an external arm port (the
+real UR driver talking to the fake controller) the camera and gun ride on what that port reports, so the
+same world scores both, without the sim arm's kinematic error. The world's systematic errors
+(``SimOptions.errors``) shape the rig, the camera's depth and the arm.
 """
 
 from __future__ import annotations
@@ -17,10 +19,12 @@ from numpy.typing import NDArray
 from calibration.transforms import apply
 from mocks.gun_nose import GunNose
 from mocks.mat import MatSpec
+from mocks.mat_surface import MatSurface
 from mocks.rig import SimRig
 from mocks.sim_arm import SimArm
 from mocks.sim_camera import MatScene, SimCamera
 from mocks.sim_clock import SimClock
+from mocks.sim_errors import SimErrors
 from mocks.sim_gun import SimGun
 from mocks.sim_world import SimWorld
 from mocks.tof_artefacts import ToFArtefacts
@@ -37,10 +41,12 @@ class SimOptions:
     artefacts: str = "standard"
     render_seed: int = 1
     nose: GunNose = field(default_factory=GunNose)
+    errors: SimErrors = field(default_factory=SimErrors.ideal)
 
 
 def make_rig(options: SimOptions) -> SimRig:
-    base = SimRig()
+    """The world's TRUE rig: its mat, and the tools, camera and arm as its systematic errors make them."""
+    base = SimRig(errors=options.errors)
     spec: MatSpec = replace(base.mat_spec, seed=options.mat_seed, clutter_count=options.clutter_count,
                             missing_bar_fraction=options.missing_bar_fraction)
     return replace(base, mat_spec=spec)
@@ -96,14 +102,14 @@ def build_sim_cell(options: SimOptions, state_dir: Path,
     clock = SimClock(world.sim_time_s)
     arm: SimArm | None = None
     if external_flange_pose is None:
-        arm = SimArm(rig, clock, home_flange_pose(rig))
-        flange_pose: Callable[[], NDArray[np.float64]] = arm.flange_pose
+        arm = SimArm(rig, clock, home_flange_pose(rig), surface=MatSurface(world.mat), seed=options.render_seed)
+        flange_pose: Callable[[], NDArray[np.float64]] = arm.true_flange_pose
         steady: Callable[[], bool] = lambda: arm.status().steady  # noqa: E731
     else:
         flange_pose = external_flange_pose
         steady = external_steady or (lambda: True)
     scene = MatScene(world.mat, artefacts_named(options.artefacts))
     camera = SimCamera(scene, flange_pose, rig.T_flange_camera, rig.intrinsics, rig.camera_serial, clock.now,
-                       seed=options.render_seed)
+                       seed=options.render_seed, errors=rig.errors)
     gun = SimGun(world, flange_pose, steady, clock)
     return SimCell(rig, world, clock, camera, gun, arm)
