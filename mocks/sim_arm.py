@@ -8,9 +8,12 @@ current joints; ``flange_pose`` and ``tcp_pose`` REPORT the nominal model. Where
 scattered per move by the arm's repeatability. The simulated camera renders from, and the gun ties at,
 the true pose; the cell only ever sees the reported one.
 
-It enforces what a real controller would: a target (or a point on the straight path to it) that the
-nominal arm cannot reach within its joint limits triggers a protective stop and the move is refused; no
-motion in a protective or emergency stop, or in teach mode. ``move_until_contact`` ends a straight move
+It enforces what a real controller would: a target that the nominal arm cannot reach within its joint
+limits triggers a protective stop and the move is refused; no motion in a protective or emergency stop,
+or in teach mode. With ``strict_paths`` (the job's world), so does a straight path that passes out of
+reach or through a singularity on the way, as a UR's linear move would; without it (the default, which the
+calibration wizard's cell uses) such a move is run in joint space instead and counted in
+``joint_space_moves``. ``move_until_contact`` ends a straight move
 where the tool's true tip meets the world's surface (``mocks.mat_surface``). Moves are timed on the
 simulated clock with a trapezoidal profile along the TCP path (and about the rotation); it never sleeps.
 
@@ -75,14 +78,17 @@ class SimArm:
         T_base_flange: the start pose (4x4, mm), solved with the nominal kinematics.
         surface: what a guarded move can land on (None: nothing; the move runs to its end).
         seed: seeds the repeatability scatter and the contact noise.
+        strict_paths: refuse (protective stop) a straight path the arm cannot follow, not only its target.
 
     Raises:
         ValueError: the start pose is out of the nominal arm's reach.
     """
 
     def __init__(self, rig: SimRig, clock: SimClock, T_base_flange: NDArray[np.float64], *,
-                 surface: ContactSurface | None = None, seed: int = 0) -> None:
+                 surface: ContactSurface | None = None, seed: int = 0, strict_paths: bool = False) -> None:
         self._rig = rig
+        self._strict_paths = strict_paths
+        self.joint_space_moves = 0
         self._clock = clock
         self._true_dh = rig.true_dh
         self._exact = not rig.errors.has_kinematic_error and rig.errors.repeatability_sigma_mm == 0
@@ -270,7 +276,8 @@ class SimArm:
 
     def _solve_path(self, start: NDArray[np.float64], end: NDArray[np.float64],
                     q: NDArray[np.float64]) -> NDArray[np.float64]:
-        """The joints at ``end`` reached along the straight path from ``start`` (both flange, nominal).
+        """The joints at ``end`` reached along the straight path from ``start`` (both flange, nominal): the
+        joints follow the path, as a controller's linear move does, so the branch is the one the path keeps.
 
         Raises:
             ProtectiveStopError: the end, or a point on the way, is out of reach or past a singularity.
@@ -283,12 +290,15 @@ class SimArm:
         steps = int(max(np.ceil(distance / PATH_CHECK_STEP_MM), np.ceil(angle / 5.0), 1))
         previous = q
         for s in np.linspace(0.0, 1.0, steps + 1)[1:]:
-            q_s = q_end if s == 1.0 else self._joints_at(start, end, float(s), previous)
-            if np.max(np.abs(q_s - previous)) > MAX_JOINT_STEP_RAD:
-                raise self._out_of_reach(f"the straight path to {np.round(end[:3, 3], 1).tolist()} mm passes "
-                                         f"out of reach or through a singularity")
+            q_s = nominal_ik_closest(_interpolate(start, end, float(s)), previous)
+            if q_s is None or np.max(np.abs(q_s - previous)) > MAX_JOINT_STEP_RAD or not within_limits(q_s):
+                if self._strict_paths:
+                    raise self._out_of_reach(f"the straight path to {np.round(end[:3, 3], 1).tolist()} mm passes "
+                                             f"out of reach or through a singularity")
+                self.joint_space_moves += 1
+                return q_end
             previous = q_s
-        return q_end
+        return previous
 
     def _joints_at(self, start: NDArray[np.float64], end: NDArray[np.float64], s: float,
                    q_near: NDArray[np.float64]) -> NDArray[np.float64]:

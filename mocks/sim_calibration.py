@@ -1,5 +1,10 @@
-"""Calibrations of the simulated cell: the rig's truth, or a deliberately wrong one.
+"""Calibrations of the simulated cell: the rig's truth, the truth with the tools' drawings, or a
+deliberately wrong one.
 
+The true calibration is an oracle: the world's TRUE intrinsics, camera mounting and tool offsets (a
+labelled choice, never what a real cell can have; it knows nothing of the ToF depth errors or the arm's
+kinematic error, which no calibration file holds today). The drawing calibration is the oracle's camera
+with the tools where their drawings say: what a perfectly calibrated camera on uncalibrated tools gives.
 The perturbed calibration is what an uncalibrated cell would believe: about 1 % focal error and 3 mm and
 1° of hand-eye error. It exists so that calibrating visibly matters in the sim.
 """
@@ -23,6 +28,12 @@ HAND_EYE_ROTATION_ERROR_DEG = 1.0
 def true_calibration(rig: SimRig) -> CellCalibration:
     return calibration_from_known(rig.camera_serial, rig.intrinsics, rig.T_flange_camera, rig.T_flange_probe,
                                   rig.T_flange_gun, metrics={"source": "sim rig truth"})
+
+
+def drawing_calibration(rig: SimRig) -> CellCalibration:
+    """The true camera (intrinsics, mounting) with the gun and probe at their DRAWING offsets."""
+    return calibration_from_known(rig.camera_serial, rig.intrinsics, rig.T_flange_camera, rig.T_flange_probe_drawing,
+                                  rig.T_flange_gun_drawing, metrics={"source": "sim truth, tools from drawings"})
 
 
 def perturbed_calibration(rig: SimRig, seed: int = 3) -> CellCalibration:

@@ -59,8 +59,8 @@ class SimCalibrationRig:
         return merge_metrics(measured, score_procedure(procedure, self.truth))
 
     def reachable(self, T_base_flange: NDArray[np.float64]) -> bool:
-        """Whether the sim arm can reach a flange pose (its reach sphere about the shoulder)."""
-        return self.rig.reach.contains(T_base_flange)
+        """Whether the sim arm can reach a flange pose (the nominal UR10e within its joint limits)."""
+        return self.rig.reachable(T_base_flange)
 
 
 def build_sim_calibration_cell(seed: int = 0, *, rig: SimRig | None = None, board: BoardSpec | None = None,
@@ -70,12 +70,12 @@ def build_sim_calibration_cell(seed: int = 0, *, rig: SimRig | None = None, boar
     rig = rig or SimRig()
     board = board or BoardSpec()
     T_bb = np.array(SIM_T_BASE_BOARD if T_base_board is None else T_base_board, dtype=float)
-    scene = ChessboardScene(board, T_bb)
+    scene = ChessboardScene.for_world(board, T_bb, rig.errors)
     T_base_camera = camera_pose_for_view(board, T_bb, ViewSpec(700.0), rig.intrinsics)
     clock = SimClock()
     arm = SimArm(rig, clock, T_base_camera @ invert(rig.T_flange_camera))
-    camera = SimCamera(scene, arm.flange_pose, rig.T_flange_camera, rig.intrinsics, rig.camera_serial,
-                       clock.now, seed=seed)
+    camera = SimCamera(scene, arm.true_flange_pose, rig.T_flange_camera, rig.intrinsics, rig.camera_serial,
+                       clock.now, seed=seed, errors=rig.errors)
     operator = SimOperator(arm, rig.T_flange_probe, np.random.default_rng(seed + 1000), board_scene=scene,
                            sigma_mm=probe_sigma_mm)
     return SimCalibrationRig(rig, board, T_bb, clock, arm, camera, operator, perturbed_calibration(rig))

@@ -102,7 +102,8 @@ def build_sim_cell(options: SimOptions, state_dir: Path,
     clock = SimClock(world.sim_time_s)
     arm: SimArm | None = None
     if external_flange_pose is None:
-        arm = SimArm(rig, clock, home_flange_pose(rig), surface=MatSurface(world.mat), seed=options.render_seed)
+        arm = SimArm(rig, clock, home_flange_pose(rig), surface=MatSurface(world.mat), seed=options.render_seed,
+                     strict_paths=True)
         flange_pose: Callable[[], NDArray[np.float64]] = arm.true_flange_pose
         steady: Callable[[], bool] = lambda: arm.status().steady  # noqa: E731
     else:

@@ -39,7 +39,7 @@ GUN_TCP_DEG = (0.2, 1.0)                 # ... and rotation magnitude in this
 PROBE_TIP_MM = (0.05, 0.2)               # the probe tip off its drawing, translation magnitude in this
 BOARD_SCALE = 0.002                      # print scale error, uniform in ±this
 BOARD_BOW_MM = (0.1, 0.5)                # the sheet's bow (centre above its edges), magnitude in this
-BOARD_PRINT_JITTER_MM = 0.03             # each printed corner off the ideal grid, normal σ per axis
+BOARD_PRINT_JITTER_MM = 0.05             # each printed corner off the ideal grid, normal σ per axis
 CONTACT_OVERSHOOT_MM = (0.15, 0.35)      # a force-threshold stop ends this far past first contact
 CONTACT_LATENCY_S = 0.004                # ... plus the distance run while the controller notices (2 cycles)
 

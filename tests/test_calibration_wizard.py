@@ -28,6 +28,10 @@ from mocks.sim_clock import SimClock
 from mocks.sim_operator import SimOperator
 from motion.poses import tool_down_pose
 
+IDEAL_WORLD = str(Path(__file__).with_name("ideal_world.toml"))
+"""The wizard's figures here are those of a world without systematic errors."""
+SIM = ("--sim", "--config", IDEAL_WORLD)
+
 Calibrated = tuple[Path, dict[str, Any], str]  # the saved file, its --json metrics, the printed text
 
 
@@ -58,7 +62,7 @@ def _run(*argv: str, answers: list[str] | None = None) -> tuple[int, str, list[s
 def calibrated(tmp_path_factory: pytest.TempPathFactory) -> Calibrated:
     """`rebar-cell calibrate --sim --out F --json M`, non-interactive."""
     d = tmp_path_factory.mktemp("calibrate")
-    code, text, _ = _run("calibrate", "--sim", "--out", str(d / "cal.json"), "--json", str(d / "metrics.json"))
+    code, text, _ = _run("calibrate", *SIM, "--out", str(d / "cal.json"), "--json", str(d / "metrics.json"))
     assert code == 0, text
     return d / "cal.json", json.loads((d / "metrics.json").read_text()), text
 
@@ -94,14 +98,14 @@ def test_saved_file_is_a_usable_calibration(calibrated: Calibrated) -> None:
 
 def test_validate_sim_fails_with_perturbed_and_passes_with_calibrated(
         calibrated: Calibrated, tmp_path: Path) -> None:
-    code, text, _ = _run("validate", "--sim", "--json", str(tmp_path / "before.json"))
+    code, text, _ = _run("validate", *SIM, "--json", str(tmp_path / "before.json"))
     before = json.loads((tmp_path / "before.json").read_text())
     assert code == 1 and not before["passed"]
     assert before["probe"]["max_mm"] > 2.0 and before["probe"]["points"] >= 9
     assert "FAIL" in text and "cannot see" in text
 
     after_json = tmp_path / "after.json"
-    code, text, _ = _run("validate", "--sim", "--calibration", str(calibrated[0]), "--json", str(after_json))
+    code, text, _ = _run("validate", *SIM, "--calibration", str(calibrated[0]), "--json", str(after_json))
     after = json.loads((tmp_path / "after.json").read_text())
     assert code == 0 and after["passed"], text
     probe = after["probe"]
@@ -116,7 +120,7 @@ def test_validate_sim_fails_with_perturbed_and_passes_with_calibrated(
 
 
 def test_validate_tolerance_sets_the_verdict(calibrated: Calibrated, tmp_path: Path) -> None:
-    code, text, _ = _run("validate", "--sim", "--calibration", str(calibrated[0]), "--tolerance-mm", "0.05")
+    code, text, _ = _run("validate", *SIM, "--calibration", str(calibrated[0]), "--tolerance-mm", "0.05")
     assert code == 1 and "FAIL against 0.05 mm" in text
 
 
@@ -129,7 +133,7 @@ def test_interactive_wizard_with_scripted_input_redoes_a_step_and_saves(tmp_path
     answers += ["2"] + [""] * 25 + [""]  # at the save prompt: redo the probe alignment, then go on
     answers += [""] * 9 + [""]          # the validation it invalidated runs again
     answers += ["s"]
-    code, text, left = _run("calibrate", "--sim", "--interactive", "--out", str(out), answers=answers)
+    code, text, left = _run("calibrate", *SIM, "--interactive", "--out", str(out), answers=answers)
     assert code == 0, text
     assert left == []
     assert "'x' is not an option" in text
@@ -145,7 +149,7 @@ def test_abort_leaves_the_old_file_untouched(tmp_path: Path) -> None:
     save_calibration(out, perturbed_calibration(SimRig()))
     before = out.read_bytes()
     # Intrinsics run, Enter, then 'q' at the first probe touch.
-    code, text, _ = _run("calibrate", "--sim", "--interactive", "--out", str(out), answers=["", "q"])
+    code, text, _ = _run("calibrate", *SIM, "--interactive", "--out", str(out), answers=["", "q"])
     assert code == 1 and "was not changed" in text
     assert out.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cal.json"]
@@ -220,7 +224,7 @@ def test_sim_run_misses_with_the_perturbed_calibration_and_does_not_call_it_a_su
 
 
 def test_sim_run_ties_within_2_mm_with_the_wizards_file(calibrated: Calibrated, tmp_path: Path) -> None:
-    s = _sim_job(tmp_path, {"calibration": {"path": str(calibrated[0])}})
+    s = _sim_job(tmp_path, {"calibration": {"path": str(calibrated[0])}, "sim": {"errors": "ideal"}})
     assert s.state == "done"
     assert s.ties_done is not None and s.ties_done >= 20 and s.ties_off_crossing == 0
     assert s.tie_error_mm_max is not None and s.tie_error_mm_max <= 2.0

@@ -19,6 +19,9 @@ from mocks.sim_world import SimWorld
 
 pytestmark = pytest.mark.slow
 
+IDEAL_WORLD = str(Path(__file__).with_name("ideal_world.toml"))
+"""These jobs run with the sim's oracle calibration, which holds only on a world without systematic errors."""
+
 REQUIRED_SUMMARY_KEYS = {"crossings_true", "ties_done", "ties_missed", "double_ties", "tie_error_mm_mean",
                          "tie_error_mm_max", "sim_time_s", "ties_per_hour", "software_time_s"}
 
@@ -46,7 +49,8 @@ def _assert_whole_mat_tied_once(summary: dict[str, object]) -> None:
 @pytest.fixture(scope="module")
 def default_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
     run_dir = tmp_path_factory.mktemp("default") / "run"
-    result = _cli("run", "--run-dir", str(run_dir), "--summary-json", str(run_dir.parent / "summary.json"))
+    result = _cli("run", "--config", IDEAL_WORLD, "--run-dir", str(run_dir), "--summary-json",
+                  str(run_dir.parent / "summary.json"))
     assert result.returncode == 0, result.stdout + result.stderr
     return run_dir
 
@@ -117,7 +121,7 @@ def _wait_for_ties(state_file: Path, count: int, process: subprocess.Popen[str],
 
 def test_sigkill_part_way_then_resume_ties_each_crossing_once(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
-    with subprocess.Popen([sys.executable, "-m", "cell.cli", "run", "--run-dir", str(run_dir)],
+    with subprocess.Popen([sys.executable, "-m", "cell.cli", "run", "--config", IDEAL_WORLD, "--run-dir", str(run_dir)],
                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True) as process:
         _wait_for_ties(run_dir / "sim_world.json", 12, process)
         process.send_signal(signal.SIGKILL)
@@ -135,7 +139,7 @@ def test_sigkill_part_way_then_resume_ties_each_crossing_once(tmp_path: Path) ->
 
 def test_a_tie_fired_but_never_confirmed_is_resolved_not_repeated(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
-    crashed = _cli("run", "--run-dir", str(run_dir), env={CRASH_AFTER_TIES_ENV: "5"})
+    crashed = _cli("run", "--config", IDEAL_WORLD, "--run-dir", str(run_dir), env={CRASH_AFTER_TIES_ENV: "5"})
     assert crashed.returncode == -signal.SIGKILL
     sqlite_rows = subprocess.run(
         [sys.executable, "-c", "import sqlite3,sys; db=sqlite3.connect(sys.argv[1]);"

@@ -23,7 +23,8 @@ def test_the_job_over_ur_rtde_ties_the_whole_mat_once(tmp_path: Path) -> None:
     with launch(time_scale=20.0, extra_args=args) as fake:
         # The example configuration describes the simulated mat's site, as a UR arm's cell must.
         example = load_config(EXAMPLE).model_dump(mode="json")
-        config = parse_config({**example, "arm": {**example["arm"], "host": fake.host}})
+        config = parse_config({**example, "arm": {**example["arm"], "host": fake.host},
+                               "sim": {**example.get("sim", {}), "errors": "ideal"}})  # the oracle needs it
         result = start_job(config, tmp_path / "run", rrd_path=None, console=Console(quiet=True))
     s = result.summary
     assert result.fault is None and s.state == "done"

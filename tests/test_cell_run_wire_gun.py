@@ -14,7 +14,7 @@ from mocks.gun_firmware import McuFirmwareSim
 
 pytestmark = pytest.mark.slow
 
-CONFIG = {"gun": {"kind": "sim-mcu", "done_timeout_s": 0.4}}
+CONFIG = {"gun": {"kind": "sim-mcu", "done_timeout_s": 0.4}, "sim": {"errors": "ideal"}}
 
 
 def test_a_late_done_stops_the_job_and_resume_neither_loses_nor_doubles_the_tie(
