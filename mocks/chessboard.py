@@ -286,8 +286,8 @@ def _real_colour_camera(grey: NDArray[np.float32], tint: NDArray[np.float32],
     mosaic[1::2, 0::2] = bgr[1::2, 0::2, 1]
     mosaic[1::2, 1::2] = bgr[1::2, 1::2, 2]
     sigma = np.sqrt(REAL_READ_NOISE**2 + REAL_SHOT_NOISE_AT_WHITE**2 * np.maximum(mosaic, 0.0) / 215.0)
-    mosaic = mosaic + sigma * rng.standard_normal(mosaic.shape, dtype=np.float32)
-    raw = np.clip(np.rint(mosaic), 0, 255).astype(np.uint8)
+    noisy = mosaic + sigma * rng.standard_normal(mosaic.shape, dtype=np.float32)
+    raw = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
     return np.asarray(cv2.cvtColor(raw, cv2.COLOR_BayerRG2BGR), dtype=np.uint8)
 
 

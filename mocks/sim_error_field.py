@@ -27,10 +27,20 @@ STATION_HEIGHT_MM = 700.0
 
 @dataclass(frozen=True)
 class ErrorField:
-    """TCP position error (true minus reported, mm) at each grid point (N, 3 base), as distances (N,)."""
+    """TCP position error (true minus reported, mm) at each grid point (N, 3 base): vectors (N, 3) and their
+    lengths (N,)."""
 
     points_mm: NDArray[np.float64]
-    errors_mm: NDArray[np.float64]
+    vectors_mm: NDArray[np.float64]
+
+    @property
+    def errors_mm(self) -> NDArray[np.float64]:
+        return np.asarray(np.linalg.norm(self.vectors_mm, axis=1))
+
+    @property
+    def varying_max_mm(self) -> float:
+        """The largest departure from the field's mean vector: the part no single rigid shift removes."""
+        return float(np.max(np.linalg.norm(self.vectors_mm - self.vectors_mm.mean(axis=0), axis=1)))
 
     @property
     def mean_mm(self) -> float:
@@ -66,8 +76,8 @@ def kinematic_error_field(rig: SimRig, T_flange_tool: NDArray[np.float64], point
         reported = nominal_fk(sol) @ T_flange_tool
         true = dh_fk(true_dh, sol) @ T_flange_tool
         kept.append(p)
-        errs.append(float(np.linalg.norm(true[:3, 3] - reported[:3, 3])))
-    return ErrorField(np.array(kept).reshape(-1, 3), np.array(errs))
+        errs.append(true[:3, 3] - reported[:3, 3])
+    return ErrorField(np.array(kept).reshape(-1, 3), np.array(errs).reshape(-1, 3))
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -87,7 +97,8 @@ def main(argv: list[str] | None = None) -> None:
         probe = float(np.linalg.norm(rig.T_flange_probe_drawing[:3, 3] - rig.T_flange_probe[:3, 3]))
         rows.append((tie.mean_mm, tie.max_mm, station.mean_mm, station.max_mm, depth700))
         print(f"seed {seed}: TCP error at tie poses mean {tie.mean_mm:.3f} / max {tie.max_mm:.3f} mm "
-              f"({len(tie.errors_mm)} pts), at stations mean {station.mean_mm:.3f} / max {station.max_mm:.3f} mm; "
+              f"(varying part up to {tie.varying_max_mm:.3f} mm; {len(tie.errors_mm)} pts), "
+              f"at stations mean {station.mean_mm:.3f} / max {station.max_mm:.3f} mm; "
               f"depth at 700 mm {depth700:+.2f} mm (offset {e.depth.offset_mm:+.2f} mm, scale "
               f"{100 * e.depth.scale:+.3f} %, wiggle {e.depth.wiggle_amplitude_mm:.2f} mm / "
               f"{e.depth.wiggle_period_mm:.0f} mm); gun TCP {np.linalg.norm(gun):.2f} mm / {gun_deg:.2f}°, "

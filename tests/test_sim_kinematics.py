@@ -42,9 +42,8 @@ def test_ik_gives_every_solution_and_each_reaches_the_pose() -> None:
     assert len(solutions) == 8
     for q in solutions:
         np.testing.assert_allclose(nominal_fk(q), TIE_POSE, atol=1e-6)
-    near = solutions[3] + 0.05
-    q = nominal_ik_closest(TIE_POSE, near)
-    assert q is not None and np.max(np.abs(q - solutions[3])) < 1e-9  # the branch the arm is in
+    closest = nominal_ik_closest(TIE_POSE, solutions[3] + 0.05)
+    assert closest is not None and np.max(np.abs(closest - solutions[3])) < 1e-9  # the branch the arm is in
 
 
 def test_reach_is_the_nominal_arms_within_its_joint_limits() -> None:
