@@ -200,10 +200,9 @@ def job_calibration(config: CellConfig, devices: CellDevices) -> CellCalibration
         raise CalibrationFileMissing(
             "a run with a real camera needs a calibration: run `rebar-cell calibrate`, then set "
             "[calibration] path in the configuration")
-    from mocks.rig import SimRig
     from mocks.sim_calibration import perturbed_calibration, true_calibration
 
-    rig = SimRig()
+    rig = config.sim.rig()  # this world's truth: the oracle knows its true tool offsets
     return perturbed_calibration(rig) if config.sim.calibration == "perturbed" else true_calibration(rig)
 
 
@@ -236,7 +235,8 @@ def wizard_cell(config: CellConfig, *, sim: bool, seed: int, initial_path: Path 
     if sim:
         from mocks.sim_calibration_cell import build_sim_calibration_cell
 
-        rig = build_sim_calibration_cell(seed)
+        world = config.sim.rig() if isinstance(config.sim, SimWorldSettings) else None  # the job's world
+        rig = build_sim_calibration_cell(seed, rig=world)
         with rig.arm, rig.camera:
             yield WizardCell(rig.arm, rig.camera, rig.operator, rig.initial, rig.board, rig.reachable, rig.evaluate,
                              simulated=True)
