@@ -84,6 +84,10 @@ class GuardedArm:
         self.check_path([Waypoint(T_base_tcp_end, speed_mm_s, accel_mm_s2, 0.0, "descend")])
         return self._arm.move_until_contact(T_base_tcp_end, speed_mm_s, accel_mm_s2)
 
+    def lowest_tcp_z_mm(self, xy_mm: NDArray[np.float64]) -> float:
+        """The lowest base z the envelope lets the TCP reach at a plan point (mm)."""
+        return self._envelope.lowest_z_mm(xy_mm)
+
     @property
     def senses_contact(self) -> bool:
         return isinstance(self._arm, ContactSensingArm)

@@ -236,8 +236,9 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
         summary = summarise(state=state.value, stations=len(stations), journal_counts=journal.counts(), score=score,
                             clock=devices.clock, job_time_s=job_time, software_time_s=totals["software_s"],
                             detect_time_s=totals["detect_s"], plan_time_s=totals["plan_s"],
-                            parts=int(journal.get_meta("parts")), failed_ties=_failed_ties(journal),
-                            off_crossing_ties=_off_crossing_ties(journal, score))
+                            parts=int(journal.get_meta("parts")), failed_ties=_listed(journal, TieState.FAILED),
+                            off_crossing_ties=_off_crossing_ties(journal, score),
+                            skipped=_listed(journal, TieState.SKIPPED))
     fault = None if runner.fault is None else f"{type(runner.fault).__name__}: {runner.fault}"
     print_summary(console, summary)
     if fault:
@@ -246,9 +247,9 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
     return JobResult(summary, run_dir, rrd_path, fault)
 
 
-def _failed_ties(journal: Journal) -> tuple[dict[str, Any], ...]:
+def _listed(journal: Journal, state: TieState) -> tuple[dict[str, Any], ...]:
     return tuple({"id": c.id, "position_mm": np.round(c.position_mm, 2).tolist(), "note": c.note}
-                 for c in journal.crossings(state=TieState.FAILED))
+                 for c in journal.crossings(state=state))
 
 
 def _off_crossing_ties(journal: Journal, score: EvaluationScore | None) -> tuple[dict[str, Any], ...]:

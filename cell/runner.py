@@ -342,8 +342,6 @@ class JobRunner:
             waypoints, T_tie = self.planner.approach_for_touch(now, crossing.position_mm, crossing.yaw_rad, touch)
         try:
             self.arm.check_path(waypoints)
-            if touch is not None:
-                self.arm.check_pose(touch.end(T_tie), f"touch-off of crossing {crossing.id}")
         except EnvelopeViolation as exc:
             self.journal.skip(crossing.id, note=f"outside the safety envelope: {exc}")
             self.recorder.event(f"crossing {crossing.id} skipped: {exc}", level="WARN")
@@ -368,10 +366,12 @@ class JobRunner:
         Raises:
             ContactDriftError: no contact within the overtravel, or one beyond the drift limit.
         """
-        contact = self.arm.move_until_contact(touch.end(T_tie), touch.speed_mm_s, touch.accel_mm_s2)
+        end = touch.end(T_tie)  # as far as the overtravel goes, but never below the envelope's floor
+        end[2, 3] = max(end[2, 3], self.arm.lowest_tcp_z_mm(end[:2, 3]) + 0.1)
+        contact = self.arm.move_until_contact(end, touch.speed_mm_s, touch.accel_mm_s2)
         if not contact.touched:
-            raise ContactDriftError(crossing.id, f"crossing {crossing.id}: the gun met no bar within "
-                                                 f"{touch.overtravel_mm:.0f} mm below the predicted tie point")
+            raise ContactDriftError(crossing.id, f"crossing {crossing.id}: the gun met no bar down to "
+                                                 f"{T_tie[2, 3] - end[2, 3]:.0f} mm below the predicted tie point")
         drift = float(contact.T_base_tcp[2, 3] - T_tie[2, 3])
         self._contact_drift[crossing.id] = drift
         self.stats.contact_drifts_mm.append(drift)

@@ -48,6 +48,8 @@ class JobSummary:
     parts: int
     failed_ties: tuple[dict[str, Any], ...] = ()
     """The ties the gun reported failed: journal id, tie point (base, mm), the journal's note."""
+    skipped: tuple[dict[str, Any], ...] = ()
+    """The crossings not tied on purpose, each with its reason: journal id, tie point (base, mm), note."""
     off_crossing_ties: tuple[dict[str, Any], ...] = ()
     """(A simulator's evaluation only) ties whose wire caught no crossing: where the tip was (base, mm), the
     nearest crossing's distance (mm), and the journal's crossing the cell meant to tie (None if unclear)."""
@@ -57,9 +59,11 @@ class JobSummary:
 
     def shortfalls(self) -> list[str]:
         """Why the job is not a success, one reason each (empty: every crossing found was tied once, on its
-        crossing, or reported skipped with its reason)."""
+        crossing, or reported skipped because clutter stands in the gun's way, which a person must clear)."""
         reasons = [] if self.state == "done" else [f"the job ended {self.state}, not done"]
+        left = sum(1 for c in self.skipped if not c["note"].startswith("obstructed"))
         for count, what in ((self.ties_failed, "tie(s) the gun reported failed"),
+                            (left, "crossing(s) skipped for a reason other than clutter in the gun's way"),
                             (self.ties_off_crossing, "tie(s) off their crossing"),
                             (self.double_ties, "crossing(s) tied twice"),
                             (self.ties_lost, "crossing(s) neither tied nor reported skipped")):
@@ -71,7 +75,8 @@ class JobSummary:
 def summarise(*, state: str, stations: int, journal_counts: dict[str, int], score: EvaluationScore | None,
               clock: JobClock, job_time_s: float, software_time_s: float, detect_time_s: float,
               plan_time_s: float, parts: int, failed_ties: tuple[dict[str, Any], ...] = (),
-              off_crossing_ties: tuple[dict[str, Any], ...] = ()) -> JobSummary:
+              off_crossing_ties: tuple[dict[str, Any], ...] = (), skipped: tuple[dict[str, Any], ...] = ()
+              ) -> JobSummary:
     ties_done = score.ties_done if score is not None else journal_counts.get("tied", 0)
     hours = job_time_s / 3600.0
     return JobSummary(
@@ -99,6 +104,7 @@ def summarise(*, state: str, stations: int, journal_counts: dict[str, int], scor
         parts=parts,
         failed_ties=failed_ties,
         off_crossing_ties=off_crossing_ties,
+        skipped=skipped,
     )
 
 

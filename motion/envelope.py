@@ -91,6 +91,12 @@ class SafetyEnvelope:
         object.__setattr__(self, "min_height_above_mat_mm", float(self.min_height_above_mat_mm))
 
     # -- geometry -------------------------------------------------------------------------------
+    def lowest_z_mm(self, xy_mm: ArrayLike) -> float:
+        """The lowest base z the TCP may reach at a plan point under the height rule (mm)."""
+        nx, ny, nz = self.mat_normal
+        x, y = (float(v) for v in np.asarray(xy_mm, dtype=float)[:2])
+        return self.mat_top_z_mm + (self.min_height_above_mat_mm - nx * x - ny * y) / nz
+
     def height_above_mat_mm(self, points_base_mm: ArrayLike) -> NDArray[np.float64]:
         """Signed height (mm) of (N, 3) base points above the mat's top plane, along its normal."""
         p = np.atleast_2d(np.asarray(points_base_mm, dtype=float))

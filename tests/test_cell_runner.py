@@ -452,7 +452,7 @@ def test_touch_off_ties_at_the_height_where_the_nose_met_the_bar(tmp_path: Path)
 
 
 @pytest.mark.parametrize(("surface_z_mm", "message"), [(-5.0, "met the bar -5.0 mm from the predicted height"),
-                                                        (-20.0, "met no bar within 8 mm")])
+                                                        (-20.0, "met no bar down to 8 mm")])
 def test_a_contact_far_from_the_prediction_pauses_the_job(tmp_path: Path, surface_z_mm: float, message: str) -> None:
     rig = _touch_rig(tmp_path, surface_z_mm)
     assert _run(rig) is State.ABORTED  # nobody at the terminal: the job stops for a recalibration
