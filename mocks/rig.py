@@ -20,10 +20,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibration.transforms import make_transform, rot_x, rot_y, rot_z
-from mocks.arm_kinematics import UR10E_DH, DHTable, ur10e_reachable
 from mocks.mat import Mat, MatSpec, build_mat
 from mocks.sim_errors import SimErrors
 from motion.reach import ReachSphere
+from motion.ur_kinematics import UR10E_DH, DHTable, ur10e_reachable
 from vision.capture import CameraIntrinsics
 
 SIM_CAMERA_SERIAL = "SIM-TOF-0001"

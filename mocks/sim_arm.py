@@ -33,7 +33,11 @@ from scipy.spatial.transform import Rotation, Slerp
 from calibration.transforms import invert, rotation_angle_deg
 from drivers.errors import DeviceNotConnectedError, EmergencyStopError, ProtectiveStopError
 from drivers.ports import ArmStatus, Contact, Tool
-from mocks.arm_kinematics import (
+from mocks.mat_surface import ContactSurface
+from mocks.rig import SimRig
+from mocks.sim_clock import SimClock
+from motion.move_cost import MoveProfile, move_time_s
+from motion.ur_kinematics import (
     CELL_REFERENCE_JOINTS_RAD,
     dh_fk,
     nominal_fk,
@@ -41,10 +45,6 @@ from mocks.arm_kinematics import (
     solve_ik,
     within_limits,
 )
-from mocks.mat_surface import ContactSurface
-from mocks.rig import SimRig
-from mocks.sim_clock import SimClock
-from motion.move_cost import MoveProfile, move_time_s
 from motion.waypoint import Waypoint
 
 ANGULAR_SPEED_RAD_S = 1.0

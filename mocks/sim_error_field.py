@@ -15,10 +15,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibration.transforms import apply, rotation_angle_deg
-from mocks.arm_kinematics import CELL_REFERENCE_JOINTS_RAD, dh_fk, nominal_fk, nominal_ik_closest
 from mocks.rig import SimRig
 from mocks.sim_errors import SimErrors
 from motion.poses import tool_down_pose
+from motion.ur_kinematics import CELL_REFERENCE_JOINTS_RAD, dh_fk, nominal_fk, nominal_ik_closest
 
 GRID_STEP_MM = 50.0
 STATION_HEIGHT_MM = 700.0

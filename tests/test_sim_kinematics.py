@@ -8,7 +8,13 @@ import pytest
 
 from drivers.errors import ProtectiveStopError
 from drivers.ports import Tool
-from mocks.arm_kinematics import (
+from mocks.rig import SimRig
+from mocks.sim_arm import SimArm
+from mocks.sim_clock import SimClock
+from mocks.sim_error_field import kinematic_error_field, mat_grid
+from mocks.sim_errors import SimErrors
+from motion.poses import tool_down_pose
+from motion.ur_kinematics import (
     CELL_REFERENCE_JOINTS_RAD,
     UR10E_DH,
     dh_fk,
@@ -18,12 +24,6 @@ from mocks.arm_kinematics import (
     solve_ik,
     ur10e_reachable,
 )
-from mocks.rig import SimRig
-from mocks.sim_arm import SimArm
-from mocks.sim_clock import SimClock
-from mocks.sim_error_field import kinematic_error_field, mat_grid
-from mocks.sim_errors import SimErrors
-from motion.poses import tool_down_pose
 
 TIE_POSE = tool_down_pose([700.0, -200.0, -70.0], 1.6)  # the flange above a crossing, gun down
 

@@ -14,7 +14,8 @@ the position-dependent error no hand-eye calibration at one place can remove. Th
 
 Frames: the UR base frame (z up, the DH frame 0 of UR's table, which is the controller's "base"), the
 flange (tool0: DH frame 6). Units mm and rad; the library speaks metres, converted at its boundary here.
-This module imports nothing of the simulator, so it could move to ``motion/`` unchanged.
+The cell uses the nominal model to know what the arm can reach; the simulator uses the perturbed one
+for the truth.
 """
 
 from __future__ import annotations
