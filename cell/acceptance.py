@@ -30,12 +30,16 @@ from vision.types import Detection
 class AcceptanceRules:
     """``edge_margin_px``: image rim not trusted (px); a crossing no later station sees well may be taken
     within ``fallback_rim_factor`` times that rim. ``min_confidence`` in [0, 1]. ``merge_radius_mm``: two
-    sightings closer than this are one crossing."""
+    sightings closer than this are one crossing. A new crossing whose wire vision sees with at least
+    ``already_tied_confidence`` was tied before the job met it (by hand, or by a run whose journal was
+    lost): it is recorded tied, not tied again. Taking an untied one for tied would leave it untied, so
+    the bar is high."""
 
     edge_margin_px: float = 20.0
     min_confidence: float = 0.3
     merge_radius_mm: float = 25.0
     fallback_rim_factor: float = 3.0
+    already_tied_confidence: float = 0.8
 
 
 @dataclass(frozen=True)

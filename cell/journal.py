@@ -74,6 +74,8 @@ class FoundCrossing:
     confidence: float
     skip_reason: str | None = None
     owner: int | None = None
+    already_tied: str | None = None
+    """Why the crossing counts as tied before this job tied it (vision saw its wire), or None."""
 
 
 @dataclass(frozen=True)
@@ -204,15 +206,17 @@ class Journal:
         for c in crossings:
             owner = station if c.owner is None else c.owner
             x, y, z = (float(v) for v in c.position_mm)
-            state = TieState.PLANNED if c.skip_reason is None else TieState.SKIPPED
+            state = (TieState.TIED if c.already_tied else TieState.PLANNED if c.skip_reason is None
+                     else TieState.SKIPPED)
             cur = self._db.execute(
                 "INSERT INTO crossings (station, x_mm, y_mm, z_mm, yaw_rad, confidence, state, note, updated_at)"
                 " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
-                (owner, x, y, z, float(c.yaw_rad), float(c.confidence), state.value, c.skip_reason or "", now))
+                (owner, x, y, z, float(c.yaw_rad), float(c.confidence), state.value,
+                 c.already_tied or c.skip_reason or "", now))
             ids.append(int(cur.lastrowid or 0))
             self._event("crossing", {"id": ids[-1], "station": owner, "x": x, "y": y, "z": z,
                                      "yaw": float(c.yaw_rad), "confidence": float(c.confidence),
-                                     "state": state.value, "note": c.skip_reason or ""})
+                                     "state": state.value, "note": c.already_tied or c.skip_reason or ""})
         return ids
 
     def record_station_detections(self, station: int, crossings: Iterable[FoundCrossing],

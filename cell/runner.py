@@ -292,8 +292,12 @@ class JobRunner:
             if reason:
                 self.progress.warn(f"station {station.index}: crossing at "
                                    f"{np.round(seen.points_base_mm[i]).tolist()} skipped, {reason}")
+            seen_tie = detection.crossings[i]
+            tied = (f"already tied: vision sees its wire (confidence {seen_tie.tied_confidence:.2f})"
+                    if seen_tie.tied and seen_tie.tied_confidence >= self.settings.acceptance.already_tied_confidence
+                    else None)
             new.append(FoundCrossing(seen.points_base_mm[i], float(seen.yaw_base_rad[i]), float(seen.confidence[i]),
-                                     reason, owner))
+                                     reason, owner, tied))
         refined = [(crossing_id, FoundCrossing(seen.points_base_mm[i], float(seen.yaw_base_rad[i]),
                                                float(seen.confidence[i]))) for i, crossing_id in verdict.refined]
         self.journal.record_station_detections(station.index, new, refined)

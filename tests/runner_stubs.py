@@ -289,6 +289,7 @@ class ProjectingDetector:
     def __init__(self, crossings_base_mm: NDArray[np.float64], faults: Faults) -> None:
         self.crossings = np.asarray(crossings_base_mm, dtype=float)
         self.faults = faults
+        self.tied: dict[tuple[float, float], float] = {}  # (x, y) of crossings seen tied -> confidence
 
     def __call__(self, capture: Capture) -> Detection:
         self.faults.check("detect")
@@ -300,8 +301,10 @@ class ProjectingDetector:
             x, y, z = T_camera_base[:3, :3] @ p + T_camera_base[:3, 3]
             u, v = K.fx * x / z + K.cx, K.fy * y / z + K.cy
             if 0 <= u < K.width and 0 <= v < K.height:
+                tied = self.tied.get((float(p[0]), float(p[1])))
                 found.append(Crossing(float(u), float(v), 0.9, np.array([x, y, z]), 0.0,
-                                      np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])))
+                                      np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]),
+                                      tied is not None and tied >= 0.5, tied or 0.0))
         return Detection(tuple(found), CAMERA_HEIGHT_MM, "stub")
 
 

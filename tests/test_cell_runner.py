@@ -157,6 +157,15 @@ def test_a_crossing_the_owners_detection_misses_is_still_tied_from_the_early_sig
     assert tied[(390.0, 0.0, 0.0)] == 1
 
 
+def test_crossings_vision_sees_tied_already_are_recorded_tied_and_not_tied_again(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.detector.tied = {(-250.0, 0.0): 0.97, (500.0, 200.0): 0.92, (50.0, 0.0): 0.6}  # the last: not sure enough
+    assert _run(rig) is State.DONE
+    tied_before = [c for c in rig.journal.crossings(state=TieState.TIED) if c.note.startswith("already tied")]
+    assert sorted(tuple(np.round(c.position_mm[:2])) for c in tied_before) == [(-250.0, 0.0), (500.0, 200.0)]
+    assert len(rig.gun.fired_at) == len(CROSSINGS) - 2
+
+
 # -- resuming ---------------------------------------------------------------------------------------------
 def test_a_resumed_job_settles_unconfirmed_ties_then_replans_the_captured_station(tmp_path: Path) -> None:
     rig = _rig(tmp_path)
