@@ -28,11 +28,13 @@ from cell.compose import job_calibration, open_cell, parse_config
 from cell.config import CellConfig
 from cell.devices import CellDevices, TieInspector
 from cell.guarded_arm import GuardedArm
+from cell.job_record import finish_job_record, open_job_record
 from cell.journal import Journal, JournalDamaged, TieState
+from cell.live_view import ServeAddress
 from cell.operator import ConsoleOperator, operator_for
 from cell.progress import RunProgress
-from cell.recording import RunRecorder
-from cell.runner import JobRunner, RunnerSettings
+from cell.recording import check_new_recording
+from cell.runner import MAX_TIE_ATTEMPTS, JobRunner, RunnerSettings
 from cell.runner_ports import Operator
 from cell.signals import terminate_on_signals
 from cell.summary import JobSummary, print_summary, summarise, write_summary_json
@@ -55,6 +57,10 @@ class RunFolderError(RuntimeError):
     """The run folder can't be used: it exists for a new job, or lacks what a resume needs."""
 
 
+class NothingToResume(RuntimeError):
+    """The job in the run folder is finished: a resume would change nothing, so it does nothing."""
+
+
 @dataclass(frozen=True)
 class JobResult:
     summary: JobSummary
@@ -68,8 +74,11 @@ def default_run_dir() -> Path:
 
 
 def start_job(config: CellConfig, run_dir: Path, *, rrd_path: Path | None, console: Console,
-              verbose: bool = False, unlock_confirmed: bool = False, operator: Operator | None = None) -> JobResult:
+              verbose: bool = False, unlock_confirmed: bool = False, operator: Operator | None = None,
+              status: Console | None = None, serve: ServeAddress | None = None) -> JobResult:
     """A new job in a new (or empty) run folder. ``operator`` defaults to the terminal's user, if any.
+    ``console`` gets the results (the summary); ``status`` (default: ``console``) the progress, warnings
+    and questions; ``serve`` streams the recording live.
 
     Raises:
         RunFolderError: the folder holds a run already, or is a file.
@@ -79,7 +88,7 @@ def start_job(config: CellConfig, run_dir: Path, *, rrd_path: Path | None, conso
     try:
         journal = Journal(run_dir, create=False, job_id=_job_id(run_dir))
         return _run(config, run_dir, journal, rrd_path or run_dir / "run.rrd", console, verbose, unlock_confirmed,
-                    operator)
+                    operator, status, serve)
     except _SETUP_ERRORS:
         # Nothing was tied (the job failed while setting up): leave no half-made run folder behind.
         shutil.rmtree(run_dir, ignore_errors=True)
@@ -129,11 +138,13 @@ def _job_id(run_dir: Path) -> str:
 
 
 def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbose: bool = False,
-               unlock_confirmed: bool = False, operator: Operator | None = None) -> JobResult:
+               unlock_confirmed: bool = False, operator: Operator | None = None, status: Console | None = None,
+               serve: ServeAddress | None = None) -> JobResult:
     """Continue an interrupted job with the configuration it started with.
 
     Raises:
         RunFolderError: not a run folder, or its run file is damaged.
+        NothingToResume: the job is finished (nothing was changed).
         JournalError: the journal is missing, or can't be trusted (then nothing is tied: guessing would
             risk tying twice).
     """
@@ -145,9 +156,21 @@ def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbos
     except JournalDamaged as exc:
         raise JournalDamaged(f"{exc}. Nothing was tied. Survey the mat to rebuild the journal: "
                              f"rebar-cell run --resume {run_dir} --survey") from None
+    if _finished(journal):
+        journal.close()
+        raise NothingToResume(f"the job in {run_dir} is finished: nothing to do, nothing was changed")
     next_part = int(journal.get_meta("parts") or 0) + 1
     return _run(config, run_dir, journal, rrd_path or run_dir / f"run.part{next_part}.rrd", console, verbose,
-                unlock_confirmed, operator)
+                unlock_confirmed, operator, status, serve)
+
+
+def _finished(journal: Journal) -> bool:
+    """Every station done, no tie planned or unconfirmed, and no failed tie the runner would offer again."""
+    states = journal.station_states()
+    if not states or any(state != "done" for state in states.values()):
+        return False
+    return not any(c.state in (TieState.PLANNED, TieState.STARTED)
+                   or (c.state is TieState.FAILED and c.attempts < MAX_TIE_ATTEMPTS) for c in journal.crossings())
 
 
 def check_arm_ready(arm: ArmPort, unlock_confirmed: bool) -> None:
@@ -189,8 +212,11 @@ def tie_planner(config: CellConfig) -> TiePathPlanner:
 
 
 def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, console: Console,
-         verbose: bool, unlock_confirmed: bool = False, operator: Operator | None = None) -> JobResult:
+         verbose: bool, unlock_confirmed: bool = False, operator: Operator | None = None,
+         status: Console | None = None, serve: ServeAddress | None = None) -> JobResult:
     wall_start = time.perf_counter()
+    status = status or console
+    check_new_recording(rrd_path)  # before anything of the job changes
     journal.set_meta("parts", int(journal.get_meta("parts") or 0) + 1)
     with contextlib.ExitStack() as stack:
         stack.callback(journal.close)
@@ -198,9 +224,8 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
         check_arm_ready(devices.arm, unlock_confirmed)
         calibration = job_calibration(config, devices)
         stations = _plan_stations(config, devices, calibration)
-        recorder = stack.enter_context(RunRecorder(rrd_path, recording_id=journal.job_id))
-        if devices.evaluation is not None:
-            recorder.truth(devices.evaluation.true_tie_points())
+        recorder = open_job_record(stack, run_dir=run_dir, rrd_path=rrd_path, job_id=journal.job_id, devices=devices,
+                                   calibration=calibration, stations=stations, serve=serve, status=status)
         arm = GuardedArm(devices.arm, _envelope(devices), flange_points_mm=calibration.T_flange_camera[:3, 3][None, :])
         arm.select_tool(Tool.GUN, calibration.T_flange_gun)
         for station in stations:  # refuse the whole plan up front rather than stop half-way through the mat
@@ -208,8 +233,9 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
         settings = runner_settings(config)
         method = config.vision.method
         prepare_camera(calibration.intrinsics)  # the lens tables, once, not on the first station's clock
-        progress = stack.enter_context(RunProgress(console, len(stations), verbose=verbose))
-        operator = operator or operator_for(console)
+        progress = stack.enter_context(RunProgress(status, len(stations), verbose=verbose,
+                                                   ties_before=journal.counts()[TieState.TIED.value]))
+        operator = operator or operator_for(status, progress.paused)
         runner = JobRunner(
             camera=devices.camera, arm=arm, gun=devices.gun, calibration=calibration, stations=stations,
             planner=tie_planner(config), journal=journal, recorder=recorder, run_dir=run_dir, progress=progress,
@@ -235,9 +261,8 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
                             parts=int(journal.get_meta("parts")))
     fault = None if runner.fault is None else f"{type(runner.fault).__name__}: {runner.fault}"
     print_summary(console, summary)
-    if fault:
-        console.print(f"[red]The job stopped: {fault}[/red]\nResume it with: rebar-cell run --resume {run_dir}")
     write_summary_json(run_dir / "summary.json", summary)
+    finish_job_record(run_dir)
     return JobResult(summary, run_dir, rrd_path, fault)
 
 

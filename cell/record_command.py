@@ -12,6 +12,7 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from drivers.errors import DeviceError
 from drivers.ports import CameraPort
@@ -23,7 +24,7 @@ EXIT_USAGE = 2
 NAME_DIGITS = 4
 
 
-def add_record_parser(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+def add_record_parser(subparsers: Any) -> None:
     """Register ``record`` on the CLI's subparsers; it runs ``run_record``."""
     parser = subparsers.add_parser(
         "record", help="save camera frames as capture folders",

@@ -34,7 +34,17 @@ from cell.evaluation import EvaluationPort
 from cell.guarded_arm import GuardedArm
 from cell.interlock import InterlockError, check_ready_to_tie
 from cell.journal import FoundCrossing, Journal, JournalCrossing, TieState
-from cell.runner_ports import NullProgress, Operator, ProgressSink, Recorder, TiePlanner, UnattendedOperator
+from cell.runner_ports import (
+    DetectionRecord,
+    NewCrossing,
+    NullProgress,
+    Operator,
+    ProgressSink,
+    Recorder,
+    TiePlanner,
+    TieRecord,
+    UnattendedOperator,
+)
 from cell.signals import JobTerminated
 from cell.state_machine import Event, State, StateMachine, Transition
 from drivers.errors import DeviceError, ProtectiveStopError, TieOutcomeUnknownError
@@ -219,6 +229,7 @@ class JobRunner:
         T_base_tcp = station.T_base_flange @ self.calibration.T_flange_gun
         with self._device():
             waypoints = self.planner.station_move(self.arm.tcp_pose(), T_base_tcp)
+            self.recorder.arm_path(waypoints)
             self.arm.move_path(waypoints)
             self._at_tie = None
             raw = self.camera.capture()
@@ -227,10 +238,10 @@ class JobRunner:
         T_base_camera = T_base_flange @ self.calibration.T_flange_camera
         capture = replace(raw, intrinsics=self._calibrated_intrinsics(raw), T_base_camera=T_base_camera,
                           T_base_flange=T_base_flange)
-        write_capture(self._capture_dir(station.index), capture, sidecars)
+        folder = self._capture_dir(station.index)
+        write_capture(folder, capture, sidecars)
         self._capture = capture
-        self.recorder.tick(self.clock())
-        self.recorder.capture(station.index, capture, T_base_camera)
+        self.recorder.capture(station.index, capture, folder)
         self.recorder.arm_pose(T_base_flange)
         return Event.CAPTURED, f"station {station.index}"
 
@@ -253,10 +264,10 @@ class JobRunner:
                                    f"{np.round(seen.points_base_mm[i]).tolist()} skipped, {reason}")
             new.append(FoundCrossing(seen.points_base_mm[i], float(seen.yaw_base_rad[i]), float(seen.confidence[i]),
                                      reason))
-        self.journal.record_station_detections(station.index, new)
-        self.recorder.tick(self.clock())
-        self.recorder.detections(station.index, seen.uv, seen.confidence.tolist(), seen.points_base_mm,
-                                 verdict.accepted.tolist())
+        ids = self.journal.record_station_detections(station.index, new)
+        added = zip(verdict.new, ids, new, strict=True)
+        self.recorder.detections(DetectionRecord(station.index, seen, verdict.accepted,
+                                                 tuple(NewCrossing(i, cid, n.skip_reason) for i, cid, n in added)))
         obstructed = sum(1 for n in new if n.skip_reason)
         return Event.DETECTED, (f"station {station.index}: {len(seen)} found, {int(verdict.accepted.sum())} well "
                                 f"inside, {len(new)} new, {obstructed} obstructed")
@@ -276,7 +287,6 @@ class JobRunner:
         self.stats.plan_s += time.perf_counter() - t0
         self._queue = [planned[i] for i in order]
         self.progress.ties_planned(len(self._queue))
-        self.recorder.tick(self.clock())
         self.recorder.plan(station.index, np.vstack([start[None, :], points[order]]))
         return Event.ORDERED, f"station {station.index}: {len(order)} ties planned"
 
@@ -290,12 +300,13 @@ class JobRunner:
             self.arm.check_path(waypoints)
         except EnvelopeViolation as exc:
             self.journal.skip(crossing.id, note=f"outside the safety envelope: {exc}")
-            self.recorder.event(f"crossing {crossing.id} skipped: {exc}", level="WARN")
+            self.recorder.skipped(crossing.id, f"outside the safety envelope: {exc}")
             self.progress.warn(f"crossing {crossing.id} not tied: {exc}")
             self._queue.pop(0)
             if self._queue:
                 return Event.SKIPPED, f"crossing {crossing.id} outside the envelope"
             return Event.STATION_CLEARED, f"station {self._station.index}"
+        self.recorder.arm_path(waypoints)
         with self._device():
             self.arm.move_path(waypoints)
             self._at_tie = T_tie
@@ -309,6 +320,7 @@ class JobRunner:
             check_ready_to_tie(self.arm, self._at_tie, self.settings.at_pose_tolerance_mm)
             before = self.arm.tcp_pose()
         self.journal.begin_tie(crossing.id)
+        self.recorder.gun_fired(crossing.id)
         try:
             with self._device():
                 result = self.gun.tie()
@@ -328,13 +340,13 @@ class JobRunner:
         self.stats.ties_fired += 1
         if not result.ok:
             self._retry_or_report(crossing.id, result.fault_code or "the gun reported a failed tie")
-        landed = self.evaluation.last_tie() if self.evaluation is not None else None
-        self.recorder.tick(self.clock())
-        self.recorder.tie(crossing.id, crossing.position_mm, result.ok, landed.error_mm if landed else None)
+        # A failed tie put no wire down: the port's last tie would be the one before.
+        landed = self.evaluation.last_tie() if self.evaluation is not None and result.ok else None
+        self.recorder.tie(TieRecord(crossing.id, crossing.station, self._at_tie, before, result, landed))
         with self._device():
             self.recorder.arm_pose(self.arm.flange_pose())
         self.progress.tie_done(f"station {self._station.index}: tied crossing {crossing.id}"
-                               f" ({'ok' if result.ok else 'FAILED'})")
+                               f" ({'ok' if result.ok else 'FAILED'})", ok=result.ok)
         if self._queue:
             return Event.TIED, f"{len(self._queue)} left at station {self._station.index}"
         return Event.STATION_CLEARED, f"station {self._station.index}"
@@ -342,12 +354,12 @@ class JobRunner:
     def _next_station(self) -> Step:
         if self._at_tie is not None:
             retract = self.planner.retract(self._at_tie)
+            self.recorder.arm_path(retract)
             with self._device():
                 self.arm.move_path(retract)
             self._at_tie = None
         self.journal.mark_station(self._station.index, "done")
         self.progress.station_done()
-        self.recorder.tick(self.clock())
         return self._where_to_go_on()
 
     def _retry_or_report(self, crossing_id: int, why: str) -> None:

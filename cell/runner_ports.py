@@ -1,14 +1,23 @@
 """What the job runner needs of its surroundings besides the devices: the planner, the recording, the
-operator's display and the operator, as protocols, with the do-nothing versions tests and scripts use."""
+operator's display and the operator, as protocols, with the do-nothing versions tests and scripts use.
+
+The runner hands the recorder plain records of what it did (``DetectionRecord``, ``TieRecord``): the
+recording, the report and the tie log are built from them and never reach back into the runner.
+"""
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
+from cell.acceptance import SeenCrossings
+from cell.evaluation import TieEvaluation
+from drivers.ports import TieResult
 from motion.waypoint import Waypoint
 from vision.capture import Capture
 
@@ -27,25 +36,77 @@ class TiePlanner(Protocol):
                      T_base_tcp_station: NDArray[np.float64]) -> list[Waypoint]: ...
 
 
-class Recorder(Protocol):
-    """The run's recording (``cell.recording.RunRecorder``): every method logs at the time of ``tick``."""
+@dataclass(frozen=True)
+class NewCrossing:
+    """A crossing a station added to the journal: its index in the station's detection, its journal id,
+    and why it must not be tied (None if it is planned)."""
 
-    def tick(self, time_s: float) -> None: ...
+    detection_index: int
+    crossing_id: int
+    skip_reason: str | None
+
+
+@dataclass(frozen=True)
+class DetectionRecord:
+    """What one station's detection found in its latest capture (``seen``, base frame, mm; image px of the
+    captured, distorted image), which of it the station took (``accepted``, (N,) bool), and the crossings
+    new to the job."""
+
+    station: int
+    seen: SeenCrossings
+    accepted: NDArray[np.bool_]
+    new: tuple[NewCrossing, ...]
+
+
+@dataclass(frozen=True)
+class TieRecord:
+    """One firing of the gun at a crossing: the planned tie pose and the TCP pose read from the arm just
+    before the fire (both T_base_tcp, 4x4, mm), the gun's answer, and (a simulator only) where the wire
+    really landed."""
+
+    crossing_id: int
+    station: int
+    T_base_tcp_planned: NDArray[np.float64]
+    T_base_tcp_fired: NDArray[np.float64]
+    result: TieResult
+    landed: TieEvaluation | None = None
+
+
+class Recorder(Protocol):
+    """The run's record (``cell.recording.RunRecorder``). Each entry is stamped by the recorder with the
+    job's clock when it is logged, so the runner passes no times."""
 
     def transition(self, text: str) -> None: ...
 
     def event(self, text: str, level: str = "INFO") -> None: ...
 
-    def capture(self, station: int, capture: Capture, T_base_camera: NDArray[np.float64]) -> None: ...
+    def capture(self, station: int, capture: Capture, folder: Path) -> None:
+        """A station's capture (calibrated intrinsics, ``T_base_camera`` set), written to ``folder``."""
+        ...
 
-    def detections(self, station: int, uv: NDArray[np.float64], confidence: Sequence[float],
-                   points_base_mm: NDArray[np.float64], accepted: Sequence[bool]) -> None: ...
+    def detections(self, record: DetectionRecord) -> None: ...
 
-    def plan(self, station: int, points_base_mm: NDArray[np.float64]) -> None: ...
+    def plan(self, station: int, points_base_mm: NDArray[np.float64]) -> None:
+        """The station's tie order: (N, 3) base mm, starting where the TCP was."""
+        ...
 
-    def arm_pose(self, T_base_flange: NDArray[np.float64]) -> None: ...
+    def arm_path(self, waypoints: Sequence[Waypoint]) -> None:
+        """A path the arm is about to be commanded along (checked against the envelope already)."""
+        ...
 
-    def tie(self, crossing_id: int, target_mm: NDArray[np.float64], ok: bool, error_mm: float | None) -> None: ...
+    def arm_pose(self, T_base_flange: NDArray[np.float64]) -> None:
+        """Where the arm was read to be (4x4, mm)."""
+        ...
+
+    def gun_fired(self, crossing_id: int) -> None:
+        """The gun is being triggered at this crossing (its answer follows in ``tie``)."""
+        ...
+
+    def tie(self, record: TieRecord) -> None: ...
+
+    def skipped(self, crossing_id: int, reason: str) -> None:
+        """A planned crossing the job will not tie, and why."""
+        ...
 
 
 class ProgressSink(Protocol):
@@ -53,9 +114,11 @@ class ProgressSink(Protocol):
 
     def station_started(self, index: int, done_before: int) -> None: ...
 
-    def ties_planned(self, count: int) -> None: ...
+    def ties_planned(self, count: int) -> None:
+        """The current station's queue: ``count`` ties to go there."""
+        ...
 
-    def tie_done(self, text: str) -> None: ...
+    def tie_done(self, text: str, ok: bool = True) -> None: ...
 
     def station_done(self) -> None: ...
 
@@ -95,7 +158,7 @@ class NullProgress:
     def ties_planned(self, count: int) -> None:
         return None
 
-    def tie_done(self, text: str) -> None:
+    def tie_done(self, text: str, ok: bool = True) -> None:
         return None
 
     def station_done(self) -> None:
@@ -105,4 +168,38 @@ class NullProgress:
         return None
 
     def warn(self, text: str) -> None:
+        return None
+
+
+class NullRecorder:
+    """A Recorder that keeps nothing (tests, scripts); subclass it to keep only what a test looks at."""
+
+    def transition(self, text: str) -> None:
+        return None
+
+    def event(self, text: str, level: str = "INFO") -> None:
+        return None
+
+    def capture(self, station: int, capture: Capture, folder: Path) -> None:
+        return None
+
+    def detections(self, record: DetectionRecord) -> None:
+        return None
+
+    def plan(self, station: int, points_base_mm: NDArray[np.float64]) -> None:
+        return None
+
+    def arm_path(self, waypoints: Sequence[Waypoint]) -> None:
+        return None
+
+    def arm_pose(self, T_base_flange: NDArray[np.float64]) -> None:
+        return None
+
+    def gun_fired(self, crossing_id: int) -> None:
+        return None
+
+    def tie(self, record: TieRecord) -> None:
+        return None
+
+    def skipped(self, crossing_id: int, reason: str) -> None:
         return None

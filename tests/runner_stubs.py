@@ -22,6 +22,7 @@ from calibration.transforms import invert, make_transform
 from cell.guarded_arm import GuardedArm
 from cell.journal import Journal
 from cell.runner import JobRunner, RunnerSettings
+from cell.runner_ports import NullRecorder
 from drivers.ports import ArmStatus, TieResult, Tool
 from motion.envelope import SafetyEnvelope
 from motion.poses import tool_down_pose
@@ -182,36 +183,18 @@ class StubGun:
         return None
 
 
-class RecordingRecorder:
+class RecordingRecorder(NullRecorder):
     """A Recorder that keeps the transitions and events it was given."""
 
     def __init__(self) -> None:
         self.transitions: list[str] = []
         self.events: list[str] = []
 
-    def tick(self, time_s: float) -> None:
-        return None
-
     def transition(self, text: str) -> None:
         self.transitions.append(text)
 
     def event(self, text: str, level: str = "INFO") -> None:
         self.events.append(text)
-
-    def capture(self, *args: Any) -> None:
-        return None
-
-    def detections(self, *args: Any) -> None:
-        return None
-
-    def plan(self, *args: Any) -> None:
-        return None
-
-    def arm_pose(self, *args: Any) -> None:
-        return None
-
-    def tie(self, *args: Any) -> None:
-        return None
 
 
 @dataclass
