@@ -11,12 +11,15 @@ interface; if it fails to start, the job goes on and the native viewer can still
 from __future__ import annotations
 
 import contextlib
+import os
+import signal
 import socket
 import subprocess
 import sys
 import time
 import urllib.parse
 from dataclasses import dataclass
+from pathlib import Path
 
 import rerun as rr
 
@@ -77,11 +80,12 @@ class LiveView:
 
     def start_web_viewer(self) -> None:
         """Start rerun's web viewer; on failure say why in ``viewer_error`` (the job goes on)."""
-        command = [sys.executable, "-m", "rerun_cli", "--serve-web", "--bind", self.address.host,
+        command = [*_rerun_executable(), "--serve-web", "--bind", self.address.host,
                    "--web-viewer-port", str(self.address.port), self.grpc_url]
         try:
+            # A session of its own, so that closing ends the whole group (the wrapper and the binary).
             self._viewer = subprocess.Popen(command, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                            stderr=subprocess.DEVNULL)
+                                            stderr=subprocess.DEVNULL, start_new_session=True)
         except OSError as exc:
             self.viewer_error = f"the web viewer did not start ({exc}); connect a viewer to {self.grpc_url}"
             return
@@ -95,13 +99,23 @@ class LiveView:
         viewer, self._viewer = self._viewer, None
         if viewer is None:
             return
-        viewer.terminate()
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(viewer.pid, signal.SIGTERM)
         try:
             viewer.wait(timeout=5)
         except subprocess.TimeoutExpired:
-            viewer.kill()
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(viewer.pid, signal.SIGKILL)
             with contextlib.suppress(subprocess.TimeoutExpired):
                 viewer.wait(timeout=5)
+
+
+def _rerun_executable() -> list[str]:
+    """rerun's own binary, shipped inside the rerun-sdk wheel (its Python wrapper only re-launches it)."""
+    import rerun_cli
+
+    binary = Path(rerun_cli.__file__).parent / ("rerun.exe" if sys.platform.startswith("win") else "rerun")
+    return [str(binary)] if binary.is_file() else [sys.executable, "-m", "rerun_cli"]
 
 
 def _reachable_name(host: str) -> str:

@@ -29,7 +29,7 @@ WIDTH_IN, HEIGHT_IN, DPI = 16.0, 9.0, 100
 
 _MARKERS: dict[Outcome, tuple[str, bool]] = {  # marker, filled
     Outcome.TIED: ("o", True), Outcome.TIED_OFF: ("o", True), Outcome.OFF_CROSSING: ("X", True),
-    Outcome.FAILED: ("X", True), Outcome.SKIPPED: ("s", True), Outcome.OBSTRUCTED: ("^", True),
+    Outcome.FAILED: ("P", True), Outcome.SKIPPED: ("s", True), Outcome.OBSTRUCTED: ("^", True),
     Outcome.PLANNED: ("o", False), Outcome.MISSED: ("D", False),
 }
 _FIGURES = (  # summary key, label, format
