@@ -64,6 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     add_calibrate_parser(sub)
     add_validate_parser(sub)
 
+    for command in sub.choices.values():  # a subcommand that gives no description of its own shows its help line
+        if not command.description:
+            command.description = next((a.help for a in sub._choices_actions if a.dest == command.prog.split()[-1]),
+                                       None)
     return parser
 
 

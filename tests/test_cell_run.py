@@ -4,18 +4,23 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pytest
 from rerun.chunk import RrdReader
+from rerun.error_utils import RerunWarning
 
 from mocks.sim_gun import CRASH_AFTER_TIES_ENV
 from mocks.sim_world import SimWorld
+from tests.rrd_reading import entities, latest, one, rows, seconds
 
 pytestmark = pytest.mark.slow
 
@@ -43,12 +48,25 @@ def _assert_whole_mat_tied_once(summary: dict[str, object]) -> None:
     assert isinstance(summary["tie_error_mm_max"], float) and summary["tie_error_mm_max"] <= 2.0
 
 
+MAX_RECORDING_BYTES_PER_STATION = 1_500_000
+
+
 @pytest.fixture(scope="module")
-def default_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+def default_run_result(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess[str]]:
     run_dir = tmp_path_factory.mktemp("default") / "run"
     result = _cli("run", "--run-dir", str(run_dir), "--summary-json", str(run_dir.parent / "summary.json"))
     assert result.returncode == 0, result.stdout + result.stderr
-    return run_dir
+    return run_dir, result
+
+
+@pytest.fixture(scope="module")
+def default_run(default_run_result: tuple[Path, subprocess.CompletedProcess[str]]) -> Path:
+    return default_run_result[0]
+
+
+def _tie_entities(rrd: Path) -> dict[int, dict[str, object]]:
+    return {int(p.rsplit("/", 1)[1]): latest(rrd, p) for p in entities(rrd)
+            if p.startswith("/world/ties/") and p.count("/") == 3}
 
 
 def test_default_mat_is_tied_exactly_once_within_2mm(default_run: Path) -> None:
@@ -67,19 +85,70 @@ def test_run_folder_holds_journal_captures_and_recording(default_run: Path) -> N
 
 
 def test_recording_reads_back_with_captures_detections_plan_ties_and_transitions(default_run: Path) -> None:
-    chunks = list(RrdReader(str(default_run / "run.rrd")).stream().to_chunks())
-    paths = {str(c.entity_path) for c in chunks}
-    for expected in ("/world/camera", "/world/camera/image", "/world/camera/image/depth",
-                     "/world/camera/image/detections", "/world/plan/station_0", "/world/flange", "/world/truth",
-                     "/log/transitions", "/metrics/tie_error_mm"):
+    rrd = default_run / "run.rrd"
+    paths = entities(rrd)
+    for expected in ("/world/capture", "/world/capture/image", "/world/capture/image/depth",
+                     "/world/capture/image/crossings", "/world/capture/image/tie_points", "/world/plan/station_0",
+                     "/world/flange", "/world/flange/camera", "/world/flange/gun_tcp", "/world/flange/probe",
+                     "/world/truth", "/world/arm/commanded", "/world/arm/tcp_trace/station_0", "/log/transitions",
+                     "/log/gun", "/metrics/tie_error_mm"):
         assert expected in paths, f"{expected} missing from the recording"
-    tie_entities = [p for p in paths if p.startswith("/world/ties/")]
-    assert len(tie_entities) == _summary(default_run / "summary.json")["ties_done"]
-    texts = [str(t) for c in chunks if str(c.entity_path) == "/log/transitions"
-             for t in c.to_record_batch().column("TextLog:text").to_pylist()]
-    flat = " ".join(str(t) for t in texts)
-    assert "idle --start--> capture" in flat and "--mat_done--> done" in flat
-    assert "move --arrived--> tie" in flat
+    summary = _summary(default_run / "summary.json")
+    ties = _tie_entities(rrd)
+    assert len(ties) == summary["crossings_found"]  # one entity per crossing the job added
+    assert sum(one(t["outcome"]) == "tied" for t in ties.values()) == summary["ties_done"]
+    assert sum(one(t["outcome"]) == "obstructed" for t in ties.values()) == summary["ties_skipped"]
+    errors = [one(t["landing_error_mm"]) for t in ties.values() if "landing_error_mm" in t]
+    assert max(errors) == pytest.approx(summary["tie_error_mm_max"])
+    assert np.mean(errors) == pytest.approx(summary["tie_error_mm_mean"])
+    assert len(rows(rrd, "/log/gun")) == 2 * summary["ties_done"]  # each fire, and each answer
+    texts = " ".join(one(r["TextLog:text"]) for r in rows(rrd, "/log/transitions"))
+    assert "idle --start--> capture" in texts and "--mat_done--> done" in texts
+    assert "move --arrived--> tie" in texts
+    last = max(seconds(r["sim_time"]) for r in rows(rrd, "/log/transitions"))
+    assert last == pytest.approx(summary["sim_time_s"], abs=1.0)  # stamped with the job's own clock
+
+
+def test_recording_images_line_up_and_stay_small(default_run: Path) -> None:
+    rrd = default_run / "run.rrd"
+    summary = _summary(default_run / "summary.json")
+    assert rrd.stat().st_size <= MAX_RECORDING_BYTES_PER_STATION * summary["stations"]  # type: ignore[operator]
+    depth = rows(rrd, "/world/capture/image/depth")
+    assert len(depth) == summary["stations"]
+    assert {one(r["EncodedDepthImage:meter"]) for r in depth} == {1.0}  # one depth unit (mm) is one world unit
+    camera = json.loads((default_run / "captures" / "station_00_0" / "camera.json").read_text())
+    K = np.asarray(one(latest(rrd, "/world/capture/image")["Pinhole:image_from_camera"])).reshape(3, 3).T
+    assert np.allclose(K, [[camera["fx"], 0, camera["cx"]], [0, camera["fy"], camera["cy"]], [0, 0, 1]])
+    assert one(latest(rrd, "/world/capture/image")["EncodedImage:media_type"]) == "image/jpeg"
+
+
+def test_the_run_folder_has_its_report_and_the_hints_work(
+        default_run_result: tuple[Path, subprocess.CompletedProcess[str]]) -> None:
+    run_dir, result = default_run_result
+    report = cv2.imread(str(run_dir / "report.png"))
+    assert report is not None and report.shape[1] >= 1200
+    assert f"report: {run_dir / 'report.png'}" in result.stdout
+    (hint,) = [line for line in result.stdout.splitlines() if line.startswith("open it with: ")]
+    viewer, recording = hint.removeprefix("open it with: ").split()
+    assert Path(recording) == run_dir / "run.rrd" and Path(viewer).is_file() and os.access(viewer, os.X_OK)
+    done = _summary(run_dir / "summary.json")["ties_done"]
+    assert f"ties {done}/{done} " in result.stderr  # the job-wide count, on stderr with the other progress
+    assert not re.search(r"ties \d+/", result.stdout) and "warning" not in result.stdout
+
+
+def test_resuming_a_finished_job_does_nothing(default_run: Path) -> None:
+    before = {p: (p.stat().st_size, p.stat().st_mtime_ns) for p in default_run.rglob("*")}
+    result = _cli("run", "--resume", str(default_run))
+    assert result.returncode == 0, result.stderr
+    assert "nothing to do" in result.stdout
+    assert {p: (p.stat().st_size, p.stat().st_mtime_ns) for p in default_run.rglob("*")} == before
+
+
+def test_resume_never_overwrites_the_recording(default_run: Path) -> None:
+    before = (default_run / "run.rrd").read_bytes()
+    result = _cli("run", "--resume", str(default_run), "--rrd", str(default_run / "run.rrd"))
+    assert result.returncode == 2 and "never overwritten" in result.stderr
+    assert (default_run / "run.rrd").read_bytes() == before
 
 
 def test_replay_redetects_every_capture_and_explains_what_was_not_tied(default_run: Path, tmp_path: Path) -> None:
@@ -131,6 +200,14 @@ def test_sigkill_part_way_then_resume_ties_each_crossing_once(tmp_path: Path) ->
     _assert_whole_mat_tied_once(summary)
     assert summary["parts"] == 2
     assert (run_dir / "run.part2.rrd").is_file() and (run_dir / "run.rrd").is_file()
+    with warnings.catch_warnings():  # the killed part's file has no footer: read it by scanning, as rerun does
+        warnings.filterwarnings("ignore", message="RRD file has no footer", category=RerunWarning)
+        first_id = RrdReader(str(run_dir / "run.rrd")).recordings()[0].recording_id
+        part1 = [seconds(r["sim_time"]) for r in rows(run_dir / "run.rrd", "/log/gun")]
+    assert first_id == RrdReader(str(run_dir / "run.part2.rrd")).recordings()[0].recording_id  # one recording
+    part2 = [seconds(r["sim_time"]) for r in rows(run_dir / "run.part2.rrd", "/log/gun")]
+    assert part1 and part2 and min(part2) >= max(part1)  # the resumed part continues the timeline
+    assert f"run.rrd {run_dir / 'run.part2.rrd'}" in result.stdout  # the hint opens both parts
 
 
 def test_a_tie_fired_but_never_confirmed_is_resolved_not_repeated(tmp_path: Path) -> None:
@@ -145,7 +222,7 @@ def test_a_tie_fired_but_never_confirmed_is_resolved_not_repeated(tmp_path: Path
 
     result = _cli("run", "--resume", str(run_dir), "--summary-json", str(tmp_path / "summary.json"))
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "inspection found wire" in result.stdout
+    assert "inspection found wire" in result.stderr
     _assert_whole_mat_tied_once(_summary(tmp_path / "summary.json"))
 
 
@@ -159,3 +236,17 @@ def test_world_state_survives_reload(tmp_path: Path) -> None:
     again = SimWorld(rig, tmp_path / "w.json")
     assert again.score().ties_done == 1 and again.sim_time_s == 1.5
     assert again.has_wire_near(target + np.array([3.0, 0.0, 0.0]))
+
+
+def test_a_perturbed_calibration_shows_every_miss_in_the_recording_and_the_report(tmp_path: Path) -> None:
+    run_dir = tmp_path / "run"
+    result = _cli("run", "--run-dir", str(run_dir), "--sim-calibration", "perturbed")
+    assert result.returncode == 1 and "off their crossing" in result.stderr
+    ties = _tie_entities(run_dir / "run.rrd")
+    fired = {i: t for i, t in ties.items() if "gun_ok" in t}
+    assert fired and all(one(t["outcome"]) in ("off-crossing", "tied off") for t in fired.values())
+    assert all(one(t["landing_error_mm"]) > 2.0 for t in fired.values())
+    assert all((one(t["Points3D:colors"]) >> 24) >= 200 for t in fired.values())  # red-ish, not green
+    summary = _summary(run_dir / "summary.json")
+    assert sum(one(t["outcome"]) == "off-crossing" for t in fired.values()) == summary["ties_off_crossing"]
+    assert (run_dir / "report.png").is_file()
