@@ -40,19 +40,21 @@ def _replay(settings: ReplayCameraSettings, context: BuildContext) -> Any:
 def _ur(settings: URArmSettings, context: BuildContext) -> Any:
     from drivers.ur_arm import URArm
 
-    return URArm(settings.host, connect_timeout_s=settings.connect_timeout_s, reach=arm_reach(settings))
+    return URArm(settings.host, connect_timeout_s=settings.connect_timeout_s, reach=arm_reach(settings),
+                 path_start_timeout_s=settings.path_start_timeout_s, upper_range_registers=settings.upper_registers)
 
 
 def _mcu(settings: McuGunSettings, context: BuildContext) -> Any:
     from drivers.gun_mcu import McuGun
 
-    return McuGun(settings.port, ack_timeout_s=settings.ack_timeout_s, done_timeout_s=settings.done_timeout_s)
+    return McuGun(settings.port, ack_timeout_s=settings.ack_timeout_s, done_timeout_s=settings.done_timeout_s,
+                  boot_timeout_s=settings.boot_timeout_s, allow_protocol_1=settings.allow_protocol_1)
 
 
 def _relay(settings: RelayGunSettings, context: BuildContext) -> Any:
     from drivers.gun_relay import RelayGun
 
-    return RelayGun(settings.port, pulse_s=settings.pulse_s)
+    return RelayGun(settings.port, pulse_s=settings.pulse_s, guard=settings.guard)
 
 
 def register_real_kinds(registry: DeviceRegistry) -> None:

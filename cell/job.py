@@ -27,6 +27,7 @@ from cell.acceptance import AcceptanceRules
 from cell.compose import job_calibration, open_cell, parse_config
 from cell.config import CellConfig
 from cell.devices import CellDevices, TieInspector
+from cell.evaluation import EvaluationScore
 from cell.guarded_arm import GuardedArm
 from cell.job_record import finish_job_record, open_job_record
 from cell.journal import Journal, JournalDamaged, TieState
@@ -44,7 +45,7 @@ from motion.envelope import EnvelopeViolation, SafetyEnvelope
 from motion.move_cost import MoveProfile
 from motion.stations import FieldOfView, Station, StationUnreachableError, plan_stations
 from motion.tie_motion import TieMotionParams
-from motion.tie_planner import TiePathPlanner
+from motion.tie_planner import TiePathPlanner, TouchOff
 from vision import detect_capture, prepare_camera
 from vision.clearance import ClearanceParams
 
@@ -198,7 +199,10 @@ def runner_settings(config: CellConfig) -> RunnerSettings:
         acceptance=AcceptanceRules(edge_margin_px=config.stations.edge_margin_px, min_confidence=run.min_confidence,
                                    merge_radius_mm=run.merge_radius_mm),
         clearance=ClearanceParams(radius_mm=gun.clearance_radius_mm, max_height_mm=gun.clearance_height_mm),
-        travel=MoveProfile(motion.travel_speed_mm_s, motion.travel_accel_mm_s2))
+        travel=MoveProfile(motion.travel_speed_mm_s, motion.travel_accel_mm_s2),
+        touch_off=TouchOff(start_above_mm=motion.touch_off_start_mm, overtravel_mm=motion.touch_off_overtravel_mm,
+                           speed_mm_s=motion.touch_off_speed_mm_s, drift_limit_mm=motion.contact_drift_limit_mm)
+        if motion.touch_off else None)
 
 
 def tie_planner(config: CellConfig) -> TiePathPlanner:
@@ -243,7 +247,7 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
             # the gun's nose has no room for.
             detect=lambda capture: detect_capture(capture, method), settings=settings,
             clock=devices.clock.now, inspector=devices.inspector or _inspector(operator), operator=operator,
-            evaluation=devices.evaluation)
+            evaluation=devices.evaluation, mat_top_z_mm=devices.site.mat_top_z_mm)
         with terminate_on_signals():
             state = runner.run()
         wall = time.perf_counter() - wall_start
@@ -258,12 +262,32 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
         summary = summarise(state=state.value, stations=len(stations), journal_counts=journal.counts(), score=score,
                             clock=devices.clock, job_time_s=job_time, software_time_s=totals["software_s"],
                             detect_time_s=totals["detect_s"], plan_time_s=totals["plan_s"],
-                            parts=int(journal.get_meta("parts")))
+                            parts=int(journal.get_meta("parts")), failed_ties=_failed_ties(journal),
+                            off_crossing_ties=_off_crossing_ties(journal, score))
     fault = None if runner.fault is None else f"{type(runner.fault).__name__}: {runner.fault}"
     print_summary(console, summary)
     write_summary_json(run_dir / "summary.json", summary)
     finish_job_record(run_dir)
     return JobResult(summary, run_dir, rrd_path, fault)
+
+
+def _failed_ties(journal: Journal) -> tuple[dict[str, Any], ...]:
+    return tuple({"id": c.id, "position_mm": np.round(c.position_mm, 2).tolist(), "note": c.note}
+                 for c in journal.crossings(state=TieState.FAILED))
+
+
+def _off_crossing_ties(journal: Journal, score: EvaluationScore | None) -> tuple[dict[str, Any], ...]:
+    """The evaluation's off-crossing ties, each with the journal's crossing the cell meant to tie there."""
+    if score is None or not score.off_crossing:
+        return ()
+    tied = journal.crossings(state=TieState.TIED)
+    points = np.array([c.position_mm for c in tied]).reshape(-1, 3)
+    out = []
+    for tie in score.off_crossing:
+        gaps = np.linalg.norm(points - tie.landed_mm, axis=1) if len(points) else np.zeros(0)
+        meant = tied[int(np.argmin(gaps))].id if len(gaps) and float(gaps.min()) <= 25.0 else None
+        out.append({"landed_mm": np.round(tie.landed_mm, 2).tolist(), "error_mm": tie.error_mm, "crossing_id": meant})
+    return tuple(out)
 
 
 def _inspector(operator: object) -> TieInspector:

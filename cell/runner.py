@@ -28,9 +28,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from calibration.calibration_file import CellCalibration
-from cell.acceptance import AcceptanceRules, SeenCrossings, accept_crossings, obstruction_reason
+from cell.acceptance import AcceptanceRules, KnownCrossing, SeenCrossings, accept_crossings, obstruction_reason
 from cell.devices import TieInspector
 from cell.evaluation import EvaluationPort
+from cell.frame_checks import FrameLimits, depth_bias_reason, stale_reason, torn_reason
 from cell.guarded_arm import GuardedArm
 from cell.interlock import InterlockError, check_ready_to_tie
 from cell.journal import FoundCrossing, Journal, JournalCrossing, TieState
@@ -53,6 +54,7 @@ from motion import order_ties
 from motion.envelope import EnvelopeViolation
 from motion.move_cost import MoveProfile
 from motion.stations import Station
+from motion.tie_planner import TouchOff
 from vision import Detection
 from vision.capture import CameraIntrinsics, Capture, write_capture
 from vision.clearance import ClearanceParams, check_clearance
@@ -69,6 +71,19 @@ class FrameMismatchError(DeviceError):
     """The camera delivers frames of another size than its calibration was made for."""
 
 
+class FrameRejectedError(DeviceError):
+    """The camera kept delivering frames unfit to tie from (stale, torn, biased) at one station."""
+
+
+class ContactDriftError(Exception):
+    """The gun's nose met the bar (or nothing) too far from where the depth said it would: the
+    calibration no longer holds. The job pauses; the operator recalibrates, or skips this crossing."""
+
+    def __init__(self, crossing_id: int, message: str) -> None:
+        super().__init__(message)
+        self.crossing_id = crossing_id
+
+
 @dataclass(frozen=True)
 class RunnerSettings:
     """The interlock's tolerance (mm), what a station accepts, the gun's room, the travel profile that
@@ -76,8 +91,10 @@ class RunnerSettings:
 
     at_pose_tolerance_mm: float = 0.5
     acceptance: AcceptanceRules = field(default_factory=AcceptanceRules)
+    frames: FrameLimits = field(default_factory=FrameLimits)
     clearance: ClearanceParams = field(default_factory=ClearanceParams)
     travel: MoveProfile = field(default_factory=MoveProfile)
+    touch_off: TouchOff | None = None
 
 
 @dataclass
@@ -89,6 +106,7 @@ class RunStats:
     device_s: float = 0.0
     wall_s: float = 0.0
     ties_fired: int = 0
+    contact_drifts_mm: list[float] = field(default_factory=list)
 
     @property
     def software_s(self) -> float:
@@ -102,7 +120,8 @@ class JobRunner:
                  stations: Sequence[Station], planner: TiePlanner, detect: Callable[[Capture], Detection],
                  journal: Journal, recorder: Recorder, run_dir: Path, settings: RunnerSettings,
                  clock: Callable[[], float], inspector: TieInspector, progress: ProgressSink | None = None,
-                 operator: Operator | None = None, evaluation: EvaluationPort | None = None) -> None:
+                 operator: Operator | None = None, evaluation: EvaluationPort | None = None,
+                 mat_top_z_mm: float | None = None) -> None:
         self.camera, self.arm, self.gun = camera, arm, gun
         self.calibration = calibration
         self.stations = list(stations)
@@ -117,6 +136,7 @@ class JobRunner:
         self.progress: ProgressSink = progress or NullProgress()
         self.operator: Operator = operator or UnattendedOperator()
         self.evaluation = evaluation
+        self.mat_top_z_mm = mat_top_z_mm
         self.stats = RunStats()
         self.machine = StateMachine([self._log_transition])
         self.fault: BaseException | None = None
@@ -128,6 +148,8 @@ class JobRunner:
         self._station_pos = 0
         self._at_tie: NDArray[np.float64] | None = None
         self._capture: Capture | None = None
+        self._rejected: list[str] = []  # why this station's frames were refused so far
+        self._contact_drift: dict[int, float] = {}  # crossing id -> contact height minus predicted (mm)
 
     # -- the loop ----------------------------------------------------------------------------------
     def run(self) -> State:
@@ -174,6 +196,16 @@ class JobRunner:
                 self.machine.fire(Event.ABORT, "operator aborted the job; resume it with --resume")
                 return
             self._go_on()
+        except ContactDriftError as exc:
+            self._make_safe()
+            self.machine.fire(Event.PAUSE, str(exc))
+            self.progress.warn(str(exc))
+            if not self.operator.continue_after_pause():
+                self.fault = exc
+                self.machine.fire(Event.ABORT, "job stopped: recalibrate (rebar-cell calibrate), then --resume")
+                return
+            self.journal.skip(exc.crossing_id, note=f"{exc}; skipped on the operator's word")
+            self._go_on()
         except ProtectiveStopError as exc:
             self.fault = exc
             self.machine.fire(Event.FAULT, f"{type(exc).__name__}: {exc}")
@@ -215,7 +247,7 @@ class JobRunner:
             self.progress.warn(f"could not command the arm to stop: {exc}")
         if isinstance(self.gun, SwitchableGun):
             try:
-                self.gun.switch_off()
+                self.gun.emergency_off()
             except DeviceError as exc:
                 self.progress.warn(f"could not switch the gun off: {exc}")
 
@@ -235,6 +267,9 @@ class JobRunner:
             raw = self.camera.capture()
             T_base_flange = self.arm.flange_pose()
         sidecars = self.evaluation.capture_sidecars() if self.evaluation is not None else {}
+        problem = stale_reason(raw, self._capture) or torn_reason(raw.depth, self.settings.frames)
+        if problem:
+            return self._reject_frame(problem)
         T_base_camera = T_base_flange @ self.calibration.T_flange_camera
         capture = replace(raw, intrinsics=self._calibrated_intrinsics(raw), T_base_camera=T_base_camera,
                           T_base_flange=T_base_flange)
@@ -253,21 +288,37 @@ class JobRunner:
         self.stats.detect_s += time.perf_counter() - t0
         seen = SeenCrossings.from_detection(detection, capture.T_base_camera,
                                             (capture.intrinsics.width, capture.intrinsics.height))
-        verdict = accept_crossings(seen, station, self.stations[self._station_pos + 1:],
-                                   self.journal.known_positions(), self.settings.acceptance)
+        if self.mat_top_z_mm is not None:
+            problem = depth_bias_reason(seen.points_base_mm, self.mat_top_z_mm, self.settings.frames)
+            if problem:
+                return self._reject_frame(problem)
+        known = [KnownCrossing(c.id, c.position_mm, c.station, c.state is TieState.PLANNED)
+                 for c in self.journal.crossings()]
+        verdict = accept_crossings(seen, station, self.stations[self._station_pos + 1:], known,
+                                   self.settings.acceptance)
         new = []
-        for i in verdict.new:
+        for i, owner in verdict.new:
             room = check_clearance(capture.depth, capture.intrinsics, detection.crossings[i], self.settings.clearance)
             reason = obstruction_reason(room, self.settings.clearance)
             if reason:
                 self.progress.warn(f"station {station.index}: crossing at "
                                    f"{np.round(seen.points_base_mm[i]).tolist()} skipped, {reason}")
             new.append(FoundCrossing(seen.points_base_mm[i], float(seen.yaw_base_rad[i]), float(seen.confidence[i]),
-                                     reason))
-        ids = self.journal.record_station_detections(station.index, new)
+                                     reason, owner))
+        refined = [(crossing_id, FoundCrossing(seen.points_base_mm[i], float(seen.yaw_base_rad[i]),
+                                               float(seen.confidence[i]))) for i, crossing_id in verdict.refined]
+        ids = self.journal.record_station_detections(station.index, new, refined)
+        for i, crossing_id in verdict.refined:  # the owner's own view decides whether the nose has room
+            room = check_clearance(capture.depth, capture.intrinsics, detection.crossings[i], self.settings.clearance)
+            reason = obstruction_reason(room, self.settings.clearance)
+            if reason:
+                self.journal.skip(crossing_id, note=reason)
+                self.recorder.skipped(crossing_id, reason)
+                self.progress.warn(f"station {station.index}: crossing {crossing_id} skipped, {reason}")
+        self._rejected = []
         added = zip(verdict.new, ids, new, strict=True)
         self.recorder.detections(DetectionRecord(station.index, seen, verdict.accepted,
-                                                 tuple(NewCrossing(i, cid, n.skip_reason) for i, cid, n in added)))
+                                                 tuple(NewCrossing(i, cid, n.skip_reason) for (i, _), cid, n in added)))
         obstructed = sum(1 for n in new if n.skip_reason)
         return Event.DETECTED, (f"station {station.index}: {len(seen)} found, {int(verdict.accepted.sum())} well "
                                 f"inside, {len(new)} new, {obstructed} obstructed")
@@ -292,12 +343,18 @@ class JobRunner:
 
     def _move_to_tie(self) -> Step:
         crossing = self._queue[0]
+        touch = self.settings.touch_off if self.arm.senses_contact else None
         with self._device():
             now = self.arm.tcp_pose()
-        waypoints = self.planner.approach(now, crossing.position_mm, crossing.yaw_rad)
-        T_tie = np.asarray(waypoints[-1].T_base_tcp)
+        if touch is None:
+            waypoints = self.planner.approach(now, crossing.position_mm, crossing.yaw_rad)
+            T_tie = np.asarray(waypoints[-1].T_base_tcp)
+        else:
+            waypoints, T_tie = self.planner.approach_for_touch(now, crossing.position_mm, crossing.yaw_rad, touch)
         try:
             self.arm.check_path(waypoints)
+            if touch is not None:
+                self.arm.check_pose(touch.end(T_tie), f"touch-off of crossing {crossing.id}")
         except EnvelopeViolation as exc:
             self.journal.skip(crossing.id, note=f"outside the safety envelope: {exc}")
             self.recorder.skipped(crossing.id, f"outside the safety envelope: {exc}")
@@ -310,8 +367,33 @@ class JobRunner:
         with self._device():
             self.arm.move_path(waypoints)
             self._at_tie = T_tie
+            if touch is not None:
+                T_tie = self._touch_down(crossing, T_tie, touch)
+                self._at_tie = T_tie
             check_ready_to_tie(self.arm, T_tie, self.settings.at_pose_tolerance_mm)
         return Event.ARRIVED, f"crossing {crossing.id}"
+
+    def _touch_down(self, crossing: JournalCrossing, T_tie: NDArray[np.float64],
+                    touch: TouchOff) -> NDArray[np.float64]:
+        """End the descent on the bar; the tie pose's height is where the nose met it.
+
+        Raises:
+            ContactDriftError: no contact within the overtravel, or one beyond the drift limit.
+        """
+        contact = self.arm.move_until_contact(touch.end(T_tie), touch.speed_mm_s, touch.accel_mm_s2)
+        if not contact.touched:
+            raise ContactDriftError(crossing.id, f"crossing {crossing.id}: the gun met no bar within "
+                                                 f"{touch.overtravel_mm:.0f} mm below the predicted tie point")
+        drift = float(contact.T_base_tcp[2, 3] - T_tie[2, 3])
+        self._contact_drift[crossing.id] = drift
+        self.stats.contact_drifts_mm.append(drift)
+        if abs(drift) > touch.drift_limit_mm:
+            raise ContactDriftError(crossing.id, f"crossing {crossing.id}: the gun met the bar {drift:+.1f} mm from "
+                                                 f"the predicted height (limit ±{touch.drift_limit_mm:.1f} mm): the "
+                                                 "depth calibration has drifted")
+        touched = np.array(T_tie, dtype=float)
+        touched[2, 3] = contact.T_base_tcp[2, 3]
+        return touched
 
     def _tie(self) -> Step:
         crossing = self._queue.pop(0)
@@ -331,12 +413,15 @@ class JobRunner:
             self.progress.warn(text)
             raise
         with self._device():
-            drift = float(np.linalg.norm(self.arm.tcp_pose()[:3, 3] - before[:3, 3]))
-        if drift > self.settings.at_pose_tolerance_mm:
-            self.journal.finish_tie(crossing.id, ok=False, note=f"the arm moved {drift:.2f} mm during the tie")
-            raise InterlockError(f"the arm moved {drift:.2f} mm while the gun tied crossing {crossing.id}; the "
+            moved = float(np.linalg.norm(self.arm.tcp_pose()[:3, 3] - before[:3, 3]))
+        if moved > self.settings.at_pose_tolerance_mm:
+            self.journal.finish_tie(crossing.id, ok=False, note=f"the arm moved {moved:.2f} mm during the tie")
+            raise InterlockError(f"the arm moved {moved:.2f} mm while the gun tied crossing {crossing.id}; the "
                                  "tie is recorded failed")
-        self.journal.finish_tie(crossing.id, ok=result.ok, note=result.fault_code or "")
+        drift = self._contact_drift.pop(crossing.id, None)
+        contact_note = "" if drift is None else f"contact {drift:+.2f} mm from the predicted height"
+        self.journal.finish_tie(crossing.id, ok=result.ok,
+                                note="; ".join(n for n in (result.fault_code or "", contact_note) if n))
         self.stats.ties_fired += 1
         if not result.ok:
             self._retry_or_report(crossing.id, result.fault_code or "the gun reported a failed tie")
@@ -361,6 +446,16 @@ class JobRunner:
         self.journal.mark_station(self._station.index, "done")
         self.progress.station_done()
         return self._where_to_go_on()
+
+    def _reject_frame(self, reason: str) -> Step:
+        """Take the station's frame again, up to the retry budget; then the camera has failed."""
+        self._rejected.append(reason)
+        self.recorder.event(f"station {self._station.index}: frame refused, {reason}", level="WARN")
+        self.progress.warn(f"station {self._station.index}: frame refused, {reason}")
+        if len(self._rejected) > self.settings.frames.retries:
+            raise FrameRejectedError("camera", f"station {self._station.index}: {len(self._rejected)} frames in a "
+                                               f"row refused ({'; '.join(self._rejected)})")
+        return Event.FRAME_REJECTED, reason
 
     def _retry_or_report(self, crossing_id: int, why: str) -> None:
         """A failed tie goes back to the end of this station's queue while attempts remain."""

@@ -18,6 +18,7 @@ from numpy.typing import NDArray
 from cell.acceptance import SeenCrossings
 from cell.evaluation import TieEvaluation
 from drivers.ports import TieResult
+from motion.tie_planner import TouchOff
 from motion.waypoint import Waypoint
 from vision.capture import Capture
 
@@ -28,6 +29,11 @@ class TiePlanner(Protocol):
     def approach(self, T_base_tcp_now: NDArray[np.float64], tie_point_mm: NDArray[np.float64],
                  bar_yaw_rad: float) -> list[Waypoint]:
         """Retract (if at a tie), travel, approach and descend: the last waypoint is the tie pose."""
+        ...
+
+    def approach_for_touch(self, T_base_tcp_now: NDArray[np.float64], tie_point_mm: NDArray[np.float64],
+                           bar_yaw_rad: float, touch: TouchOff) -> tuple[list[Waypoint], NDArray[np.float64]]:
+        """The approach ending above the predicted tie pose, where the touch-off starts; and that pose."""
         ...
 
     def retract(self, T_base_tie: NDArray[np.float64]) -> list[Waypoint]: ...

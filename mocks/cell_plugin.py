@@ -19,7 +19,7 @@ from typing import Annotated, Any, ClassVar, Literal
 
 import numpy as np
 from numpy.typing import NDArray
-from pydantic import Field
+from pydantic import BeforeValidator, Field
 
 from drivers.settings import (
     ArmSettings,
@@ -30,6 +30,7 @@ from drivers.settings import (
     RelayGunSettings,
     Settings,
 )
+from mocks.faults import FaultDice, FaultPlan, FaultyArm, FaultyCamera, FaultyGun
 from mocks.gun_nose import GunNose
 from mocks.sim_cell import SimCell, SimOptions, build_sim_cell
 
@@ -38,8 +39,13 @@ SIM_ENVELOPE_MAX_MM = (1250.0, 800.0, 800.0)
 """The safety box an integrator would configure for the simulated cell (base frame, mm)."""
 
 
+def _list_to_tuple(value: Any) -> Any:
+    return tuple(value) if isinstance(value, list) else value
+
+
 class SimWorldSettings(Settings):
-    """``[sim]``: which mat, how the camera misbehaves, the starting calibration, and the physical gun
+    """``[sim]``: which mat (``mat_size_mm``: its length along the mat's x and its width, the top layer's
+    extent), how the camera misbehaves, the starting calibration, and the physical gun
     nose that decides which crossings can really be tied (``nose_radius_mm``, ``nose_capture_mm``),
     configured apart from the cell's clearance policy in ``[gun]`` (whose default, 60 mm, keeps a 5 mm
     margin over this nose for the depth check's own error)."""
@@ -52,11 +58,14 @@ class SimWorldSettings(Settings):
     render_seed: int = 1
     nose_radius_mm: Positive = 55.0
     nose_capture_mm: Positive = 5.0
+    mat_size_mm: Annotated[tuple[Positive, Positive], BeforeValidator(_list_to_tuple)] = (1200.0, 800.0)
+    faults: FaultPlan = FaultPlan()
 
     def options(self) -> SimOptions:
         return SimOptions(mat_seed=self.mat_seed, clutter_count=self.clutter_count,
                           missing_bar_fraction=self.missing_bar_fraction, artefacts=self.artefacts,
-                          render_seed=self.render_seed, nose=GunNose(self.nose_radius_mm, self.nose_capture_mm))
+                          render_seed=self.render_seed, nose=GunNose(self.nose_radius_mm, self.nose_capture_mm),
+                          mat_size_mm=self.mat_size_mm)
 
 
 class SimCameraSettings(CameraSettings):
@@ -102,16 +111,24 @@ class SimPlugin:
             self.cell = build_sim_cell(settings.options(), run_dir, external_flange_pose=external_arm.flange_pose,
                                        external_steady=lambda: external_arm.status().steady)
         self._stack = stack
+        plan = settings.faults
+        # Each part of a job draws its own faults: the world's tie count and clock tell the parts apart.
+        self.dice = None if plan.empty else FaultDice(
+            plan, (len(self.cell.world.ties), int(self.cell.world.sim_time_s * 1000)), log_dir=Path(run_dir))
 
     def camera(self) -> Any:
-        return self.cell.camera
+        return self.cell.camera if self.dice is None else FaultyCamera(self.cell.camera, self.dice)
 
     def arm(self) -> Any:
         if self.cell.arm is None:
             raise RuntimeError("the sim world was built on an external arm")
-        return self.cell.arm
+        return self.cell.arm if self.dice is None else FaultyArm(self.cell.arm, self.dice)
 
     def gun(self, settings: GunSettings) -> Any:
+        gun = self._gun(settings)
+        return gun if self.dice is None else FaultyGun(gun, self.dice, self.cell.gun.land_tie)
+
+    def _gun(self, settings: GunSettings) -> Any:
         if isinstance(settings, SimMcuGunSettings):
             from drivers.gun_mcu import McuGun
             from mocks.gun_firmware import McuFirmwareSim

@@ -23,7 +23,7 @@ from cell.guarded_arm import GuardedArm
 from cell.journal import Journal
 from cell.runner import JobRunner, RunnerSettings
 from cell.runner_ports import NullRecorder
-from drivers.ports import ArmStatus, TieResult, Tool
+from drivers.ports import ArmStatus, Contact, TieResult, Tool
 from motion.envelope import SafetyEnvelope
 from motion.poses import tool_down_pose
 from motion.stations import Station
@@ -124,8 +124,30 @@ class StubArm:
         self.protective_stop = False
 
 
+class ContactStubArm(StubArm):
+    """A StubArm that can end a move on contact: the bars' tops lie ``surface_z_mm`` high (base z)."""
+
+    def __init__(self, faults: Faults, T_base_flange: NDArray[np.float64], surface_z_mm: float = 0.0) -> None:
+        super().__init__(faults, T_base_flange)
+        self.surface_z_mm = surface_z_mm
+        self.contacts = 0
+
+    def move_until_contact(self, T_base_tcp_end: NDArray[np.float64], speed_mm_s: float,
+                           accel_mm_s2: float) -> Contact:
+        self.faults.check("arm.move_until_contact")
+        start = self.T_base_flange @ self.T_flange_tcp
+        end = np.array(T_base_tcp_end, dtype=float)
+        touched = end[2, 3] <= self.surface_z_mm <= start[2, 3]
+        if touched:
+            end[2, 3] = self.surface_z_mm
+            self.contacts += 1
+        self.T_base_flange = end @ invert(self.T_flange_tcp)
+        return Contact(touched, end)
+
+
 class StubCamera:
-    """A CameraPort returning a flat mat 700 mm below (depth uint16 mm); ``depth_override`` edits it."""
+    """A CameraPort returning a flat mat 700 mm below (depth uint16 mm, ±1 mm noise); ``depth_override``
+    edits it."""
 
     serial = "STUB-CAM"
 
@@ -145,7 +167,8 @@ class StubCamera:
         self.faults.check("camera.capture")
         self.frames += 1
         h, w = self.intrinsics.height, self.intrinsics.width
-        depth = np.full((h, w), int(CAMERA_HEIGHT_MM), dtype=np.uint16)
+        noise = np.random.default_rng(self.frames).integers(-1, 2, (h, w))  # a real sensor never repeats a frame
+        depth = (CAMERA_HEIGHT_MM + noise).astype(np.uint16)
         if self.depth_override is not None:
             self.depth_override(depth)
         return Capture(np.zeros((h, w, 3), np.uint8), depth, self.intrinsics, serial=self.serial,
@@ -176,7 +199,7 @@ class StubGun:
             self.during_tie()
         return self.results.pop(0) if self.results else TieResult(ok=True, duration_s=0.8)
 
-    def switch_off(self) -> None:
+    def emergency_off(self) -> None:
         self.switched_off += 1
 
     def health(self) -> Any:
@@ -303,5 +326,5 @@ class RunnerRig:
                                  stations=self.stations, planner=planner, detect=self.detector,
                                  journal=self.journal, recorder=self.recorder, run_dir=self.tmp,
                                  settings=self.settings, clock=lambda: 0.0, inspector=self.inspector,
-                                 operator=self.operator)
+                                 operator=self.operator, mat_top_z_mm=0.0)
         return self.current

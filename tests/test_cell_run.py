@@ -250,3 +250,19 @@ def test_a_perturbed_calibration_shows_every_miss_in_the_recording_and_the_repor
     summary = _summary(run_dir / "summary.json")
     assert sum(one(t["outcome"]) == "off-crossing" for t in fired.values()) == summary["ties_off_crossing"]
     assert (run_dir / "report.png").is_file()
+
+
+def test_a_resume_refuses_a_journal_it_cannot_trust_and_offers_a_survey(default_run: Path, tmp_path: Path) -> None:
+    import shutil
+    import sqlite3
+
+    copy = tmp_path / "copy"
+    shutil.copytree(default_run, copy)
+    db = sqlite3.connect(copy / "journal.sqlite")
+    db.execute("UPDATE crossings SET state = 'planned' WHERE id = 3")  # someone "fixed" a tie by hand
+    db.commit()
+    db.close()
+    result = _cli("run", "--resume", str(copy))
+    assert result.returncode == 2
+    assert "can't be trusted" in result.stderr and f"rebar-cell run --resume {copy} --survey" in result.stderr
+    assert not list(copy.glob("run.part*.rrd"))  # nothing was started

@@ -11,14 +11,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.acceptance import AcceptanceRules
+from cell.acceptance import AcceptanceRules, KnownCrossing
 from cell.interlock import InterlockError
 from cell.journal import FoundCrossing, TieState
-from cell.runner import FrameMismatchError, RunnerSettings
+from cell.runner import FrameMismatchError, FrameRejectedError, RunnerSettings
 from cell.signals import JobTerminated
 from cell.state_machine import ACTIVE_STATES, TRANSITIONS, Event, State
 from drivers.errors import ArmFault, DeviceTimeoutError, GunJamError, GunTieUnconfirmedError, ProtectiveStopError
 from drivers.ports import TieResult
+from motion.tie_planner import TouchOff
 from tests.runner_stubs import INTRINSICS, RunnerRig, grid, station
 from vision.capture import CameraIntrinsics
 
@@ -111,10 +112,49 @@ def test_low_confidence_and_rim_crossings_are_not_taken() -> None:
                          points_base_mm=np.array([[0.0, 0, 0], [-525, 0, 0], [300, 0, 0], [140, 0, 0]]),
                          confidence=np.array([0.9, 0.9, 0.1, 0.9]), yaw_base_rad=np.zeros(4),
                          image_size=(160, 120))
-    known = np.array([[141.0, 0.0, 0.0]])
+    known = [KnownCrossing(7, np.array([141.0, 0.0, 0.0]), 0, True)]
     verdict = accept_crossings(seen, station(0, 0.0), [], known, AcceptanceRules())
     assert verdict.accepted.tolist() == [True, False, False, True]
-    assert verdict.new == (0,)  # the fourth is the known crossing seen again (within 25 mm)
+    assert verdict.new == ((0, 0),)  # the fourth is the known crossing seen again (within 25 mm) ...
+    assert verdict.refined == ((3, 7),)  # ... by its owner, whose sighting refines it
+
+
+def test_a_crossing_first_seen_early_is_recorded_for_the_station_that_ties_it() -> None:
+    """Seen at the rim of station 0 but well inside station 1: recorded now, owned by station 1; a
+    crossing no station holds well is taken where it is first seen clear of the wider rim."""
+    from cell.acceptance import SeenCrossings, accept_crossings
+
+    seen = SeenCrossings(uv=np.array([[135.0, 60.0], [80.0, 60.0]]),
+                         points_base_mm=np.array([[385.0, 0.0, 0.0], [0.0, 0.0, 0.0]]),
+                         confidence=np.array([0.9, 0.9]), yaw_base_rad=np.zeros(2), image_size=(160, 120))
+    verdict = accept_crossings(seen, station(0, 0.0), [station(1, 600.0)], [], AcceptanceRules())
+    assert verdict.new == ((0, 1), (1, 0))
+    alone = accept_crossings(seen, station(0, 0.0), [], [], AcceptanceRules())
+    assert alone.new == ((1, 0),)  # 385 is near the rim (u 135 > 160 - 1 - 3 * 20): nobody holds it well
+
+
+def test_a_crossing_the_owners_detection_misses_is_still_tied_from_the_early_sighting(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.stations = [station(0, 0.0), station(1, 700.0)]
+    seen = rig.detector.__call__
+    missed = np.array([390.0, 0.0, 0.0])  # seen by station 0 at its rim; station 1's detection misses it
+
+    def station_1_misses(capture: object) -> object:
+        detection = seen(capture)  # type: ignore[arg-type]
+        if rig.camera.frames == 2:
+            from vision.types import Detection
+            return Detection(tuple(c for c in detection.crossings if c.u > 40.0), detection.top_depth_mm, "stub")
+        return detection
+
+    rig.detector.crossings = np.vstack([rig.detector.crossings, missed])
+    runner = rig.runner()
+    runner.detect = station_1_misses  # type: ignore[assignment]
+    try:
+        assert runner.run() is State.DONE
+    finally:
+        WALKED.update((t.source, t.event) for t in runner.machine.history)
+    tied = {tuple(np.round(c.position_mm)): c.station for c in rig.journal.crossings(state=TieState.TIED)}
+    assert tied[(390.0, 0.0, 0.0)] == 1
 
 
 # -- resuming ---------------------------------------------------------------------------------------------
@@ -390,6 +430,97 @@ def test_a_resume_offers_a_failed_tie_again_and_reopens_its_station(tmp_path: Pa
     assert _run(rig) is State.DONE
     again = next(c for c in rig.journal.crossings() if c.id == cid)
     assert again.state is TieState.TIED and again.attempts == 2 and "offered again on resume" in again.note
+
+
+# -- touch-off ---------------------------------------------------------------------------------------------
+def _touch_rig(tmp_path: Path, surface_z_mm: float) -> RunnerRig:
+    from tests.runner_stubs import ContactStubArm
+
+    rig = _rig(tmp_path, settings=RunnerSettings(touch_off=TouchOff()))
+    rig.arm = ContactStubArm(rig.faults, rig.arm.T_base_flange, surface_z_mm)
+    rig.gun.arm = rig.arm
+    return rig
+
+
+def test_touch_off_ties_at_the_height_where_the_nose_met_the_bar(tmp_path: Path) -> None:
+    rig = _touch_rig(tmp_path, surface_z_mm=1.5)  # the bars are 1.5 mm higher than the depth said
+    assert _run(rig) is State.DONE
+    assert rig.arm.contacts == len(CROSSINGS)  # type: ignore[attr-defined]
+    fired = np.array(rig.gun.fired_at)
+    assert np.allclose(fired[:, 2], 1.5)
+    assert all("contact +1.50 mm from the predicted height" in c.note for c in rig.journal.crossings())
+
+
+@pytest.mark.parametrize(("surface_z_mm", "message"), [(-5.0, "met the bar -5.0 mm from the predicted height"),
+                                                        (-20.0, "met no bar within 8 mm")])
+def test_a_contact_far_from_the_prediction_pauses_the_job(tmp_path: Path, surface_z_mm: float, message: str) -> None:
+    rig = _touch_rig(tmp_path, surface_z_mm)
+    assert _run(rig) is State.ABORTED  # nobody at the terminal: the job stops for a recalibration
+    assert message in str(rig.last_runner.fault) and rig.gun.fired_at == []  # type: ignore[attr-defined]
+    rig2 = _touch_rig(tmp_path / "attended", surface_z_mm)
+    rig2.operator.continue_answers = [True] * 100  # the operator says go on: each such crossing is skipped
+    assert _run(rig2) is State.DONE
+    skipped = rig2.journal.crossings(state=TieState.SKIPPED)
+    assert len(skipped) == len(CROSSINGS) and all("skipped on the operator's word" in c.note for c in skipped)
+
+
+# -- frames unfit to tie from ------------------------------------------------------------------------------
+def test_a_stale_frame_is_taken_again(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    first = rig.camera.capture
+    frames: list[object] = []
+
+    def repeat_the_first_frame_once() -> object:
+        frame = first() if len(frames) != 1 else frames[0]
+        frames.append(frame)
+        return frame
+
+    rig.camera.capture = repeat_the_first_frame_once  # type: ignore[method-assign,assignment]
+    assert _run(rig) is State.DONE
+    _assert_every_crossing_tied_once(rig)
+    assert any("stale frame" in e for e in rig.recorder.events)
+
+
+def test_a_torn_frame_is_taken_again_and_a_camera_that_keeps_tearing_stops_the_job(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    torn = {"left": 1}
+
+    def tear(depth: np.ndarray) -> None:
+        if torn["left"]:
+            torn["left"] -= 1
+            depth[40:100, :] = 0
+
+    rig.camera.depth_override = tear
+    assert _run(rig) is State.DONE
+    assert any("half frame" in e for e in rig.recorder.events)
+    rig2 = _rig(tmp_path / "again")
+    rig2.camera.depth_override = lambda depth: depth.__setitem__((slice(0, 90), slice(None)), 0)
+    assert _run(rig2) is State.ABORTED
+    assert isinstance(rig2.last_runner.fault, FrameRejectedError)  # type: ignore[attr-defined]
+    assert rig2.camera.frames == 3 and rig2.gun.fired_at == []
+
+
+def test_a_depth_bias_burst_is_refused_not_tied_from(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    true_points = rig.detector.crossings.copy()
+    rig.detector.crossings = true_points + [0.0, 0.0, 25.0]  # the first frame's depth reads 25 mm short
+    seen = rig.detector.__call__
+
+    def biased_once(capture: object) -> object:
+        detection = seen(capture)  # type: ignore[arg-type]
+        rig.detector.crossings = true_points
+        return detection
+
+    rig.detector.__call__ = biased_once  # type: ignore[method-assign]
+    rig.current = None
+    runner = rig.runner()
+    runner.detect = biased_once  # type: ignore[assignment]
+    try:
+        assert runner.run() is State.DONE
+    finally:
+        WALKED.update((t.source, t.event) for t in runner.machine.history)
+    assert any("depth bias" in e for e in rig.recorder.events)
+    _assert_every_crossing_tied_once(rig)
 
 
 # -- the table, walked ----------------------------------------------------------------------------------

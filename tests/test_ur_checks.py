@@ -14,6 +14,7 @@ from drivers.ur_checks import (
     blocks_motion,
     check_motion_limits,
     check_reach,
+    fit_blends,
     is_steady,
     segment_time,
     state_error,
@@ -60,10 +61,13 @@ def test_state_error_names_the_reason(state: Snapshot, error: type, text: str) -
     assert text in str(exc) and str(exc).startswith("arm: move:")
 
 
-def test_only_running_and_normal_allows_motion() -> None:
+def test_only_running_with_normal_or_reduced_safety_allows_motion() -> None:
     assert not blocks_motion(Snapshot())
+    assert not blocks_motion(Snapshot(safety=SafetyMode.REDUCED))  # a normal operating mode, lower limits
     assert blocks_motion(Snapshot(mode=RobotMode.IDLE))
-    assert blocks_motion(Snapshot(safety=SafetyMode.PROTECTIVE_STOP))
+    for stop in (SafetyMode.PROTECTIVE_STOP, SafetyMode.SAFEGUARD_STOP, SafetyMode.RECOVERY, SafetyMode.VIOLATION,
+                 SafetyMode.FAULT, SafetyMode.SYSTEM_EMERGENCY_STOP):
+        assert blocks_motion(Snapshot(safety=stop)), stop.name
 
 
 def test_motion_limits() -> None:
@@ -87,3 +91,17 @@ def test_standstill_and_segment_time() -> None:
     assert not is_steady([0.001, 0.0, 0.0, 0.0, 0.0, 0.0])
     a, b = tool_down_pose([0.0, 0.0, 0.0]), tool_down_pose([100.0, 0.0, 0.0])
     assert segment_time(a, b, 50.0, 100.0) == pytest.approx(2.0 + 1.0)
+
+
+def test_blends_over_half_a_segment_are_trimmed_within_the_slack_and_refused_beyond() -> None:
+    start, a, b = (tool_down_pose(p) for p in ([0.0, 0.0, 0.0], [40.0, 0.0, 0.0], [40.0, 10.0, 0.0]))
+    assert fit_blends(start, [a, b], [4.0, 0.0], slack_mm=0.1) == [4.0, 0.0]
+    # planned as exactly half (5 mm) from a pose the arm reports 0.04 mm nearer the first waypoint
+    near = tool_down_pose([0.04, 0.0, 0.0])
+    trimmed = fit_blends(near, [a, b], [5.0, 0.0], slack_mm=0.1)[0]
+    assert trimmed == pytest.approx(5.0 - 0.002)  # 10 mm after it: that side limits; rounding margin kept
+    assert fit_blends(near, [tool_down_pose([10.0, 0.0, 0.0]), b], [5.0, 0.0], slack_mm=0.1)[0] == \
+        pytest.approx(0.5 * 9.96 - 0.002)
+    with pytest.raises(ValueError, match="waypoint 0 exceeds half"):
+        fit_blends(start, [a, b], [6.0, 0.0], slack_mm=0.1)
+    assert fit_blends(start, [a, b], [0.0, 99.0], slack_mm=0.1) == [0.0, 99.0]  # the last one ends at rest
