@@ -66,7 +66,8 @@ def draw_report(data: ReportData) -> Figure:
     figure = Figure(figsize=(WIDTH_IN, HEIGHT_IN), dpi=DPI, layout="constrained")
     mat_axes, side = figure.subplots(1, 2, width_ratios=[3.0, 1.0])
     state = (data.summary or {}).get("state", "unknown")
-    figure.suptitle(f"Job {data.run_dir.name}: {state}", fontsize=22, fontweight="bold")
+    name = "/".join(data.run_dir.resolve().parts[-2:])  # runs/<timestamp>: where to find it again
+    figure.suptitle(f"Job {name}: {state}", fontsize=22, fontweight="bold")
     _draw_mat(mat_axes, data)
     _draw_side(side, data)
     return figure
