@@ -12,7 +12,7 @@ from calibration.transforms import make_transform, rot_z
 from drivers.ur_codes import RobotMode, RuntimeState, SafetyMode
 from mocks.ur_controller.kinematics import ReachLimit, flange_from_joints, joints_from_flange
 from mocks.ur_controller.model import ModelConfig, RobotModel, default_flange_pose
-from mocks.ur_controller.motion import PolylineCurve, Trapezoid, linear_motion
+from mocks.ur_controller.motion import Trapezoid, linear_motion
 from mocks.ur_controller.program import ControlProgram, ScriptError, check_blends, parse_script
 from mocks.ur_controller.realtime import pack_packet, unpack_packet
 from mocks.ur_controller.rtde_view import NoiseModel
@@ -47,16 +47,19 @@ def test_linear_motion_is_straight_and_ends_on_target() -> None:
     np.testing.assert_allclose(motion.tcp_pose(motion.t_end), target, atol=1e-9)
 
 
-def test_blended_waypoints_are_passed_without_stopping() -> None:
+def test_blended_waypoints_are_passed_without_stopping_at_the_speed_the_corner_allows() -> None:
     start = tool_down_pose([600.0, 0.0, 400.0])
     w1, w2 = tool_down_pose([700.0, 0.0, 400.0]), tool_down_pose([700.0, 100.0, 400.0])
     blended = linear_motion(start, [(w1, 100.0, 500.0, 10.0), (w2, 100.0, 500.0, 0.0)], 0.0, np.eye(4))
     stopping = linear_motion(start, [(w1, 100.0, 500.0, 0.0), (w2, 100.0, 500.0, 0.0)], 0.0, np.eye(4))
-    assert len(blended.legs) == 1 and len(stopping.legs) == 2
     assert blended.t_end < stopping.t_end
-    leg = blended.legs[0]
-    t_at_w1 = next(t for t in np.linspace(0, blended.t_end, 2001) if leg.profile.s(t) >= 100.0)
-    assert leg.profile.v(t_at_w1) == pytest.approx(100.0)  # full speed through the corner
+    trajectory = blended.legs[0].trajectory  # type: ignore[attr-defined]
+    times = np.linspace(0, blended.t_end, 4001)
+    corner = min(times, key=lambda t: float(np.linalg.norm(trajectory.position_at(t) - w1[:3, 3])))
+    # Through a 90 degree corner of 10 mm radius at 500 mm/s²: sqrt(a r / sin 45°) = 84 mm/s, not 100.
+    cap = math.sqrt(500.0 * 10.0 / math.sin(math.pi / 4))
+    assert trajectory.speed_at(corner) == pytest.approx(cap * math.cos(math.pi / 4), rel=0.01)  # mid-blend dip
+    assert 0.0 < float(np.linalg.norm(trajectory.position_at(corner) - w1[:3, 3])) <= 10.0  # the corner is cut
     np.testing.assert_allclose(blended.tcp_pose(blended.t_end), w2, atol=1e-9)
 
 
@@ -138,12 +141,12 @@ def test_blends_may_use_at_most_half_of_each_adjacent_segment() -> None:
     assert check_blends(start, [(a, 100, 500, 0.0), (b, 100, 500, 500.0)]) is None  # the last one ends at rest
 
 
-def test_polyline_pose_tolerates_float_error_at_segment_ends() -> None:
+def test_path_poses_tolerate_float_error_at_segment_ends() -> None:
     poses = [tool_down_pose([0.6 * 1000, -0.1 * 1000, 400.0]), tool_down_pose([639.999, -99.9986, 400.0]),
              tool_down_pose([599.999, -59.9986, 400.0])]
-    curve = PolylineCurve(poses)
-    for s in np.linspace(0.0, curve.length, 1001):  # used to raise from Slerp on f = 1 + 1e-16
-        curve.pose(float(s))
+    motion = linear_motion(poses[0], [(poses[1], 100.0, 500.0, 0.0), (poses[2], 100.0, 500.0, 0.0)], 0.0, np.eye(4))
+    for t in np.linspace(0.0, motion.t_end, 1001):  # the old slerp raised on f = 1 + 1e-16
+        assert np.all(np.isfinite(motion.tcp_pose(float(t))))
 
 
 def _model(**kw: object) -> RobotModel:

@@ -9,6 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from drivers.ur_codes import RobotMode
+from mocks.trajectory import ToolLimits
 from mocks.ur_controller.kinematics import ReachLimit
 from mocks.ur_controller.rtde_view import NoiseModel
 
@@ -37,6 +38,7 @@ class ModelConfig:
 
     ``reduced_tcp_speed_mm_s`` caps the TCP speed of moves started in REDUCED mode (UR's default
     reduced limit). ``noise`` is the arm's measurement noise; ``noise_seed`` makes it repeatable.
+    ``tool_limits`` are the tool's angular speed and acceleration limits of linear moves.
     """
 
     T_base_flange: Matrix4
@@ -52,6 +54,7 @@ class ModelConfig:
     reduced_tcp_speed_mm_s: float = 750.0
     noise: NoiseModel = field(default_factory=NoiseModel)
     noise_seed: int | None = None
+    tool_limits: ToolLimits = field(default_factory=ToolLimits)
 
 
 def default_flange_pose() -> Matrix4:

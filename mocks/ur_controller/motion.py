@@ -1,14 +1,12 @@
-"""The fake arm's motion model: straight TCP lines on trapezoidal speed profiles, and joint moves.
+"""The fake arm's motion model: TCP paths timed by the trajectory model, and joint moves.
 
-Units are the project's: mm, radians, seconds of simulated time. A motion is a chain of legs; each leg
-is a curve parameterised by a length ``s`` and a speed profile ``s(t)``. A linear leg runs the TCP
-along a polyline (several waypoints joined by blends become one leg that does not stop at them: the
-blend is approximated by passing through the waypoint at speed). A joint leg interpolates the fake
-joint vector. Stopping replaces the current leg's profile by a constant deceleration along the same
-curve, which is how a UR ``stopl`` behaves.
-
-Orientation is interpolated (slerp) across each polyline segment in step with its position. A segment
-that only rotates is given an equivalent length of ``ROTATION_EQUIVALENT_MM`` per radian.
+Units are the project's: mm, radians, seconds of simulated time. A motion is a chain of legs run one
+after the other. A linear leg (``TrajectoryLeg``) is a ``mocks.trajectory.Trajectory``: ``movel`` and
+blended paths as a UR controller runs them (blends within the half-segment rule, corner speeds capped
+by curvature and acceleration, the tool's angular limits, rest-to-rest at exact stops). A joint leg
+(``Leg``) is a curve parameterised by a length ``s`` with a trapezoidal speed profile ``s(t)``: it
+interpolates the fake joint vector. Stopping decelerates along the same path, which is how a UR
+``stopl`` behaves.
 """
 
 from __future__ import annotations
@@ -19,11 +17,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation, Slerp
+
+from mocks.trajectory import ToolLimits, Trajectory, plan_trajectory
+from motion.waypoint import Waypoint
 
 Matrix4 = NDArray[np.float64]
-
-ROTATION_EQUIVALENT_MM = 100.0  # a pure rotation of 1 rad takes as long as 100 mm of travel
 
 
 class Profile:
@@ -110,37 +108,6 @@ class Curve:
         raise NotImplementedError
 
 
-class PolylineCurve(Curve):
-    """TCP poses joined by straight segments; orientation slerps across each segment."""
-
-    def __init__(self, poses: Sequence[Matrix4]) -> None:
-        if len(poses) < 2:
-            raise ValueError("a polyline needs at least two poses")
-        self._poses = [np.asarray(p, dtype=float) for p in poses]
-        self._slerps: list[Slerp] = []
-        lengths = []
-        for a, b in zip(self._poses[:-1], self._poses[1:], strict=True):
-            rots = Rotation.from_matrix(np.stack([a[:3, :3], b[:3, :3]]))
-            self._slerps.append(Slerp([0.0, 1.0], rots))
-            angle = (rots[0].inv() * rots[1]).magnitude()
-            lengths.append(max(float(np.linalg.norm(b[:3, 3] - a[:3, 3])), angle * ROTATION_EQUIVALENT_MM))
-        self._starts = np.concatenate([[0.0], np.cumsum(lengths)])
-        self._lengths = lengths
-        self.length = float(self._starts[-1])
-
-    def pose(self, s: float) -> Matrix4:
-        s = min(max(s, 0.0), self.length)
-        i = int(np.searchsorted(self._starts, s, side="right") - 1)
-        i = min(max(i, 0), len(self._lengths) - 1)
-        seg = self._lengths[i]
-        f = min(max((s - self._starts[i]) / seg, 0.0), 1.0) if seg > 0 else 1.0  # float error can leave [0, 1]
-        a, b = self._poses[i], self._poses[i + 1]
-        T = np.eye(4)
-        T[:3, :3] = self._slerps[i]([f]).as_matrix()[0]
-        T[:3, 3] = a[:3, 3] + f * (b[:3, 3] - a[:3, 3])
-        return T
-
-
 class JointCurve(Curve):
     """A straight line in (fake) joint space, mapped to TCP poses by ``forward``; ``s`` is in radians."""
 
@@ -155,23 +122,61 @@ class JointCurve(Curve):
         return self._forward(self._q0 + f * (self._q1 - self._q0))
 
 
+class AnyLeg:
+    """One stretch of a motion: ``duration`` s long, a TCP pose at each local time, and a way to stop."""
+
+    duration: float
+
+    def pose(self, local_t: float) -> Matrix4:
+        raise NotImplementedError
+
+    def stopped(self, local_t: float, decel: float) -> AnyLeg:
+        """This leg brought to rest from ``local_t`` at ``decel`` along its own path (its time 0 is then)."""
+        raise NotImplementedError
+
+
 @dataclass
-class Leg:
-    """One curve with its profile."""
+class Leg(AnyLeg):
+    """One curve with its profile (joint moves)."""
 
     curve: Curve
     profile: Profile
+
+    @property
+    def duration(self) -> float:  # type: ignore[override]
+        return self.profile.duration
+
+    def pose(self, local_t: float) -> Matrix4:
+        return self.curve.pose(self.profile.s(local_t))
+
+    def stopped(self, local_t: float, decel: float) -> Leg:
+        s0, v0 = self.profile.s(local_t), self.profile.v(local_t)
+        return Leg(self.curve, Deceleration(s0, v0, max(decel, 1e-9), self.curve.length))
+
+
+class TrajectoryLeg(AnyLeg):
+    """A TCP trajectory (``mocks.trajectory``), optionally cut short at ``until`` s (a contact stops it)."""
+
+    def __init__(self, trajectory: Trajectory, until: float | None = None) -> None:
+        self.trajectory = trajectory
+        self.duration = trajectory.duration_s if until is None else min(until, trajectory.duration_s)
+
+    def pose(self, local_t: float) -> Matrix4:
+        return self.trajectory.pose_at(min(local_t, self.duration))
+
+    def stopped(self, local_t: float, decel: float) -> TrajectoryLeg:
+        return TrajectoryLeg(self.trajectory.stopped(min(local_t, self.duration), decel))
 
 
 class Motion:
     """A chain of legs started at simulated time ``t0``; ``T_flange_tcp`` is the TCP offset it moves."""
 
-    def __init__(self, legs: Sequence[Leg], t0: float, T_flange_tcp: Matrix4, kind: str) -> None:
+    def __init__(self, legs: Sequence[AnyLeg], t0: float, T_flange_tcp: Matrix4, kind: str) -> None:
         self.legs = list(legs)
         self.t0 = t0
         self.T_flange_tcp = np.array(T_flange_tcp, dtype=float)
         self.kind = kind
-        self._ends = np.cumsum([leg.profile.duration for leg in self.legs])
+        self._ends = np.cumsum([leg.duration for leg in self.legs])
 
     @property
     def t_end(self) -> float:
@@ -181,49 +186,35 @@ class Motion:
         dt = t - self.t0
         i = int(np.searchsorted(self._ends, dt, side="right"))
         if i >= len(self.legs):
-            return len(self.legs) - 1, self.legs[-1].profile.duration
+            return len(self.legs) - 1, self.legs[-1].duration
         start = float(self._ends[i - 1]) if i > 0 else 0.0
         return i, dt - start
 
     def tcp_pose(self, t: float) -> Matrix4:
         i, local = self._locate(t)
-        leg = self.legs[i]
-        return leg.curve.pose(leg.profile.s(local))
+        return self.legs[i].pose(local)
 
     def done(self, t: float) -> bool:
         return t >= self.t_end
 
-    def progress_index(self, t: float) -> int:
-        """The index of the leg being executed at ``t``."""
-        return self._locate(t)[0]
-
     def stopped(self, t: float, decel: float) -> Motion:
-        """This motion brought to rest from time ``t`` at deceleration ``decel`` along the current curve."""
+        """This motion brought to rest from time ``t`` at deceleration ``decel`` along the current path."""
         i, local = self._locate(t)
-        leg = self.legs[i]
-        s0, v0 = leg.profile.s(local), leg.profile.v(local)
-        return Motion([Leg(leg.curve, Deceleration(s0, v0, max(decel, 1e-9), leg.curve.length))],
-                      t, self.T_flange_tcp, self.kind + "+stop")
+        return Motion([self.legs[i].stopped(local, decel)], t, self.T_flange_tcp, self.kind + "+stop")
 
 
 def linear_motion(start_tcp: Matrix4, targets: Sequence[tuple[Matrix4, float, float, float]], t0: float,
-                  T_flange_tcp: Matrix4) -> Motion:
-    """TCP straight lines from ``start_tcp`` through ``targets`` = (pose, speed mm/s, accel mm/s², blend mm).
+                  T_flange_tcp: Matrix4, limits: ToolLimits | None = None, blend_tolerance_mm: float = 0.0,
+                  ) -> Motion:
+    """TCP ``movel`` moves from ``start_tcp`` through ``targets`` = (pose, speed mm/s, accel mm/s², blend mm).
 
-    Waypoints with a non-zero blend radius are passed through without stopping: consecutive segments
-    joined by blends form one leg, run at the slowest speed and acceleration among them.
+    Timed by ``mocks.trajectory.plan_trajectory``: blended waypoints are passed on the blend's parabola at
+    the speed its curvature allows, the others stopped at.
+
+    Raises:
+        OverlappingBlendsError: a blend exceeds half of a segment it joins (beyond ``blend_tolerance_mm``).
     """
-    legs: list[Leg] = []
-    run = [np.asarray(start_tcp, float)]
-    speeds: list[float] = []
-    accels: list[float] = []
-    for k, (pose, speed, accel, blend) in enumerate(targets):
-        run.append(np.asarray(pose, float))
-        speeds.append(speed)
-        accels.append(accel)
-        last = k == len(targets) - 1
-        if blend <= 0 or last:
-            curve = PolylineCurve(run)
-            legs.append(Leg(curve, Trapezoid(curve.length, min(speeds), min(accels))))
-            run, speeds, accels = [run[-1]], [], []
-    return Motion(legs, t0, T_flange_tcp, "linear")
+    waypoints = [Waypoint(np.asarray(T, dtype=float), float(v), float(a), float(r)) for T, v, a, r in targets]
+    trajectory = plan_trajectory(np.asarray(start_tcp, dtype=float), waypoints, limits or ToolLimits(),
+                                 blend_tolerance_mm=blend_tolerance_mm)
+    return Motion([TrajectoryLeg(trajectory)], t0, T_flange_tcp, "linear")

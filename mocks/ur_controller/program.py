@@ -23,7 +23,6 @@ checks that when a path starts (``check_blends``).
 
 from __future__ import annotations
 
-import itertools
 import re
 import threading
 import time
@@ -34,9 +33,11 @@ import numpy as np
 from calibration.transforms import invert
 from drivers.ur_codes import RuntimeState
 from drivers.ur_units import m_to_mm, pose_from_ur, pose_to_ur
+from mocks.trajectory import OverlappingBlendsError, fitted_blends
 from mocks.ur_controller.kinematics import flange_from_joints, joints_from_flange
 from mocks.ur_controller.model import RobotModel
 from mocks.ur_controller.motion import JointCurve, Leg, Motion, Trapezoid, linear_motion
+from motion.waypoint import Waypoint
 
 CYCLE_S = 0.002  # one controller cycle (URScript sync()), wall-clock
 
@@ -111,15 +112,14 @@ def check_blends(start_tcp: np.ndarray, targets: list[tuple[np.ndarray, float, f
     """Why a linear path with blends would stop the program (None if it would not).
 
     ``targets`` are (T_base_tcp 4x4 mm, speed, accel, blend mm); the blend of the last waypoint is
-    ignored (the path ends at rest). A blend may use at most half of each segment it joins.
+    ignored (the path ends at rest). A blend may use at most half of each segment it joins (the rule of
+    ``mocks.trajectory.fitted_blends``, with ``BLEND_TOLERANCE_MM`` for the client's rounding).
     """
-    points = [np.asarray(start_tcp)[:3, 3], *(np.asarray(T)[:3, 3] for T, *_ in targets)]
-    lengths = [float(np.linalg.norm(b - a)) for a, b in itertools.pairwise(points)]
-    for k, (_, _, _, blend) in enumerate(targets[:-1]):
-        limit = 0.5 * min(lengths[k], lengths[k + 1])
-        if blend > limit + BLEND_TOLERANCE_MM:
-            return (f"overlapping blends: the blend radius {blend:.2f} mm at waypoint {k} exceeds half of an "
-                    f"adjacent segment ({lengths[k]:.2f} mm before, {lengths[k + 1]:.2f} mm after)")
+    waypoints = [Waypoint(np.asarray(T, dtype=float), float(v), float(a), float(r)) for T, v, a, r in targets]
+    try:
+        fitted_blends(np.asarray(start_tcp, dtype=float), waypoints, BLEND_TOLERANCE_MM)
+    except OverlappingBlendsError as exc:
+        return str(exc)
     return None
 
 
@@ -234,8 +234,9 @@ class ControlProgram(threading.Thread):
     def _start_linear(self, T_tcp_target: np.ndarray, speed: float, accel: float, blend: float = 0.0) -> bool:
         offset = self.model.T_flange_tcp
         speed = self._limited(speed)
+        limits = self.model.config.tool_limits
         return self.model.start_motion(
-            lambda start, t0, off: linear_motion(start, [(T_tcp_target, speed, accel, blend)], t0, off),
+            lambda start, t0, off: linear_motion(start, [(T_tcp_target, speed, accel, blend)], t0, off, limits),
             [T_tcp_target @ invert(offset)])
 
     def _start_joint(self, q_target: np.ndarray, speed: float, accel: float) -> bool:
@@ -267,8 +268,9 @@ class ControlProgram(threading.Thread):
         if overlap is not None:
             self.model.fail_program(overlap)
             return False
+        limits = self.model.config.tool_limits
         return self.model.start_motion(
-            lambda start, t0, off: linear_motion(start, targets, t0, off),
+            lambda start, t0, off: linear_motion(start, targets, t0, off, limits, BLEND_TOLERANCE_MM),
             [T @ invert(offset) for T, *_ in targets])
 
     def _begin_move(self, run_async: bool) -> None:
