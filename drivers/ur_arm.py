@@ -27,9 +27,10 @@ from numpy.typing import NDArray
 from calibration.transforms import invert, rotation_angle_deg
 from drivers.connection import released_on_failure
 from drivers.errors import ArmFault
-from drivers.ports import ArmStatus, Tool
+from drivers.ports import ArmStatus, Contact, Tool
 from drivers.ur_checks import blocks_motion, is_steady
 from drivers.ur_codes import robot_mode_name, safety_mode_name
+from drivers.ur_contact import ContactMover, ContactUnsupportedError
 from drivers.ur_link import URLink
 from drivers.ur_motion import MotionSupervisor
 from drivers.ur_readiness import Readiness
@@ -41,7 +42,7 @@ from motion.waypoint import Waypoint
 log = logging.getLogger(__name__)
 
 DEVICE = "arm"
-__all__ = ["ReachSphere", "URArm"]
+__all__ = ["ContactUnsupportedError", "ReachSphere", "URArm"]
 
 
 class URArm:
@@ -100,6 +101,7 @@ class URArm:
             position_tolerance_mm=position_tolerance_mm, angle_tolerance_deg=angle_tolerance_deg,
             settle_timeout_s=settle_timeout_s, stop_decel_mm_s2=stop_decel_mm_s2,
             path_start_timeout_s=path_start_timeout_s)
+        self._contact = ContactMover(self._link, self._stream, self._readiness, self._motion)
 
     # ----- connection ------------------------------------------------------------------------------------
     def __enter__(self) -> Self:
@@ -229,6 +231,32 @@ class URArm:
             DeviceNotConnectedError.
         """
         self._motion.path(waypoints)
+
+    def move_until_contact(self, T_base_tcp_end: NDArray[np.float64], speed_mm_s: float,
+                           accel_mm_s2: float) -> Contact:
+        """Move the TCP straight towards ``T_base_tcp_end`` (4x4, mm) at mm/s and mm/s², ending at the first
+        contact (``ContactSensingArm``); blocks until the arm is still. ``Contact.T_base_tcp`` is where it
+        rests: on a contact, where the contact began (the controller moves back there after braking).
+
+        Uses ur_rtde's contact detection with an ordinary ``moveL``, so the travel never passes the end
+        pose (see ``drivers.ur_contact``). Not resumed after a dropped link.
+
+        Raises:
+            ContactUnsupportedError: a CB3, or PolyScope before 5.4: no contact detection; nothing moved.
+            ValueError: a bad target, speed or acceleration, or the TCP is already at the end pose.
+            ReachError, ProtectiveStopError, EmergencyStopError, ArmFault, DeviceTimeoutError,
+            DeviceNotConnectedError: as ``move_linear``.
+        """
+        return self._contact.move_until_contact(T_base_tcp_end, speed_mm_s, accel_mm_s2)
+
+    @property
+    def supports_contact(self) -> bool:
+        """Whether this controller can end a move on contact (an e-Series on PolyScope 5.4 or later).
+
+        Raises:
+            DeviceNotConnectedError: the dashboard cannot be reached to ask.
+        """
+        return self._contact.supports_contact()
 
     def stop(self) -> None:
         """Decelerate to rest (stopL) and return once stopped; a no-op if the control script is not running.

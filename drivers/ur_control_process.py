@@ -27,7 +27,7 @@ from typing import Any
 ALLOWED_CALLS = frozenset({
     "moveL", "moveJ", "stopL", "stopJ", "setTcp", "getTCPOffset", "teachMode", "endTeachMode",
     "isProgramRunning", "isConnected", "reuploadScript", "isSteady", "stopScript", "disconnect",
-    "getAsyncOperationProgress",
+    "getAsyncOperationProgress", "startContactDetection", "stopContactDetection", "readContactDetection",
 })
 
 

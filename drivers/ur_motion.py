@@ -90,7 +90,7 @@ class MotionSupervisor:
         """A straight-line move; resumed once after a dropped link (it stays on its line)."""
         check_motion_limits(speed_mm_s, accel_mm_s2, 0.0)
         target = pose_to_ur(T_base_tcp)
-        self._check_reach([T_base_tcp])
+        self.check_targets([T_base_tcp])
         estimate = segment_time(self._tcp_pose(), T_base_tcp, speed_mm_s, accel_mm_s2)
 
         def start() -> bool:
@@ -112,7 +112,7 @@ class MotionSupervisor:
             raise ValueError("a path needs at least one waypoint")
         for wp in waypoints:
             check_motion_limits(wp.speed_mm_s, wp.accel_mm_s2, wp.blend_mm)
-        self._check_reach([wp.T_base_tcp for wp in waypoints])
+        self.check_targets([wp.T_base_tcp for wp in waypoints])
         receive = self._stream.sample()
         previous = pose_from_ur(receive.getActualTCPPose())
         # The controller measures the first segment from its set-point, not from where the arm reports it is.
@@ -155,7 +155,8 @@ class MotionSupervisor:
     def _tcp_pose(self) -> NDArray[np.float64]:
         return pose_from_ur(self._stream.sample().getActualTCPPose())
 
-    def _check_reach(self, targets_tcp: Sequence[NDArray[np.float64]]) -> None:
+    def check_targets(self, targets_tcp: Sequence[NDArray[np.float64]]) -> None:
+        """Raise ReachError for a TCP target (4x4, mm) whose flange lies beyond the reach, if one is set."""
         if self.reach is not None:
             offset = self._T_flange_tcp()
             check_reach(self.reach, targets_tcp, offset if offset is not None else np.eye(4))

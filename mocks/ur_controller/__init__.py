@@ -136,9 +136,13 @@ def free_loopback_host(control_port: int = DEFAULT_CONTROL_PORT, rng: random.Ran
 
 
 def controller_args(*, T_base_flange: ArrayLike | None = None, reach_mm: float | None = None,
-                    shoulder_mm: Sequence[float] | None = None, start_mode: str | None = None) -> list[str]:
-    """Command-line flags for the fake's start pose (4x4, mm), reach sphere and robot mode."""
+                    shoulder_mm: Sequence[float] | None = None, start_mode: str | None = None,
+                    contact_surface: str | os.PathLike[str] | None = None) -> list[str]:
+    """Command-line flags for the fake's start pose (4x4, mm), reach sphere, robot mode and contact surface
+    (a JSON file, see ``mocks.ur_controller.contact_surface.ContactSurface.write``)."""
     args: list[str] = []
+    if contact_surface is not None:
+        args += ["--contact-surface", os.fspath(contact_surface)]
     if T_base_flange is not None:
         x, y, z, rx, ry, rz = pose_to_ur(T_base_flange)
         args += ["--initial-pose", f"{x * 1000:.6f},{y * 1000:.6f},{z * 1000:.6f},{rx:.12f},{ry:.12f},{rz:.12f}"]

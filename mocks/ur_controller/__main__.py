@@ -2,7 +2,7 @@
 
 Prints one line ``READY <host> control_port=<P> control_host=<H>`` on stdout once every port listens,
 so a parent process can wait for it instead of sleeping. Exits 98 if a port on that address is taken,
-2 if the address is not loopback and ``--allow-remote`` was not given.
+2 if the address is not loopback and ``--allow-remote`` was not given, or a contact-surface file is bad.
 """
 
 from __future__ import annotations
@@ -19,6 +19,8 @@ import numpy as np
 
 from drivers.ur_codes import RobotMode
 from drivers.ur_units import pose_from_ur
+from mocks.trajectory import ToolLimits
+from mocks.ur_controller.contact_surface import ContactSurface
 from mocks.ur_controller.controller import DEFAULT_CONTROL_PORT, FakeController
 from mocks.ur_controller.kinematics import ReachLimit
 from mocks.ur_controller.model import ModelConfig, RobotModel, default_flange_pose
@@ -62,6 +64,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--repeatability-mm", type=float, default=0.03,
                    help="each move settles within +-this of its target per axis (0: exact poses)")
     p.add_argument("--noise-seed", type=int, default=None, help="seed of the pose and speed noise")
+    p.add_argument("--angular-speed-rad-s", type=float, default=1.0,
+                   help="the tool's angular speed limit in linear moves (rad/s)")
+    p.add_argument("--angular-accel-rad-s2", type=float, default=2.0,
+                   help="the tool's angular acceleration limit in linear moves (rad/s^2)")
+    p.add_argument("--contact-surface", default=None, metavar="FILE",
+                   help="JSON file of what the tool can touch (base frame, mm; see docs/ur-fake-controller.md); "
+                        "contact detection stops the TCP on it")
     p.add_argument("--exit-with-parent", action="store_true",
                    help="shut down when stdin reaches end of file (the parent process died or closed it)")
     return p
@@ -82,6 +91,12 @@ def main(argv: list[str] | None = None) -> int:
     else:
         x, y, z, rx, ry, rz = args.initial_pose
         T = pose_from_ur([x / 1000.0, y / 1000.0, z / 1000.0, rx, ry, rz])
+    try:
+        surface = None if args.contact_surface is None else ContactSurface.read(args.contact_surface)
+        limits = ToolLimits(args.angular_speed_rad_s, args.angular_accel_rad_s2)
+    except (OSError, ValueError) as exc:
+        print(f"cannot start: {exc}", file=sys.stderr)
+        return 2
     config = ModelConfig(
         T_base_flange=np.asarray(T),
         reach=ReachLimit((args.shoulder_mm[0], args.shoulder_mm[1], args.shoulder_mm[2]), args.reach_mm),
@@ -94,6 +109,8 @@ def main(argv: list[str] | None = None) -> int:
         reduced_tcp_speed_mm_s=args.reduced_speed_mm_s,
         noise=NoiseModel(repeatability_mm=args.repeatability_mm),
         noise_seed=args.noise_seed,
+        tool_limits=limits,
+        contact_surface=surface,
     )
     try:
         controller = FakeController(args.host, RobotModel(config), args.control_port,

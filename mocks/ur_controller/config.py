@@ -10,6 +10,7 @@ from numpy.typing import NDArray
 
 from drivers.ur_codes import RobotMode
 from mocks.trajectory import ToolLimits
+from mocks.ur_controller.contact_surface import ContactSurface
 from mocks.ur_controller.kinematics import ReachLimit
 from mocks.ur_controller.rtde_view import NoiseModel
 
@@ -39,6 +40,7 @@ class ModelConfig:
     ``reduced_tcp_speed_mm_s`` caps the TCP speed of moves started in REDUCED mode (UR's default
     reduced limit). ``noise`` is the arm's measurement noise; ``noise_seed`` makes it repeatable.
     ``tool_limits`` are the tool's angular speed and acceleration limits of linear moves.
+    ``contact_surface`` is what the tool can touch (None: nothing, contact moves never stop on contact).
     """
 
     T_base_flange: Matrix4
@@ -55,6 +57,13 @@ class ModelConfig:
     noise: NoiseModel = field(default_factory=NoiseModel)
     noise_seed: int | None = None
     tool_limits: ToolLimits = field(default_factory=ToolLimits)
+    contact_surface: ContactSurface | None = None
+
+    @property
+    def supports_contact(self) -> bool:
+        """Whether the control script has contact detection: ur_rtde keeps ``tool_contact`` for 5.4+."""
+        major, minor = (int(v) for v in self.polyscope_version.split(".")[:2])
+        return (major, minor) >= (5, 4)
 
 
 def default_flange_pose() -> Matrix4:

@@ -125,6 +125,7 @@ def describe(controller: FakeController) -> dict[str, Any]:
             "log": list(m.log)[-20:],
             "connections": controller.connection_counts(),
             "register_offset": controller.register_offset(),
+            "contact": m.contact_state(),
         }
 
 

@@ -16,6 +16,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -25,7 +26,8 @@ from calibration.transforms import invert
 from drivers.ur_codes import MOTION_SAFETY_MODES, RobotMode, RuntimeState, SafetyMode
 from mocks.ur_controller import safety
 from mocks.ur_controller.config import ModelConfig, SimClock, default_flange_pose
-from mocks.ur_controller.motion import Motion
+from mocks.ur_controller.contact import find_touch, touch_legs
+from mocks.ur_controller.motion import Motion, TrajectoryLeg
 from mocks.ur_controller.rtde_view import (
     CONSTANT_VALUES,
     SPEED_DT_S,
@@ -41,6 +43,21 @@ Matrix4 = NDArray[np.float64]
 
 _OUT_INT_NAMES = [f"output_int_register_{i}" for i in range(48)]
 _OUT_DOUBLE_NAMES = [f"output_double_register_{i}" for i in range(48)]
+
+
+@dataclass
+class ContactWatch:
+    """ur_rtde's contact-detection thread: ``armed`` until a contact or ``stopContactDetection``.
+
+    ``detected_at`` (simulated s) is when the current motion will detect (or detected) a contact;
+    ``step_back`` is what the script reports from then on. ``untouched`` is the motion as it would run
+    without the contact, restored if detection is stopped before the contact happens.
+    """
+
+    armed: bool = True
+    detected_at: float | None = None
+    step_back: int = 0
+    untouched: Motion | None = None
 
 
 class RobotModel:
@@ -74,6 +91,8 @@ class RobotModel:
         self._offset_to = config.noise.settle_offset(self._rng)
         self._snapshot: tuple[float, dict[str, Any]] | None = None
         self._static_part: dict[str, Any] | None = None  # pose-derived values while nothing moves
+        self._contact: ContactWatch | None = None
+        self._touch_rng = np.random.default_rng(None if config.noise_seed is None else config.noise_seed + 1)
 
     # ----- time and pose ---------------------------------------------------------------------------
     def _invalidate(self) -> None:
@@ -90,6 +109,10 @@ class RobotModel:
         return safety.rule(self.safety_status).mode
 
     def _advance(self, t: float) -> None:
+        watch = self._contact
+        if watch is not None and watch.armed and watch.detected_at is not None and t >= watch.detected_at:
+            watch.armed = False  # the script's contact thread ends once it has seen the contact
+            self.log.append(f"contact detected (step back {watch.step_back})")
         if self._motion is not None and self._motion.done(t):
             self._flange = self._motion.tcp_pose(t) @ invert(self._motion.T_flange_tcp)
             self._motion = None
@@ -176,6 +199,7 @@ class RobotModel:
             self._offset_from = self._offset_at(t)
             self._motion = build(start_tcp, t, self._T_flange_tcp.copy())
             self._offset_to = self.config.noise.settle_offset(self._rng)
+            self._watch_for_contact(t)
             self.log.append(f"motion {self._motion.kind} for {self._motion.t_end - t:.3f} s")
             return True
 
@@ -186,6 +210,81 @@ class RobotModel:
             self._advance(t)
             if self._motion is not None:
                 self._motion = self._motion.stopped(t, decel)
+                self._watch_for_contact(t)
+
+    # ----- contact detection (ur_rtde's startContactDetection / readContactDetection / stop...) -------------
+    def _watch_for_contact(self, t: float) -> None:
+        """Make the motion just set end on the contact surface if the armed watch would see a contact
+        (callers hold the lock). A contact already detected stays detected."""
+        watch, motion, surface = self._contact, self._motion, self.config.contact_surface
+        if watch is None or not watch.armed or surface is None:
+            return
+        if watch.detected_at is not None and watch.detected_at <= t:
+            return
+        watch.detected_at, watch.step_back, watch.untouched = None, 0, None
+        if motion is None or len(motion.legs) != 1 or not isinstance(motion.legs[0], TrajectoryLeg):
+            return  # joint moves are not checked against the surface
+        trajectory = motion.legs[0].trajectory
+        touch = find_touch(trajectory, surface, self._touch_rng, t_from=max(t - motion.t0, 0.0))
+        if touch is None:
+            return
+        watch.untouched = motion
+        watch.detected_at = motion.t0 + touch.t_detect
+        watch.step_back = touch.step_back
+        self._motion = Motion(touch_legs(trajectory, touch, surface, self._touch_rng), motion.t0,
+                              motion.T_flange_tcp, motion.kind + "+contact")
+        self.log.append(f"contact ahead at {np.round(touch.p_entry, 2).tolist()} mm, detected at "
+                        f"t={watch.detected_at:.3f} s")
+
+    def start_contact_detection(self) -> bool:
+        """Arm the watch (a new one replaces the old); False on a controller without it (before 5.4)."""
+        with self.lock:
+            self._invalidate()
+            if not self.config.supports_contact:
+                self.log.append(f"contact detection needs PolyScope 5.4 or later, not "
+                                f"{self.config.polyscope_version}: the script has no tool_contact")
+                return False
+            t = self.now()
+            self._advance(t)
+            if self._contact is not None and self._contact.untouched is not None and self._contact.armed:
+                self._motion = self._contact.untouched
+            self._contact = ContactWatch()
+            self._watch_for_contact(t)
+            self.log.append("contact detection started")
+            return True
+
+    def read_contact_detection(self) -> int:
+        """The watch's step-back count: > 0 once a contact was detected, else 0."""
+        with self.lock:
+            t = self.now()
+            self._advance(t)
+            watch = self._contact
+            if watch is None or watch.detected_at is None or t < watch.detected_at:
+                return 0
+            return watch.step_back
+
+    def stop_contact_detection(self) -> int:
+        """Disarm the watch; returns what ``read_contact_detection`` would. A contact that has not
+        happened yet no longer ends the motion."""
+        with self.lock:
+            self._invalidate()
+            result = self.read_contact_detection()
+            watch = self._contact
+            if watch is not None and watch.armed and watch.untouched is not None and result == 0:
+                self._motion = watch.untouched
+            if watch is not None:
+                watch.armed = False
+            self.log.append(f"contact detection stopped (step back {result})")
+            return result
+
+    def contact_state(self) -> dict[str, Any]:
+        """The watch for the fault port's ``state``: armed, detected, and when (simulated s)."""
+        with self.lock:
+            watch = self._contact
+            if watch is None:
+                return {"armed": False, "detected": False}
+            return {"armed": watch.armed, "detected": self.read_contact_detection() > 0,
+                    "detected_at": watch.detected_at, "step_back": watch.step_back}
 
     def fail_program(self, error: str) -> None:
         """A runtime error in the program (PolyScope's popup): it stops, and so does the arm."""
@@ -212,6 +311,7 @@ class RobotModel:
                 self._motion = None
             else:
                 self._motion = self._motion.stopped(t, new.stop_decel_mm_s2)
+                self._watch_for_contact(t)
         if new.program == "stopped" and self.runtime_state in (RuntimeState.PLAYING, RuntimeState.PAUSED):
             self.runtime_state = RuntimeState.STOPPED
             self.program_generation += 1

@@ -10,6 +10,9 @@ the same RTDE registers:
 * ``output_int_register_1``, ``output_double_register_0..5``: results;
 * ``output_int_register_2``: async progress (op id bits 24-30, counter 16-22, running bit 15).
 
+Contact detection (commands 62 start, 63 stop, 64 read; PolyScope 5.4+) is the script's contact
+thread: see ``mocks.ur_controller.contact``. ``moveUntilContact`` (51) is not simulated.
+
 From the script text we take only two things: the register offset (0, or 24 with
 ``FLAG_UPPER_RANGE_REGISTERS``) and the path that ``moveL(path)`` injects after ``# inject move path``
 (tab-indented lines, up to the first line that is not). Anything the fake cannot read there, or a
@@ -46,6 +49,7 @@ TEACH_MODE, END_TEACH_MODE = 18, 19
 SET_TCP, PROTECTIVE_STOP, STOPL, STOPJ, GET_TCP_OFFSET = 29, 31, 33, 34, 40
 MOVE_PATH, IS_STEADY, FREEDRIVE_MODE, END_FREEDRIVE_MODE = 45, 47, 52, 53
 GET_ACTUAL_TOOL_FLANGE_POSE, WATCHDOG, STOP_SCRIPT = 58, 99, 255
+START_CONTACT_DETECTION, STOP_CONTACT_DETECTION, READ_CONTACT_DETECTION = 62, 63, 64
 # The script answers these at once and stays ready (real-time commands: servo, speed, force, ...).
 REALTIME_COMMANDS = frozenset({6, 9, 10, 11, 24, 25, 26, 27, 38, GET_ACTUAL_TOOL_FLANGE_POSE, 66, 67, 68, 69, 70, 71,
                                WATCHDOG})
@@ -334,6 +338,13 @@ class ControlProgram(threading.Thread):
             self._set_doubles(pose_to_ur(model.flange_pose()))
         elif cmd == IS_STEADY:
             self._set_int(1, 0 if model.moving() else 1)
+        elif cmd == START_CONTACT_DETECTION:
+            model.start_contact_detection()  # registers 0..5: the direction (the fake watches all of them)
+        elif cmd in (STOP_CONTACT_DETECTION, READ_CONTACT_DETECTION):
+            if model.config.supports_contact:  # before 5.4 the script has these lines stripped: no answer
+                step_back = (model.stop_contact_detection() if cmd == STOP_CONTACT_DETECTION
+                             else model.read_contact_detection())
+                self._set_int(1, step_back)
         elif cmd == PROTECTIVE_STOP:
             model.protective_stop("triggered by the client")
         elif cmd == STOP_SCRIPT:
