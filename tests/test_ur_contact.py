@@ -160,3 +160,12 @@ def test_a_cb3_refuses_touch_off_before_anything_moves() -> None:
             arm.move_until_contact(tool_down_pose([600.0, -100.0, 300.0]), 20.0, 500.0)
         assert cb3.state()["commands"] == before  # no command reached the controller
         assert not cb3.state()["moving"]
+
+
+def test_the_documented_example_loads() -> None:
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "ur-fake-controller.md").read_text(encoding="utf-8")
+    section = doc[doc.index("### Contact surface"):]
+    example = section[section.index("```json") + len("```json"):section.index("```", section.index("```json") + 7)]
+    surface = ContactSurface.from_json(json.loads(example))
+    assert [type(s) for s in surface.solids] == [HorizontalPlane, Cylinder, Box]
+    assert surface.touch == TouchModel()  # the documented defaults are the code's
