@@ -134,10 +134,10 @@ class _Line:
     __slots__ = ("R0", "angle", "length", "p0", "pure_rotation", "rho_length", "u", "w")
 
     def __init__(self, T0: Matrix4, T1: Matrix4) -> None:
-        self.p0 = T0[:3, 3].copy()
+        self.p0 = T0[:3, 3]
         delta = T1[:3, 3] - self.p0
-        self.length = float(math.sqrt(float(delta @ delta)))
-        self.R0 = T0[:3, :3].copy()
+        self.length = math.sqrt(float(delta @ delta))
+        self.R0 = T0[:3, :3]
         self.w = _log(self.R0.T @ T1[:3, :3])  # the turn, in the tool frame at the segment's start
         self.angle = float(math.sqrt(float(self.w @ self.w)))
         self.pure_rotation = self.length <= _EPS_MM
@@ -400,7 +400,7 @@ class Trajectory:
 def _checked(waypoints: Sequence[Waypoint]) -> None:
     for k, w in enumerate(waypoints):
         T = np.asarray(w.T_base_tcp, dtype=float)
-        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        if T.shape != (4, 4) or not math.isfinite(float(T.sum())):
             raise ValueError(f"waypoint {k}: T_base_tcp must be a finite 4x4 transform")
         if not (math.isfinite(w.speed_mm_s) and w.speed_mm_s > 0 and math.isfinite(w.accel_mm_s2)
                 and w.accel_mm_s2 > 0):
@@ -418,7 +418,10 @@ def fitted_blends(T_start: Matrix4, waypoints: Sequence[Waypoint], blend_toleran
     """
     points = [np.asarray(T_start, dtype=float)[:3, 3], *(np.asarray(w.T_base_tcp, dtype=float)[:3, 3]
                                                           for w in waypoints)]
-    lengths = [float(np.linalg.norm(b - a)) for a, b in itertools.pairwise(points)]
+    return _fit(waypoints, [math.dist(a, b) for a, b in itertools.pairwise(points)], blend_tolerance_mm)
+
+
+def _fit(waypoints: Sequence[Waypoint], lengths: list[float], blend_tolerance_mm: float) -> list[float]:
     blends = []
     for k, w in enumerate(waypoints):
         if k == len(waypoints) - 1 or w.blend_mm <= 0:
@@ -450,9 +453,9 @@ def plan_trajectory(T_start: Matrix4, waypoints: Sequence[Waypoint], limits: Too
     _checked(waypoints)
     if not waypoints:
         return Trajectory([], T0, T0)
-    blends = fitted_blends(T0, waypoints, blend_tolerance_mm)
-    poses = [T0, *(np.asarray(w.T_base_tcp, dtype=float) for w in waypoints)]
+    poses = [T0.copy(), *(np.array(w.T_base_tcp, dtype=float) for w in waypoints)]  # copies: kept by the pieces
     lines = [_Line(a, b) for a, b in itertools.pairwise(poses)]
+    blends = _fit(waypoints, [line.length for line in lines], blend_tolerance_mm)
     w_speed = limits.angular_speed_rad_s
     w_accel = limits.angular_accel_rad_s2
     # Each segment's limits on its own progress (mm, or rad when it only rotates).
