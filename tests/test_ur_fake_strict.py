@@ -186,6 +186,7 @@ def _recover(status: SafetyMode, fake: FakeControllerProcess, control: rtde_cont
 def test_a_safeguard_stop_pauses_the_program_and_its_reset_resumes_it(clients: tuple,
                                                                      fake: FakeControllerProcess) -> None:
     receive, control = clients
+    _wait(lambda: fake.state()["runtime_state"] == "PLAYING")  # the previous test's re-upload has landed
     fake.fault("safety", "SAFEGUARD_STOP")
     _wait(lambda: fake.state()["runtime_state"] == "PAUSED")
     assert _dashboard_line(fake.host, "programState") == "PAUSED rtde_control"
