@@ -10,6 +10,9 @@ the same RTDE registers:
 * ``output_int_register_1``, ``output_double_register_0..5``: results;
 * ``output_int_register_2``: async progress (op id bits 24-30, counter 16-22, running bit 15).
 
+Contact detection (commands 62 start, 63 stop, 64 read; PolyScope 5.4+) is the script's contact
+thread: see ``mocks.ur_controller.contact``. ``moveUntilContact`` (51) is not simulated.
+
 From the script text we take only two things: the register offset (0, or 24 with
 ``FLAG_UPPER_RANGE_REGISTERS``) and the path that ``moveL(path)`` injects after ``# inject move path``
 (tab-indented lines, up to the first line that is not). Anything the fake cannot read there, or a
@@ -23,7 +26,6 @@ checks that when a path starts (``check_blends``).
 
 from __future__ import annotations
 
-import itertools
 import re
 import threading
 import time
@@ -34,9 +36,11 @@ import numpy as np
 from calibration.transforms import invert
 from drivers.ur_codes import RuntimeState
 from drivers.ur_units import m_to_mm, pose_from_ur, pose_to_ur
+from mocks.trajectory import OverlappingBlendsError, fitted_blends
 from mocks.ur_controller.kinematics import flange_from_joints, joints_from_flange
 from mocks.ur_controller.model import RobotModel
 from mocks.ur_controller.motion import JointCurve, Leg, Motion, Trapezoid, linear_motion
+from motion.waypoint import Waypoint
 
 CYCLE_S = 0.002  # one controller cycle (URScript sync()), wall-clock
 
@@ -45,6 +49,7 @@ TEACH_MODE, END_TEACH_MODE = 18, 19
 SET_TCP, PROTECTIVE_STOP, STOPL, STOPJ, GET_TCP_OFFSET = 29, 31, 33, 34, 40
 MOVE_PATH, IS_STEADY, FREEDRIVE_MODE, END_FREEDRIVE_MODE = 45, 47, 52, 53
 GET_ACTUAL_TOOL_FLANGE_POSE, WATCHDOG, STOP_SCRIPT = 58, 99, 255
+START_CONTACT_DETECTION, STOP_CONTACT_DETECTION, READ_CONTACT_DETECTION = 62, 63, 64
 # The script answers these at once and stays ready (real-time commands: servo, speed, force, ...).
 REALTIME_COMMANDS = frozenset({6, 9, 10, 11, 24, 25, 26, 27, 38, GET_ACTUAL_TOOL_FLANGE_POSE, 66, 67, 68, 69, 70, 71,
                                WATCHDOG})
@@ -111,15 +116,14 @@ def check_blends(start_tcp: np.ndarray, targets: list[tuple[np.ndarray, float, f
     """Why a linear path with blends would stop the program (None if it would not).
 
     ``targets`` are (T_base_tcp 4x4 mm, speed, accel, blend mm); the blend of the last waypoint is
-    ignored (the path ends at rest). A blend may use at most half of each segment it joins.
+    ignored (the path ends at rest). A blend may use at most half of each segment it joins (the rule of
+    ``mocks.trajectory.fitted_blends``, with ``BLEND_TOLERANCE_MM`` for the client's rounding).
     """
-    points = [np.asarray(start_tcp)[:3, 3], *(np.asarray(T)[:3, 3] for T, *_ in targets)]
-    lengths = [float(np.linalg.norm(b - a)) for a, b in itertools.pairwise(points)]
-    for k, (_, _, _, blend) in enumerate(targets[:-1]):
-        limit = 0.5 * min(lengths[k], lengths[k + 1])
-        if blend > limit + BLEND_TOLERANCE_MM:
-            return (f"overlapping blends: the blend radius {blend:.2f} mm at waypoint {k} exceeds half of an "
-                    f"adjacent segment ({lengths[k]:.2f} mm before, {lengths[k + 1]:.2f} mm after)")
+    waypoints = [Waypoint(np.asarray(T, dtype=float), float(v), float(a), float(r)) for T, v, a, r in targets]
+    try:
+        fitted_blends(np.asarray(start_tcp, dtype=float), waypoints, BLEND_TOLERANCE_MM)
+    except OverlappingBlendsError as exc:
+        return str(exc)
     return None
 
 
@@ -234,8 +238,9 @@ class ControlProgram(threading.Thread):
     def _start_linear(self, T_tcp_target: np.ndarray, speed: float, accel: float, blend: float = 0.0) -> bool:
         offset = self.model.T_flange_tcp
         speed = self._limited(speed)
+        limits = self.model.config.tool_limits
         return self.model.start_motion(
-            lambda start, t0, off: linear_motion(start, [(T_tcp_target, speed, accel, blend)], t0, off),
+            lambda start, t0, off: linear_motion(start, [(T_tcp_target, speed, accel, blend)], t0, off, limits),
             [T_tcp_target @ invert(offset)])
 
     def _start_joint(self, q_target: np.ndarray, speed: float, accel: float) -> bool:
@@ -267,8 +272,9 @@ class ControlProgram(threading.Thread):
         if overlap is not None:
             self.model.fail_program(overlap)
             return False
+        limits = self.model.config.tool_limits
         return self.model.start_motion(
-            lambda start, t0, off: linear_motion(start, targets, t0, off),
+            lambda start, t0, off: linear_motion(start, targets, t0, off, limits, BLEND_TOLERANCE_MM),
             [T @ invert(offset) for T, *_ in targets])
 
     def _begin_move(self, run_async: bool) -> None:
@@ -332,6 +338,13 @@ class ControlProgram(threading.Thread):
             self._set_doubles(pose_to_ur(model.flange_pose()))
         elif cmd == IS_STEADY:
             self._set_int(1, 0 if model.moving() else 1)
+        elif cmd == START_CONTACT_DETECTION:
+            model.start_contact_detection()  # registers 0..5: the direction (the fake watches all of them)
+        elif cmd in (STOP_CONTACT_DETECTION, READ_CONTACT_DETECTION):
+            if model.config.supports_contact:  # before 5.4 the script has these lines stripped: no answer
+                step_back = (model.stop_contact_detection() if cmd == STOP_CONTACT_DETECTION
+                             else model.read_contact_detection())
+                self._set_int(1, step_back)
         elif cmd == PROTECTIVE_STOP:
             model.protective_stop("triggered by the client")
         elif cmd == STOP_SCRIPT:
