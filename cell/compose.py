@@ -67,7 +67,7 @@ def build_registry() -> DeviceRegistry:
     registry = DeviceRegistry()
     register_real_kinds(registry)
     for camera in SIM_CAMERAS:
-        registry.register("camera", camera, lambda s, ctx: _sim_world(ctx).camera(), default=True)
+        registry.register("camera", camera, lambda s, ctx: _sim_world(ctx).camera(s), default=True)
     for arm in SIM_ARMS:
         registry.register("arm", arm, lambda s, ctx: _sim_world(ctx).arm(), default=True)
     for i, gun in enumerate(SIM_GUNS):
@@ -123,9 +123,9 @@ def _clock(plugin: SimPlugin | None, arm: ArmPort) -> JobClock:
     if plugin is None:
         start = time.monotonic()
         return JobClock("wall", lambda: time.monotonic() - start)
-    sim_now = plugin.clock()
+    sim_now, advance = plugin.clock(), plugin.cell.clock.advance
     if plugin.cell.arm is not None:
-        return JobClock("sim", sim_now)
+        return JobClock("sim", sim_now, advance, advance)
     arm_start = arm.status().time_s  # a real driver on a fake controller: its clock runs the motion
     last = [0.0]
 
@@ -135,7 +135,7 @@ def _clock(plugin: SimPlugin | None, arm: ArmPort) -> JobClock:
             last[0] = arm.status().time_s - arm_start
         return sim_now() + last[0]
 
-    return JobClock("sim", now)
+    return JobClock("sim", now, advance, advance)
 
 
 def _site(config: CellConfig, plugin: SimPlugin | None) -> Site:

@@ -6,6 +6,7 @@ summary) sees only this, never which kinds of device or whether a simulator is b
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Literal, Protocol
@@ -26,10 +27,17 @@ class TieInspector(Protocol):
 
 @dataclass(frozen=True)
 class JobClock:
-    """The job's time (s): simulated time when a simulator keeps it, else the wall clock since start."""
+    """The job's time (s): simulated time when a simulator keeps it, else the wall clock since start.
+
+    ``wait(s)`` lets time pass on purpose (the arm settling before a frame): a sleep on the wall clock, an
+    advance of simulated time. ``charge(s)`` books software time that held up the cell (detection,
+    planning, the journal) on a simulated clock, which would otherwise not see it; on the wall clock it
+    has passed already."""
 
     name: Literal["sim", "wall"]
     now: Callable[[], float]
+    wait: Callable[[float], None] = time.sleep
+    charge: Callable[[float], None] = lambda seconds: None
 
 
 @dataclass(frozen=True)

@@ -202,7 +202,8 @@ def runner_settings(config: CellConfig) -> RunnerSettings:
         travel=MoveProfile(motion.travel_speed_mm_s, motion.travel_accel_mm_s2),
         touch_off=TouchOff(start_above_mm=motion.touch_off_start_mm, overtravel_mm=motion.touch_off_overtravel_mm,
                            speed_mm_s=motion.touch_off_speed_mm_s, drift_limit_mm=motion.contact_drift_limit_mm)
-        if motion.touch_off else None)
+        if motion.touch_off else None,
+        settle_s=config.camera.settle_s)
 
 
 def tie_planner(config: CellConfig) -> TiePathPlanner:
@@ -246,7 +247,7 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
             # Vision reports every crossing it sees; the runner's clearance check skips, with a reason, those
             # the gun's nose has no room for.
             detect=lambda capture: detect_capture(capture, method), settings=settings,
-            clock=devices.clock.now, inspector=devices.inspector or _inspector(operator), operator=operator,
+            clock=devices.clock, inspector=devices.inspector or _inspector(operator), operator=operator,
             evaluation=devices.evaluation, mat_top_z_mm=devices.site.mat_top_z_mm)
         with terminate_on_signals():
             state = runner.run()

@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from calibration.calibration_file import CellCalibration
 from cell.acceptance import AcceptanceRules, KnownCrossing, SeenCrossings, accept_crossings, obstruction_reason
-from cell.devices import TieInspector
+from cell.devices import JobClock, TieInspector
 from cell.evaluation import EvaluationPort
 from cell.frame_checks import FrameLimits, depth_bias_reason, stale_reason, torn_reason
 from cell.guarded_arm import GuardedArm
@@ -95,6 +95,7 @@ class RunnerSettings:
     clearance: ClearanceParams = field(default_factory=ClearanceParams)
     travel: MoveProfile = field(default_factory=MoveProfile)
     touch_off: TouchOff | None = None
+    settle_s: float = 0.25
 
 
 @dataclass
@@ -119,7 +120,7 @@ class JobRunner:
     def __init__(self, *, camera: CameraPort, arm: GuardedArm, gun: GunPort, calibration: CellCalibration,
                  stations: Sequence[Station], planner: TiePlanner, detect: Callable[[Capture], Detection],
                  journal: Journal, recorder: Recorder, run_dir: Path, settings: RunnerSettings,
-                 clock: Callable[[], float], inspector: TieInspector, progress: ProgressSink | None = None,
+                 clock: JobClock, inspector: TieInspector, progress: ProgressSink | None = None,
                  operator: Operator | None = None, evaluation: EvaluationPort | None = None,
                  mat_top_z_mm: float | None = None) -> None:
         self.camera, self.arm, self.gun = camera, arm, gun
@@ -188,7 +189,9 @@ class JobRunner:
     def _step_or_recover(self) -> None:
         """One step; a pause or a protective stop goes to the operator, who may let the job go on."""
         try:
-            self.machine.fire(*self._handlers[self.machine.state]())
+            with self._software_on_the_clock():
+                step = self._handlers[self.machine.state]()
+            self.machine.fire(*step)
         except KeyboardInterrupt:
             self._make_safe()
             self.machine.fire(Event.PAUSE, "operator interrupt: arm stopped")
@@ -264,6 +267,7 @@ class JobRunner:
             self.recorder.arm_path(waypoints)
             self.arm.move_path(waypoints)
             self._at_tie = None
+            self.clock.wait(self.settings.settle_s)  # the camera's mount stops ringing before the frame
             raw = self.camera.capture()
             T_base_flange = self.arm.flange_pose()
         sidecars = self.evaluation.capture_sidecars() if self.evaluation is not None else {}
@@ -504,6 +508,15 @@ class JobRunner:
         while (base / f"station_{station:02d}_{n}").exists():
             n += 1
         return base / f"station_{station:02d}_{n}"
+
+    @contextlib.contextmanager
+    def _software_on_the_clock(self) -> Iterator[None]:
+        """The step's own computing (not its device calls) held the cell up: book it on the job's clock."""
+        t0, device0 = time.perf_counter(), self.stats.device_s
+        try:
+            yield
+        finally:
+            self.clock.charge(max(0.0, time.perf_counter() - t0 - (self.stats.device_s - device0)))
 
     @contextlib.contextmanager
     def _device(self) -> Iterator[None]:

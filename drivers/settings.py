@@ -45,9 +45,12 @@ class DeviceSettings(Settings):
 
 # -- cameras ---------------------------------------------------------------------------------------
 class CameraSettings(DeviceSettings):
-    """``timeout_s``: how long a capture may wait for its frame before the camera counts as failed."""
+    """``timeout_s``: how long a capture may wait for its frame before the camera counts as failed;
+    ``settle_s``: how long the cell waits after the arm stops before it takes a frame (the camera's
+    mount rings for a moment after a move; a UR10e's settles in about a quarter of a second)."""
 
     timeout_s: Positive = 3.0
+    settle_s: NonNegative = 0.25
 
 
 class OakCameraSettings(CameraSettings):

@@ -26,6 +26,7 @@ from drivers.settings import (
     CameraSettings,
     GunSettings,
     McuGunSettings,
+    NonNegative,
     Positive,
     RelayGunSettings,
     Settings,
@@ -84,8 +85,12 @@ class SimWorldSettings(Settings):
 
 
 class SimCameraSettings(CameraSettings):
+    """The simulated ToF: ``exposure_s`` is how long a frame takes on the simulated clock (integration
+    and read-out of an OAK ToF frame at 10 fps)."""
+
     physical: ClassVar[bool] = False
     kind: Literal["sim"] = "sim"
+    exposure_s: NonNegative = 0.1
 
 
 class SimArmSettings(ArmSettings):
@@ -131,7 +136,8 @@ class SimPlugin:
         self.dice = None if plan.empty else FaultDice(
             plan, (len(self.cell.world.ties), int(self.cell.world.sim_time_s * 1000)), log_dir=Path(run_dir))
 
-    def camera(self) -> Any:
+    def camera(self, settings: SimCameraSettings) -> Any:
+        self.cell.camera.exposure_s = settings.exposure_s
         return self.cell.camera if self.dice is None else FaultyCamera(self.cell.camera, self.dice)
 
     def arm(self) -> Any:

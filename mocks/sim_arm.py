@@ -36,6 +36,7 @@ from drivers.ports import ArmStatus, Contact, Tool
 from mocks.mat_surface import ContactSurface
 from mocks.rig import SimRig
 from mocks.sim_clock import SimClock
+from mocks.trajectory import ToolLimits, plan_trajectory
 from motion.move_cost import MoveProfile, move_time_s
 from motion.ur_kinematics import (
     CELL_REFERENCE_JOINTS_RAD,
@@ -157,7 +158,8 @@ class SimArm:
         self.move_path([Waypoint(np.asarray(T_base_tcp, dtype=float), speed_mm_s, accel_mm_s2, 0.0)])
 
     def move_path(self, waypoints: Sequence[Waypoint]) -> None:
-        """Run the path; blended corners are not stopped at, so a blended run is timed as one move.
+        """Run the path, timed as a UR controller runs it (``mocks.trajectory``: blends, corner speeds,
+        acceleration and angular limits).
 
         Raises:
             ProtectiveStopError: a target or the path to it is out of reach (nothing moves), or a stop is on.
@@ -172,19 +174,12 @@ class SimArm:
             q = self._solve_path(start, target, q)
             joints.append(q)
             start = target
-        run_length, run_angle, start = 0.0, 0.0, self._T_base_flange
-        for w, target, q in zip(waypoints, targets, joints, strict=True):
-            run_length += float(np.linalg.norm(target[:3, 3] - start[:3, 3]))
-            run_angle += np.radians(rotation_angle_deg(start[:3, :3], target[:3, :3]))
-            start = target
-            if w.blend_mm <= 0.0 or w is waypoints[-1]:
-                duration = max(
-                    float(move_time_s(run_length, MoveProfile(w.speed_mm_s, w.accel_mm_s2))),
-                    float(move_time_s(run_angle, MoveProfile(ANGULAR_SPEED_RAD_S, ANGULAR_ACCEL_RAD_S2))),
-                )
-                self._clock.advance(duration)
-                run_length, run_angle = 0.0, 0.0
-            self._set_joints(q, scatter=True)
+        # The controller's own timing of the blended path (blends, corner speeds, angular limits), not the
+        # planner's estimate.
+        trajectory = plan_trajectory(self._T_base_flange @ self._T_flange_tcp, waypoints,
+                                     ToolLimits(ANGULAR_SPEED_RAD_S, ANGULAR_ACCEL_RAD_S2), blend_tolerance_mm=0.1)
+        self._clock.advance(trajectory.duration_s)
+        self._set_joints(joints[-1], scatter=True)
 
     def move_until_contact(self, T_base_tcp_end: NDArray[np.float64], speed_mm_s: float,
                            accel_mm_s2: float) -> Contact:

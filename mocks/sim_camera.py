@@ -64,12 +64,14 @@ class SimCamera:
         clock: returns the timestamp (s) for a capture; the sim's clock.
         seed: seeds the sensor noise, so a run is reproducible.
         errors: the world's systematic errors; the camera applies their depth part (None: ideal).
+        advance, exposure_s: each frame takes ``exposure_s`` of the sim's clock, which ``advance`` moves on.
     """
 
     def __init__(self, scene: SceneRenderer, flange_pose: Callable[[], NDArray[np.float64]],
                  T_flange_camera: NDArray[np.float64], intrinsics: CameraIntrinsics,
                  serial: str = SIM_CAMERA_SERIAL, clock: Callable[[], float] | None = None,
-                 seed: int = 0, errors: SimErrors | None = None) -> None:
+                 seed: int = 0, errors: SimErrors | None = None,
+                 advance: Callable[[float], None] | None = None, exposure_s: float = 0.0) -> None:
         T = np.asarray(T_flange_camera, dtype=np.float64)
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ValueError(f"T_flange_camera must be a finite 4x4 matrix, got shape {T.shape}")
@@ -79,6 +81,8 @@ class SimCamera:
         self._intrinsics = intrinsics
         self._serial = serial
         self._clock = clock if clock is not None else (lambda: 0.0)
+        self._advance = advance
+        self.exposure_s = exposure_s
         self._seed = seed
         self._tof = ToFDepthModel(errors if errors is not None else SimErrors.ideal())
         self._rng: np.random.Generator | None = None
@@ -109,6 +113,8 @@ class SimCamera:
         """
         if self._rng is None:
             raise DeviceNotConnectedError("camera", f"sim camera {self._serial} is not open (use it in a with block)")
+        if self._advance is not None and self.exposure_s > 0:
+            self._advance(self.exposure_s)  # a frame takes its integration and read-out on the clock
         T_base_flange = np.asarray(self._flange_pose(), dtype=np.float64)
         T_base_camera = T_base_flange @ self._T_flange_camera
         view = self._scene.render(T_base_camera, self._intrinsics, self._rng)

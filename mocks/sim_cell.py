@@ -113,6 +113,6 @@ def build_sim_cell(options: SimOptions, state_dir: Path,
         steady = external_steady or (lambda: True)
     scene = MatScene(world.mat, artefacts_named(options.artefacts))
     camera = SimCamera(scene, flange_pose, rig.T_flange_camera, rig.intrinsics, rig.camera_serial, clock.now,
-                       seed=options.render_seed, errors=rig.errors)
+                       seed=options.render_seed, errors=rig.errors, advance=clock.advance)
     gun = SimGun(world, flange_pose, steady, clock)
     return SimCell(rig, world, clock, camera, gun, arm)

@@ -32,6 +32,12 @@ from numpy.typing import ArrayLike, NDArray
 from motion.poses import tool_down_pose
 from motion.waypoint import Waypoint
 
+BLEND_MARGIN_MM = 0.1
+"""Blends stay this far inside half of each segment: the path starts from the arm's reported pose, which
+may lie a few hundredths of a mm from the controller's set-point, from which the controller measures."""
+LIFT_TOLERANCE_MM = 1.0
+"""A start this little below the travel height is at it (the reported pose's noise), and needs no lift."""
+
 
 @dataclass(frozen=True)
 class TieMotionParams:
@@ -115,7 +121,7 @@ def _cap_blends(waypoints: list[Waypoint], start_mm: NDArray[np.float64]) -> tup
         if w.blend_mm > 0:
             before = float(np.linalg.norm(positions[k + 1] - positions[k]))
             after = float(np.linalg.norm(positions[k + 2] - positions[k + 1])) if k + 2 < len(positions) else 0.0
-            blend = min(w.blend_mm, before / 2, after / 2)
+            blend = max(min(w.blend_mm, before / 2 - BLEND_MARGIN_MM, after / 2 - BLEND_MARGIN_MM), 0.0)
             w = Waypoint(w.T_base_tcp, w.speed_mm_s, w.accel_mm_s2, blend, w.purpose)
         out.append(w)
     return tuple(out)
@@ -148,7 +154,7 @@ def plan_tie_path(tie_points_mm: ArrayLike, bar_yaws_rad: ArrayLike, T_base_star
     up = np.array([0.0, 0.0, 1.0])
     yaw = yaw_of(start)
     waypoints: list[Waypoint] = []
-    if len(pts) and start[2, 3] < pts[0, 2] + p.travel_height_mm:
+    if len(pts) and start[2, 3] < pts[0, 2] + p.travel_height_mm - LIFT_TOLERANCE_MM:
         lift = start[:3, 3].copy()
         lift[2] = pts[0, 2] + p.travel_height_mm
         waypoints.append(Waypoint(tool_down_pose(lift, yaw), p.retract_speed_mm_s, p.retract_accel_mm_s2,

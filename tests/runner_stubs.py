@@ -206,6 +206,28 @@ class StubGun:
         return None
 
 
+class StubClock:
+    """A JobClock on simulated time: waits and charged software time advance it."""
+
+    name = "sim"
+
+    def __init__(self) -> None:
+        self.t = 0.0
+        self.waited = 0.0
+        self.charged = 0.0
+
+    def now(self) -> float:
+        return self.t
+
+    def wait(self, seconds: float) -> None:
+        self.waited += seconds
+        self.t += seconds
+
+    def charge(self, seconds: float) -> None:
+        self.charged += seconds
+        self.t += seconds
+
+
 class RecordingRecorder(NullRecorder):
     """A Recorder that keeps the transitions and events it was given."""
 
@@ -316,6 +338,7 @@ class RunnerRig:
         self.calibration: CellCalibration = calibration_from_known(
             StubCamera.serial, INTRINSICS, np.eye(4), make_transform(np.eye(3), [0.0, 30.0, 150.0]), T_FLANGE_GUN)
         self.journal = Journal(self.tmp, create=not (self.tmp / "journal.sqlite").exists())
+        self.clock = StubClock()
 
     def in_state(self, state: object) -> Callable[[], bool]:
         """A predicate for ``Faults.raise_when``: the runner is in ``state``."""
@@ -328,6 +351,6 @@ class RunnerRig:
         self.current = JobRunner(camera=self.camera, arm=guarded, gun=self.gun, calibration=self.calibration,
                                  stations=self.stations, planner=planner, detect=self.detector,
                                  journal=self.journal, recorder=self.recorder, run_dir=self.tmp,
-                                 settings=self.settings, clock=lambda: 0.0, inspector=self.inspector,
+                                 settings=self.settings, clock=self.clock, inspector=self.inspector,
                                  operator=self.operator, mat_top_z_mm=0.0)
         return self.current

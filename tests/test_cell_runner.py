@@ -473,6 +473,13 @@ def test_a_contact_far_from_the_prediction_pauses_the_job(tmp_path: Path, surfac
     assert len(skipped) == len(CROSSINGS) and all("skipped on the operator's word" in c.note for c in skipped)
 
 
+def test_frames_wait_for_the_arm_to_settle_and_software_time_is_on_the_clock(tmp_path: Path) -> None:
+    rig = _rig(tmp_path, settings=RunnerSettings(settle_s=0.3))
+    assert _run(rig) is State.DONE
+    assert rig.clock.waited == pytest.approx(0.3 * rig.camera.frames)
+    assert 0.0 < rig.clock.charged < rig.last_runner.stats.wall_s  # type: ignore[attr-defined]
+
+
 # -- frames unfit to tie from ------------------------------------------------------------------------------
 def test_a_stale_frame_is_taken_again(tmp_path: Path) -> None:
     rig = _rig(tmp_path)
