@@ -27,11 +27,17 @@ from numpy.typing import NDArray
 
 from cell.journal_chain import GENESIS, Head, JournalDamaged, JournalError, event_hash, verify_chain
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 JOURNAL_FILE = "journal.sqlite"
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS placements (
+    idx INTEGER PRIMARY KEY,
+    state TEXT NOT NULL CHECK (state IN ('pending', 'moving', 'arrived', 'localized', 'done')),
+    T_mat_base TEXT NOT NULL DEFAULT '',
+    note TEXT NOT NULL DEFAULT ''
+);
 CREATE TABLE IF NOT EXISTS stations (
     idx INTEGER PRIMARY KEY,
     state TEXT NOT NULL CHECK (state IN ('pending', 'captured', 'done'))
@@ -143,6 +149,8 @@ class Journal:
             raise JournalDamaged(f"{self.path} can't be trusted: {exc}") from None
         if replayed.meta != {k: json.loads(v) for k, v in self._db.execute("SELECT key, value FROM meta")}:
             raise JournalDamaged(f"{self.path} can't be trusted: its meta table differs from its events")
+        if replayed.placements != {i: (s, T, n) for i, s, T, n in self._placement_rows()}:
+            raise JournalDamaged(f"{self.path} can't be trusted: its placements differ from its events")
         if replayed.stations != self.station_states():
             raise JournalDamaged(f"{self.path} can't be trusted: its stations differ from its events")
         rows = self._db.execute("SELECT id, station, x_mm, y_mm, z_mm, yaw_rad, confidence, state, note, attempts "
@@ -172,6 +180,36 @@ class Journal:
     def _set_meta(self, key: str, value: Any) -> None:
         self._db.execute("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", (key, json.dumps(value)))
         self._event("meta", {"key": key, "value": json.loads(json.dumps(value))})
+
+    # -- placements --------------------------------------------------------------------------------
+    def plan_placements(self, count: int) -> None:
+        """The base placements of the job (a fixed base: one), pending until the base stands at each."""
+        with self._transaction():
+            known = {row[0] for row in self._placement_rows()}
+            for i in range(count):
+                if i not in known:
+                    self._db.execute("INSERT INTO placements (idx, state) VALUES (?, 'pending')", (i,))
+                    self._event("placement", {"idx": i, "state": "pending", "T": "", "note": ""})
+
+    def placements(self) -> dict[int, tuple[str, NDArray[np.float64] | None, str]]:
+        """By placement: its state, its measured ``T_mat_base`` (4x4, mm; None until localized), its note."""
+        return {i: (state, np.array(json.loads(T)) if T else None, note) for i, state, T, note in self._placement_rows()}
+
+    def set_placement(self, index: int, state: str, T_mat_base: NDArray[np.float64] | None = None,
+                      note: str = "") -> None:
+        """Move a placement on (moving, arrived, localized with its measured pose, done)."""
+        T = "" if T_mat_base is None else json.dumps(np.asarray(T_mat_base, dtype=float).round(6).tolist())
+        with self._transaction():
+            row = self._db.execute("SELECT T_mat_base, note FROM placements WHERE idx = ?", (index,)).fetchone()
+            if row is None:
+                raise JournalError(f"placement {index} is not in the journal")
+            T, note = T or row[0], note or row[1]
+            self._db.execute("UPDATE placements SET state = ?, T_mat_base = ?, note = ? WHERE idx = ?",
+                             (state, T, note, index))
+            self._event("placement", {"idx": index, "state": state, "T": T, "note": note})
+
+    def _placement_rows(self) -> list[tuple[int, str, str, str]]:
+        return self._db.execute("SELECT idx, state, T_mat_base, note FROM placements ORDER BY idx").fetchall()
 
     # -- stations ----------------------------------------------------------------------------------
     def plan_stations(self, count: int) -> None:

@@ -70,12 +70,15 @@ class Replayed:
     """The journal's tables as its events say they should be."""
 
     meta: dict[str, Any] = field(default_factory=dict)
+    placements: dict[int, tuple[str, str, str]] = field(default_factory=dict)
     stations: dict[int, str] = field(default_factory=dict)
     crossings: dict[int, tuple[int, float, float, float, float, float, str, str, int]] = field(default_factory=dict)
 
     def apply(self, kind: str, p: dict[str, Any]) -> None:
         if kind == "meta":
             self.meta[p["key"]] = p["value"]
+        elif kind == "placement":
+            self.placements[int(p["idx"])] = (str(p["state"]), str(p["T"]), str(p["note"]))
         elif kind == "station":
             self.stations[int(p["idx"])] = str(p["state"])
         elif kind == "crossing":

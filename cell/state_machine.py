@@ -1,12 +1,18 @@
 """The runner's state machine, written as one table so that every legal step can be read in one place.
 
-The happy path is capture -> detect -> order -> move -> tie -> (move -> tie ...) -> next grid -> capture
-... -> done. An operator can pause and continue; a device fault leads to FAULT, from which the job is
-either continued after recovery or aborted. Starting a job, moving on to the next station and
-continuing a paused job follow one rule, decided by what the journal holds for the next station that
-is not done: ``start`` when its crossings are not yet known (capture it), ``resume_station`` when they
-are (re-plan what is left), and ``mat_done`` when every station is. An unknown (state, event) pair is
-a programming error and raises, naming both.
+A job is a sequence of base placements (one, for a fixed base). At each: the base is placed (moved, by a
+person or a rail) and localized on the mat; its camera stations are surveyed, every one captured and
+its crossings found, before any is tied; then one tour ties what the placement reaches. The happy path
+is place base -> localize -> capture -> detect -> (capture -> detect ...) -> order -> move -> tie ->
+(move -> tie ...) -> next grid -> (the next placement ...) -> done.
+
+Starting a job, moving on to the next placement and continuing a paused job follow one rule, decided by
+what the journal holds for the first placement not done: ``place_base`` when the base is not yet there,
+``localize_base`` when it is there but not yet measured, ``start`` when a station of it is not yet
+surveyed, ``resume_station`` when every one is (plan what is left), and ``mat_done`` when every
+placement is done. An operator can pause and continue; a device fault leads to FAULT, from which the
+job is either continued after recovery or aborted. An unknown (state, event) pair is a programming error
+and raises, naming both.
 """
 
 from __future__ import annotations
@@ -18,6 +24,8 @@ from enum import Enum
 
 class State(str, Enum):
     IDLE = "idle"
+    MOVE_BASE = "move_base"
+    LOCALIZE = "localize"
     CAPTURE = "capture"
     DETECT = "detect"
     ORDER = "order"
@@ -31,17 +39,21 @@ class State(str, Enum):
 
 
 class Event(str, Enum):
-    START = "start"                      # the next station's crossings are not known yet: capture it
-    RESUME_STATION = "resume_station"    # the next station's crossings are known: plan what is left
+    PLACE_BASE = "place_base"            # the next placement's base is not there yet: move it
+    BASE_PLACED = "base_placed"          # the base stands about where it was asked to
+    LOCALIZE_BASE = "localize_base"      # the base stands there but where exactly is not yet measured
+    START = "start"                      # a station of the placement is not yet surveyed: capture it
+    RESUME_STATION = "resume_station"    # every station of the placement is surveyed: plan what is left
     CAPTURED = "captured"
     FRAME_REJECTED = "frame_rejected"    # the frame is stale, torn or biased: take another
-    DETECTED = "detected"
-    ORDERED = "ordered"                  # there are crossings to tie at this station
+    STATION_SURVEYED = "station_surveyed"  # this station's crossings are found; the next station's next
+    DETECTED = "detected"                # the placement's survey is complete
+    ORDERED = "ordered"                  # there are crossings to tie from this placement
     NOTHING_TO_TIE = "nothing_to_tie"
     ARRIVED = "arrived"                  # the gun is at the tie pose and still
-    TIED = "tied"                        # a tie finished and more remain at this station
+    TIED = "tied"                        # a tie finished and more remain from this placement
     SKIPPED = "skipped"                  # a crossing can't be reached safely; on to the next one
-    STATION_CLEARED = "station_cleared"  # the last crossing of the station is tied
+    TOUR_DONE = "tour_done"              # the last crossing of the placement's tour is tied
     MAT_DONE = "mat_done"
     PAUSE = "pause"
     FAULT = "fault"
@@ -49,30 +61,32 @@ class Event(str, Enum):
     ABORT = "abort"
 
 
-ACTIVE_STATES = (State.CAPTURE, State.DETECT, State.ORDER, State.MOVE, State.TIE, State.NEXT_GRID)
+ACTIVE_STATES = (State.MOVE_BASE, State.LOCALIZE, State.CAPTURE, State.DETECT, State.ORDER, State.MOVE,
+                 State.TIE, State.NEXT_GRID)
 TERMINAL_STATES = (State.DONE, State.ABORTED)
+GO_ON: dict[Event, State] = {Event.PLACE_BASE: State.MOVE_BASE, Event.LOCALIZE_BASE: State.LOCALIZE,
+                             Event.START: State.CAPTURE, Event.RESUME_STATION: State.ORDER, Event.MAT_DONE: State.DONE}
+"""Where the one rule of going on leads (from IDLE, PAUSED, NEXT_GRID and, but for a base move, LOCALIZE)."""
 
 TRANSITIONS: dict[tuple[State, Event], State] = {
-    (State.IDLE, Event.START): State.CAPTURE,
-    (State.IDLE, Event.RESUME_STATION): State.ORDER,
-    (State.IDLE, Event.MAT_DONE): State.DONE,
+    **{(State.IDLE, e): s for e, s in GO_ON.items()},
+    **{(State.PAUSED, e): s for e, s in GO_ON.items()},
+    **{(State.NEXT_GRID, e): s for e, s in GO_ON.items()},
+    (State.MOVE_BASE, Event.BASE_PLACED): State.LOCALIZE,
+    (State.LOCALIZE, Event.START): State.CAPTURE,
+    (State.LOCALIZE, Event.RESUME_STATION): State.ORDER,
     (State.CAPTURE, Event.CAPTURED): State.DETECT,
     (State.CAPTURE, Event.FRAME_REJECTED): State.CAPTURE,
     (State.DETECT, Event.FRAME_REJECTED): State.CAPTURE,
+    (State.DETECT, Event.STATION_SURVEYED): State.CAPTURE,
     (State.DETECT, Event.DETECTED): State.ORDER,
     (State.ORDER, Event.ORDERED): State.MOVE,
     (State.ORDER, Event.NOTHING_TO_TIE): State.NEXT_GRID,
     (State.MOVE, Event.ARRIVED): State.TIE,
     (State.TIE, Event.TIED): State.MOVE,
     (State.MOVE, Event.SKIPPED): State.MOVE,
-    (State.MOVE, Event.STATION_CLEARED): State.NEXT_GRID,
-    (State.TIE, Event.STATION_CLEARED): State.NEXT_GRID,
-    (State.NEXT_GRID, Event.START): State.CAPTURE,
-    (State.NEXT_GRID, Event.RESUME_STATION): State.ORDER,
-    (State.NEXT_GRID, Event.MAT_DONE): State.DONE,
-    (State.PAUSED, Event.START): State.CAPTURE,
-    (State.PAUSED, Event.RESUME_STATION): State.ORDER,
-    (State.PAUSED, Event.MAT_DONE): State.DONE,
+    (State.MOVE, Event.TOUR_DONE): State.NEXT_GRID,
+    (State.TIE, Event.TOUR_DONE): State.NEXT_GRID,
     (State.PAUSED, Event.ABORT): State.ABORTED,
     (State.FAULT, Event.RECOVERED): State.PAUSED,
     (State.FAULT, Event.ABORT): State.ABORTED,

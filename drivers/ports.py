@@ -201,3 +201,29 @@ class GunPort(Protocol):
     def __enter__(self) -> Self: ...
 
     def __exit__(self, *exc: object) -> None: ...
+
+
+@runtime_checkable
+class BasePort(Protocol):
+    """What carries the arm's base from one placement on the mat to the next: a person moving a cart or
+    setting the base by crane, or a carriage on a rail the cell drives."""
+
+    @property
+    def kind(self) -> str:
+        """``"manual"`` (a person moves it; it lands near where asked) or ``"rail"`` (driven; repeatable)."""
+        ...
+
+    def move_to(self, T_mat_base: NDArray[np.float64], label: str) -> None:
+        """Bring the base to about ``T_mat_base`` (4x4, mm, in the mat's frame); returns once it stands
+        there. Where it really stands is for the cell to measure. ``label`` names the placement for a
+        person (e.g. "placement 2 of 4, marks P2").
+
+        Raises:
+            DeviceError: the move failed or nobody confirmed it.
+        """
+        ...
+
+    def __enter__(self) -> Self: ...
+
+    def __exit__(self, *exc: object) -> None: ...
+

@@ -93,6 +93,14 @@ class SimCamera:
     def serial(self) -> str:
         return self._serial
 
+    def set_scene(self, scene: SceneRenderer) -> None:
+        """Photograph another scene from now on (the mat, after the arm's base moved)."""
+        self._scene = scene
+
+    def scene_artefacts(self) -> ToFArtefacts | None:
+        """The ToF artefacts of the current scene, if it is a mat scene."""
+        return self._scene.artefacts if isinstance(self._scene, MatScene) else None
+
     @property
     def intrinsics(self) -> CameraIntrinsics:
         """The true intrinsics (what a calibration should find)."""

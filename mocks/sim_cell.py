@@ -93,6 +93,14 @@ class SimCell:
         """What an inspection of the mat at this point would find."""
         return self.world.has_wire_near(position_mm)
 
+    def move_base(self, T_site_base: NDArray[np.float64]) -> None:
+        """The arm's base now truly stands at ``T_site_base`` (4x4, mm): the camera, the gun and the arm's
+        touch all meet the mat where it now lies relative to the base."""
+        self.world.place_base(T_site_base)
+        self.camera.set_scene(MatScene(self.world.mat, self.camera.scene_artefacts()))
+        if self.arm is not None:
+            self.arm.surface = MatSurface(self.world.mat)
+
 
 
 def build_sim_cell(options: SimOptions, state_dir: Path,

@@ -45,7 +45,9 @@ class TieMotionParams:
 
     ``yaw_offset_rad`` is the gun's yaw relative to the bar direction (0: tool x along the bar); yaws
     are kept within ``yaw_reference_rad`` +- ``yaw_window_rad`` (see ``nearest_yaw``).
-    ``tie_dwell_s`` is the gun's cycle, used only by the time estimate.
+    ``tie_dwell_s`` is the gun's cycle, used only by the time estimate. A hop from one tie to the next
+    (``plan_hop``) lifts the gun at least ``hop_lift_mm`` straight off the bar (its jaws clear it) and
+    passes ``hop_clearance_mm`` above the highest thing between the two ties.
 
     Raises:
         ValueError: a value is not finite, a speed or height is not positive, or the travel height
@@ -65,6 +67,8 @@ class TieMotionParams:
     yaw_reference_rad: float = 0.0
     yaw_window_rad: float = 1.5 * np.pi
     tie_dwell_s: float = 0.8
+    hop_lift_mm: float = 15.0
+    hop_clearance_mm: float = 25.0
 
     def __post_init__(self) -> None:
         for name, value in vars(self).items():
@@ -173,6 +177,40 @@ def plan_tie_path(tie_points_mm: ArrayLike, bar_yaws_rad: ArrayLike, T_base_star
     if waypoints:
         last = waypoints[-1]
         waypoints[-1] = Waypoint(last.T_base_tcp, last.speed_mm_s, last.accel_mm_s2, 0.0, last.purpose)
+    return _cap_blends(waypoints, start[:3, 3])
+
+
+def plan_hop(T_base_from: ArrayLike, tie_point_mm: ArrayLike, bar_yaw_rad: float, highest_between_mm: float,
+             end_above_mm: float, params: TieMotionParams = TieMotionParams()) -> tuple[Waypoint, ...]:
+    """One blended move from the gun at a tie to ``end_above_mm`` above the next tie point: straight up off
+    the bar, over at the height the ground between asks for, straight down.
+
+    ``highest_between_mm`` is the highest surface within the nose's reach of the way (base z, mm; from
+    ``motion.height_map``); the hop passes ``hop_clearance_mm`` above it, and at least ``hop_lift_mm``
+    above both ties. It never climbs above the travel height's level: when the ground asks for more
+    (or is unknown: +inf), the caller goes the long way (``plan_tie_path``) instead, and this raises.
+
+    Raises:
+        ValueError: the ground between asks for more than the travel height, or a value is not finite.
+    """
+    start = np.asarray(T_base_from, dtype=float)
+    point = np.asarray(tie_point_mm, dtype=float).reshape(3)
+    p = params
+    over_z = max(highest_between_mm + p.hop_clearance_mm, start[2, 3] + p.hop_lift_mm, point[2] + p.hop_lift_mm)
+    ceiling = max(start[2, 3], point[2]) + p.travel_height_mm
+    if not np.isfinite(over_z) or over_z > ceiling:
+        raise ValueError(f"a hop would pass at {over_z:.0f} mm, above the travel height's {ceiling:.0f} mm")
+    yaw = nearest_yaw(float(bar_yaw_rad) + p.yaw_offset_rad, yaw_of(start), p.yaw_reference_rad, p.yaw_window_rad)
+    up = tool_down_pose([start[0, 3], start[1, 3], over_z], yaw_of(start))
+    over = tool_down_pose([point[0], point[1], over_z], yaw)
+    end = tool_down_pose(point + [0.0, 0.0, end_above_mm], yaw)
+    blend = p.blend_mm
+    waypoints = [Waypoint(up, p.travel_speed_mm_s, p.travel_accel_mm_s2, blend, "retract"),
+                 Waypoint(over, p.travel_speed_mm_s, p.travel_accel_mm_s2, blend, "travel"),
+                 # Without a touch-off to end on the bar, the last of the way down is the slow descent.
+                 Waypoint(end, p.travel_speed_mm_s if end_above_mm > 0 else p.descent_speed_mm_s,
+                          p.travel_accel_mm_s2 if end_above_mm > 0 else p.descent_accel_mm_s2, 0.0,
+                          "approach" if end_above_mm > 0 else "descend")]
     return _cap_blends(waypoints, start[:3, 3])
 
 

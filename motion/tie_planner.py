@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from motion.poses import tool_down_pose
-from motion.tie_motion import TieMotionParams, plan_tie_path, split_at_ties, yaw_of
+from motion.tie_motion import TieMotionParams, plan_hop, plan_tie_path, split_at_ties, yaw_of
 from motion.waypoint import Waypoint
 
 
@@ -64,6 +64,19 @@ class TiePathPlanner:
         T_tie = np.asarray(waypoints[-1].T_base_tcp)
         waypoints[-1] = replace(waypoints[-1], T_base_tcp=touch.start(T_tie))
         return waypoints, T_tie
+
+    def hop(self, T_base_tie_now: NDArray[np.float64], tie_point_mm: NDArray[np.float64], bar_yaw_rad: float,
+            highest_between_mm: float, touch: TouchOff | None) -> tuple[list[Waypoint], NDArray[np.float64]] | None:
+        """From one tie to the next in one blended up-over-down move, ending where the touch-off starts (or
+        at the tie pose without one); and the predicted tie pose. None when the ground between is too high
+        or unknown for a hop (then take ``approach``)."""
+        end_above = touch.start_above_mm if touch is not None else 0.0
+        try:
+            path = plan_hop(T_base_tie_now, tie_point_mm, bar_yaw_rad, highest_between_mm, end_above, self.params)
+        except ValueError:
+            return None
+        T_tie = _raised(np.asarray(path[-1].T_base_tcp), -end_above)
+        return list(path), T_tie
 
     def retract(self, T_base_tie: NDArray[np.float64]) -> list[Waypoint]:
         """Straight up the tool axis to the travel height, stopping there."""

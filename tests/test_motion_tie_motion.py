@@ -192,3 +192,25 @@ def test_bad_inputs_to_the_planner() -> None:
     with pytest.raises(ValueError, match="one yaw per tie point"):
         plan_tie_path(np.zeros((3, 3)), np.zeros(2), start_pose())
     assert plan_tie_path(np.zeros((0, 3)), np.zeros(0), start_pose()) == ()
+
+
+def test_a_hop_lifts_off_the_bar_passes_over_what_stands_between_and_comes_down() -> None:
+    from motion.tie_motion import plan_hop
+
+    start = tool_down_pose([0.0, 0.0, -332.0])
+    target = np.array([145.0, 0.0, -332.0])
+    low = plan_hop(start, target, 0.0, highest_between_mm=-332.0, end_above_mm=5.0)  # only the bars between
+    assert [w.purpose for w in low] == ["retract", "travel", "approach"]
+    assert low[0].T_base_tcp[2, 3] == pytest.approx(-332.0 + 25.0)  # 25 mm over the bars' tops
+    dip = plan_hop(start, target, 0.0, highest_between_mm=-360.0, end_above_mm=5.0)  # the ties stand highest
+    assert dip[0].T_base_tcp[2, 3] == pytest.approx(-332.0 + 15.0)  # the jaws' lift decides
+    assert np.allclose(low[-1].position_mm, target + [0.0, 0.0, 5.0])
+    boxed = plan_hop(start, target, 0.0, highest_between_mm=-262.0, end_above_mm=5.0)  # a box 70 mm up
+    assert boxed[1].T_base_tcp[2, 3] == pytest.approx(-262.0 + 25.0)
+    assert all(w.blend_mm <= 0.5 * 15.0 for w in boxed[:1])  # blends fit the short lift
+    with pytest.raises(ValueError, match="above the travel height"):
+        plan_hop(start, target, 0.0, highest_between_mm=-150.0, end_above_mm=5.0)  # 180 mm of clutter
+    with pytest.raises(ValueError):
+        plan_hop(start, target, 0.0, highest_between_mm=float("inf"), end_above_mm=5.0)  # unseen ground
+    no_touch = plan_hop(start, target, 0.0, highest_between_mm=-332.0, end_above_mm=0.0)
+    assert no_touch[-1].purpose == "descend" and no_touch[-1].speed_mm_s == TieMotionParams().descent_speed_mm_s
