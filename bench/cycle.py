@@ -1,45 +1,93 @@
-"""Cycle time per tie in the simulated cell: the default tie motion against the same motion unblended.
+"""Cycle time and throughput of the simulated cell, timed on its honest clock, and where the time goes.
 
-Runs the whole default job twice in this process (each in a temporary run folder) and prints, for each,
-the ties made, the simulated time per tie and ties per hour, and the ratio to the unblended run.
+Runs whole jobs in this process (each in a temporary run folder): the default mat with the base fixed,
+and mats larger than the arm reaches with the base moved by a person (3 m x 2 m) or along a rail
+(6 m x 2.4 m); each at the default travel limits (250 mm/s, 1,200 mm/s^2) and at 500 mm/s. For each it
+prints the ties made (of those the nose can tie), the simulated time, seconds per tie and ties per hour;
+the job's time by part per tie; the planner's own estimate of the arm's moves beside the sim arm's
+timing of the same moves; and the software's share of the cycle: the time it held the cell up, per tie
+and as a fraction of the job (target 3 % or less).
 
-    python -m bench.cycle
+    python -m bench.cycle              # every scenario
+    python -m bench.cycle --only default
 """
 
 from __future__ import annotations
 
 import argparse
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from rich.console import Console
 
-from cell.compose import load_config, parse_config
-from cell.config import CellConfig
+from cell.compose import parse_config
 from cell.job import start_job
+from cell.summary import JobSummary
+
+PARTS = (("capture", "survey: station moves, settling, frames"), ("detect", "detection on the clock"),
+         ("move_base", "moving the base"), ("localize", "re-localising"), ("move", "hops and approaches"),
+         ("touch_off", "touch-off descents"), ("tie", "gun cycle"), ("next_grid", "final retracts"),
+         ("order", "ordering"))
 
 
-def _run(config: CellConfig, folder: Path) -> tuple[int, float, float, float]:
-    summary = start_job(config, folder, rrd_path=None, console=Console(quiet=True)).summary
-    assert summary.cycle_time_per_tie_s is not None and summary.ties_per_hour is not None
-    assert summary.sim_time_s is not None
-    return summary.ties_done, summary.sim_time_s, summary.cycle_time_per_tie_s, summary.ties_per_hour
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    config: dict[str, Any]
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--blend-mm", type=float, default=load_config(None).motion.blend_mm)
-    args = parser.parse_args()
-    variants = [("stop at every waypoint", parse_config({"motion": {"blend_mm": 0.0}})),
-                (f"blended travel ({args.blend_mm:g} mm)", parse_config({"motion": {"blend_mm": args.blend_mm}}))]
-    rows = []
+def scenarios(world: str) -> list[Scenario]:
+    big = {"base": {"kind": "manual"}, "sim": {"mat_size_mm": [3000.0, 2000.0]}}
+    rail = {"base": {"kind": "rail", "rail_start_mm": [0.0, -3000.0, 0.0], "rail_end_mm": [0.0, 3000.0, 0.0]},
+            "sim": {"mat_size_mm": [6000.0, 2400.0]}}
+    out = []
+    for name, config in (("default", {}), ("3x2 m manual", big), ("6x2.4 m rail", rail)):
+        for speed in (250.0, 500.0):
+            merged = {**config, "sim": {**config.get("sim", {}), "errors": world},
+                      "motion": {"travel_speed_mm_s": speed}}
+            out.append(Scenario(f"{name} @{speed:.0f}", merged))
+    return out
+
+
+def run(scenario: Scenario, folder: Path) -> JobSummary:
+    result = start_job(parse_config(scenario.config), folder, rrd_path=None, console=Console(quiet=True))
+    if result.fault:
+        print(f"{scenario.name}: the job stopped: {result.fault}")
+    return result.summary
+
+
+def report(name: str, s: JobSummary) -> None:
+    ties = max(s.ties_done, 1)
+    sim = s.sim_time_s or 0.0
+    print(f"\n{name}: {s.state}, {s.ties_done}/{s.crossings_true} ties, {s.placements} placement(s), "
+          f"{s.stations} stations; {sim:.1f} s sim, {sim / ties:.3f} s/tie, {s.ties_per_hour or 0:.0f} ties/h; "
+          f"tie error max {s.tie_error_mm_max or float('nan'):.2f} mm")
+    spent = dict(s.time_by_state_s)
+    spent["move"] = spent.get("move", 0.0) - s.touch_off_time_s
+    spent["touch_off"] = s.touch_off_time_s
+    for key, label in PARTS:
+        if spent.get(key, 0.0) > 0.0005:
+            print(f"  {label:42s} {spent[key] / ties:7.3f} s/tie  {spent[key]:8.1f} s")
+    ratio = s.motion_measured_s / s.motion_planned_s if s.motion_planned_s else float("nan")
+    print(f"  arm moves: planner's estimate {s.motion_planned_s:.1f} s, sim arm {s.motion_measured_s:.1f} s "
+          f"(ratio {ratio:.3f})")
+    share = s.software_on_clock_s / sim if sim else float("nan")
+    print(f"  software on the clock: {1000 * s.software_on_clock_s / ties:.1f} ms/tie, {100 * share:.2f} % of the "
+          f"job (all software, overlapped or not: {s.software_time_s:.1f} s)")
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
+    parser.add_argument("--only", help="run the scenarios whose name starts with this (e.g. 'default')")
+    parser.add_argument("--world", choices=("realistic", "ideal"), default="realistic",
+                        help="the sim world's systematic errors (default: realistic)")
+    args = parser.parse_args(argv)
+    chosen = [s for s in scenarios(args.world) if args.only is None or s.name.startswith(args.only)]
     with tempfile.TemporaryDirectory(prefix="rebar-bench-cycle-") as tmp:
-        for i, (name, config) in enumerate(variants):
-            rows.append((name, *_run(config, Path(tmp) / f"run{i}")))
-    base = rows[0][3]
-    print(f"{'tie motion':32s} {'ties':>5s} {'sim s':>8s} {'s/tie':>7s} {'ties/h':>8s} {'vs unblended':>13s}")
-    for name, ties, sim_s, per_tie, per_hour in rows:
-        print(f"{name:32s} {ties:5d} {sim_s:8.1f} {per_tie:7.3f} {per_hour:8.0f} {per_tie / base:13.3f}")
+        for i, scenario in enumerate(chosen):
+            report(scenario.name, run(scenario, Path(tmp) / f"run{i}"))
 
 
 if __name__ == "__main__":

@@ -8,11 +8,12 @@ registration is ambiguous by one bar spacing. The prior (where the base was aske
 off such a move can land) limits the shifts tried. Among them, where the crossings' tie state is known
 on both sides (the earlier placement tied what it reached; vision sees the wire), the shift whose
 matches agree on it wins: shifted by a spacing, untied crossings seen land on tied ones mapped. Without
-tie states the shift matching the most crossings wins, which a periodic grid can fool when the prior's
-uncertainty exceeds half a spacing: then a winner that does not clearly beat a shift a spacing away is
-refused as ambiguous. Then an iterated rigid fit (Kabsch, as ICP) refines it, and the
-result is refused when too few crossings match, when they are bunched (the rotation is then
-unconstrained), or when the fit's residual is too large.
+tie states, several shifts a spacing apart may match about as many crossings: each is refined by an
+iterated rigid fit (Kabsch, as ICP), and the one that fits clearly best wins, because no mat's bars lie
+at exactly their spacing: a fit a spacing off leaves the bars' scatter (millimetres), the right one only
+the detection's noise. Fits about as good are refused as ambiguous, as is a result with too few
+crossings matched, matches bunched along a line (the rotation is then unconstrained), or too large a
+residual.
 
 Frames: mat frame (the first placement's base frame), base frame of the new placement; mm.
 """
@@ -27,6 +28,11 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from calibration.transforms import apply, invert, make_transform
+
+MAX_CONTENDERS = 5
+"""At most this many registrations, each a period of the grid from the others, are fitted and compared."""
+RESIDUAL_CLEARLY_BETTER = 0.6
+"""The best fit's residual must be under this fraction of the next one's to be believed."""
 
 
 class RelocalizationError(RuntimeError):
@@ -83,8 +89,41 @@ def relocalize(mapped_mat_mm: ArrayLike, seen_base_mm: ArrayLike, T_mat_base_pri
                                   f"(need {limits.min_matches} of each)")
     tree = cKDTree(mapped)
     radius = limits.match_fraction * spacing_mm
-    T = _best_shift(tree, mapped_tied, seen, seen_tied, prior, spacing_mm, radius, limits.prior_uncertainty_mm,
-                    limits.prior_uncertainty_deg)
+    contenders = _contenders(tree, mapped_tied, seen, seen_tied, prior, spacing_mm, radius, limits)
+    fits = [_refine(tree, mapped, seen, T, radius, limits) for T in contenders]
+    fit = _best_fit(fits, limits, spacing_mm)
+    if fit.matched < limits.min_matches:
+        raise RelocalizationError(f"only {fit.matched} of {len(seen)} crossings seen match the mapped ones (need "
+                                  f"{limits.min_matches}); the placement may be more than half a bar spacing "
+                                  f"({spacing_mm / 2:.0f} mm) from where it was asked to go")
+    if fit.spread_mm < limits.min_spread_mm:
+        raise RelocalizationError(f"the {fit.matched} matching crossings lie along a line ({fit.spread_mm:.0f} mm "
+                                  f"across, need {limits.min_spread_mm:.0f} mm): the placement's turn can't be "
+                                  "measured")
+    if fit.rms_mm > limits.max_rms_mm:
+        raise RelocalizationError(f"the registration's residual is {fit.rms_mm:.2f} mm RMS (limit "
+                                  f"{limits.max_rms_mm:.1f} mm): the crossings seen don't fit the map")
+    delta = invert(prior) @ fit.T
+    return Relocalization(fit.T, fit.matched, fit.rms_mm, fit.max_mm, float(np.linalg.norm(delta[:3, 3])),
+                          float(np.degrees(Rotation.from_matrix(delta[:3, :3]).magnitude())))
+
+
+@dataclass(frozen=True)
+class _Fit:
+    T: NDArray[np.float64]
+    matched: int
+    spread_mm: float
+    rms_mm: float
+    max_mm: float
+
+    def usable(self, limits: RelocalizationLimits) -> bool:
+        return self.matched >= limits.min_matches and self.spread_mm >= limits.min_spread_mm
+
+
+def _refine(tree: cKDTree, mapped: NDArray[np.float64], seen: NDArray[np.float64], T_start: NDArray[np.float64],
+            radius_mm: float, limits: RelocalizationLimits) -> _Fit:
+    """The iterated rigid fit (ICP) from one starting pose."""
+    T, radius = T_start, radius_mm
     pairs: tuple[NDArray[np.intp], NDArray[np.intp]] = (np.zeros(0, np.intp), np.zeros(0, np.intp))
     for _ in range(limits.iterations):
         dist, idx = tree.query(apply(T, seen), distance_upper_bound=radius)
@@ -94,46 +133,50 @@ def relocalize(mapped_mat_mm: ArrayLike, seen_base_mm: ArrayLike, T_mat_base_pri
             break
         T = _rigid_fit(seen[pairs[0]], mapped[pairs[1]])
         radius = max(3.0 * limits.max_rms_mm, 0.5 * radius)  # tighten once the first fit has pulled it in
-    matched = len(pairs[0])
-    if matched < limits.min_matches:
-        raise RelocalizationError(f"only {matched} of {len(seen)} crossings seen match the mapped ones (need "
-                                  f"{limits.min_matches}); the placement may be more than half a bar spacing "
-                                  f"({spacing_mm / 2:.0f} mm) from where it was asked to go")
+    if not len(pairs[0]):
+        return _Fit(T, 0, 0.0, float("inf"), float("inf"))
     residual = np.linalg.norm(apply(T, seen[pairs[0]]) - mapped[pairs[1]], axis=1)
-    spread = _minor_spread(mapped[pairs[1]])
-    if spread < limits.min_spread_mm:
-        raise RelocalizationError(f"the {matched} matching crossings lie along a line ({spread:.0f} mm across, "
-                                  f"need {limits.min_spread_mm:.0f} mm): the placement's turn can't be measured")
-    rms = float(np.sqrt(np.mean(residual**2)))
-    if rms > limits.max_rms_mm:
-        raise RelocalizationError(f"the registration's residual is {rms:.2f} mm RMS (limit "
-                                  f"{limits.max_rms_mm:.1f} mm): the crossings seen don't fit the map")
-    delta = invert(prior) @ T
-    return Relocalization(T, matched, rms, float(residual.max()), float(np.linalg.norm(delta[:3, 3])),
-                          float(np.degrees(Rotation.from_matrix(delta[:3, :3]).magnitude())))
+    return _Fit(T, len(pairs[0]), _minor_spread(mapped[pairs[1]]), float(np.sqrt(np.mean(residual**2))),
+                float(residual.max()))
 
 
-def _best_shift(tree: cKDTree, mapped_tied: ArrayLike | None, seen: NDArray[np.float64],
-                seen_tied: ArrayLike | None, prior: NDArray[np.float64], spacing_mm: float,
-                radius_mm: float, uncertainty_mm: float, uncertainty_deg: float) -> NDArray[np.float64]:
-    """The prior turned (steps of 1°) and moved (steps of a sixth of a spacing), within its uncertainty,
-    to where the crossings seen score best: tie-state agreements less twice the disagreements where states are known,
-    else the number of matches.
+def _best_fit(fits: list[_Fit], limits: RelocalizationLimits, spacing_mm: float) -> _Fit:
+    """Of the contenders' fits, the one whose residual is clearly the smallest. Real bars are never laid
+    at exactly their spacing, so a registration a spacing off leaves residuals of the bars' scatter (mm)
+    while the right one leaves the detection's noise.
 
     Raises:
-        RelocalizationError: the best shift does not beat one a spacing away by a clear margin.
+        RelocalizationError: two usable fits a spacing apart are about as good.
     """
+    usable: list[_Fit] = []
+    for fit in sorted((f for f in fits if f.usable(limits)), key=lambda f: f.rms_mm):
+        if all(_apart(fit.T, other.T, spacing_mm) for other in usable):  # contenders may converge to one fit
+            usable.append(fit)
+    if not usable or usable[0].rms_mm > limits.max_rms_mm:
+        return usable[0] if usable else fits[0]  # no fit holds: the caller says why
+    if len(usable) > 1 and usable[0].rms_mm > RESIDUAL_CLEARLY_BETTER * usable[1].rms_mm:
+        raise RelocalizationError(f"the placement is ambiguous: registrations a bar spacing apart fit about as "
+                                  f"well ({usable[0].rms_mm:.2f} and {usable[1].rms_mm:.2f} mm RMS); mark the "
+                                  "formwork or probe a crossing to tell them apart")
+    return usable[0]
+
+
+def _contenders(tree: cKDTree, mapped_tied: ArrayLike | None, seen: NDArray[np.float64],
+                seen_tied: ArrayLike | None, prior: NDArray[np.float64], spacing_mm: float, radius_mm: float,
+                limits: RelocalizationLimits) -> list[NDArray[np.float64]]:
+    """Starting poses for the fit: the prior turned (steps of 1°) and moved (steps of a sixth of a
+    spacing) within its uncertainty, scored by how the crossings seen land (tie-state agreements less
+    twice the disagreements where states are known, else the number of matches); the best of each
+    period that scores about as well as the best of all. Without tie states, a shift a period off can
+    match more crossings than the right one (it slides the view over the mapped area): then every period
+    that matches enough is a contender, and the fits decide."""
     use_tied = mapped_tied is not None and seen_tied is not None
-    if not use_tied and uncertainty_mm > 0.45 * spacing_mm:
-        raise RelocalizationError(f"the placement may be off by {uncertainty_mm:.0f} mm, more than half the bar "
-                                  f"spacing ({spacing_mm:.0f} mm), and no tie states are known to tell the grid's "
-                                  "periods apart: mark the formwork or probe a crossing")
     m_tied = np.asarray(mapped_tied, dtype=bool) if use_tied else None
     s_tied = np.asarray(seen_tied, dtype=bool) if use_tied else None
     step = spacing_mm / 6.0
-    reach = uncertainty_mm + step
+    reach = limits.prior_uncertainty_mm + step
     steps = np.arange(-np.ceil(reach / step), np.ceil(reach / step) + 1) * step
-    turns = np.radians(np.arange(-np.ceil(uncertainty_deg), np.ceil(uncertainty_deg) + 1))
+    turns = np.radians(np.arange(-np.ceil(limits.prior_uncertainty_deg), np.ceil(limits.prior_uncertainty_deg) + 1))
     scored = []
     for turn in turns:
         turned = prior @ make_transform(Rotation.from_euler("z", turn).as_matrix(), np.zeros(3))
@@ -146,14 +189,17 @@ def _best_shift(tree: cKDTree, mapped_tied: ArrayLike | None, seen: NDArray[np.f
                 scored.append((_score(tree, candidate, seen, m_tied, s_tied, radius_mm, step),
                                float(np.hypot(dx, dy)), candidate))
     scored.sort(key=lambda item: (-item[0], item[1]))
-    best, runner_up = scored[0], next((s for s in scored[1:] if _apart(s[2], scored[0][2], spacing_mm)), None)
-    if best[0] <= 0.0:
-        return prior  # nothing matches anywhere near: the fit below says so
-    if runner_up is not None and best[0] - runner_up[0] < max(1.0, 0.2 * best[0]):
-        raise RelocalizationError(f"the placement is ambiguous: shifts a bar spacing apart match about as well "
-                                  f"(scores {best[0]:.1f} and {runner_up[0]:.1f}); mark the formwork or probe a "
-                                  "crossing to tell them apart")
-    return best[2]
+    best = scored[0][0]
+    if best <= 0.0:
+        return [prior]  # nothing matches anywhere near: the fit says so
+    kept: list[NDArray[np.float64]] = []
+    enough = max(1.0, 0.2 * best) if use_tied else best - 0.5 * limits.min_matches
+    for score, _, candidate in scored:
+        if best - score >= enough or len(kept) == MAX_CONTENDERS:
+            break
+        if all(_apart(candidate, other, spacing_mm) for other in kept):
+            kept.append(candidate)
+    return kept
 
 
 def _score(tree: cKDTree, candidate: NDArray[np.float64], seen: NDArray[np.float64],

@@ -104,10 +104,11 @@ def open_cell(config: CellConfig, run_dir: Path, stack: contextlib.ExitStack) ->
     if failures:
         raise DevicesNotConnectedError(failures)
     plugin: SimPlugin | None = context.shared.get(_SIM)
+    base = None if plugin is None or config.base.kind == "fixed" else plugin.base(config.base.kind)
     return CellDevices(camera=camera, arm=context.arm, gun=gun, clock=_clock(plugin, context.arm),
                        site=_site(config, plugin), reachable=arm_reach(config.arm).contains,
                        inspector=plugin.cell if plugin is not None else None,
-                       evaluation=SimEvaluation(plugin) if plugin is not None else None)
+                       evaluation=SimEvaluation(plugin) if plugin is not None else None, base=base)
 
 
 def _open(context: BuildContext, failures: dict[str, BaseException], role: Role) -> Any:
@@ -167,7 +168,7 @@ class SimEvaluation:
         return TieEvaluation(np.array(tie.position_mm), tie.crossing_index, tie.error_mm)
 
     def true_tie_points(self) -> NDArray[np.float64]:
-        return self._cell.world.tie_points_base
+        return self._cell.world.tie_points_site
 
     def score(self, skipped_positions_mm: NDArray[np.float64] | None = None) -> EvaluationScore:
         s = self._cell.world.score(skipped_positions_mm)

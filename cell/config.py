@@ -45,7 +45,10 @@ class MotionConfig(Settings):
     """Speeds (mm/s), accelerations (mm/s²) and clearances (mm) of the tie cycle. ``touch_off``: where the
     arm can, the descent ends on contact with the top bar (from ``touch_off_start_mm`` above the
     predicted tie point to ``touch_off_overtravel_mm`` below it, at ``touch_off_speed_mm_s``); a contact
-    more than ``contact_drift_limit_mm`` from the prediction pauses the job."""
+    more than ``contact_drift_limit_mm`` from the prediction pauses the job. From one tie to the next the
+    gun hops: ``hop_lift_mm`` straight up off the bar (its jaws clear it), over at ``hop_clearance_mm`` above
+    the highest thing the depth maps between the two, and down; where the map can't promise that, it goes
+    up to the travel height instead."""
 
     travel_speed_mm_s: Positive = 250.0
     travel_accel_mm_s2: Positive = 1200.0
@@ -58,9 +61,11 @@ class MotionConfig(Settings):
     station_accel_mm_s2: Positive = 1000.0
     at_pose_tolerance_mm: Annotated[float, Field(gt=0, le=MAX_AT_POSE_TOLERANCE_MM)] = 0.5
     touch_off: bool = True
-    touch_off_start_mm: Annotated[float, Field(gt=0, le=30.0)] = 10.0
+    touch_off_start_mm: Annotated[float, Field(gt=0, le=30.0)] = 5.0
     touch_off_overtravel_mm: Annotated[float, Field(gt=0, le=15.0)] = 8.0
-    touch_off_speed_mm_s: Annotated[float, Field(gt=0, le=50.0)] = 25.0
+    touch_off_speed_mm_s: Annotated[float, Field(gt=0, le=50.0)] = 40.0
+    hop_lift_mm: Annotated[float, Field(ge=5.0)] = 15.0
+    hop_clearance_mm: Annotated[float, Field(ge=5.0)] = 10.0
     contact_drift_limit_mm: Annotated[float, Field(gt=0, le=10.0)] = 3.0
 
 
@@ -96,6 +101,33 @@ class StationConfig(Settings):
     edge_margin_px: NonNegative = 20.0
 
 
+class BaseConfig(Settings):
+    """Where the arm's base stands. ``fixed``: one placement, where it is. ``manual``: a person moves the
+    cart (or a crane sets the base) to each placement the cell plans, ``standoff_mm`` outside the mat's
+    edges, or over the mat too when ``over_mat``; ``rail``: the cell drives a carriage along a rail from
+    ``rail_start_mm`` to ``rail_end_mm`` (mat frame), the base turned ``rail_yaw_deg``. The mat frame is
+    the base frame of the first placement, where the base stands when the job starts. Each placement
+    after the first overlaps the earlier ones by ``min_overlap_fraction`` of what it reaches, so it can be
+    re-localised on crossings already mapped; ``move_uncertainty_mm``/``_deg`` is how far off a move can
+    land (a manual one: about 50 mm and 2°)."""
+
+    kind: Literal["fixed", "manual", "rail"] = "fixed"
+    standoff_mm: NonNegative = 250.0
+    over_mat: bool = True
+    rail_start_mm: Vec3 | None = None
+    rail_end_mm: Vec3 | None = None
+    rail_yaw_deg: float = 0.0
+    min_overlap_fraction: Annotated[float, Field(gt=0, lt=1)] = 0.15
+    move_uncertainty_mm: Positive = 50.0
+    move_uncertainty_deg: Positive = 2.5
+
+    @model_validator(mode="after")
+    def _a_rail_has_ends(self) -> BaseConfig:
+        if self.kind == "rail" and (self.rail_start_mm is None or self.rail_end_mm is None):
+            raise ValueError("base.kind = 'rail' needs rail_start_mm and rail_end_mm (mat frame, mm)")
+        return self
+
+
 class VisionConfig(Settings):
     method: Literal["default", "seed"] = "default"
 
@@ -122,6 +154,7 @@ class CellConfig(Settings):
     envelope: EnvelopeConfig | None = None
     mat: MatConfig | None = None
     stations: StationConfig = StationConfig()
+    base: BaseConfig = BaseConfig()
     vision: VisionConfig = VisionConfig()
     calibration: CalibrationConfig = CalibrationConfig()
     run: RunConfig = RunConfig()
@@ -134,6 +167,9 @@ class CellConfig(Settings):
                 sections = " and ".join(f"[{name}]" for name in missing)
                 raise ValueError(f"arm.kind = '{self.arm.kind}' is a real arm: the configuration must describe "
                                  f"its site with {sections} (no simulator default stands in for a real cell)")
+            if self.base.kind == "rail":
+                raise ValueError("base.kind = 'rail' has no driver for a real rail yet: use 'manual' (a person "
+                                 "moves the base to each placement the cell asks for) or 'fixed'")
         return self
 
     @property

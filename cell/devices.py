@@ -16,7 +16,7 @@ from numpy.typing import NDArray
 
 from cell.config import EnvelopeConfig
 from cell.evaluation import EvaluationPort
-from drivers.ports import ArmPort, CameraPort, GunPort
+from drivers.ports import ArmPort, BasePort, CameraPort, GunPort
 
 
 class TieInspector(Protocol):
@@ -55,7 +55,9 @@ class CellDevices:
     """The open devices of a job and what the runner needs to know about them.
 
     ``inspector`` settles an unconfirmed tie by looking at the mat (None: the operator must).
-    ``evaluation`` is a simulator's evaluation port, None on a real cell.
+    ``evaluation`` is a simulator's evaluation port, None on a real cell. ``base`` moves the arm's base
+    between placements when something drives it (a simulator's); None when it is fixed or a person at
+    the terminal moves it.
     """
 
     camera: CameraPort
@@ -66,3 +68,4 @@ class CellDevices:
     reachable: Callable[[NDArray[np.float64]], bool]
     inspector: TieInspector | None = None
     evaluation: EvaluationPort | None = None
+    base: BasePort | None = None

@@ -27,6 +27,7 @@ class GuardedArm:
         self._envelope = envelope
         self._flange_points = np.atleast_2d(np.asarray(flange_points_mm, dtype=float))
         self._T_flange_tcp = np.eye(4)
+        self._passed: NDArray[np.float64] | None = None  # start, tool and waypoints of the last path passed
 
     def __enter__(self) -> Self:
         return self
@@ -64,8 +65,15 @@ class GuardedArm:
             self._arm.move_path(waypoints)
 
     def check_path(self, waypoints: Sequence[Waypoint]) -> None:
-        self._envelope.check_path(waypoints, start=self._arm.tcp_pose(), label="move",
-                                  tool_points_tcp_mm=self._tool_points_in_tcp())
+        """Raises motion.envelope.EnvelopeViolation. The same path from the same pose with the same tool,
+        checked just before, is not checked twice."""
+        start = self._arm.tcp_pose()
+        poses = np.stack([start, self._T_flange_tcp, *(np.asarray(w.T_base_tcp, dtype=float) for w in waypoints)])
+        if self._passed is not None and self._passed.shape == poses.shape and np.array_equal(self._passed, poses):
+            return
+        self._passed = None
+        self._envelope.check_path(waypoints, start=start, label="move", tool_points_tcp_mm=self._tool_points_in_tcp())
+        self._passed = poses
 
     def check_pose(self, T_base_tcp: NDArray[np.float64], label: str) -> None:
         """Check one pose of the current tool, with the flange points it carries (raises EnvelopeViolation)."""

@@ -23,18 +23,23 @@ from rich.console import Console
 
 from calibration.atomic_file import write_json_atomically
 from calibration.calibration_file import CalibrationError, CellCalibration
+from calibration.relocalization import RelocalizationLimits
 from cell.acceptance import AcceptanceRules
+from cell.background import Background, BackgroundRecorder
 from cell.compose import job_calibration, open_cell, parse_config
 from cell.config import CellConfig
 from cell.devices import CellDevices, TieInspector
 from cell.evaluation import EvaluationScore
 from cell.guarded_arm import GuardedArm
+from cell.job_plan import JobPlan, plan_job
 from cell.job_record import finish_job_record, open_job_record
 from cell.journal import Journal, JournalDamaged, TieState
 from cell.live_view import ServeAddress
 from cell.operator import ConsoleOperator, operator_for
+from cell.person_base import PersonMovesBase
 from cell.progress import RunProgress
-from cell.recording import check_new_recording
+from cell.recording import check_new_recording, timeline_for
+from cell.run_context import RunContext
 from cell.runner import MAX_TIE_ATTEMPTS, JobRunner, RunnerSettings
 from cell.runner_ports import Operator
 from cell.signals import terminate_on_signals
@@ -42,16 +47,21 @@ from cell.summary import JobSummary, print_summary, summarise, write_summary_jso
 from drivers.errors import ArmFault, DeviceError, DevicesNotConnectedError, EmergencyStopError, ProtectiveStopError
 from drivers.ports import ArmPort, Tool
 from motion.envelope import EnvelopeViolation, SafetyEnvelope
+from motion.height_map import HeightMap
 from motion.move_cost import MoveProfile
-from motion.stations import FieldOfView, Station, StationUnreachableError, plan_stations
+from motion.placements import PlacementError
+from motion.stations import FieldOfView, StationUnreachableError
 from motion.tie_motion import TieMotionParams
 from motion.tie_planner import TiePathPlanner, TouchOff
+from motion.tie_reach import TieReach
+from motion.ur_kinematics import ur10e_reachable
 from vision import detect_capture, prepare_camera
 from vision.clearance import ClearanceParams
 
 RUN_FILE = "run.json"
 """The run folder's identity: the job id and the configuration the job started with."""
-_SETUP_ERRORS = (DevicesNotConnectedError, CalibrationError, EnvelopeViolation, StationUnreachableError, ArmFault)
+_SETUP_ERRORS = (DevicesNotConnectedError, CalibrationError, EnvelopeViolation, StationUnreachableError, ArmFault,
+                 PlacementError)
 
 
 class RunFolderError(RuntimeError):
@@ -166,9 +176,9 @@ def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbos
 
 
 def _finished(journal: Journal) -> bool:
-    """Every station done, no tie planned or unconfirmed, and no failed tie the runner would offer again."""
-    states = journal.station_states()
-    if not states or any(state != "done" for state in states.values()):
+    """Every placement done, no tie planned or unconfirmed, and no failed tie the runner would offer again."""
+    placements = journal.placements()
+    if not placements or any(state != "done" for state, _, _ in placements.values()):
         return False
     return not any(c.state in (TieState.PLANNED, TieState.STARTED)
                    or (c.state is TieState.FAILED and c.attempts < MAX_TIE_ATTEMPTS) for c in journal.crossings())
@@ -212,7 +222,7 @@ def tie_planner(config: CellConfig) -> TiePathPlanner:
         TieMotionParams(approach_height_mm=m.approach_height_mm, travel_height_mm=m.travel_height_mm,
                         travel_speed_mm_s=m.travel_speed_mm_s, travel_accel_mm_s2=m.travel_accel_mm_s2,
                         descent_speed_mm_s=m.approach_speed_mm_s, descent_accel_mm_s2=m.approach_accel_mm_s2,
-                        blend_mm=m.blend_mm),
+                        blend_mm=m.blend_mm, hop_lift_mm=m.hop_lift_mm, hop_clearance_mm=m.hop_clearance_mm),
         m.station_speed_mm_s, m.station_accel_mm_s2)
 
 
@@ -228,40 +238,61 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
         devices = open_cell(config, run_dir, stack)
         check_arm_ready(devices.arm, unlock_confirmed)
         calibration = job_calibration(config, devices)
-        stations = _plan_stations(config, devices, calibration)
+        envelope = _envelope(devices)
+        tie_reach = TieReach(calibration.T_flange_gun,
+                             flange_reachable=lambda T: devices.reachable(T) and ur10e_reachable(T),
+                             box_xy_mm=(envelope.box_min_mm[:2], envelope.box_max_mm[:2]),
+                             carried_reach_mm=_sideways_reach_of_carried_points(calibration) + 5.0)
+        plan = _plan_job(config, devices, calibration, tie_reach, envelope)
+        stations = plan.stations
         recorder = open_job_record(stack, run_dir=run_dir, rrd_path=rrd_path, job_id=journal.job_id, devices=devices,
                                    calibration=calibration, stations=stations, serve=serve, status=status)
-        arm = GuardedArm(devices.arm, _envelope(devices), flange_points_mm=calibration.T_flange_camera[:3, 3][None, :])
+        background = stack.enter_context(Background())  # closed (drained) before the recorder it writes to
+        timeline = timeline_for(devices.clock)
+        arm = GuardedArm(devices.arm, envelope, flange_points_mm=calibration.T_flange_camera[:3, 3][None, :])
         arm.select_tool(Tool.GUN, calibration.T_flange_gun)
         for station in stations:  # refuse the whole plan up front rather than stop half-way through the mat
             arm.check_pose(station.T_base_flange @ calibration.T_flange_gun, f"station {station.index}")
-        settings = runner_settings(config)
         method = config.vision.method
         prepare_camera(calibration.intrinsics)  # the lens tables, once, not on the first station's clock
-        progress = stack.enter_context(RunProgress(status, len(stations), verbose=verbose,
+        progress = stack.enter_context(RunProgress(status, len(plan.placements), verbose=verbose,
                                                    ties_before=journal.counts()[TieState.TIED.value]))
         operator = operator or operator_for(status, progress.paused)
-        runner = JobRunner(
-            camera=devices.camera, arm=arm, gun=devices.gun, calibration=calibration, stations=stations,
-            planner=tie_planner(config), journal=journal, recorder=recorder, run_dir=run_dir, progress=progress,
+        base = devices.base or (PersonMovesBase(operator) if config.base.kind == "manual" else None)
+        context = RunContext(
+            camera=devices.camera, arm=arm, gun=devices.gun, base=base, calibration=calibration, plan=plan,
+            planner=tie_planner(config), journal=journal, background=background, run_dir=run_dir, progress=progress,
+            recorder=BackgroundRecorder(recorder, background, timeline.now),
             # Vision reports every crossing it sees; the runner's clearance check skips, with a reason, those
             # the gun's nose has no room for.
-            detect=lambda capture: detect_capture(capture, method), settings=settings,
+            detect=lambda capture: detect_capture(capture, method), settings=runner_settings(config),
             clock=devices.clock, inspector=devices.inspector or _inspector(operator), operator=operator,
-            evaluation=devices.evaluation, mat_top_z_mm=devices.site.mat_top_z_mm)
+            evaluation=devices.evaluation, mat_top_z_mm=devices.site.mat_top_z_mm, tie_reach=tie_reach,
+            height_map=HeightMap.covering(devices.site.mat_outline_base_mm))
+        runner = JobRunner(context, RelocalizationLimits(prior_uncertainty_mm=config.base.move_uncertainty_mm,
+                                                         prior_uncertainty_deg=config.base.move_uncertainty_deg))
         with terminate_on_signals():
             state = runner.run()
         wall = time.perf_counter() - wall_start
         software = runner.stats.software_s + (wall - runner.stats.wall_s)
-        totals = _accumulate(journal, software, runner.stats.detect_s, runner.stats.plan_s, wall)
+        totals = _accumulate(journal, software=software, detect=runner.stats.detect_s, plan=runner.stats.plan_s,
+                             relocation=runner.stats.relocation_s, touch_off=runner.stats.touch_off_s,
+                             motion_planned=runner.stats.motion_planned_s,
+                             motion_measured=runner.stats.motion_measured_s, on_clock=runner.stats.charged_s, wall=wall)
+        by_state = _accumulate_by_state(journal, runner.stats.job_time_by_state_s)
         job_time = devices.clock.now() if devices.clock.name == "sim" else totals["wall_s"]
         score = None
         if devices.evaluation is not None:
             devices.evaluation.note_time(devices.clock.now())
             skipped = np.array([c.position_mm for c in journal.crossings(state=TieState.SKIPPED)]).reshape(-1, 3)
             score = devices.evaluation.score(skipped)
-        summary = summarise(state=state.value, stations=len(stations), journal_counts=journal.counts(), score=score,
+        summary = summarise(state=state.value, stations=len(stations), placements=len(plan.placements),
+                            relocation_time_s=totals["relocation_s"],
+                            touch_off_time_s=totals["touch_off_s"], motion_planned_s=totals["motion_planned_s"],
+                            motion_measured_s=totals["motion_measured_s"], time_by_state_s=by_state,
+                            journal_counts=journal.counts(), score=score,
                             clock=devices.clock, job_time_s=job_time, software_time_s=totals["software_s"],
+                            software_on_clock_s=totals["on_clock_s"],
                             detect_time_s=totals["detect_s"], plan_time_s=totals["plan_s"],
                             parts=int(journal.get_meta("parts")), failed_ties=_listed(journal, TieState.FAILED),
                             off_crossing_ties=_off_crossing_ties(journal, score),
@@ -312,28 +343,42 @@ class _RefuseToGuess:
                                               "operator is at the terminal to inspect it: resume from a terminal")
 
 
-def _accumulate(journal: Journal, software_s: float, detect_s: float, plan_s: float, wall_s: float) -> dict[str, float]:
-    """Add this part's times to the job's totals, kept in the journal so a resume reports the whole job.
+def _accumulate_by_state(journal: Journal, part: dict[str, float]) -> dict[str, float]:
+    """Add this part's job time by state to the job's, kept in the journal."""
+    totals: dict[str, float] = journal.get_meta("time_by_state") or {}
+    totals = {k: round(float(totals.get(k, 0.0)) + part.get(k, 0.0), 4) for k in sorted({*totals, *part})}
+    journal.set_meta("time_by_state", totals)
+    return totals
+
+
+def _accumulate(journal: Journal, **seconds: float) -> dict[str, float]:
+    """Add this part's times (``software``, ``detect``, ``plan``, ``relocation``, ``wall``; s) to the job's
+    totals, kept in the journal so a resume reports the whole job.
 
     A part killed before it ends adds no times (they were never written): the totals cover the parts that
     finished, while ``parts`` counts every part that started.
     """
-    totals = {"software_s": 0.0, "detect_s": 0.0, "plan_s": 0.0, "wall_s": 0.0} | (journal.get_meta("totals") or {})
-    totals = {"software_s": totals["software_s"] + software_s, "detect_s": totals["detect_s"] + detect_s,
-              "plan_s": totals["plan_s"] + plan_s, "wall_s": totals["wall_s"] + wall_s}
+    totals: dict[str, float] = journal.get_meta("totals") or {}
+    totals = {f"{name}_s": float(totals.get(f"{name}_s", 0.0)) + value for name, value in seconds.items()}
     journal.set_meta("totals", totals)
     return totals
 
 
-def _plan_stations(config: CellConfig, devices: CellDevices, calibration: CellCalibration) -> tuple[Station, ...]:
+def _plan_job(config: CellConfig, devices: CellDevices, calibration: CellCalibration, tie_reach: TieReach,
+              envelope: SafetyEnvelope) -> JobPlan:
+    """The base's placements and their stations; the first placement is where the base stands now."""
     intr = calibration.intrinsics
     fov = FieldOfView.from_intrinsics(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
     start = devices.arm.flange_pose()[:2, 3]
-    return plan_stations(devices.site.mat_outline_base_mm, fov, config.stations.camera_height_mm,
-                         devices.site.mat_top_z_mm, calibration.T_flange_camera,
-                         border_margin_mm=config.stations.border_margin_mm,
-                         crossing_margin_mm=config.stations.crossing_margin_mm,
-                         reachable=devices.reachable, start_xy_mm=start)
+    return plan_job(devices.site.mat_outline_base_mm, devices.site.mat_top_z_mm, config.base, config.stations, fov,
+                    calibration.T_flange_camera, tie_reach, devices.reachable, start)
+
+
+def _sideways_reach_of_carried_points(calibration: CellCalibration) -> float:
+    """How far the camera stands out sideways from the gun's TCP (mm): at some yaw, that far beyond a tie."""
+    camera_in_tcp = np.linalg.inv(calibration.T_flange_gun) @ np.append(calibration.T_flange_camera[:3, 3], 1.0)
+    flange_in_tcp = np.linalg.inv(calibration.T_flange_gun)[:3, 3]
+    return float(max(np.hypot(*camera_in_tcp[:2]), np.hypot(*flange_in_tcp[:2])))
 
 
 def _envelope(devices: CellDevices) -> SafetyEnvelope:

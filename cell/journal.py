@@ -7,6 +7,13 @@ by inspection or by the operator, never silently repeated or dropped.
 Every change is also an event in a hash chain anchored outside the database (``cell.journal_chain``), so
 a journal that lost its last changes, was altered, or belongs to another job is refused on resume
 instead of being trusted.
+
+Only what must survive a power cut before the next thing happens is made durable on the spot (synced to
+disk, and its head anchored): the start of a tie, before the gun fires, and the job's setup. Every other
+change (a tie's result, a station's crossings, a skip) is committed at once but synced with the next
+durable one, which costs one disk sync per tie instead of several. A power cut in between can lose only
+such a tail, and the journal stays consistent without it: a tie whose result was lost is ``started``
+and is inspected on resume; a station whose crossings were lost is captured again.
 """
 
 from __future__ import annotations
@@ -117,6 +124,8 @@ class Journal:
             raise JournalError(f"{self.path}: a journal already exists; use --resume to continue that job")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._seq, self._last_hash = 0, GENESIS
+        self._synchronous = "FULL"
+        self._unsynced = False
         try:
             self._db = sqlite3.connect(self.path, isolation_level=None)
             self._db.execute("PRAGMA journal_mode=WAL")
@@ -160,6 +169,10 @@ class Journal:
         self._seq, self._last_hash = (events[-1][0], events[-1][3]) if events else (0, GENESIS)
 
     def close(self) -> None:
+        """Sync what is not yet synced, anchor the head, and close."""
+        if self._unsynced:
+            self._db.execute("PRAGMA wal_checkpoint(FULL)")
+            self._anchor_head()
         self._db.close()
 
     def __enter__(self) -> Journal:
@@ -193,13 +206,14 @@ class Journal:
 
     def placements(self) -> dict[int, tuple[str, NDArray[np.float64] | None, str]]:
         """By placement: its state, its measured ``T_mat_base`` (4x4, mm; None until localized), its note."""
-        return {i: (state, np.array(json.loads(T)) if T else None, note) for i, state, T, note in self._placement_rows()}
+        return {i: (state, np.array(json.loads(T)) if T else None, note)
+                for i, state, T, note in self._placement_rows()}
 
     def set_placement(self, index: int, state: str, T_mat_base: NDArray[np.float64] | None = None,
                       note: str = "") -> None:
         """Move a placement on (moving, arrived, localized with its measured pose, done)."""
-        T = "" if T_mat_base is None else json.dumps(np.asarray(T_mat_base, dtype=float).round(6).tolist())
-        with self._transaction():
+        T = "" if T_mat_base is None else json.dumps(np.asarray(T_mat_base, dtype=float).tolist())
+        with self._transaction(durable=False):
             row = self._db.execute("SELECT T_mat_base, note FROM placements WHERE idx = ?", (index,)).fetchone()
             if row is None:
                 raise JournalError(f"placement {index} is not in the journal")
@@ -224,7 +238,7 @@ class Journal:
         return dict(self._db.execute("SELECT idx, state FROM stations ORDER BY idx").fetchall())
 
     def mark_station(self, index: int, state: str) -> None:
-        with self._transaction():
+        with self._transaction(durable=False):
             self._mark_station(index, state)
 
     def _mark_station(self, index: int, state: str) -> None:
@@ -261,7 +275,7 @@ class Journal:
                                   refined: Iterable[tuple[int, FoundCrossing]] = ()) -> list[int]:
         """Add a station's new crossings, replace the estimates of the planned crossings it ``refined``
         (crossing id, its own sighting), and mark it captured, in one transaction (all or nothing)."""
-        with self._transaction():
+        with self._transaction(durable=False):
             ids = self._insert_crossings(station, crossings)
             for crossing_id, sighting in refined:
                 x, y, z = (float(v) for v in sighting.position_mm)
@@ -295,8 +309,9 @@ class Journal:
         return np.array(rows, dtype=float).reshape(-1, 3)
 
     def begin_tie(self, crossing_id: int) -> None:
-        """Commit ``started`` before the gun fires. Raises JournalError unless the tie was planned."""
-        self._move(crossing_id, TieState.PLANNED, TieState.STARTED, "")
+        """Commit ``started`` durably (with every change before it) before the gun fires. Raises JournalError
+        unless the tie was planned."""
+        self._move(crossing_id, TieState.PLANNED, TieState.STARTED, "", durable=True)
 
     def skip(self, crossing_id: int, note: str) -> None:
         """A planned crossing that must not be tied (outside the envelope, obstructed): say why."""
@@ -313,12 +328,23 @@ class Journal:
         """Settle a tie left ``started``: tied (wire found) or back to planned (no wire)."""
         self._move(crossing_id, TieState.STARTED, TieState.TIED if tied else TieState.PLANNED, note)
 
+    def hand_on(self, crossing_id: int, station: int, note: str) -> None:
+        """A planned crossing this station's placement can't reach goes to ``station`` (of a later one)."""
+        with self._transaction(durable=False):
+            cur = self._db.execute(
+                "UPDATE crossings SET station = ?, note = CASE WHEN note = '' THEN ? ELSE note || '; ' || ? END, "
+                "updated_at = ? WHERE id = ? AND state = 'planned'", (station, note, note, time.time(), crossing_id))
+            if cur.rowcount != 1:
+                raise JournalError(f"crossing {crossing_id}: only a planned crossing can be handed on")
+            note_now = self._db.execute("SELECT note FROM crossings WHERE id = ?", (crossing_id,)).fetchone()[0]
+            self._event("hand_on", {"id": crossing_id, "station": station, "note": note_now})
+
     def counts(self) -> dict[str, int]:
         rows = self._db.execute("SELECT state, COUNT(*) FROM crossings GROUP BY state").fetchall()
         return {state.value: 0 for state in TieState} | dict(rows)
 
-    def _move(self, crossing_id: int, expected: TieState, new: TieState, note: str) -> None:
-        with self._transaction():
+    def _move(self, crossing_id: int, expected: TieState, new: TieState, note: str, durable: bool = False) -> None:
+        with self._transaction(durable):
             cur = self._db.execute(
                 # Notes accumulate, so a crossing's history (e.g. "inspection found none", then tied) stays readable.
                 "UPDATE crossings SET state = ?, note = CASE WHEN ? = '' THEN note WHEN note = '' THEN ? "
@@ -341,9 +367,14 @@ class Journal:
         self._seq, self._last_hash = seq, digest
 
     @contextlib.contextmanager
-    def _transaction(self) -> Iterator[None]:
-        """One atomic change; once committed, the chain's head is anchored beside the database."""
+    def _transaction(self, durable: bool = True) -> Iterator[None]:
+        """One atomic change. A ``durable`` one is synced to disk with every change before it, and then the
+        chain's head is anchored beside the database; any other is synced with the next durable one."""
         seq, last = self._seq, self._last_hash
+        wanted = "FULL" if durable else "NORMAL"
+        if self._synchronous != wanted:
+            self._db.execute(f"PRAGMA synchronous={wanted}")
+            self._synchronous = wanted
         self._db.execute("BEGIN IMMEDIATE")
         try:
             yield
@@ -352,6 +383,14 @@ class Journal:
             self._seq, self._last_hash = seq, last
             raise
         self._db.execute("COMMIT")
-        if self._seq != seq:
-            job = self._db.execute("SELECT value FROM meta WHERE key = 'job_id'").fetchone()
-            Head(json.loads(job[0]) if job else "", self._seq, self._last_hash).write(self.folder)
+        if self._seq == seq:
+            return
+        if durable:
+            self._anchor_head()
+        else:
+            self._unsynced = True
+
+    def _anchor_head(self) -> None:
+        job = self._db.execute("SELECT value FROM meta WHERE key = 'job_id'").fetchone()
+        Head(json.loads(job[0]) if job else "", self._seq, self._last_hash).write(self.folder)
+        self._unsynced = False

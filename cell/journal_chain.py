@@ -94,6 +94,9 @@ class Replayed:
                 raise JournalDamaged(f"event moves crossing {p['id']} from '{p['from']}' but it was '{state}'")
             attempts += p["to"] == "started"
             self.crossings[int(p["id"])] = (station, x, y, z, yaw, conf, p["to"], p["note"], attempts)
+        elif kind == "hand_on":
+            _, x, y, z, yaw, conf, state, _, attempts = self.crossings[int(p["id"])]
+            self.crossings[int(p["id"])] = (int(p["station"]), x, y, z, yaw, conf, state, p["note"], attempts)
         else:
             raise JournalDamaged(f"unknown event kind {kind!r}")
 

@@ -40,6 +40,12 @@ class ConsoleOperator:
             return bool(Confirm.ask("Is the cell clear and safe, and may the protective stop be unlocked?",
                                     console=self._console, default=False))
 
+    def move_base(self, instruction: str) -> bool:
+        with self._pause():
+            self._console.print(f"[bold]{instruction}[/bold]")
+            return bool(Confirm.ask("Is the base there, braked, and the cell clear?", console=self._console,
+                                    default=False))
+
     def has_wire(self, position_mm: NDArray[np.float64]) -> bool:
         where = ", ".join(f"{v:.0f}" for v in np.asarray(position_mm, dtype=float))
         with self._pause():

@@ -2,8 +2,9 @@
 long the rest will take.
 
 On a terminal it is a live bar (rich); anywhere else (a log file, CI) it is one plain line per tie and
-per station, so a log reads top to bottom. The job's total is known only once every station has been
-seen: until then it is estimated from the ties per station so far, and shown with "≈". The time left is
+per placement of the base, so a log reads top to bottom. The job's total is known only once every
+placement has been surveyed: until then it is estimated from the ties per placement so far, and shown
+with "≈". The time left is
 the wall time per tie in this part times the ties left. While the operator is asked something, the live
 bar stops (``paused``), so the question is not drawn over.
 """
@@ -20,18 +21,18 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 
 class RunProgress:
-    """Receives the runner's progress events (a ``ProgressSink``) for a job of ``stations`` stations, of
-    which ``ties_before`` ties were done by earlier parts."""
+    """Receives the runner's progress events (a ``ProgressSink``) for a job of ``placements`` base placements
+    (one, for a fixed base), of which ``ties_before`` ties were done by earlier parts."""
 
-    def __init__(self, console: Console, stations: int, *, ties_before: int = 0, verbose: bool = False,
+    def __init__(self, console: Console, placements: int, *, ties_before: int = 0, verbose: bool = False,
                  live: bool | None = None) -> None:
         self._console = console
         self._verbose = verbose
         self._live = console.is_terminal if live is None else live
-        self._stations = stations
-        self._station: int | None = None
-        self._stations_done = 0
-        self._per_station: list[int] = []
+        self._placements = placements
+        self._placement: int | None = None
+        self._placements_done = 0
+        self._per_placement: list[int] = []
         self._planned_here = False
         self._queued = 0
         self._done = ties_before
@@ -69,15 +70,15 @@ class RunProgress:
                 self._running = True
 
     # -- the runner's ProgressSink ------------------------------------------------------------------
-    def station_started(self, index: int, done_before: int) -> None:
-        self._station, self._stations_done, self._planned_here = index, done_before, False
+    def placement_started(self, index: int, done_before: int) -> None:
+        self._placement, self._placements_done, self._planned_here = index, done_before, False
         self._update()
         if not self._live:
-            self._console.print(f"station {index} ({done_before + 1} of {self._stations})", highlight=False)
+            self._console.print(f"placement {index} ({done_before + 1} of {self._placements})", highlight=False)
 
     def ties_planned(self, count: int) -> None:
         self._queued, self._planned_here = count, True
-        self._per_station.append(count)
+        self._per_placement.append(count)
         self._update()
 
     def tie_done(self, text: str, ok: bool = True) -> None:
@@ -91,8 +92,8 @@ class RunProgress:
         if not self._live or self._verbose:
             self._say(f"{self.count_text()} {self.eta_text()}: {text}")
 
-    def station_done(self) -> None:
-        self._stations_done += 1
+    def placement_done(self) -> None:
+        self._placements_done += 1
         self._queued, self._planned_here = 0, False
         self._update()
 
@@ -105,14 +106,14 @@ class RunProgress:
 
     # -- the figures -----------------------------------------------------------------------------------
     def total(self) -> tuple[int, bool]:
-        """The job's ties (done, queued, and estimated for the stations not yet seen), and whether it is
-        exact (every station has been seen)."""
-        seen = self._stations_done + (1 if self._planned_here else 0)
-        unseen = max(0, self._stations - seen)
-        if self._per_station:
-            mean = sum(self._per_station) / len(self._per_station)
+        """The job's ties (done, queued, and estimated for the placements not yet surveyed), and whether
+        it is exact (every placement has been)."""
+        seen = self._placements_done + (1 if self._planned_here else 0)
+        unseen = max(0, self._placements - seen)
+        if self._per_placement:
+            mean = sum(self._per_placement) / len(self._per_placement)
         else:
-            mean = self._done / self._stations_done if self._stations_done else 0.0
+            mean = self._done / self._placements_done if self._placements_done else 0.0
         return self._done + self._queued + round(mean * unseen), unseen == 0
 
     def count_text(self) -> str:
@@ -130,8 +131,9 @@ class RunProgress:
 
     def _update(self) -> None:
         total, _ = self.total()
-        station = "" if self._station is None else f"station {self._station} ({self._stations_done}/{self._stations})"
-        self._progress.update(self._task, total=max(total, 1), completed=self._done, description=station,
+        where = ("" if self._placement is None
+                 else f"placement {self._placement} ({self._placements_done}/{self._placements})")
+        self._progress.update(self._task, total=max(total, 1), completed=self._done, description=where,
                               count=self.count_text(), eta=self.eta_text())
 
     def _say(self, text: str, markup: bool = False) -> None:

@@ -134,6 +134,7 @@ class RunRecorder:
         self._trace: list[NDArray[np.float64]] = []
         self._last_tcp_mm: NDArray[np.float64] | None = None
         self._fired_at_s: dict[int, float] = {}
+        self._stamp_s: float | None = None
 
     def __enter__(self) -> RunRecorder:
         return self
@@ -147,9 +148,14 @@ class RunRecorder:
         if self._live is not None:
             self._live.close()
 
+    def stamp(self, now_s: float) -> None:
+        """Stamp what follows with this reading of the job's clock (taken when the runner logged it, for a
+        recorder written to in the background) instead of reading the clock."""
+        self._stamp_s = float(now_s)
+
     def _now(self) -> float:
         """Stamp what follows with the job's clock; returns its reading (s)."""
-        now = float(self._timeline.now())
+        now = float(self._timeline.now()) if self._stamp_s is None else self._stamp_s
         if self._timeline.kind == "duration":
             self._rec.set_time(self._timeline.name, duration=now)
         else:

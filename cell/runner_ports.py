@@ -36,6 +36,12 @@ class TiePlanner(Protocol):
         """The approach ending above the predicted tie pose, where the touch-off starts; and that pose."""
         ...
 
+    def hop(self, T_base_tie_now: NDArray[np.float64], tie_point_mm: NDArray[np.float64], bar_yaw_rad: float,
+            highest_between_mm: float, touch: TouchOff | None) -> tuple[list[Waypoint], NDArray[np.float64]] | None:
+        """From one tie to the next in one blended move over what lies between (its top ``highest_between_mm``,
+        base frame), ending where the touch-off starts or at the tie pose; and that pose. None: no hop."""
+        ...
+
     def retract(self, T_base_tie: NDArray[np.float64]) -> list[Waypoint]: ...
 
     def station_move(self, T_base_tcp_now: NDArray[np.float64],
@@ -118,7 +124,7 @@ class Recorder(Protocol):
 class ProgressSink(Protocol):
     """Where the runner reports progress for the operator (``cell.progress.RunProgress``)."""
 
-    def station_started(self, index: int, done_before: int) -> None: ...
+    def placement_started(self, index: int, done_before: int) -> None: ...
 
     def ties_planned(self, count: int) -> None:
         """The current station's queue: ``count`` ties to go there."""
@@ -126,7 +132,7 @@ class ProgressSink(Protocol):
 
     def tie_done(self, text: str, ok: bool = True) -> None: ...
 
-    def station_done(self) -> None: ...
+    def placement_done(self) -> None: ...
 
     def note(self, text: str) -> None: ...
 
@@ -144,6 +150,10 @@ class Operator(Protocol):
         """The arm is in a protective stop: True once the cell is safe and the stop may be unlocked."""
         ...
 
+    def move_base(self, instruction: str) -> bool:
+        """Asked to move the arm's base as ``instruction`` says: True once it stands there."""
+        ...
+
 
 class UnattendedOperator:
     """No one at the keyboard (CI, scripts): never continue after a pause, never unlock."""
@@ -154,11 +164,14 @@ class UnattendedOperator:
     def confirm_unlock(self, reason: str) -> bool:
         return False
 
+    def move_base(self, instruction: str) -> bool:
+        return False
+
 
 class NullProgress:
     """A ProgressSink that shows nothing."""
 
-    def station_started(self, index: int, done_before: int) -> None:
+    def placement_started(self, index: int, done_before: int) -> None:
         return None
 
     def ties_planned(self, count: int) -> None:
@@ -167,7 +180,7 @@ class NullProgress:
     def tie_done(self, text: str, ok: bool = True) -> None:
         return None
 
-    def station_done(self) -> None:
+    def placement_done(self) -> None:
         return None
 
     def note(self, text: str) -> None:

@@ -66,15 +66,18 @@ ACTIVE_STATES = (State.MOVE_BASE, State.LOCALIZE, State.CAPTURE, State.DETECT, S
 TERMINAL_STATES = (State.DONE, State.ABORTED)
 GO_ON: dict[Event, State] = {Event.PLACE_BASE: State.MOVE_BASE, Event.LOCALIZE_BASE: State.LOCALIZE,
                              Event.START: State.CAPTURE, Event.RESUME_STATION: State.ORDER, Event.MAT_DONE: State.DONE}
-"""Where the one rule of going on leads (from IDLE, PAUSED, NEXT_GRID and, but for a base move, LOCALIZE)."""
+"""Where the one rule of going on leads: from IDLE and PAUSED anywhere; from NEXT_GRID to a base move or
+the end; from LOCALIZE to the placement's survey or its tour."""
 
 TRANSITIONS: dict[tuple[State, Event], State] = {
     **{(State.IDLE, e): s for e, s in GO_ON.items()},
     **{(State.PAUSED, e): s for e, s in GO_ON.items()},
-    **{(State.NEXT_GRID, e): s for e, s in GO_ON.items()},
+    (State.NEXT_GRID, Event.PLACE_BASE): State.MOVE_BASE,  # a finished placement's next one is never there yet
+    (State.NEXT_GRID, Event.MAT_DONE): State.DONE,
     (State.MOVE_BASE, Event.BASE_PLACED): State.LOCALIZE,
     (State.LOCALIZE, Event.START): State.CAPTURE,
     (State.LOCALIZE, Event.RESUME_STATION): State.ORDER,
+    (State.LOCALIZE, Event.FRAME_REJECTED): State.LOCALIZE,
     (State.CAPTURE, Event.CAPTURED): State.DETECT,
     (State.CAPTURE, Event.FRAME_REJECTED): State.CAPTURE,
     (State.DETECT, Event.FRAME_REJECTED): State.CAPTURE,

@@ -26,6 +26,7 @@ class JobSummary:
 
     state: str
     stations: int
+    placements: int
     crossings_found: int
     crossings_true: int | None
     ties_done: int
@@ -43,8 +44,20 @@ class JobSummary:
     ties_per_hour: float | None
     cycle_time_per_tie_s: float | None
     software_time_s: float
+    software_on_clock_s: float
+    """The part of ``software_time_s`` that held the cell up (not overlapped with motion): on the job's clock."""
     detect_time_s: float
     plan_time_s: float
+    relocation_time_s: float
+    """Job time spent moving the base between placements and measuring where it stood (s)."""
+    touch_off_time_s: float
+    """Job time the descents' last millimetres took, ending on contact with the bar (s)."""
+    motion_planned_s: float
+    """The planner's estimate of every arm move (rest to rest), beside ``motion_measured_s``: the same
+    moves as the job clock timed them (s)."""
+    motion_measured_s: float
+    time_by_state_s: dict[str, float]
+    """The job's time by the runner's state it passed in (s)."""
     parts: int
     failed_ties: tuple[dict[str, Any], ...] = ()
     """The ties the gun reported failed: journal id, tie point (base, mm), the journal's note."""
@@ -72,8 +85,11 @@ class JobSummary:
         return reasons
 
 
-def summarise(*, state: str, stations: int, journal_counts: dict[str, int], score: EvaluationScore | None,
-              clock: JobClock, job_time_s: float, software_time_s: float, detect_time_s: float,
+def summarise(*, state: str, stations: int, placements: int, relocation_time_s: float, touch_off_time_s: float,
+              motion_planned_s: float, motion_measured_s: float, time_by_state_s: dict[str, float],
+              journal_counts: dict[str, int], score: EvaluationScore | None,
+              clock: JobClock, job_time_s: float, software_time_s: float, software_on_clock_s: float,
+              detect_time_s: float,
               plan_time_s: float, parts: int, failed_ties: tuple[dict[str, Any], ...] = (),
               off_crossing_ties: tuple[dict[str, Any], ...] = (), skipped: tuple[dict[str, Any], ...] = ()
               ) -> JobSummary:
@@ -82,6 +98,7 @@ def summarise(*, state: str, stations: int, journal_counts: dict[str, int], scor
     return JobSummary(
         state=state,
         stations=stations,
+        placements=placements,
         crossings_found=sum(journal_counts.values()),
         crossings_true=score.crossings_true if score else None,
         ties_done=ties_done,
@@ -99,8 +116,14 @@ def summarise(*, state: str, stations: int, journal_counts: dict[str, int], scor
         ties_per_hour=ties_done / hours if hours > 0 else None,
         cycle_time_per_tie_s=job_time_s / ties_done if ties_done else None,
         software_time_s=software_time_s,
+        software_on_clock_s=software_on_clock_s,
         detect_time_s=detect_time_s,
         plan_time_s=plan_time_s,
+        relocation_time_s=relocation_time_s,
+        touch_off_time_s=touch_off_time_s,
+        motion_planned_s=motion_planned_s,
+        motion_measured_s=motion_measured_s,
+        time_by_state_s=time_by_state_s,
         parts=parts,
         failed_ties=failed_ties,
         off_crossing_ties=off_crossing_ties,
@@ -121,6 +144,8 @@ def print_summary(console: Console, summary: JobSummary) -> None:
             continue
         if isinstance(value, tuple):
             value = len(value)
+        if isinstance(value, dict):
+            continue
         if isinstance(value, float):
             text = f"{value:,.3f}" if abs(value) < 100 else f"{value:,.1f}"
         else:

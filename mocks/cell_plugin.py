@@ -145,6 +145,15 @@ class SimPlugin:
             raise RuntimeError("the sim world was built on an external arm")
         return self.cell.arm if self.dice is None else FaultyArm(self.cell.arm, self.dice)
 
+    def base(self, kind: Literal["manual", "rail"]) -> Any:
+        """What moves the arm's base in this world: a person (manual) or a rail carriage."""
+        if self.cell.arm is None:
+            raise RuntimeError("a moving base needs the simulated arm (an external arm's controller would not "
+                               "know its base moved)")
+        from mocks.sim_base import SimBase
+
+        return SimBase(self.cell, kind, seed=self.settings.render_seed)
+
     def gun(self, settings: GunSettings) -> Any:
         gun = self._gun(settings)
         return gun if self.dice is None else FaultyGun(gun, self.dice, self.cell.gun.land_tie)

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from calibration.transforms import apply
+from calibration.transforms import apply, make_transform, rot_z
 from mocks.gun_nose import GunNose
 from mocks.mat import MatSpec
 from mocks.mat_surface import MatSurface
@@ -51,7 +51,15 @@ def make_rig(options: SimOptions) -> SimRig:
     spec: MatSpec = replace(base.mat_spec, seed=options.mat_seed, clutter_count=options.clutter_count,
                             missing_bar_fraction=options.missing_bar_fraction, length_x_mm=options.mat_size_mm[0],
                             width_y_mm=options.mat_size_mm[1])
-    return replace(base, mat_spec=spec)
+    return replace(base, mat_spec=spec, T_base_mat=mat_in_front_of_the_base(*options.mat_size_mm))
+
+
+def mat_in_front_of_the_base(length_x_mm: float, width_y_mm: float) -> NDArray[np.float64]:
+    """Where a mat of this size lies (``T_base_mat``): its length across the arm's front, centred on it, its
+    near edge 260 mm in front of the base and its far edge ``width_y_mm`` beyond, 600 mm below the base
+    and turned 1.5° off square (nobody lays a mat square to the arm). A mat wider or longer than the arm
+    reaches needs the base moved (``[base]``)."""
+    return make_transform(rot_z(np.radians(91.5)), [260.0 + width_y_mm, -length_x_mm / 2.0, -600.0])
 
 
 def artefacts_named(name: str) -> ToFArtefacts:
@@ -61,9 +69,17 @@ def artefacts_named(name: str) -> ToFArtefacts:
     return presets[name]()
 
 
+HOME_RADIUS_MM = 800.0
+"""The start pose is at most this far out from the base (a mat larger than the arm reaches)."""
+
+
 def home_flange_pose(rig: SimRig) -> NDArray[np.float64]:
-    """A safe start pose: high above the middle of the mat, tool pointing down."""
+    """A safe start pose: high above the middle of the mat (or of its part nearest the arm, for a mat larger
+    than the arm reaches), tool pointing down."""
     centre = rig.build_mat().tie_points_base().mean(axis=0)
+    out = float(np.hypot(centre[0], centre[1]))
+    if out > HOME_RADIUS_MM:
+        centre[:2] *= HOME_RADIUS_MM / out
     return tool_down_pose([centre[0], centre[1], centre[2] + 700.0], 0.0)
 
 

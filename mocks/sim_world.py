@@ -105,6 +105,11 @@ class SimWorld:
         self._save()
 
     @property
+    def tie_points_site(self) -> NDArray[np.float64]:
+        """(N, 3) true tie points of the crossings the nose can tie, site frame (the cell's mat frame), mm."""
+        return self._tie_points_site.copy()
+
+    @property
     def tie_points_base(self) -> NDArray[np.float64]:
         """(N, 3) true tie points of the crossings the nose can tie, in the base frame where it stands, mm."""
         return apply(invert(self.T_site_base), self._tie_points_site)
@@ -140,8 +145,9 @@ class SimWorld:
         return record
 
     def has_wire_near(self, position_mm: NDArray[np.float64], radius_mm: float = INSPECTION_RADIUS_MM) -> bool:
-        """Whether the crossing within ``radius_mm`` of a point carries a tie (what an inspection sees)."""
-        index, dist = self.nearest_crossing(position_mm)
+        """Whether the crossing within ``radius_mm`` of a site-frame point (the cell's mat frame) carries a
+        tie (what an inspection sees)."""
+        index, dist = self._nearest_site(np.asarray(position_mm, dtype=float))
         return index is not None and dist <= radius_mm and index in self.tied_crossings()
 
     def note_time(self, sim_time_s: float) -> None:

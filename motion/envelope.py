@@ -97,6 +97,13 @@ class SafetyEnvelope:
         x, y = (float(v) for v in np.asarray(xy_mm, dtype=float)[:2])
         return self.mat_top_z_mm + (self.min_height_above_mat_mm - nx * x - ny * y) / nz
 
+    def contains_xy(self, points_base_mm: ArrayLike) -> NDArray[np.bool_]:
+        """Which (N, 2 or 3) base points lie within the box's x and y (a plan's first cut: the full check of
+        every pose comes when it is planned)."""
+        p = np.atleast_2d(np.asarray(points_base_mm, dtype=float))[:, :2]
+        lo, hi = np.asarray(self.box_min_mm)[:2], np.asarray(self.box_max_mm)[:2]
+        return np.asarray(np.all((p >= lo) & (p <= hi), axis=1))
+
     def height_above_mat_mm(self, points_base_mm: ArrayLike) -> NDArray[np.float64]:
         """Signed height (mm) of (N, 3) base points above the mat's top plane, along its normal."""
         p = np.atleast_2d(np.asarray(points_base_mm, dtype=float))

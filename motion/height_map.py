@@ -5,7 +5,9 @@ higher between them than the bars it passes over. The map is built from the dept
 (points in the base frame), keeps per cell a robust top (the k-th highest point, so a few flying pixels
 can't raise it), and answers how high the gun's nose must be to pass along a segment with a given
 clearance radius. A cell no capture has seen is unknown, and a hop over unknown ground is refused (the
-caller then goes up to its travel height instead).
+caller then goes up to its travel height instead). A ToF drops pixels where depth jumps (a bar's edge),
+so a cell or two can go unseen amid seen ones: such a small hole takes the highest top seen around it
+(``HOLE_REACH_CELLS``); anything of a size that could hide an object stays unknown.
 """
 
 from __future__ import annotations
@@ -14,9 +16,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import ndimage
 
 KEEP_POINTS = 3
 """Per cell, the height kept is the third highest point seen: one or two flying pixels don't count."""
+HOLE_REACH_CELLS = 2
+"""An unseen cell with most of the cells within this many of it seen takes their highest top."""
 
 
 @dataclass
@@ -34,6 +39,7 @@ class HeightMap:
             raise ValueError(f"a height map needs a positive cell and shape, got {self.cell_mm} and {self.shape}")
         self.origin_xy_mm = np.asarray(self.origin_xy_mm, dtype=float).reshape(2)
         self.tops = np.full((*self.shape, KEEP_POINTS), -np.inf)
+        self._filled: NDArray[np.float64] | None = None
 
     @classmethod
     def covering(cls, outline_xy_mm: ArrayLike, cell_mm: float = 10.0, margin_mm: float = 200.0) -> HeightMap:
@@ -64,11 +70,26 @@ class HeightMap:
         candidates[flat[keep], rank[keep]] = z[keep]
         merged = np.sort(np.concatenate([cells, candidates], axis=1), axis=1)[:, ::-1][:, :KEEP_POINTS]
         self.tops = merged.reshape(self.tops.shape)
+        self._filled = None
 
     def top_mm(self) -> NDArray[np.float64]:
         """(ny, nx) the robust top per cell (base z, mm); NaN where the cell is unknown."""
         top = self.tops[..., KEEP_POINTS - 1]
         return np.where(np.isfinite(top), top, np.nan)
+
+    def top_with_small_holes_filled_mm(self) -> NDArray[np.float64]:
+        """``top_mm`` with each small hole (an unknown cell most of whose neighbourhood is known) at the
+        highest top of that neighbourhood; NaN where too much around is unknown too."""
+        if self._filled is not None:
+            return self._filled
+        top = self.tops[..., KEEP_POINTS - 1]
+        known = np.isfinite(top)
+        size = 2 * HOLE_REACH_CELLS + 1
+        around_known = ndimage.uniform_filter(known.astype(float), size=size, mode="constant")
+        around_top = ndimage.maximum_filter(np.where(known, top, -np.inf), size=size, mode="constant", cval=-np.inf)
+        fillable = ~known & (around_known > 0.6)
+        self._filled = np.where(known, top, np.where(fillable, around_top, np.nan))
+        return self._filled
 
     def highest_along(self, a_xy_mm: ArrayLike, b_xy_mm: ArrayLike, radius_mm: float) -> float:
         """The highest known surface within ``radius_mm`` of the plan segment a-b (base z, mm); +inf if any
@@ -84,7 +105,7 @@ class HeightMap:
         ii, jj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1))
         centres = self.origin_xy_mm + (np.stack([ii, jj], axis=-1) + 0.5) * self.cell_mm
         near = _distance_to_segment(centres.reshape(-1, 2), a, b) <= radius_mm + self.cell_mm * 0.7072
-        tops = self.top_mm()[jj, ii].reshape(-1)[near]
+        tops = self.top_with_small_holes_filled_mm()[jj, ii].reshape(-1)[near]
         if not len(tops) or np.any(np.isnan(tops)):
             return float("inf")
         return float(np.max(tops))

@@ -12,10 +12,13 @@ Both branches agree at d = v^2 / a, so t is continuous and increasing in d.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+
+from motion.waypoint import Waypoint
 
 
 @dataclass(frozen=True)
@@ -75,3 +78,15 @@ def path_time_s(points_mm: ArrayLike, start_mm: ArrayLike, order: ArrayLike, pro
     seq = np.vstack([np.asarray(start_mm, dtype=float)[None, :], pts[idx]])
     hops = np.sqrt((np.diff(seq, axis=0) ** 2).sum(axis=1))
     return float(move_time_s(hops, profile).sum())
+
+
+def waypoints_time_s(start_mm: ArrayLike, waypoints: Sequence[Waypoint]) -> float:
+    """The planner's estimate of a path's time (s): each waypoint reached rest to rest at its own speed and
+    acceleration, blends ignored (so an upper bound on a blended path's time)."""
+    here = np.asarray(start_mm, dtype=float)[:3]
+    total = 0.0
+    for w in waypoints:
+        there = np.asarray(w.T_base_tcp, dtype=float)[:3, 3]
+        total += float(move_time_s(np.linalg.norm(there - here), MoveProfile(w.speed_mm_s, w.accel_mm_s2)))
+        here = there
+    return total

@@ -60,8 +60,9 @@ def mat_samples(outline_xy_mm: ArrayLike, top_z_mm: float, spacing_mm: float = 5
 
 
 def plan_placements(samples_mat_mm: ArrayLike, candidates: Sequence[NDArray[np.float64]], reach: Reach,
-                    min_overlap_fraction: float = 0.15) -> tuple[Placement, ...]:
-    """The fewest candidate placements (greedily) that reach every sample, each overlapping the earlier.
+                    min_overlap_fraction: float = 0.15, first: int | None = None) -> tuple[Placement, ...]:
+    """The fewest candidate placements that reach every sample, each overlapping the earlier; with
+    ``first``, that candidate is the first placement (where the base stands when the job starts).
 
     Raises:
         PlacementError: some samples are out of every candidate's reach, or the candidates can't be
@@ -77,12 +78,12 @@ def plan_placements(samples_mat_mm: ArrayLike, candidates: Sequence[NDArray[np.f
         raise PlacementError(f"{int(unreachable.sum())} of {len(samples)} points of the mat are out of every "
                              f"placement's reach, e.g. around ({where[0, 0]:.0f}, {where[0, 1]:.0f}) mm; "
                              "add placements (a longer rail, another side of the mat)")
-    chosen = _fewest(covers, min_overlap_fraction)
+    chosen = _fewest(covers, min_overlap_fraction, first)
     n = len(samples)
     return tuple(Placement(i, np.array(candidates[c]), float(covers[c].sum() / n)) for i, c in enumerate(chosen))
 
 
-def _fewest(covers: NDArray[np.bool_], min_overlap: float) -> list[int]:
+def _fewest(covers: NDArray[np.bool_], min_overlap: float, first: int | None) -> list[int]:
     """The fewest placements covering every sample (an exact set cover, scipy's MILP/HiGHS), ordered so
     each overlaps the ones before it; if that cover can't be chained, the next fewest are tried.
 
@@ -91,18 +92,21 @@ def _fewest(covers: NDArray[np.bool_], min_overlap: float) -> list[int]:
     """
     n_candidates = len(covers)
     constraint = LinearConstraint(covers.T.astype(float), lb=1.0, ub=np.inf)
+    lower = np.zeros(n_candidates)
+    if first is not None:
+        lower[first] = 1.0
     cuts: list[LinearConstraint] = []
     fewest = None
     for _ in range(12):
         result = milp(np.ones(n_candidates), constraints=[constraint, *cuts], integrality=np.ones(n_candidates),
-                      bounds=Bounds(0, 1), options={"time_limit": 20.0})
+                      bounds=Bounds(lower, 1), options={"time_limit": 20.0})
         if result.x is None:
             break
         picked = [int(i) for i in np.flatnonzero(result.x > 0.5)]
         fewest = fewest or len(picked)
         if len(picked) > fewest + 2:
             break
-        order = _chain(picked, covers, min_overlap)
+        order = _chain(picked, covers, min_overlap, first)
         if order is not None:
             return order
         # This cover can't be chained: forbid exactly it and look for the next.
@@ -113,9 +117,11 @@ def _fewest(covers: NDArray[np.bool_], min_overlap: float) -> list[int]:
                          f"{min_overlap:.0%}) to be re-localised one after another: add candidates in between")
 
 
-def _chain(placements: list[int], covers: NDArray[np.bool_], min_overlap: float) -> list[int] | None:
-    """An order of ``placements`` (largest reach first) in which each overlaps the union before it."""
-    left = sorted(placements, key=lambda c: -covers[c].sum())
+def _chain(placements: list[int], covers: NDArray[np.bool_], min_overlap: float,
+           first: int | None = None) -> list[int] | None:
+    """An order of ``placements`` (``first``, else the largest reach, first) in which each overlaps the
+    union before it."""
+    left = sorted(placements, key=lambda c: (c != first, -covers[c].sum()))
     order = [left.pop(0)]
     covered = covers[order[0]].copy()
     while left:

@@ -20,7 +20,7 @@ pose is ``tool_down_pose``: z along base -Z, x along the image's width.
 from __future__ import annotations
 
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
@@ -172,13 +172,17 @@ def plan_stations(region_base_mm: ArrayLike, fov: FieldOfView, camera_height_mm:
                   T_flange_camera: ArrayLike, *, border_margin_mm: float = 20.0, crossing_margin_mm: float = 100.0,
                   reachable: Callable[[NDArray[np.float64]], bool] | None = None,
                   start_xy_mm: ArrayLike | None = None,
-                  on_unreachable: Literal["raise", "report"] = "raise") -> tuple[Station, ...]:
+                  on_unreachable: Literal["raise", "report"] = "raise",
+                  pull_towards_xy_mm: ArrayLike | None = None) -> tuple[Station, ...]:
     """Plan look-down camera stations whose well-inside areas cover the mat region, in serpentine order.
 
     ``region_base_mm`` is the mat's outline in base XY ((4, 2) corners or any simple polygon).
     ``T_flange_camera`` is the camera's pose on the flange (calibrated). ``reachable``, if given, is
-    asked about each station's T_base_flange; an unreachable station raises, or with
-    ``on_unreachable="report"`` is returned with ``reachable=False``.
+    asked about each station's T_base_flange; an unreachable station is first moved towards
+    ``pull_towards_xy_mm`` (if given; the arm's base, say), by up to half its well-inside width, and if
+    still out of reach raises, or with ``on_unreachable="report"`` is returned with ``reachable=False``.
+    (A region that is itself what the arm reaches has its grid's outer corners just beyond it: pulled in
+    a little, their views still hold the region's part they were for.)
 
     Raises:
         ValueError: bad region, non-positive height, or margins that leave no usable view.
@@ -235,22 +239,33 @@ def plan_stations(region_base_mm: ArrayLike, fov: FieldOfView, camera_height_mm:
     yaw = float(angle + yaw_offset)
     T_camera_flange = inverse(T_fc)
     stations: list[Station] = []
-    for centre in centres:
+
+    def station_at(index: int, centre: NDArray[np.float64]) -> Station:
         T_bc = tool_down_pose([centre[0], centre[1], mat_top_z_mm + camera_height_mm], yaw)
         local_corners = np.array([[-a, -b, 0.0], [a, -b, 0.0], [a, b, 0.0], [-a, b, 0.0]])
         footprint = transform_points(T_bc, local_corners)[:, :2]
-        station = Station(len(stations), T_bc, T_bc @ T_camera_flange, centre, yaw, (a, b), crossing_margin_mm,
-                          footprint)
+        return Station(index, T_bc, T_bc @ T_camera_flange, centre, yaw, (a, b), crossing_margin_mm, footprint)
+
+    for centre in centres:
+        station = station_at(len(stations), centre)
         if not np.any(station.well_inside(samples)):
             continue  # the grid's bounding rectangle overhangs a non-rectangular region here
+        if reachable is not None and pull_towards_xy_mm is not None and not reachable(station.T_base_flange):
+            towards = np.asarray(pull_towards_xy_mm, dtype=float)[:2] - centre
+            unit = towards / max(float(np.linalg.norm(towards)), 1e-9)
+            for pull in np.arange(10.0, 0.5 * min(wa, wb) + 1e-9, 10.0):
+                moved = station_at(station.index, centre + pull * unit)
+                if reachable(moved.T_base_flange):
+                    station = moved
+                    break
+        centre = station.centre_mm
         if reachable is not None and not reachable(station.T_base_flange):
             if on_unreachable == "raise":
                 p = station.T_base_flange[:3, 3]
                 raise StationUnreachableError(
                     f"station {station.index} (view centre ({centre[0]:.0f}, {centre[1]:.0f}) mm, flange at "
                     f"({p[0]:.0f}, {p[1]:.0f}, {p[2]:.0f}) mm) is out of the arm's reach")
-            station = Station(station.index, T_bc, station.T_base_flange, centre, yaw, (a, b), crossing_margin_mm,
-                              footprint, reachable=False)
+            station = replace(station, reachable=False)
         stations.append(station)
     return tuple(stations)
 

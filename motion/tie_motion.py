@@ -68,7 +68,7 @@ class TieMotionParams:
     yaw_window_rad: float = 1.5 * np.pi
     tie_dwell_s: float = 0.8
     hop_lift_mm: float = 15.0
-    hop_clearance_mm: float = 25.0
+    hop_clearance_mm: float = 10.0
 
     def __post_init__(self) -> None:
         for name, value in vars(self).items():

@@ -31,11 +31,26 @@ class TieReach:
     T_flange_tcp: NDArray[np.float64]
     heights_mm: tuple[float, ...] = (60.0, 100.0)
     flange_reachable: Callable[[NDArray[np.float64]], bool] = field(default=ur10e_reachable)
+    box_xy_mm: tuple[tuple[float, float], tuple[float, float]] | None = None
+    """The safety envelope's box in base XY (min, max), if any: a tie point must lie inside it by the
+    farthest the tool's carried points (the camera) stand out from the TCP sideways, whatever the yaw."""
+    carried_reach_mm: float = 0.0
+
+    def inside_box(self, points_mm: ArrayLike) -> NDArray[np.bool_]:
+        """Which (N, 2|3) base points lie inside the box by the carried points' reach (all, without a box)."""
+        p = np.atleast_2d(np.asarray(points_mm, dtype=float))[:, :2]
+        if self.box_xy_mm is None:
+            return np.ones(len(p), dtype=bool)
+        lo = np.asarray(self.box_xy_mm[0]) + self.carried_reach_mm
+        hi = np.asarray(self.box_xy_mm[1]) - self.carried_reach_mm
+        return np.asarray(np.all((p >= lo) & (p <= hi), axis=1))
 
     def reaches(self, tie_point_mm: ArrayLike, yaw_rad: float) -> bool:
         """Whether the whole tie cycle at ``tie_point_mm`` (base, mm) is reachable at ``yaw_rad`` or a half
-        turn from it."""
+        turn from it, inside the envelope's box."""
         point = np.asarray(tie_point_mm, dtype=float).reshape(3)
+        if not self.inside_box(point)[0]:
+            return False
         T_tcp_flange = inverse(self.T_flange_tcp)
         for yaw in (yaw_rad, yaw_rad + np.pi):
             poses = [tool_down_pose(point + [0.0, 0.0, h], yaw) for h in (0.0, *self.heights_mm)]

@@ -1,7 +1,8 @@
 """Stub ports and a tiny world for testing the job runner in milliseconds, without the simulator.
 
 The world: a flat mat whose top is base z = 0, a camera looking straight down from 700 mm (the camera
-sits on the flange, the gun 200 mm down the tool axis), and crossings given in the base frame. The
+sits on the flange, the gun 200 mm down the tool axis), and crossings given in the mat frame, which is
+the base frame until a ``StubBase`` moves the base (to where it was asked, off by ``error``). The
 stub detector projects the true crossings into each capture with the pinhole model, so the runner's
 own geometry (camera pose, acceptance, merging) is exercised for real. ``Faults`` raises a chosen
 exception at the n-th call of a named port method.
@@ -21,10 +22,13 @@ from calibration.calibration_file import CellCalibration, calibration_from_known
 from calibration.transforms import invert, make_transform
 from cell.guarded_arm import GuardedArm
 from cell.journal import Journal
+from cell.job_plan import JobPlan
+from cell.run_context import RunContext
 from cell.runner import JobRunner, RunnerSettings
-from cell.runner_ports import NullRecorder
+from cell.runner_ports import NullProgress, NullRecorder
 from drivers.ports import ArmStatus, Contact, TieResult, Tool
 from motion.envelope import SafetyEnvelope
+from motion.height_map import HeightMap
 from motion.poses import tool_down_pose
 from motion.stations import Station
 from motion.tie_motion import TieMotionParams
@@ -175,12 +179,42 @@ class StubCamera:
                        timestamp_s=float(self.frames))
 
 
-class StubGun:
-    """A GunPort that records the TCP pose it fired at; ``results`` (if given) are returned in turn."""
+@dataclass
+class StubSite:
+    """Where the arm's base truly stands on the mat (4x4, mm)."""
 
-    def __init__(self, faults: Faults, arm: StubArm) -> None:
+    T_mat_base: NDArray[np.float64] = field(default_factory=lambda: np.eye(4))
+
+
+class StubBase:
+    """A BasePort that lands ``error`` (a 4x4 in the base frame) off where it was asked."""
+
+    kind = "manual"
+
+    def __init__(self, faults: Faults, site: StubSite, error: NDArray[np.float64]) -> None:
+        self.faults, self.site, self.error = faults, site, error
+        self.moves: list[str] = []
+
+    def __enter__(self) -> Self:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        return None
+
+    def move_to(self, T_mat_base: NDArray[np.float64], label: str) -> None:
+        self.faults.check("base.move_to")
+        self.moves.append(label)
+        self.site.T_mat_base = np.asarray(T_mat_base, dtype=float) @ self.error
+
+
+class StubGun:
+    """A GunPort that records where (mat frame) the TCP was when it fired; ``results`` (if given) are
+    returned in turn."""
+
+    def __init__(self, faults: Faults, arm: StubArm, site: StubSite | None = None) -> None:
         self.faults = faults
         self.arm = arm
+        self.site = site or StubSite()
         self.fired_at: list[NDArray[np.float64]] = []
         self.results: list[TieResult] = []
         self.switched_off = 0
@@ -194,7 +228,7 @@ class StubGun:
 
     def tie(self) -> TieResult:
         self.faults.check("gun.tie")
-        self.fired_at.append((self.arm.T_base_flange @ T_FLANGE_GUN)[:3, 3].copy())
+        self.fired_at.append((self.site.T_mat_base @ self.arm.T_base_flange @ T_FLANGE_GUN)[:3, 3].copy())
         if self.during_tie is not None:
             self.during_tie()
         return self.results.pop(0) if self.results else TieResult(ok=True, duration_s=0.8)
@@ -258,6 +292,10 @@ class ScriptedOperator:
         self.asked.append("unlock")
         return self.unlock_answers.pop(0) if self.unlock_answers else False
 
+    def move_base(self, instruction: str) -> bool:
+        self.asked.append("move base")
+        return True
+
 
 @dataclass
 class StubInspector:
@@ -291,22 +329,26 @@ def grid(xs: Sequence[float], ys: Sequence[float]) -> NDArray[np.float64]:
 class ProjectingDetector:
     """Detects the world's crossings that the capture's camera sees, by projecting their true points."""
 
-    def __init__(self, crossings_base_mm: NDArray[np.float64], faults: Faults) -> None:
-        self.crossings = np.asarray(crossings_base_mm, dtype=float)
+    def __init__(self, crossings_mat_mm: NDArray[np.float64], faults: Faults, site: StubSite | None = None) -> None:
+        self.crossings = np.asarray(crossings_mat_mm, dtype=float)
         self.faults = faults
+        self.site = site or StubSite()
         self.tied: dict[tuple[float, float], float] = {}  # (x, y) of crossings seen tied -> confidence
+        self.wire_at: list[NDArray[np.float64]] = []  # where ties were made (mat frame): seen tied, for sure
 
     def __call__(self, capture: Capture) -> Detection:
         self.faults.check("detect")
         assert capture.T_base_camera is not None
-        T_camera_base = invert(capture.T_base_camera)
+        T_camera_mat = invert(self.site.T_mat_base @ capture.T_base_camera)
         found = []
         K = capture.intrinsics
         for p in self.crossings:
-            x, y, z = T_camera_base[:3, :3] @ p + T_camera_base[:3, 3]
+            x, y, z = T_camera_mat[:3, :3] @ p + T_camera_mat[:3, 3]
             u, v = K.fx * x / z + K.cx, K.fy * y / z + K.cy
             if 0 <= u < K.width and 0 <= v < K.height:
                 tied = self.tied.get((float(p[0]), float(p[1])))
+                if any(float(np.linalg.norm(p - w)) < 5.0 for w in self.wire_at):
+                    tied = 0.95
                 found.append(Crossing(float(u), float(v), 0.9, np.array([x, y, z]), 0.0,
                                       np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0]),
                                       tied is not None and tied >= 0.5, tied or 0.0))
@@ -318,23 +360,32 @@ class RunnerRig:
     """Everything a JobRunner is built from, each part reachable by the tests."""
 
     tmp: Path
-    crossings_base_mm: NDArray[np.float64]
+    crossings_mat_mm: NDArray[np.float64]
     stations: list[Station]
+    plan: JobPlan | None = None
+    """Placements for a base that moves (None: one placement of ``stations``, a fixed base)."""
+    base_error: NDArray[np.float64] = field(default_factory=lambda: make_transform(
+        np.array([[np.cos(0.02), -np.sin(0.02), 0.0], [np.sin(0.02), np.cos(0.02), 0.0], [0.0, 0.0, 1.0]]),
+        [23.0, -17.0, 0.0]))
     faults: Faults = field(default_factory=Faults)
     operator: ScriptedOperator = field(default_factory=ScriptedOperator)
     inspector: StubInspector = field(default_factory=StubInspector)
     settings: RunnerSettings = field(default_factory=RunnerSettings)
     envelope_box: tuple[tuple[float, float, float], tuple[float, float, float]] = (
         (-1000.0, -1000.0, -50.0), (2000.0, 1000.0, 1200.0))
+    height_map: HeightMap | None = None
 
     def __post_init__(self) -> None:
+        self.site = StubSite()
+        self.base = StubBase(self.faults, self.site, self.base_error)
         self.arm = StubArm(self.faults, tool_down_pose([0.0, 0.0, CAMERA_HEIGHT_MM]))
         self.camera = StubCamera(self.faults)
-        self.gun = StubGun(self.faults, self.arm)
+        self.gun = StubGun(self.faults, self.arm, self.site)
         self.inspector.gun = self.gun
         self.current: JobRunner | None = None
         self.recorder = RecordingRecorder()
-        self.detector = ProjectingDetector(self.crossings_base_mm, self.faults)
+        self.detector = ProjectingDetector(self.crossings_mat_mm, self.faults, self.site)
+        self.detector.wire_at = self.gun.fired_at
         self.calibration: CellCalibration = calibration_from_known(
             StubCamera.serial, INTRINSICS, np.eye(4), make_transform(np.eye(3), [0.0, 30.0, 150.0]), T_FLANGE_GUN)
         self.journal = Journal(self.tmp, create=not (self.tmp / "journal.sqlite").exists())
@@ -348,9 +399,13 @@ class RunnerRig:
         lo, hi = self.envelope_box
         guarded = GuardedArm(self.arm, SafetyEnvelope(lo, hi, 0.0, -10.0), np.zeros((1, 3)))
         planner = TiePathPlanner(TieMotionParams(), 300.0, 1000.0)
-        self.current = JobRunner(camera=self.camera, arm=guarded, gun=self.gun, calibration=self.calibration,
-                                 stations=self.stations, planner=planner, detect=self.detector,
-                                 journal=self.journal, recorder=self.recorder, run_dir=self.tmp,
-                                 settings=self.settings, clock=self.clock, inspector=self.inspector,
-                                 operator=self.operator, mat_top_z_mm=0.0)
+        plan = self.plan or JobPlan.fixed(self.stations)
+        context = RunContext(camera=self.camera, arm=guarded, gun=self.gun,
+                             base=self.base if len(plan.placements) > 1 else None,
+                             calibration=self.calibration, plan=plan, planner=planner,
+                             detect=self.detector, journal=self.journal, recorder=self.recorder,
+                             progress=NullProgress(), operator=self.operator, inspector=self.inspector,
+                             run_dir=self.tmp, settings=self.settings, clock=self.clock, evaluation=None,
+                             mat_top_z_mm=0.0, tie_reach=None, height_map=self.height_map)
+        self.current = JobRunner(context)
         return self.current

@@ -13,7 +13,12 @@ def _grid(xs: np.ndarray, ys: np.ndarray, z: float = -330.0) -> np.ndarray:
     return np.array([[x, y, z] for x in xs for y in ys])
 
 
-MAT = _grid(np.arange(0.0, 3000.0, 130.0), np.arange(0.0, 2000.0, 160.0))
+_LAID = np.random.default_rng(3)
+MAT = _grid(np.arange(0.0, 3000.0, 130.0) + _LAID.normal(0.0, 2.0, 24),
+            np.arange(0.0, 2000.0, 160.0) + _LAID.normal(0.0, 2.0, 13))
+"""A mat as laid: each bar a few mm off its spacing (as on any real mat)."""
+PERFECT = _grid(np.arange(0.0, 3000.0, 130.0), np.arange(0.0, 2000.0, 160.0))
+"""A mat no one can lay: every bar exactly at its spacing."""
 T_MAT_BASE_TRUE = make_transform(rot_z(np.radians(91.5)), [1700.0, -300.0, 0.0])
 
 
@@ -59,8 +64,22 @@ def test_the_grids_period_is_resolved_by_the_tie_state_of_the_overlap() -> None:
 
     result = relocalize(mapped, seen, prior, 130.0, RelocalizationLimits(**wide), mapped_tied, seen_tied)
     assert _error_at_crossings(result.T_mat_base, (1100.0, 1500.0)) < 0.5
-    with pytest.raises(RelocalizationError, match="no tie states are known"):  # without them it can't tell
-        relocalize(mapped, seen, prior, 130.0, RelocalizationLimits(**wide))
+    perfect_seen = apply(invert(T_MAT_BASE_TRUE), PERFECT[(PERFECT[:, 0] >= 1100.0) & (PERFECT[:, 0] < 2400.0)])
+    with pytest.raises(RelocalizationError, match="ambiguous"):  # a perfect grid without them: it can't tell
+        relocalize(PERFECT[PERFECT[:, 0] < 1500.0], perfect_seen, prior, 130.0, RelocalizationLimits(**wide))
+
+
+def test_without_tie_states_the_grids_period_is_resolved_by_the_bars_scatter() -> None:
+    """Real bars lie a few mm off their spacing: registered a spacing off, the fit keeps that scatter."""
+    from calibration.relocalization import RelocalizationLimits
+
+    mapped = MAT[MAT[:, 0] < 1500.0]
+    seen = _seen_from(T_MAT_BASE_TRUE, (1100.0, 2400.0))
+    prior = T_MAT_BASE_TRUE.copy()
+    prior[0, 3] -= 60.0
+    result = relocalize(mapped, seen, prior, 130.0, RelocalizationLimits(prior_uncertainty_mm=120.0))
+    error = np.linalg.norm(apply(result.T_mat_base @ invert(T_MAT_BASE_TRUE), mapped) - mapped, axis=1)
+    assert float(np.max(error[mapped[:, 0] > 1100.0])) < 0.5 and result.rms_mm < 1.0
 
 
 @pytest.mark.parametrize(("region", "message"), [((1400.0, 1500.0), "along a line"),

@@ -208,13 +208,27 @@ def _sim_job(tmp_path: Path, config: dict[str, Any]) -> JobSummary:
     return start_job(parse_config(config), tmp_path / "run", rrd_path=None, console=Console(quiet=True)).summary
 
 
-def test_sim_run_misses_with_the_perturbed_calibration_and_does_not_call_it_a_success(tmp_path: Path) -> None:
+def test_a_perturbed_calibration_is_caught_by_the_first_touch_off_before_any_tie(tmp_path: Path) -> None:
     import subprocess
     import sys
 
     run = subprocess.run([sys.executable, "-m", "cell.cli", "run", "--run-dir", str(tmp_path / "run"),
                           "--sim-calibration", "perturbed", "--summary-json", str(tmp_path / "s.json")],
                          capture_output=True, text=True, timeout=600)
+    s = json.loads((tmp_path / "s.json").read_text())
+    assert s["ties_done"] == 0 and s["ties_off_crossing"] == 0  # the gun never fired
+    assert run.returncode == 1 and "not a success" in run.stderr and "calibration has drifted" in run.stderr
+
+
+def test_without_touch_off_a_perturbed_calibration_misses_and_is_not_called_a_success(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    config = tmp_path / "cell.toml"
+    config.write_text("[motion]\ntouch_off = false\n")
+    run = subprocess.run([sys.executable, "-m", "cell.cli", "run", "--config", str(config), "--run-dir",
+                          str(tmp_path / "run"), "--sim-calibration", "perturbed", "--summary-json",
+                          str(tmp_path / "s.json")], capture_output=True, text=True, timeout=600)
     s = json.loads((tmp_path / "s.json").read_text())
     # Visibly wrong: most ties land beyond the nose's capture distance, or err by more than 2 mm; every tie
     # fired is scored (no cut-off), so the worst error shows.

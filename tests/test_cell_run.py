@@ -107,7 +107,7 @@ def test_recording_reads_back_with_captures_detections_plan_ties_and_transitions
     assert np.mean(errors) == pytest.approx(summary["tie_error_mm_mean"])
     assert len(rows(rrd, "/log/gun")) == 2 * summary["ties_done"]  # each fire, and each answer
     texts = " ".join(one(r["TextLog:text"]) for r in rows(rrd, "/log/transitions"))
-    assert "idle --start--> capture" in texts and "--mat_done--> done" in texts
+    assert "localize --start--> capture" in texts and "--mat_done--> done" in texts
     assert "move --arrived--> tie" in texts
     last = max(seconds(r["sim_time"]) for r in rows(rrd, "/log/transitions"))
     assert last == pytest.approx(summary["sim_time_s"], abs=1.0)  # stamped with the job's own clock
@@ -244,7 +244,9 @@ def test_world_state_survives_reload(tmp_path: Path) -> None:
 
 def test_a_perturbed_calibration_shows_every_miss_in_the_recording_and_the_report(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
-    result = _cli("run", "--run-dir", str(run_dir), "--sim-calibration", "perturbed")
+    config = tmp_path / "cell.toml"
+    config.write_text("[motion]\ntouch_off = false\n")  # with it, the first touch-off would stop the job
+    result = _cli("run", "--config", str(config), "--run-dir", str(run_dir), "--sim-calibration", "perturbed")
     assert result.returncode == 1 and "off their crossing" in result.stderr
     ties = _tie_entities(run_dir / "run.rrd")
     fired = {i: t for i, t in ties.items() if "gun_ok" in t}

@@ -11,8 +11,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from calibration.transforms import make_transform
 from cell.acceptance import AcceptanceRules, KnownCrossing
 from cell.interlock import InterlockError
+from cell.job_plan import JobPlan, PlacementPlan
 from cell.journal import FoundCrossing, TieState
 from cell.runner import FrameMismatchError, FrameRejectedError, RunnerSettings
 from cell.signals import JobTerminated
@@ -25,13 +27,28 @@ from vision.capture import CameraIntrinsics
 
 CROSSINGS = grid([-250.0, -100.0, 50.0, 200.0, 300.0, 500.0, 650.0, 800.0], [-200.0, 0.0, 200.0])
 WALKED: set[tuple[State, Event]] = set()
-CALL_IN = {State.CAPTURE: "camera.capture", State.DETECT: "detect", State.ORDER: "arm.tcp_pose",
-           State.MOVE: "arm.move_path", State.TIE: "gun.tie", State.NEXT_GRID: "arm.move_path"}
+CALL_IN = {State.MOVE_BASE: "base.move_to", State.LOCALIZE: "detect", State.CAPTURE: "camera.capture",
+           State.DETECT: "detect", State.ORDER: "arm.tcp_pose", State.MOVE: "arm.move_path", State.TIE: "gun.tie",
+           State.NEXT_GRID: "arm.move_path"}
 """A port call each working state makes, to break it there."""
+MOVED_BY = make_transform(np.eye(3), [600.0, 0.0, 0.0])
+"""The second placement of a moving base: 600 mm along the mat's x from the first."""
 
 
 def _rig(tmp_path: Path, crossings: np.ndarray = CROSSINGS, **kwargs: object) -> RunnerRig:
     return RunnerRig(tmp_path, crossings, [station(0, 0.0), station(1, 600.0)], **kwargs)  # type: ignore[arg-type]
+
+
+def _moving_rig(tmp_path: Path, **kwargs: object) -> RunnerRig:
+    """Two placements of one station each; the second re-localises on what the first mapped."""
+    plan = JobPlan((PlacementPlan(0, np.eye(4), (station(0, 0.0),), None),
+                    PlacementPlan(1, MOVED_BY, (station(1, 0.0),), 1)))
+    return RunnerRig(tmp_path, CROSSINGS, list(plan.stations), plan=plan, **kwargs)  # type: ignore[arg-type]
+
+
+def _rig_for(state: State, tmp_path: Path) -> RunnerRig:
+    """A rig whose job passes through ``state`` with a port call there (the base's states need it to move)."""
+    return _moving_rig(tmp_path) if state in (State.MOVE_BASE, State.LOCALIZE) else _rig(tmp_path)
 
 
 def _run(rig: RunnerRig) -> State:
@@ -75,8 +92,8 @@ def test_a_crossing_seen_by_both_stations_is_merged_and_owned_by_the_first(tmp_p
     assert len(owners) == len(CROSSINGS)
 
 
-def test_a_station_with_nothing_to_tie_moves_on(tmp_path: Path) -> None:
-    rig = RunnerRig(tmp_path, grid([0.0], [0.0]), [station(0, 0.0), station(1, 1400.0)])
+def test_a_placement_with_nothing_to_tie_moves_on(tmp_path: Path) -> None:
+    rig = RunnerRig(tmp_path, np.zeros((0, 3)), [station(0, 0.0), station(1, 1400.0)])
     assert _run(rig) is State.DONE
     assert ("order --nothing_to_tie--> next_grid" in " ".join(rig.recorder.transitions))
 
@@ -90,6 +107,13 @@ def test_crossings_outside_the_envelope_are_skipped_with_the_reason(tmp_path: Pa
     assert {round(c.position_mm[0]) for c in skipped} == {800.0}
     assert all("outside the safety envelope" in c.note for c in skipped)
     assert max(w.T_base_tcp[0, 3] for move in rig.arm.moves for w in move) <= 700.0  # nothing commanded beyond
+
+
+def test_a_tour_whose_last_crossing_is_outside_the_envelope_ends_there(tmp_path: Path) -> None:
+    rig = RunnerRig(tmp_path, grid([800.0], [0.0]), [station(0, 500.0)],
+                    envelope_box=((-1000.0, -1000.0, -50.0), (700.0, 1000.0, 1200.0)))
+    assert _run(rig) is State.DONE
+    assert "move --tour_done--> next_grid" in " ".join(rig.recorder.transitions) and rig.gun.fired_at == []
 
 
 def test_a_crossing_without_room_for_the_nose_is_skipped_with_the_reason(tmp_path: Path) -> None:
@@ -148,7 +172,7 @@ def test_a_crossing_the_owners_detection_misses_is_still_tied_from_the_early_sig
 
     rig.detector.crossings = np.vstack([rig.detector.crossings, missed])
     runner = rig.runner()
-    runner.detect = station_1_misses  # type: ignore[assignment]
+    runner.ctx.detect = station_1_misses  # type: ignore[assignment]
     try:
         assert runner.run() is State.DONE
     finally:
@@ -166,7 +190,96 @@ def test_crossings_vision_sees_tied_already_are_recorded_tied_and_not_tied_again
     assert len(rig.gun.fired_at) == len(CROSSINGS) - 2
 
 
+# -- a base that moves ------------------------------------------------------------------------------------
+def test_a_moving_base_ties_the_mat_from_two_placements_measured_where_they_landed(tmp_path: Path) -> None:
+    rig = _moving_rig(tmp_path)  # the base lands 29 mm and 1.1 degrees off where it was asked to go
+    assert _run(rig) is State.DONE
+    _assert_every_crossing_tied_once(rig)  # fired within 1e-6 mm of each crossing, in the mat frame
+    assert rig.base.moves == ["placement 2 of 2"]
+    (state, T, note), = [p for i, p in rig.journal.placements().items() if i == 1]
+    assert state == "done" and np.allclose(T, MOVED_BY @ rig.base_error, atol=1e-6)
+    assert note.startswith("re-localised on 6 crossings")
+    assert rig.arm.T_base_flange[2, 3] > 0.0
+
+
+def test_a_base_too_far_off_to_be_relocalised_stops_the_job_saying_why(tmp_path: Path) -> None:
+    rig = _moving_rig(tmp_path, base_error=make_transform(np.eye(3), [80.0, 75.0, 0.0]))
+    assert _run(rig) is State.ABORTED
+    assert "RelocalizationError" in rig.recorder.transitions[-2]
+    assert all(p[0] < 350.0 for p in rig.gun.fired_at)  # nothing tied from the unmeasured placement
+
+
+def test_a_stale_frame_at_the_relocalisation_is_taken_again(tmp_path: Path) -> None:
+    rig = _moving_rig(tmp_path)
+    first = rig.camera.capture
+    frames: list[object] = []
+
+    def repeat_the_base_moves_first_frame() -> object:
+        frame = frames[-1] if rig.base.moves and len(frames) == 1 else first()
+        frames.append(frame)
+        return frame
+
+    rig.camera.capture = repeat_the_base_moves_first_frame  # type: ignore[method-assign,assignment]
+    assert _run(rig) is State.DONE
+    assert "localize --frame_rejected--> localize" in " ".join(rig.recorder.transitions)
+    _assert_every_crossing_tied_once(rig)
+
+
+def test_a_failed_base_move_is_made_again_on_resume_and_the_placement_measured(tmp_path: Path) -> None:
+    rig = _moving_rig(tmp_path)
+    rig.faults.raise_at("base.move_to", 1, DeviceTimeoutError("base", "nobody confirmed the move"))
+    assert _run(rig) is State.ABORTED
+    assert _run(rig) is State.DONE
+    assert rig.recorder.transitions.count("idle --place_base--> move_base (placement 1)") == 1
+    _assert_every_crossing_tied_once(rig)
+
+
+def test_a_placement_measured_before_a_stop_is_measured_again_on_resume(tmp_path: Path) -> None:
+    rig = _moving_rig(tmp_path)
+    rig.faults.raise_when("arm.tcp_pose", lambda: bool(rig.base.moves) and rig.in_state(State.ORDER)(),
+                          DeviceTimeoutError("arm", "no answer"))
+    assert _run(rig) is State.ABORTED
+    frames = rig.camera.frames
+    assert _run(rig) is State.DONE
+    assert rig.camera.frames == frames + 1 and len(rig.base.moves) == 1  # one frame to re-measure, no move
+    assert "localize --resume_station--> order" in " ".join(rig.recorder.transitions)
+    _assert_every_crossing_tied_once(rig)
+
+
+def test_a_crossing_out_of_reach_is_handed_on_to_the_placement_that_reaches_it(tmp_path: Path) -> None:
+    from motion.tie_reach import TieReach
+
+    rig = _moving_rig(tmp_path)
+    runner = rig.runner()
+    runner.ctx.tie_reach = TieReach(rig.calibration.T_flange_gun, flange_reachable=lambda T: T[0, 3] < 250.0)
+    try:
+        assert runner.run() is State.DONE
+    finally:
+        WALKED.update((t.source, t.event) for t in runner.machine.history)
+    _assert_every_crossing_tied_once(rig)
+    handed = [c for c in rig.journal.crossings() if "left to placement 1" in c.note]
+    assert sorted(round(c.position_mm[0]) for c in handed) == [300.0] * 3 and {c.station for c in handed} == {1}
+
+
 # -- resuming ---------------------------------------------------------------------------------------------
+def test_a_job_stopped_in_its_survey_resumes_with_the_stations_not_yet_captured(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.faults.raise_at("camera.capture", 2, DeviceTimeoutError("camera", "no frame"))
+    assert _run(rig) is State.ABORTED
+    assert _run(rig) is State.DONE
+    assert "idle --start--> capture (placement 0, station 1)" in rig.recorder.transitions
+    _assert_every_crossing_tied_once(rig)
+
+
+def test_a_job_stopped_in_its_tour_resumes_by_planning_what_is_left(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.faults.raise_at("gun.tie", 4, GunJamError("gun", "jammed", code="JAM"))
+    assert _run(rig) is State.ABORTED
+    rig.inspector.wire_at = []  # the jammed tie put no wire down
+    assert _run(rig) is State.DONE
+    assert any(t.startswith("idle --resume_station--> order") for t in rig.recorder.transitions)
+    assert rig.camera.frames == 2 and _states(rig)["tied"] == len(CROSSINGS)
+
 def test_a_resumed_job_settles_unconfirmed_ties_then_replans_the_captured_station(tmp_path: Path) -> None:
     rig = _rig(tmp_path)
     rig.journal.plan_stations(2)
@@ -179,7 +292,7 @@ def test_a_resumed_job_settles_unconfirmed_ties_then_replans_the_captured_statio
     assert rig.journal.crossings()[0].note == "unconfirmed tie: inspection found wire"
     assert rig.camera.frames == 1  # station 0 was not captured again
     assert len(rig.gun.fired_at) == len(CROSSINGS) - 1
-    assert "idle --resume_station--> order" in rig.recorder.transitions[0]
+    assert "localize --start--> capture (placement 0, station 1)" in rig.recorder.transitions
 
 
 def test_an_unconfirmed_tie_without_wire_is_tied_again(tmp_path: Path) -> None:
@@ -193,9 +306,8 @@ def test_an_unconfirmed_tie_without_wire_is_tied_again(tmp_path: Path) -> None:
 
 def test_a_finished_job_has_nothing_to_do(tmp_path: Path) -> None:
     rig = _rig(tmp_path)
-    rig.journal.plan_stations(2)
-    rig.journal.mark_station(0, "done")
-    rig.journal.mark_station(1, "done")
+    rig.journal.plan_placements(1)
+    rig.journal.set_placement(0, "done", np.eye(4))
     assert _run(rig) is State.DONE
     assert rig.arm.moves == [] and rig.gun.fired_at == []
 
@@ -212,7 +324,7 @@ def test_the_next_station_already_captured_is_replanned_not_recaptured(tmp_path:
 # -- pauses -----------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("state", ACTIVE_STATES)
 def test_ctrl_c_pauses_and_the_operator_continues_to_the_end(tmp_path: Path, state: State) -> None:
-    rig = _rig(tmp_path)
+    rig = _rig_for(state, tmp_path)
     rig.operator.continue_answers = [True]
     rig.faults.raise_when(CALL_IN[state], rig.in_state(state), KeyboardInterrupt())
     assert _run(rig) is State.DONE
@@ -229,7 +341,7 @@ def test_ctrl_c_while_finishing_the_last_station_ends_the_job(tmp_path: Path) ->
             raise KeyboardInterrupt
 
     runner = rig.runner()
-    runner.progress.station_done = interrupt_after_last_station  # type: ignore[method-assign]
+    runner.ctx.progress.placement_done = interrupt_after_last_station  # type: ignore[method-assign]
     try:
         assert runner.run() is State.DONE
     finally:
@@ -246,7 +358,7 @@ def test_ctrl_c_and_the_operator_aborts(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("state", ACTIVE_STATES)
 def test_a_second_ctrl_c_while_stopping_aborts_from_any_working_state(tmp_path: Path, state: State) -> None:
-    rig = _rig(tmp_path)
+    rig = _rig_for(state, tmp_path)
     rig.faults.raise_when(CALL_IN[state], rig.in_state(state), KeyboardInterrupt())
     rig.faults.raise_at("arm.stop", 1, KeyboardInterrupt())
     assert _run(rig) is State.ABORTED
@@ -307,7 +419,7 @@ def test_a_fault_while_continuing_a_pause_aborts(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("state", ACTIVE_STATES)
 def test_a_device_fault_stops_the_job_in_any_working_state(tmp_path: Path, state: State) -> None:
-    rig = _rig(tmp_path)
+    rig = _rig_for(state, tmp_path)
     rig.faults.raise_when(CALL_IN[state], rig.in_state(state), DeviceTimeoutError("camera", "no answer"))
     assert _run(rig) is State.ABORTED
     history = rig.last_runner.machine.history  # type: ignore[attr-defined]
@@ -361,8 +473,8 @@ def test_a_bug_stops_the_arm_and_propagates_with_its_traceback(tmp_path: Path, b
     with pytest.raises(type(bug)):
         runner.run()
     assert rig.arm.stops == 1 and runner.machine.state is State.DETECT
-    # The journal holds what every committed step made it: station 0 tied, station 1 not yet detected.
-    assert rig.journal.station_states() == {0: "done", 1: "pending"}
+    # The journal holds what every committed step made it: station 0 surveyed, station 1 not yet detected.
+    assert rig.journal.station_states() == {0: "captured", 1: "pending"} and rig.gun.fired_at == []
     assert rig.journal.crossings(state=TieState.STARTED) == []
 
 
@@ -429,13 +541,12 @@ def test_a_tie_that_fails_twice_is_reported_not_tied_a_third_time(tmp_path: Path
     assert (crossing.state, crossing.attempts) == (TieState.FAILED, 2) and len(rig.gun.fired_at) == 2
 
 
-def test_a_resume_offers_a_failed_tie_again_and_reopens_its_station(tmp_path: Path) -> None:
+def test_a_resume_offers_a_failed_tie_again_and_reopens_its_placement(tmp_path: Path) -> None:
     rig = _rig(tmp_path)
-    rig.journal.plan_stations(2)
-    (cid,) = rig.journal.record_station_detections(0, [FoundCrossing(CROSSINGS[0], 0.0, 0.9)])
+    assert _run(rig) is State.DONE
+    (cid,) = rig.journal.add_crossings(0, [FoundCrossing(np.array([-400.0, 0.0, 0.0]), 0.0, 0.9)])
     rig.journal.begin_tie(cid)
-    rig.journal.finish_tie(cid, ok=False, note="JAM")
-    rig.journal.mark_station(0, "done")
+    rig.journal.finish_tie(cid, ok=False, note="JAM")  # as if a run had failed it (its placement is done)
     assert _run(rig) is State.DONE
     again = next(c for c in rig.journal.crossings() if c.id == cid)
     assert again.state is TieState.TIED and again.attempts == 2 and "offered again on resume" in again.note
@@ -530,7 +641,7 @@ def test_a_depth_bias_burst_is_refused_not_tied_from(tmp_path: Path) -> None:
     rig.detector.__call__ = biased_once  # type: ignore[method-assign]
     rig.current = None
     runner = rig.runner()
-    runner.detect = biased_once  # type: ignore[assignment]
+    runner.ctx.detect = biased_once  # type: ignore[assignment]
     try:
         assert runner.run() is State.DONE
     finally:

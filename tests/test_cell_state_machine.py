@@ -50,13 +50,16 @@ def test_terminal_states_accept_nothing(state: State) -> None:
 def test_happy_path_walks_capture_to_done_and_logs_each_transition() -> None:
     log: list[str] = []
     machine = StateMachine([lambda t: log.append(f"{t.source.value}>{t.target.value}")])
-    for event in (Event.START, Event.CAPTURED, Event.DETECTED, Event.ORDERED, Event.ARRIVED, Event.TIED,
-                  Event.ARRIVED, Event.STATION_CLEARED, Event.START, Event.CAPTURED, Event.DETECTED,
+    for event in (Event.LOCALIZE_BASE, Event.START, Event.CAPTURED, Event.STATION_SURVEYED, Event.CAPTURED,
+                  Event.DETECTED, Event.ORDERED, Event.ARRIVED, Event.TIED, Event.ARRIVED, Event.TOUR_DONE,
+                  Event.PLACE_BASE, Event.BASE_PLACED, Event.START, Event.CAPTURED, Event.DETECTED,
                   Event.NOTHING_TO_TIE, Event.MAT_DONE):
         machine.fire(event)
     assert machine.state is State.DONE and machine.finished
-    assert log[:5] == ["idle>capture", "capture>detect", "detect>order", "order>move", "move>tie"]
-    assert len(log) == 13 == len(machine.history)
+    assert log[:7] == ["idle>localize", "localize>capture", "capture>detect", "detect>capture", "capture>detect",
+                       "detect>order", "order>move"]
+    assert log[11:13] == ["next_grid>move_base", "move_base>localize"]
+    assert len(log) == 18 == len(machine.history)
 
 
 def test_unknown_pair_names_event_and_state() -> None:

@@ -77,39 +77,39 @@ def test_replay_errors_go_to_stderr(tmp_path: Path) -> None:
 
 def _plain() -> tuple[RunProgress, io.StringIO]:
     out = io.StringIO()
-    return RunProgress(Console(file=out, width=200), stations=3), out
+    return RunProgress(Console(file=out, width=200), placements=3), out
 
 
 def test_progress_off_a_terminal_is_plain_lines_with_a_job_wide_count() -> None:
     progress, out = _plain()
     with progress:
-        progress.station_started(0, 0)
+        progress.placement_started(0, 0)
         progress.ties_planned(4)
         for i in range(4):
             progress.tie_done(f"tied crossing {i}")
-        progress.station_done()
-        progress.station_started(1, 1)
+        progress.placement_done()
+        progress.placement_started(1, 1)
         progress.ties_planned(2)
         progress.tie_done("tied crossing 4")
     lines = out.getvalue().splitlines()
-    assert lines[0] == "station 0 (1 of 3)"
-    assert lines[1].startswith("ties 1/≈12 ") and lines[1].endswith(": tied crossing 0")  # 4 + 2 stations x 4
-    assert re.search(r"ties 5/≈9 ETA \d+:\d\d: tied crossing 4", lines[-1])  # 4 + 2 + the last station at 3
+    assert lines[0] == "placement 0 (1 of 3)"
+    assert lines[1].startswith("ties 1/≈12 ") and lines[1].endswith(": tied crossing 0")  # 4 + 2 placements x 4
+    assert re.search(r"ties 5/≈9 ETA \d+:\d\d: tied crossing 4", lines[-1])  # 4 + 2 + the last placement at 3
     assert "\x1b[" not in out.getvalue()  # no terminal codes in a log
 
 
-def test_progress_count_is_exact_once_every_station_is_seen_and_continues_a_resumed_job() -> None:
+def test_progress_count_is_exact_once_every_placement_is_surveyed_and_continues_a_resumed_job() -> None:
     out = io.StringIO()
-    progress = RunProgress(Console(file=out, width=200), stations=2, ties_before=7)
+    progress = RunProgress(Console(file=out, width=200), placements=2, ties_before=7)
     with progress:
-        progress.station_started(1, 1)
+        progress.placement_started(1, 1)
         progress.ties_planned(3)
         progress.tie_done("tied crossing 9")
     assert "ties 8/10 " in out.getvalue()
 
 
 def test_the_live_bar_stops_while_the_operator_is_asked(monkeypatch: pytest.MonkeyPatch) -> None:
-    progress = RunProgress(Console(file=io.StringIO(), force_terminal=True), stations=1, live=True)
+    progress = RunProgress(Console(file=io.StringIO(), force_terminal=True), placements=1, live=True)
     asked_while_live: list[bool] = []
 
     def ask(*args: object, **kwargs: object) -> bool:

@@ -45,3 +45,20 @@ def test_ground_nobody_has_seen_is_refused() -> None:
     assert hm.highest_along([20.0, 55.0], [380.0, 55.0], 2.0) == pytest.approx(0.0)
     assert hm.highest_along([0.0, 55.0], [390.0, 55.0], 30.0) == float("inf")  # rows beside it unseen
     assert hm.highest_along([0.0, 55.0], [900.0, 55.0], 2.0) == float("inf")  # off the map
+
+
+def _flat_map_seen_except(holes: list[tuple[int, int]]) -> HeightMap:
+    """A 300 x 300 mm map of 10 mm cells, every cell seen at z = 0 but the ``holes`` (cell i, j)."""
+    hm = HeightMap.covering([[0.0, 0.0], [300.0, 300.0]], cell_mm=10.0, margin_mm=0.0)
+    points = [[x + 5.0, y + 5.0, 0.0] for x in range(0, 300, 10) for y in range(0, 300, 10)
+              if (x // 10, y // 10) not in holes]
+    hm.add_points([p for p in points for _ in range(3)])
+    return hm
+
+
+def test_a_dropped_out_cell_amid_seen_ones_takes_the_highest_around_but_a_large_unseen_patch_stays_unknown() -> None:
+    hm = _flat_map_seen_except([(15, 15)])  # one cell at a bar's edge, its pixels dropped
+    hm.add_points([[165.0, 155.0, 40.0]] * 3)  # the bar beside it stands 40 mm high
+    assert hm.highest_along([100.0, 155.0], [200.0, 155.0], 2.0) == pytest.approx(40.0)
+    patch = [(i, j) for i in range(10, 20) for j in range(10, 20)]  # 100 mm square: it could hide a box
+    assert _flat_map_seen_except(patch).highest_along([100.0, 155.0], [200.0, 155.0], 2.0) == float("inf")

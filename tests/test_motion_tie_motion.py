@@ -207,7 +207,11 @@ def test_a_hop_lifts_off_the_bar_passes_over_what_stands_between_and_comes_down(
     assert np.allclose(low[-1].position_mm, target + [0.0, 0.0, 5.0])
     boxed = plan_hop(start, target, 0.0, highest_between_mm=-262.0, end_above_mm=5.0)  # a box 70 mm up
     assert boxed[1].T_base_tcp[2, 3] == pytest.approx(-262.0 + 25.0)
-    assert all(w.blend_mm <= 0.5 * 15.0 for w in boxed[:1])  # blends fit the short lift
+    for path in (low, dip, boxed):  # every blend fits inside half of each segment it joins
+        points = [start[:3, 3], *(w.position_mm for w in path)]
+        for k, w in enumerate(path[:-1]):
+            halves = 0.5 * min(np.linalg.norm(points[k + 1] - points[k]), np.linalg.norm(points[k + 2] - points[k + 1]))
+            assert w.blend_mm <= halves
     with pytest.raises(ValueError, match="above the travel height"):
         plan_hop(start, target, 0.0, highest_between_mm=-150.0, end_above_mm=5.0)  # 180 mm of clutter
     with pytest.raises(ValueError):

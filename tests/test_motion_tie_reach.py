@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from calibration.transforms import make_transform
 from motion.poses import tool_down_pose
 from motion.reach import ReachSphere
 from motion.tie_reach import TieReach
@@ -34,3 +35,11 @@ def test_the_sphere_is_not_the_arm_it_accepts_poses_the_arm_cannot_take_and_refu
         assert sphere.contains(tool_down_pose(np.add(tie, [0.0, 0.0, 260.0]))) and not reach.reaches(tie, 0.0)
     far = [1290.0, 0.0, -332.0]
     assert not sphere.contains(tool_down_pose(np.add(far, [0.0, 0.0, 260.0]))) and reach.reaches(far, 0.0)
+
+
+def test_a_tie_point_too_near_the_envelopes_side_for_the_camera_beside_the_gun_is_out_of_reach() -> None:
+    reach = TieReach(make_transform(np.eye(3), [0.0, 0.0, 260.0]), box_xy_mm=((150.0, -800.0), (1250.0, 800.0)),
+                     carried_reach_mm=100.0)
+    assert reach.reaches([700.0, 650.0, -330.0], 0.0)
+    assert not reach.reaches([700.0, 750.0, -330.0], 0.0)  # the camera, 95 mm beside the gun, may stand outside
+    assert reach.inside_box([[700.0, 650.0], [700.0, 750.0]]).tolist() == [True, False]

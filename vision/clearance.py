@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from vision.camera_model import normalised_grid
 from vision.capture import CameraIntrinsics
 from vision.types import Crossing
 
@@ -60,13 +61,12 @@ def check_clearance(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, cro
     if x0 >= x1 or y0 >= y1:
         return Clearance(False, float("inf"), 0)
     patch = depth[y0:y1, x0:x1].astype(float)
-    vs, us = np.nonzero(patch > 0)
-    if len(us) == 0:
+    valid = patch > 0
+    if not np.any(valid):
         return Clearance(True, 0.0, 0)
-    pixels = np.column_stack([us + x0, vs + y0]).astype(np.float64)
-    rays = cv2.undistortPoints(pixels[:, None, :], intrinsics.K, intrinsics.dist_coeffs).reshape(-1, 2)
-    z = patch[vs, us]
-    points = np.column_stack([rays * z[:, None], z])
+    xn, yn = normalised_grid(intrinsics)  # the lens's per-pixel table, cached
+    z = patch[valid]
+    points = np.column_stack([xn[y0:y1, x0:x1][valid] * z, yn[y0:y1, x0:x1][valid] * z, z])
     offset = points - tie
     height = offset @ normal
     lateral = np.linalg.norm(offset - height[:, None] * normal[None, :], axis=1)

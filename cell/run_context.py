@@ -1,0 +1,192 @@
+"""What the runner's steps share: the ports, the plan, the policy settings, and where the job stands.
+
+The journal keeps every crossing in the mat frame (the first placement's base frame). The arm works in
+the base frame of the placement it stands at, whose pose in the mat frame is ``T_mat_base``: the plan's
+for the first placement (the identity), the measured one (re-localisation) for every later one. The
+conversions live here, in one place.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from calibration.calibration_file import CellCalibration
+from cell.acceptance import AcceptanceRules
+from cell.background import Background
+from cell.devices import JobClock, TieInspector
+from cell.evaluation import EvaluationPort
+from cell.frame_checks import FrameLimits
+from cell.guarded_arm import GuardedArm
+from cell.job_plan import JobPlan, PlacementPlan
+from cell.journal import Journal, JournalCrossing
+from cell.runner_ports import Operator, ProgressSink, Recorder, TiePlanner
+from drivers.errors import DeviceError
+from drivers.ports import BasePort, CameraPort, GunPort
+from motion.height_map import HeightMap
+from motion.move_cost import MoveProfile, waypoints_time_s
+from motion.stations import Station
+from motion.tie_planner import TouchOff
+from motion.tie_reach import TieReach
+from motion.waypoint import Waypoint
+from vision import Detection
+from vision.capture import Capture
+from vision.clearance import ClearanceParams
+
+MAX_TIE_ATTEMPTS = 2
+"""How many times the gun may be fired at one crossing before it is reported failed."""
+
+
+class FrameMismatchError(DeviceError):
+    """The camera delivers frames of another size than its calibration was made for."""
+
+
+class FrameRejectedError(DeviceError):
+    """The camera kept delivering frames unfit to tie from (stale, torn, biased) at one station."""
+
+
+class ContactDriftError(Exception):
+    """The gun's nose met the bar (or nothing) too far from where the depth said it would: the
+    calibration no longer holds. The job pauses; the operator recalibrates, or skips this crossing."""
+
+    def __init__(self, crossing_id: int, message: str) -> None:
+        super().__init__(message)
+        self.crossing_id = crossing_id
+
+
+@dataclass(frozen=True)
+class RunnerSettings:
+    """The interlock's tolerance (mm), what a station accepts, what frames are fit, the gun's room, the
+    travel profile that ranks tie orders, the touch-off, and the settling wait before a frame (s)."""
+
+    at_pose_tolerance_mm: float = 0.5
+    acceptance: AcceptanceRules = field(default_factory=AcceptanceRules)
+    frames: FrameLimits = field(default_factory=FrameLimits)
+    clearance: ClearanceParams = field(default_factory=ClearanceParams)
+    travel: MoveProfile = field(default_factory=MoveProfile)
+    touch_off: TouchOff | None = None
+    settle_s: float = 0.25
+
+
+@dataclass
+class RunStats:
+    """Wall time the software itself spent (detection, planning, the runner), excluding device calls; and
+    what the touch-offs and the base's moves measured."""
+
+    detect_s: float = 0.0
+    plan_s: float = 0.0
+    device_s: float = 0.0
+    wall_s: float = 0.0
+    charged_s: float = 0.0
+    """The software's time on the job's critical path (the steps' own computing), booked on its clock."""
+    relocation_s: float = 0.0
+    touch_off_s: float = 0.0
+    ties_fired: int = 0
+    contact_drifts_mm: list[float] = field(default_factory=list)
+    job_time_by_state_s: dict[str, float] = field(default_factory=dict)
+    """The job clock's time by the state it passed in."""
+    motion_planned_s: float = 0.0
+    """The planner's own estimate of the arm's moves (rest to rest, blends ignored)."""
+    motion_measured_s: float = 0.0
+    """The same moves as the job clock timed them."""
+
+    @property
+    def software_s(self) -> float:
+        return max(0.0, self.wall_s - self.device_s)
+
+
+@dataclass
+class RunContext:
+    """The runner's ports and policy (fixed for a part of a job) and where the job stands (changing)."""
+
+    camera: CameraPort
+    arm: GuardedArm
+    gun: GunPort
+    base: BasePort | None
+    calibration: CellCalibration
+    plan: JobPlan
+    planner: TiePlanner
+    detect: Callable[[Capture], Detection]
+    journal: Journal
+    recorder: Recorder
+    progress: ProgressSink
+    operator: Operator
+    inspector: TieInspector
+    run_dir: Path
+    settings: RunnerSettings
+    clock: JobClock
+    evaluation: EvaluationPort | None
+    mat_top_z_mm: float | None
+    tie_reach: TieReach | None
+    height_map: HeightMap | None
+    background: Background | None = None
+    """Where the record's writing goes so as not to hold the cell up (None: done in line)."""
+    stats: RunStats = field(default_factory=RunStats)
+    placement: PlacementPlan | None = None
+    T_mat_base: NDArray[np.float64] = field(default_factory=lambda: np.eye(4))
+    station_pos: int = 0
+    capture: Capture | None = None
+    at_tie: NDArray[np.float64] | None = None
+    queue: list[JournalCrossing] = field(default_factory=list)
+    rejected: list[str] = field(default_factory=list)
+    contact_drift: dict[int, float] = field(default_factory=dict)
+
+    # -- where the job stands ----------------------------------------------------------------------
+    @property
+    def here(self) -> PlacementPlan:
+        assert self.placement is not None, "no placement chosen yet"
+        return self.placement
+
+    @property
+    def station(self) -> Station:
+        return self.here.stations[self.station_pos]
+
+    def later_stations(self) -> list[Station]:
+        """The stations after the current one, of this placement (later placements' stations stand in
+        other base frames; their crossings are owned once they are there)."""
+        return list(self.here.stations[self.station_pos + 1:])
+
+    # -- frames ----------------------------------------------------------------------------------
+    def to_base(self, points_mat_mm: ArrayLike) -> NDArray[np.float64]:
+        """Mat-frame points (N, 3) in the base frame of the placement the arm stands at."""
+        T = np.linalg.inv(self.T_mat_base)
+        return np.asarray(points_mat_mm, dtype=float).reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]
+
+    def to_mat(self, points_base_mm: ArrayLike) -> NDArray[np.float64]:
+        T = self.T_mat_base
+        return np.asarray(points_base_mm, dtype=float).reshape(-1, 3) @ T[:3, :3].T + T[:3, 3]
+
+    @property
+    def base_yaw_in_mat_rad(self) -> float:
+        """How far the base is turned in the mat frame (rad): a yaw in the base frame plus this is in mat's."""
+        return float(np.arctan2(self.T_mat_base[1, 0], self.T_mat_base[0, 0]))
+
+    # -- accounting ------------------------------------------------------------------------------
+    @contextlib.contextmanager
+    def device(self) -> Iterator[None]:
+        """Device calls inside are counted apart from the software's own time."""
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.stats.device_s += time.perf_counter() - t0
+
+    def move_arm(self, waypoints: list[Waypoint]) -> None:
+        """Send one path (checked by the GuardedArm), recorded, timed against the planner's estimate."""
+        self.recorder.arm_path(waypoints)
+        with self.device():
+            started = self.clock.now()
+            estimate = waypoints_time_s(self.arm.tcp_pose()[:3, 3], waypoints)
+            self.arm.move_path(waypoints)
+            self.stats.motion_planned_s += estimate
+            self.stats.motion_measured_s += self.clock.now() - started
+
+    def warn(self, text: str) -> None:
+        self.recorder.event(text, level="WARN")
+        self.progress.warn(text)

@@ -1,0 +1,271 @@
+"""The runner's steps before any tie: placing the base, finding where it stands, surveying the stations.
+
+Each step reads the devices, calls pure policy (``cell.acceptance``, ``cell.frame_checks``,
+``calibration.relocalization``), writes the journal and returns the event it ended with.
+
+Frames: the journal's crossings are in the mat frame; the arm, the stations and the captures in the
+base frame of the placement the arm stands at (``RunContext`` converts).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from calibration.relocalization import RelocalizationLimits, relocalize, smallest_spacing
+from cell.acceptance import KnownCrossing, SeenCrossings, accept_crossings, obstruction_reason
+from cell.frame_checks import depth_bias_reason, stale_reason, torn_reason
+from cell.journal import FoundCrossing, TieState
+from cell.run_context import FrameMismatchError, FrameRejectedError, RunContext
+from cell.runner_ports import DetectionRecord, NewCrossing
+from cell.state_machine import Event
+from motion.poses import inverse, tool_down_pose, transform_points
+from motion.stations import Station
+from motion.tie_motion import yaw_of
+from vision.camera_model import normalised_grid
+from vision.capture import CameraIntrinsics, Capture, write_capture
+from vision.clearance import check_clearance
+from vision.types import Crossing
+
+Step = tuple[Event, str]
+SAMPLES_PER_CELL_SIDE = 4
+"""The height map takes every n-th depth pixel, n such that a cell's side holds about this many: enough
+that a cell beside a bar's edge, where the ToF drops pixels, still keeps the points it needs."""
+
+
+class Survey:
+    """``place_base``, ``localize``, ``capture`` and ``detect``: the states before the tour.
+    ``go_on`` is the runner's one rule for what follows (start a station or plan the tour)."""
+
+    def __init__(self, ctx: RunContext, go_on: Callable[[], Step],
+                 localize_limits: RelocalizationLimits | None = None) -> None:
+        self.ctx = ctx
+        self.go_on = go_on
+        self.localize_limits = localize_limits or RelocalizationLimits()
+        self._named: set[Path] = set()
+
+    # -- the base --------------------------------------------------------------------------------------
+    def place_base(self) -> Step:
+        """Bring the base to the next placement, the arm folded up above its mat top first."""
+        ctx, placement = self.ctx, self.ctx.here
+        if ctx.base is None:
+            raise RuntimeError("a plan with several placements needs a base that moves")
+        with ctx.device():
+            T_now = ctx.arm.tcp_pose()
+            if ctx.at_tie is not None or T_now[2, 3] < self._transport_z():
+                up = tool_down_pose([T_now[0, 3], T_now[1, 3], self._transport_z()], yaw_of(T_now))
+                path = ctx.planner.station_move(T_now, up)
+                ctx.move_arm(path)
+            ctx.at_tie = None
+        label = f"placement {placement.index + 1} of {len(ctx.plan.placements)}"
+        for index, (state, _, _) in ctx.journal.placements().items():  # the base leaves wherever it stood
+            if index != placement.index and state in ("moving", "arrived", "localized"):
+                ctx.journal.set_placement(index, "pending", note="the base moved on before it was done")
+        ctx.journal.set_placement(placement.index, "moving")
+        started = ctx.clock.now()
+        with ctx.device():
+            ctx.base.move_to(placement.T_mat_base, label)
+        ctx.stats.relocation_s += ctx.clock.now() - started
+        ctx.journal.set_placement(placement.index, "arrived")
+        return Event.BASE_PLACED, f"{label}: the base stands about where it was asked to"
+
+    def localize(self) -> Step:
+        """Measure where the base stands on the mat: the first placement defines the mat frame; every
+        later one is re-localised on the crossings it sees that earlier placements mapped.
+
+        Raises:
+            RelocalizationError: the pose can't be established (the message says why).
+        """
+        ctx, placement = self.ctx, self.ctx.here
+        _, T_before, _ = ctx.journal.placements()[placement.index]
+        if ctx.base is None or (placement.index == 0 and T_before is None):
+            ctx.T_mat_base = np.eye(4)
+            ctx.journal.set_placement(placement.index, "localized", ctx.T_mat_base, "the mat frame's origin")
+            return self.go_on()
+        started = ctx.clock.now()
+        ctx.station_pos = self._station_seeing_most_of_the_map()
+        capture = self._take_frame(ctx.station)
+        if capture is None:
+            return Event.FRAME_REJECTED, "localisation frame refused"
+        detection = ctx.detect(capture)
+        assert capture.T_base_camera is not None
+        seen = SeenCrossings.from_detection(detection, capture.T_base_camera,
+                                            (capture.intrinsics.width, capture.intrinsics.height))
+        mapped = ctx.journal.crossings()
+        mapped_points = np.array([c.position_mm for c in mapped]).reshape(-1, 3)
+        seen_tied = np.array([c.tied for c in detection.crossings], dtype=bool)
+        # Tie states count only where vision sees wire at all: a view of tied crossings in which it sees
+        # none would otherwise argue for the wrong period.
+        mapped_tied = np.array([c.state is TieState.TIED for c in mapped])
+        tie_states = (mapped_tied, seen_tied) if seen_tied.any() else (None, None)
+        result = relocalize(mapped_points, seen.points_base_mm, placement.T_mat_base,
+                            smallest_spacing(mapped_points), self.localize_limits, *tie_states)
+        ctx.T_mat_base = result.T_mat_base
+        note = (f"re-localised on {result.matches} crossings: {result.rms_mm:.2f} mm RMS (max {result.max_mm:.2f}); "
+                f"it stood {result.shift_from_prior_mm:.0f} mm and {result.turn_from_prior_deg:.1f}° from where "
+                "it was asked to")
+        ctx.journal.set_placement(placement.index, "localized", result.T_mat_base, note)
+        ctx.recorder.event(f"placement {placement.index}: {note}")
+        ctx.stats.relocation_s += ctx.clock.now() - started
+        ctx.capture = None  # the survey takes its own frames
+        return self.go_on()
+
+    def _station_seeing_most_of_the_map(self) -> int:
+        """The position (in its placement) of the station to re-localise from: the plan's choice, or, for a
+        placement the base came back to, the one whose view holds the most crossings mapped so far."""
+        placement = self.ctx.here
+        if placement.localize_on is not None:
+            return next(i for i, s in enumerate(placement.stations) if s.index == placement.localize_on)
+        mapped = self.ctx.journal.known_positions()
+        there = transform_points(inverse(placement.T_mat_base), mapped) if len(mapped) else mapped
+        counts = [int(s.in_footprint(there).sum()) if len(there) else 0 for s in placement.stations]
+        return int(np.argmax(counts))
+
+    def _transport_z(self) -> float:
+        top = self.ctx.mat_top_z_mm if self.ctx.mat_top_z_mm is not None else 0.0
+        return top + 400.0
+
+    # -- the stations ----------------------------------------------------------------------------------
+    def capture(self) -> Step:
+        ctx = self.ctx
+        capture = self._take_frame(ctx.station)
+        if capture is None:
+            return Event.FRAME_REJECTED, ctx.rejected[-1]
+        return Event.CAPTURED, f"station {ctx.station.index}"
+
+    def detect(self) -> Step:
+        ctx, capture, station = self.ctx, self.ctx.capture, self.ctx.station
+        assert capture is not None and capture.T_base_camera is not None
+        t0 = time.perf_counter()
+        detection = ctx.detect(capture)
+        ctx.stats.detect_s += time.perf_counter() - t0
+        seen = SeenCrossings.from_detection(detection, capture.T_base_camera,
+                                            (capture.intrinsics.width, capture.intrinsics.height))
+        if ctx.mat_top_z_mm is not None:
+            top_here = float(ctx.to_base([[0.0, 0.0, ctx.mat_top_z_mm]])[0, 2])
+            problem = depth_bias_reason(seen.points_base_mm, top_here, ctx.settings.frames)
+            if problem:
+                return self._reject(problem)
+        self._map_heights(capture)
+        journal_crossings = ctx.journal.crossings()
+        known = [KnownCrossing(c.id, p, c.station, c.state is TieState.PLANNED)
+                 for c, p in zip(journal_crossings, ctx.to_base([c.position_mm for c in journal_crossings]),
+                                 strict=True)]
+        verdict = accept_crossings(seen, station, ctx.later_stations(), known, ctx.settings.acceptance)
+        turn = ctx.base_yaw_in_mat_rad
+        points_mat = ctx.to_mat(seen.points_base_mm)
+        new = [self._found(capture, detection.crossings[i], points_mat[i], float(seen.yaw_base_rad[i]) + turn,
+                           float(seen.confidence[i]), owner) for i, owner in verdict.new]
+        refined = [(crossing_id, FoundCrossing(points_mat[i], float(seen.yaw_base_rad[i]) + turn,
+                                               float(seen.confidence[i]))) for i, crossing_id in verdict.refined]
+        ids = ctx.journal.record_station_detections(station.index, new, refined)
+        for i, crossing_id in verdict.refined:  # the owner's own view decides whether the nose has room
+            reason = obstruction_reason(check_clearance(capture.depth, capture.intrinsics, detection.crossings[i],
+                                                        ctx.settings.clearance), ctx.settings.clearance)
+            if reason:
+                ctx.journal.skip(crossing_id, note=reason)
+                ctx.recorder.skipped(crossing_id, reason)
+                ctx.progress.warn(f"station {station.index}: crossing {crossing_id} skipped, {reason}")
+        ctx.rejected = []
+        added = zip(verdict.new, ids, new, strict=True)
+        ctx.recorder.detections(DetectionRecord(station.index, replace(seen, points_base_mm=points_mat),
+                                                verdict.accepted,
+                                                tuple(NewCrossing(i, cid, n.skip_reason) for (i, _), cid, n in added)))
+        obstructed = sum(1 for n in new if n.skip_reason)
+        detail = (f"station {station.index}: {len(seen)} found, {int(verdict.accepted.sum())} well inside, "
+                  f"{len(new)} new, {obstructed} obstructed")
+        event, _ = self.go_on()
+        return (Event.STATION_SURVEYED if event is Event.START else Event.DETECTED), detail
+
+    def _found(self, capture: Capture, crossing: Crossing, point_mat: NDArray[np.float64], yaw_mat: float,
+               confidence: float, owner: int) -> FoundCrossing:
+        """A new crossing as the journal takes it: skipped when the nose has no room, tied when vision sees
+        its wire for sure."""
+        ctx = self.ctx
+        room = check_clearance(capture.depth, capture.intrinsics, crossing, ctx.settings.clearance)
+        reason = obstruction_reason(room, ctx.settings.clearance)
+        if reason:
+            ctx.progress.warn(f"station {ctx.station.index}: crossing at {np.round(point_mat).tolist()} skipped, "
+                              f"{reason}")
+        sure = crossing.tied and crossing.tied_confidence >= ctx.settings.acceptance.already_tied_confidence
+        tied = f"already tied: vision sees its wire (confidence {crossing.tied_confidence:.2f})" if sure else None
+        return FoundCrossing(point_mat, yaw_mat, confidence, reason, owner, tied)
+
+    def _take_frame(self, station: Station) -> Capture | None:
+        """Move to a station, let the arm settle, take a frame and check it; None when it was refused."""
+        ctx = self.ctx
+        T_base_tcp = station.T_base_flange @ ctx.calibration.T_flange_gun
+        with ctx.device():
+            ctx.move_arm(ctx.planner.station_move(ctx.arm.tcp_pose(), T_base_tcp))
+            ctx.at_tie = None
+            ctx.clock.wait(ctx.settings.settle_s)  # the camera's mount stops ringing before the frame
+            raw = ctx.camera.capture()
+            T_base_flange = ctx.arm.flange_pose()
+        sidecars = ctx.evaluation.capture_sidecars() if ctx.evaluation is not None else {}
+        problem = stale_reason(raw, ctx.capture) or torn_reason(raw.depth, ctx.settings.frames)
+        if problem:
+            self._reject(problem)
+            return None
+        T_base_camera = T_base_flange @ ctx.calibration.T_flange_camera
+        capture = replace(raw, intrinsics=self._calibrated_intrinsics(raw), T_base_camera=T_base_camera,
+                          T_base_flange=T_base_flange)
+        folder = self._capture_dir(station.index)
+        if ctx.background is not None:
+            ctx.background.submit(write_capture, folder, capture, sidecars)
+        else:
+            write_capture(folder, capture, sidecars)
+        ctx.capture = capture
+        shown = replace(capture, T_base_camera=ctx.T_mat_base @ T_base_camera)  # the record is in the mat frame
+        ctx.recorder.capture(station.index, shown, folder)
+        ctx.recorder.arm_pose(ctx.T_mat_base @ T_base_flange)
+        return capture
+
+    def _reject(self, reason: str) -> Step:
+        """Take the station's frame again, up to the retry budget; then the camera has failed."""
+        ctx = self.ctx
+        ctx.rejected.append(reason)
+        ctx.warn(f"station {ctx.station.index}: frame refused, {reason}")
+        if len(ctx.rejected) > ctx.settings.frames.retries:
+            raise FrameRejectedError("camera", f"station {ctx.station.index}: {len(ctx.rejected)} frames in a "
+                                               f"row refused ({'; '.join(ctx.rejected)})")
+        return Event.FRAME_REJECTED, reason
+
+    def _map_heights(self, capture: Capture) -> None:
+        """Fold the frame's depth into the height map (mat frame) that hops between ties are planned on."""
+        ctx = self.ctx
+        if ctx.height_map is None or capture.T_base_camera is None:
+            return
+        seen = capture.depth[capture.depth > 0]
+        if not len(seen):
+            return
+        pixel_mm = float(np.median(seen)) / capture.intrinsics.fx
+        step = max(1, int(ctx.height_map.cell_mm / (SAMPLES_PER_CELL_SIDE * pixel_mm)))
+        xn, yn = normalised_grid(capture.intrinsics, step)
+        z = capture.depth[::step, ::step].astype(np.float64)
+        valid = z > 0
+        cam = np.column_stack([xn[valid] * z[valid], yn[valid] * z[valid], z[valid]])
+        T = ctx.T_mat_base @ capture.T_base_camera
+        ctx.height_map.add_points(cam @ T[:3, :3].T + T[:3, 3])
+
+    def _calibrated_intrinsics(self, capture: Capture) -> CameraIntrinsics:
+        """The calibrated intrinsics replace the camera's own, which may be stale or uncalibrated."""
+        cal = self.ctx.calibration.intrinsics
+        if (cal.width, cal.height) != (capture.intrinsics.width, capture.intrinsics.height):
+            raise FrameMismatchError("camera", f"calibration is for {cal.width}x{cal.height} but the camera gives "
+                                               f"{capture.intrinsics.width}x{capture.intrinsics.height}")
+        return cal
+
+    def _capture_dir(self, station: int) -> Path:
+        """A new capture folder's name: not on disk, nor taken by a capture still being written."""
+        base = self.ctx.run_dir / "captures"
+        n = 0
+        while (base / f"station_{station:02d}_{n}").exists() or (base / f"station_{station:02d}_{n}") in self._named:
+            n += 1
+        folder = base / f"station_{station:02d}_{n}"
+        self._named.add(folder)
+        return folder
