@@ -1,8 +1,9 @@
 """Cycle time and throughput of the simulated cell, timed on its honest clock, and where the time goes.
 
 Runs whole jobs in this process (each in a temporary run folder): the default mat with the base fixed,
-and mats larger than the arm reaches with the base moved by a person (3 m x 2 m) or along a rail
-(6 m x 2.4 m); each at the default travel limits (250 mm/s, 1,200 mm/s^2) and at 500 mm/s. For each it
+and mats larger than the arm reaches with the base moved by a person (3 m x 2 m, and 6 m x 2.4 m, the
+base set by crane over the mat where its sides can't reach the middle) or driven along a rail beside a
+6 m x 1 m strip; each at the default travel limits (250 mm/s, 1,200 mm/s^2) and at 500 mm/s. For each it
 prints the ties made (of those the nose can tie), the simulated time, seconds per tie and ties per hour;
 the job's time by part per tie; the planner's own estimate of the arm's moves beside the sim arm's
 timing of the same moves; and the software's share of the cycle: the time it held the cell up, per tie
@@ -40,10 +41,12 @@ class Scenario:
 
 def scenarios(world: str) -> list[Scenario]:
     big = {"base": {"kind": "manual"}, "sim": {"mat_size_mm": [3000.0, 2000.0]}}
+    bigger = {"base": {"kind": "manual"}, "sim": {"mat_size_mm": [6000.0, 2400.0]}}
     rail = {"base": {"kind": "rail", "rail_start_mm": [0.0, -3000.0, 0.0], "rail_end_mm": [0.0, 3000.0, 0.0]},
-            "sim": {"mat_size_mm": [6000.0, 2400.0]}}
+            "sim": {"mat_size_mm": [6000.0, 1000.0]}}
     out = []
-    for name, config in (("default", {}), ("3x2 m manual", big), ("6x2.4 m rail", rail)):
+    for name, config in (("default", {}), ("3x2 m manual", big), ("6x2.4 m manual", bigger),
+                         ("6x1 m rail", rail)):
         for speed in (250.0, 500.0):
             merged = {**config, "sim": {**config.get("sim", {}), "errors": world},
                       "motion": {"travel_speed_mm_s": speed}}

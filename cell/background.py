@@ -124,3 +124,6 @@ class BackgroundRecorder:
 
     def skipped(self, crossing_id: int, reason: str) -> None:
         self._later(self._inner.skipped, crossing_id, reason)
+
+    def base_placed(self, placement: int, T_mat_base: NDArray[np.float64], note: str) -> None:
+        self._later(self._inner.base_placed, placement, np.array(T_mat_base, dtype=float), note)

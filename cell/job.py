@@ -33,7 +33,8 @@ from cell.evaluation import EvaluationScore
 from cell.guarded_arm import GuardedArm
 from cell.job_plan import JobPlan, plan_job
 from cell.job_record import finish_job_record, open_job_record
-from cell.journal import Journal, JournalDamaged, TieState
+from cell.journal import JOURNAL_FILE, Journal, JournalDamaged, TieState
+from cell.journal_chain import HEAD_FILE
 from cell.live_view import ServeAddress
 from cell.operator import ConsoleOperator, operator_for
 from cell.person_base import PersonMovesBase
@@ -49,6 +50,7 @@ from drivers.ports import ArmPort, Tool
 from motion.envelope import EnvelopeViolation, SafetyEnvelope
 from motion.height_map import HeightMap
 from motion.move_cost import MoveProfile
+from motion.path_reach import straight_moves_feasible
 from motion.placements import PlacementError
 from motion.stations import FieldOfView, StationUnreachableError
 from motion.tie_motion import TieMotionParams
@@ -150,8 +152,10 @@ def _job_id(run_dir: Path) -> str:
 
 def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbose: bool = False,
                unlock_confirmed: bool = False, operator: Operator | None = None, status: Console | None = None,
-               serve: ServeAddress | None = None) -> JobResult:
-    """Continue an interrupted job with the configuration it started with.
+               serve: ServeAddress | None = None, survey: bool = False) -> JobResult:
+    """Continue an interrupted job with the configuration it started with. With ``survey``, its journal
+    is set aside first (kept, not deleted) and the job goes on from a fresh one: the mat is surveyed again,
+    and the crossings vision sees tied already are recorded tied, not tied again.
 
     Raises:
         RunFolderError: not a run folder, or its run file is damaged.
@@ -162,6 +166,14 @@ def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbos
     run_dir = Path(run_dir)
     run = _read_run_file(run_dir)
     config = parse_config(run["config"], source=str(run_dir / RUN_FILE))
+    status = status or console
+    if survey:
+        if config.base.kind != "fixed":
+            raise RunFolderError("a job across several placements can't be surveyed again from here: the journal "
+                                 "held where each placement stood. Put the base where the job started and start a "
+                                 "new job: what vision sees tied already will not be tied again")
+        kept = set_journal_aside(run_dir)
+        status.print(f"the journal is set aside in {kept}; surveying the mat again", highlight=False)
     try:
         journal = Journal(run_dir, create=False, job_id=run["job_id"])
     except JournalDamaged as exc:
@@ -173,6 +185,25 @@ def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbos
     next_part = int(journal.get_meta("parts") or 0) + 1
     return _run(config, run_dir, journal, rrd_path or run_dir / f"run.part{next_part}.rrd", console, verbose,
                 unlock_confirmed, operator, status, serve)
+
+
+def set_journal_aside(run_dir: Path) -> Path:
+    """Move a run folder's journal (and its head) aside and put a fresh, empty one for the same job in its
+    place; returns where the old one now is. Nothing is deleted: the old journal stays for the post-mortem.
+
+    Raises:
+        RunFolderError: not a run folder, or its run file is damaged.
+    """
+    run_dir = Path(run_dir)
+    job_id = _job_id(run_dir)
+    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+    kept = run_dir / f"untrusted-{stamp}"
+    kept.mkdir()
+    for path in run_dir.iterdir():
+        if path.name.startswith(JOURNAL_FILE) or path.name == HEAD_FILE:
+            os.replace(path, kept / path.name)
+    Journal(run_dir, create=True, job_id=job_id).close()
+    return kept
 
 
 def _finished(journal: Journal) -> bool:
@@ -246,7 +277,7 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
         plan = _plan_job(config, devices, calibration, tie_reach, envelope)
         stations = plan.stations
         recorder = open_job_record(stack, run_dir=run_dir, rrd_path=rrd_path, job_id=journal.job_id, devices=devices,
-                                   calibration=calibration, stations=stations, serve=serve, status=status)
+                                   calibration=calibration, plan=plan, serve=serve, status=status)
         background = stack.enter_context(Background())  # closed (drained) before the recorder it writes to
         timeline = timeline_for(devices.clock)
         arm = GuardedArm(devices.arm, envelope, flange_points_mm=calibration.T_flange_camera[:3, 3][None, :])
@@ -268,7 +299,7 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
             detect=lambda capture: detect_capture(capture, method), settings=runner_settings(config),
             clock=devices.clock, inspector=devices.inspector or _inspector(operator), operator=operator,
             evaluation=devices.evaluation, mat_top_z_mm=devices.site.mat_top_z_mm, tie_reach=tie_reach,
-            height_map=HeightMap.covering(devices.site.mat_outline_base_mm))
+            height_map=HeightMap.covering(devices.site.mat_outline_base_mm), path_feasible=straight_moves_feasible)
         runner = JobRunner(context, RelocalizationLimits(prior_uncertainty_mm=config.base.move_uncertainty_mm,
                                                          prior_uncertainty_deg=config.base.move_uncertainty_deg))
         with terminate_on_signals():

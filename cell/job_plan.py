@@ -60,6 +60,19 @@ class JobPlan:
     def stations(self) -> tuple[Station, ...]:
         return tuple(s for p in self.placements for s in p.stations)
 
+    def stations_in_mat(self) -> tuple[Station, ...]:
+        """Every station with its poses and footprint in the mat frame, where the plan puts its base (for
+        the record; the runner works in each placement's own base frame)."""
+        out = []
+        for p in self.placements:
+            for s in p.stations:
+                corners = np.column_stack([s.footprint_base_mm, np.zeros(len(s.footprint_base_mm))])
+                centre = transform_points(p.T_mat_base, np.append(s.centre_mm, 0.0)[None, :])[0, :2]
+                out.append(replace(s, T_base_camera=p.T_mat_base @ s.T_base_camera,
+                                   T_base_flange=p.T_mat_base @ s.T_base_flange, centre_mm=centre,
+                                   footprint_base_mm=transform_points(p.T_mat_base, corners)[:, :2]))
+        return tuple(out)
+
     def placement_of(self, station_index: int) -> PlacementPlan:
         return next(p for p in self.placements if any(s.index == station_index for s in p.stations))
 

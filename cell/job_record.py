@@ -8,7 +8,6 @@ Kept out of ``cell.job`` so that the job only calls ``open_job_record`` when it 
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -16,15 +15,15 @@ from rich.console import Console
 
 from calibration.calibration_file import CellCalibration
 from cell.devices import CellDevices
+from cell.job_plan import JobPlan
 from cell.live_view import LiveView, ServeAddress
 from cell.recording import RunRecorder, timeline_for
 from cell.report import REPORT_FILE, render_report
 from cell.run_sidecars import TieLog, write_evaluation, write_layout
-from motion.stations import Station
 
 
 def open_job_record(stack: contextlib.ExitStack, *, run_dir: Path, rrd_path: Path, job_id: str,
-                    devices: CellDevices, calibration: CellCalibration, stations: Sequence[Station],
+                    devices: CellDevices, calibration: CellCalibration, plan: JobPlan,
                     serve: ServeAddress | None, status: Console) -> RunRecorder:
     """The part's recorder, entered into ``stack`` (so it is closed, with its live view, when the job ends).
 
@@ -32,7 +31,9 @@ def open_job_record(stack: contextlib.ExitStack, *, run_dir: Path, rrd_path: Pat
         RecordingExistsError: ``rrd_path`` exists.
     """
     site = devices.site
-    write_layout(run_dir, site.mat_outline_base_mm, stations)
+    stations = plan.stations_in_mat()
+    bases = [p.T_mat_base for p in plan.placements]
+    write_layout(run_dir, site.mat_outline_base_mm, stations, bases if len(bases) > 1 else ())
     live = LiveView(serve) if serve is not None else None
     centre = np.append(np.asarray(site.mat_outline_base_mm, dtype=float).mean(axis=0), site.mat_top_z_mm)
     recorder = stack.enter_context(RunRecorder(rrd_path, job_id, timeline_for(devices.clock), tie_log=TieLog(run_dir),

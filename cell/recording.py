@@ -336,6 +336,14 @@ class RunRecorder:
             rr.AnyValues(outcome=outcome.value, reason=reason))
         self._rec.log(EVENTS_ENTITY, rr.TextLog(f"crossing {crossing_id} {outcome.value}: {reason}", level="WARN"))
 
+    def base_placed(self, placement: int, T_mat_base: NDArray[np.float64], note: str) -> None:
+        self._now()
+        T = np.asarray(T_mat_base, dtype=float)
+        self._rec.log(f"/world/bases/placement_{placement}", _transform(T), rr.TransformAxes3D(150.0))
+        self._rec.log(f"/world/bases/placement_{placement}/marker", rr.Points3D(
+            [[0.0, 0.0, 0.0]], labels=[f"base at placement {placement + 1}"], colors=[[230, 140, 40]], radii=25.0))
+        self._rec.log(EVENTS_ENTITY, rr.TextLog(f"placement {placement + 1}: {note}", level="INFO"))
+
     # -- helpers ------------------------------------------------------------------------------------------
     def _start_station(self, station: int) -> None:
         if station != self._station:

@@ -85,6 +85,7 @@ def _draw_mat(ax: Any, data: ReportData) -> None:
         centre = loop[:-1].mean(axis=0)
         ax.text(centre[0], centre[1], f"S{index}", fontsize=16, color="#6a6aa0", alpha=0.55, ha="center",
                 va="center", zorder=1)
+    _draw_bases(ax, view, data)
     if len(data.tour_mm) > 1:
         tour = view.xy(data.tour_mm)
         ax.plot(tour[:, 0], tour[:, 1], color="#444444", lw=1.0, alpha=0.6, zorder=2)
@@ -115,7 +116,20 @@ def _draw_mat(ax: Any, data: ReportData) -> None:
     if view.v_inverted:
         ax.invert_yaxis()
     ax.grid(alpha=0.25)
-    ax.set_title("The mat from above: crossings by outcome, station footprints (S), the gun's tour", fontsize=15)
+    ax.set_title("The mat from above: crossings by outcome, station footprints (S), bases (B), the gun's tour",
+                 fontsize=15)
+
+
+def _draw_bases(ax: Any, view: _View, data: ReportData) -> None:
+    """Each placement of the arm's base: planned (hollow) and where it was measured to stand (filled)."""
+    for index, T in data.layout.bases_mm.items():
+        planned = view.xy(T[:3, 3][None, :])[0]
+        ax.plot(*planned, marker="s", ms=16, mfc="none", mec="#d08020", mew=2.0, zorder=2)
+        ax.annotate(f"B{index + 1}", tuple(planned), xytext=(10, -16), textcoords="offset points", fontsize=14,
+                    color="#d08020", zorder=2)
+        measured = data.bases_measured_mm.get(index)
+        if measured is not None:
+            ax.plot(*view.xy(measured[:3, 3][None, :])[0], marker="s", ms=10, color="#d08020", zorder=2)
 
 
 def _draw_side(ax: Any, data: ReportData) -> None:

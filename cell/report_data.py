@@ -6,7 +6,7 @@ and a simulator's evaluation sidecar when there is one), so an old run folder gi
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +52,8 @@ class ReportData:
     tour_mm: NDArray[np.float64]
     layout: Layout
     summary: dict[str, Any] | None
+    bases_measured_mm: dict[int, NDArray[np.float64]] = field(default_factory=dict)
+    """By placement, where the base was measured to stand (4x4, mat frame)."""
 
     def count(self, outcome: Outcome) -> int:
         if outcome is Outcome.MISSED:
@@ -65,6 +67,7 @@ def load_report_data(run_dir: Path) -> ReportData:
     try:
         with Journal(run_dir, create=False) as journal:
             crossings = journal.crossings()
+            measured = {i: T for i, (_, T, _) in journal.placements().items() if T is not None}
     except JournalError as exc:
         raise ReportError(str(exc)) from None
     ties = read_tie_log(run_dir)
@@ -73,7 +76,9 @@ def load_report_data(run_dir: Path) -> ReportData:
     truth = read_true_tie_points(run_dir)
     missed = None if truth is None else _never_found(truth, marks, ties)
     tour = np.array([t.fired_mm for t in ties], dtype=float).reshape(-1, 3)
-    return ReportData(run_dir, marks, missed, tour, read_layout(run_dir), _read_summary(run_dir))
+    layout = read_layout(run_dir)
+    bases = measured if len(layout.bases_mm) > 1 else {}
+    return ReportData(run_dir, marks, missed, tour, layout, _read_summary(run_dir), bases)
 
 
 def _mark(crossing_id: int, station: int, position_mm: NDArray[np.float64], state: str, note: str,

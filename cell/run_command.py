@@ -18,7 +18,14 @@ from rich.console import Console
 from calibration.calibration_file import CalibrationError
 from cell.compose import load_config, parse_config
 from cell.config import CellConfig, ConfigError
-from cell.job import JobResult, NothingToResume, RunFolderError, default_run_dir, resume_job, start_job
+from cell.job import (
+    JobResult,
+    NothingToResume,
+    RunFolderError,
+    default_run_dir,
+    resume_job,
+    start_job,
+)
 from cell.journal import JournalError
 from cell.live_view import DEFAULT_PORT, LiveViewError, ServeAddress, parse_serve
 from cell.recording import RecordingExistsError
@@ -43,6 +50,10 @@ def add_run_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, metavar="FILE", help="cell configuration (TOML); default: the simulated cell")
     p.add_argument("--run-dir", type=Path, metavar="DIR", help="run folder (default runs/<UTC timestamp>)")
     p.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the interrupted job in RUN_DIR")
+    p.add_argument("--survey", action="store_true",
+                   help="with --resume, when the journal can't be trusted: set it aside and start a fresh one for "
+                        "the same job; the mat is surveyed again and what vision sees already tied is not tied "
+                        "again")
     p.add_argument("--summary-json", type=Path, metavar="PATH", help="also write the job summary here")
     p.add_argument("--rrd", type=Path, metavar="PATH",
                    help="rerun recording path (default: run.rrd in the run folder, run.partN.rrd on a resume); "
@@ -68,6 +79,9 @@ def run_run(args: argparse.Namespace) -> int:
     reason); 1 when the job stopped or fell short; 2 on bad input or a device that failed to start."""
     out = Console(soft_wrap=True)
     err = Console(stderr=True, soft_wrap=True)
+    if args.survey and args.resume is None:
+        err.print("[red]error:[/red] --survey goes with --resume RUN_DIR (a new job surveys the mat anyway)")
+        return EXIT_USAGE
     try:
         serve = None if args.serve is None else parse_serve(args.serve)
         if args.rrd is not None and args.rrd.exists():
@@ -107,7 +121,7 @@ def _resume(args: argparse.Namespace, out: Console, err: Console, serve: ServeAd
         raise RunFolderError(f"--resume continues a job with its own configuration and folder; drop "
                              f"{', '.join(overrides)}")
     return resume_job(args.resume, rrd_path=args.rrd, console=out, status=err, verbose=args.verbose,
-                      unlock_confirmed=args.unlock_protective_stop, serve=serve)
+                      unlock_confirmed=args.unlock_protective_stop, serve=serve, survey=args.survey)
 
 
 def _print_where(out: Console, result: JobResult) -> None:

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -31,7 +31,9 @@ from drivers.errors import DeviceError
 from drivers.ports import BasePort, CameraPort, GunPort
 from motion.height_map import HeightMap
 from motion.move_cost import MoveProfile, waypoints_time_s
+from motion.poses import tool_down_pose
 from motion.stations import Station
+from motion.tie_motion import yaw_of
 from motion.tie_planner import TouchOff
 from motion.tie_reach import TieReach
 from motion.waypoint import Waypoint
@@ -41,6 +43,16 @@ from vision.clearance import ClearanceParams
 
 MAX_TIE_ATTEMPTS = 2
 """How many times the gun may be fired at one crossing before it is reported failed."""
+
+
+PathCheck = Callable[[NDArray[np.float64], Sequence[Waypoint], NDArray[np.float64]], bool]
+"""(start TCP pose, waypoints, T_flange_tcp) -> whether the arm can follow the path's straight moves."""
+HUB_XY_MM = (650.0, 0.0)
+"""A point in front of the arm's base (base frame, mm) that every working pose can be reached from."""
+
+
+class PathUnreachableError(RuntimeError):
+    """No path the arm can follow (within reach, clear of singularities) leads where the job needs it."""
 
 
 class FrameMismatchError(DeviceError):
@@ -125,6 +137,8 @@ class RunContext:
     mat_top_z_mm: float | None
     tie_reach: TieReach | None
     height_map: HeightMap | None
+    path_feasible: PathCheck | None = None
+    """Whether the arm can follow a path's straight moves (``motion.path_reach``); None: not checked."""
     background: Background | None = None
     """Where the record's writing goes so as not to hold the cell up (None: done in line)."""
     stats: RunStats = field(default_factory=RunStats)
@@ -136,6 +150,7 @@ class RunContext:
     queue: list[JournalCrossing] = field(default_factory=list)
     rejected: list[str] = field(default_factory=list)
     contact_drift: dict[int, float] = field(default_factory=dict)
+    _device_depth: int = 0
 
     # -- where the job stands ----------------------------------------------------------------------
     @property
@@ -170,12 +185,36 @@ class RunContext:
     # -- accounting ------------------------------------------------------------------------------
     @contextlib.contextmanager
     def device(self) -> Iterator[None]:
-        """Device calls inside are counted apart from the software's own time."""
+        """Device calls inside are counted apart from the software's own time (once, when nested)."""
+        self._device_depth += 1
         t0 = time.perf_counter()
         try:
             yield
         finally:
-            self.stats.device_s += time.perf_counter() - t0
+            self._device_depth -= 1
+            if self._device_depth == 0:
+                self.stats.device_s += time.perf_counter() - t0
+
+    def feasible_or_via_hub(self, T_now: NDArray[np.float64], plan: Callable[[NDArray[np.float64]], list[Waypoint]]
+                            ) -> list[Waypoint]:
+        """The path ``plan(T_now)`` if the arm can follow its straight moves; else the way through the hub
+        (a pose in front of the base at the path's end height): ``plan`` from there.
+
+        Raises:
+            PathUnreachableError: neither way is open.
+        """
+        T_flange_tcp = self.calibration.T_flange_gun
+        direct = plan(T_now)
+        if self.path_feasible is None or self.path_feasible(T_now, direct, T_flange_tcp):
+            return direct
+        end = np.asarray(direct[-1].T_base_tcp, dtype=float)
+        hub = tool_down_pose([*HUB_XY_MM, max(end[2, 3], T_now[2, 3])], yaw_of(T_now))
+        via = [*self.planner.station_move(T_now, hub), *plan(hub)]
+        if self.path_feasible(T_now, via, T_flange_tcp):
+            return via
+        raise PathUnreachableError(f"the arm can't go straight from {np.round(T_now[:3, 3]).tolist()} to "
+                                   f"{np.round(end[:3, 3]).tolist()} mm, nor through the hub at "
+                                   f"{list(HUB_XY_MM)} mm: out of reach or through a singularity")
 
     def move_arm(self, waypoints: list[Waypoint]) -> None:
         """Send one path (checked by the GuardedArm), recorded, timed against the planner's estimate."""

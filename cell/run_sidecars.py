@@ -1,7 +1,8 @@
 """Files the job leaves in its run folder for the report, beside the journal (which stays the truth of
 what was tied).
 
-- ``stations.json``: the mat's outline and every station's footprint, as planned (base frame, mm).
+- ``stations.json``: the mat's outline, every station's footprint and every placement of the arm's base,
+  as planned (mat frame: the first placement's base frame, mm).
 - ``ties.jsonl``: one line per firing of the gun, appended as it happens (so a killed part keeps its
   lines): the crossing, the job's clock, the gun's answer, the planned and the fired TCP position, and,
   only when a simulator evaluates the job, where the wire really landed.
@@ -16,7 +17,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -38,6 +39,8 @@ class Layout:
 
     mat_outline_mm: NDArray[np.float64] | None
     footprints_mm: dict[int, NDArray[np.float64]]
+    bases_mm: dict[int, NDArray[np.float64]] = field(default_factory=dict)
+    """By placement, where its base was planned to stand (4x4, mat frame)."""
 
 
 @dataclass(frozen=True)
@@ -59,11 +62,13 @@ class LoggedTie:
     error_mm: float | None
 
 
-def write_layout(run_dir: Path, mat_outline_mm: NDArray[np.float64], stations: Sequence[Station]) -> None:
+def write_layout(run_dir: Path, mat_outline_mm: NDArray[np.float64], stations: Sequence[Station],
+                 bases: Sequence[NDArray[np.float64]] = ()) -> None:
     write_json_atomically(Path(run_dir) / LAYOUT_FILE, {
         "mat_outline_base_mm": np.asarray(mat_outline_mm, dtype=float).tolist(),
         "stations": [{"index": s.index, "footprint_base_mm": np.asarray(s.footprint_base_mm).tolist(),
-                      "reachable": s.reachable} for s in stations]})
+                      "reachable": s.reachable} for s in stations],
+        "placements": [{"index": i, "T_mat_base": np.asarray(T, dtype=float).tolist()} for i, T in enumerate(bases)]})
 
 
 def read_layout(run_dir: Path) -> Layout:
@@ -73,7 +78,9 @@ def read_layout(run_dir: Path) -> Layout:
     outline = np.asarray(data.get("mat_outline_base_mm", []), dtype=float).reshape(-1, 2)
     return Layout(outline if len(outline) else None,
                   {int(s["index"]): np.asarray(s["footprint_base_mm"], dtype=float).reshape(-1, 2)
-                   for s in data.get("stations", [])})
+                   for s in data.get("stations", [])},
+                  {int(p["index"]): np.asarray(p["T_mat_base"], dtype=float).reshape(4, 4)
+                   for p in data.get("placements", [])})
 
 
 def write_evaluation(run_dir: Path, true_tie_points_mm: NDArray[np.float64]) -> None:

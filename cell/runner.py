@@ -31,6 +31,7 @@ from cell.run_context import (
     ContactDriftError,
     FrameMismatchError,
     FrameRejectedError,
+    PathUnreachableError,
     RunContext,
     RunnerSettings,
     RunStats,
@@ -43,7 +44,7 @@ from drivers.errors import DeviceError, ProtectiveStopError
 from drivers.ports import SwitchableGun, Tool
 from motion.envelope import EnvelopeViolation
 
-JOB_FAULTS = (DeviceError, EnvelopeViolation, InterlockError, RelocalizationError)
+JOB_FAULTS = (DeviceError, EnvelopeViolation, InterlockError, RelocalizationError, PathUnreachableError)
 """What stops a job for the operator to recover from; anything else is a bug."""
 Step = tuple[Event, str]
 

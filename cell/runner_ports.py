@@ -120,6 +120,10 @@ class Recorder(Protocol):
         """A planned crossing the job will not tie, and why."""
         ...
 
+    def base_placed(self, placement: int, T_mat_base: NDArray[np.float64], note: str) -> None:
+        """Where the arm's base was measured to stand at a placement (4x4, mat frame), and how well."""
+        ...
+
 
 class ProgressSink(Protocol):
     """Where the runner reports progress for the operator (``cell.progress.RunProgress``)."""
@@ -221,4 +225,7 @@ class NullRecorder:
         return None
 
     def skipped(self, crossing_id: int, reason: str) -> None:
+        return None
+
+    def base_placed(self, placement: int, T_mat_base: NDArray[np.float64], note: str) -> None:
         return None

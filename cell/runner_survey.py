@@ -86,6 +86,7 @@ class Survey:
         if ctx.base is None or (placement.index == 0 and T_before is None):
             ctx.T_mat_base = np.eye(4)
             ctx.journal.set_placement(placement.index, "localized", ctx.T_mat_base, "the mat frame's origin")
+            ctx.recorder.base_placed(placement.index, ctx.T_mat_base, "the mat frame's origin")
             return self.go_on()
         started = ctx.clock.now()
         ctx.station_pos = self._station_seeing_most_of_the_map()
@@ -110,7 +111,7 @@ class Survey:
                 f"it stood {result.shift_from_prior_mm:.0f} mm and {result.turn_from_prior_deg:.1f}° from where "
                 "it was asked to")
         ctx.journal.set_placement(placement.index, "localized", result.T_mat_base, note)
-        ctx.recorder.event(f"placement {placement.index}: {note}")
+        ctx.recorder.base_placed(placement.index, result.T_mat_base, note)
         ctx.stats.relocation_s += ctx.clock.now() - started
         ctx.capture = None  # the survey takes its own frames
         return self.go_on()
@@ -201,8 +202,10 @@ class Survey:
         ctx = self.ctx
         T_base_tcp = station.T_base_flange @ ctx.calibration.T_flange_gun
         with ctx.device():
-            ctx.move_arm(ctx.planner.station_move(ctx.arm.tcp_pose(), T_base_tcp))
-            ctx.at_tie = None
+            now = ctx.arm.tcp_pose()
+        ctx.move_arm(ctx.feasible_or_via_hub(now, lambda T: ctx.planner.station_move(T, T_base_tcp)))
+        ctx.at_tie = None
+        with ctx.device():
             ctx.clock.wait(ctx.settings.settle_s)  # the camera's mount stops ringing before the frame
             raw = ctx.camera.capture()
             T_base_flange = ctx.arm.flange_pose()

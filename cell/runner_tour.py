@@ -98,10 +98,12 @@ class Tour:
         planned = self._hop(now, point, yaw, touch) if ctx.at_tie is not None else None
         if planned is None:
             if touch is None:
-                waypoints = ctx.planner.approach(now, point, yaw)
+                waypoints = ctx.feasible_or_via_hub(now, lambda T: ctx.planner.approach(T, point, yaw))
                 T_tie = np.asarray(waypoints[-1].T_base_tcp)
             else:
-                waypoints, T_tie = ctx.planner.approach_for_touch(now, point, yaw, touch)
+                waypoints = ctx.feasible_or_via_hub(
+                    now, lambda T: ctx.planner.approach_for_touch(T, point, yaw, touch)[0])
+                T_tie = ctx.planner.approach_for_touch(now, point, yaw, touch)[1]
         else:
             waypoints, T_tie = planned
         try:

@@ -85,10 +85,11 @@ def plan_placements(samples_mat_mm: ArrayLike, candidates: Sequence[NDArray[np.f
 
 def _fewest(covers: NDArray[np.bool_], min_overlap: float, first: int | None) -> list[int]:
     """The fewest placements covering every sample (an exact set cover, scipy's MILP/HiGHS), ordered so
-    each overlaps the ones before it; if that cover can't be chained, the next fewest are tried.
+    each overlaps the ones before it; if that cover can't be chained, the next fewest are tried, and
+    then a cover grown one chained placement at a time.
 
     Raises:
-        PlacementError: no cover within two more placements than the fewest can be chained.
+        PlacementError: no chained cover exists among the candidates.
     """
     n_candidates = len(covers)
     constraint = LinearConstraint(covers.T.astype(float), lb=1.0, ub=np.inf)
@@ -113,8 +114,27 @@ def _fewest(covers: NDArray[np.bool_], min_overlap: float, first: int | None) ->
         row = np.zeros(n_candidates)
         row[picked] = 1.0
         cuts.append(LinearConstraint(row[None, :], lb=-np.inf, ub=len(picked) - 1))
+    greedy = _greedy_chain(covers, min_overlap, first)
+    if greedy is not None:
+        return greedy
     raise PlacementError("the placements that reach the whole mat overlap too little (less than "
                          f"{min_overlap:.0%}) to be re-localised one after another: add candidates in between")
+
+
+def _greedy_chain(covers: NDArray[np.bool_], min_overlap: float, first: int | None) -> list[int] | None:
+    """A chained cover built one placement at a time (the one reaching the most not yet reached, among
+    those overlapping what is), when no fewest cover chains: a few more moves, but a plan."""
+    start = first if first is not None else int(np.argmax(covers.sum(axis=1)))
+    order, covered = [start], covers[start].copy()
+    while not covered.all():
+        overlap = (covers & covered).sum(axis=1) / np.maximum(covers.sum(axis=1), 1)
+        gain = np.where(overlap >= min_overlap, (covers & ~covered).sum(axis=1), 0)
+        best = int(np.argmax(gain))
+        if gain[best] == 0:
+            return None
+        order.append(best)
+        covered |= covers[best]
+    return order
 
 
 def _chain(placements: list[int], covers: NDArray[np.bool_], min_overlap: float,

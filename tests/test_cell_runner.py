@@ -261,6 +261,37 @@ def test_a_crossing_out_of_reach_is_handed_on_to_the_placement_that_reaches_it(t
     assert sorted(round(c.position_mm[0]) for c in handed) == [300.0] * 3 and {c.station for c in handed} == {1}
 
 
+def test_a_path_the_arm_cannot_follow_straight_goes_through_the_hub(tmp_path: Path) -> None:
+    from cell.run_context import HUB_XY_MM
+
+    def only_through_the_hub(start: np.ndarray, waypoints: object, T_flange_tcp: np.ndarray) -> bool:
+        return any(np.allclose(w.T_base_tcp[:2, 3], HUB_XY_MM) for w in waypoints)  # type: ignore[attr-defined]
+
+    rig = _rig(tmp_path)
+    runner = rig.runner()
+    runner.ctx.path_feasible = only_through_the_hub
+    try:
+        assert runner.run() is State.DONE
+    finally:
+        WALKED.update((t.source, t.event) for t in runner.machine.history)
+    _assert_every_crossing_tied_once(rig)
+    assert sum(any(np.allclose(w.T_base_tcp[:2, 3], HUB_XY_MM) for w in move) for move in rig.arm.moves) >= 2
+
+
+def test_a_path_the_arm_cannot_follow_any_way_stops_the_job_before_moving(tmp_path: Path) -> None:
+    from cell.run_context import PathUnreachableError
+
+    rig = _rig(tmp_path)
+    runner = rig.runner()
+    runner.ctx.path_feasible = lambda start, waypoints, T: False
+    try:
+        assert runner.run() is State.ABORTED
+    finally:
+        WALKED.update((t.source, t.event) for t in runner.machine.history)
+    assert isinstance(runner.fault, PathUnreachableError) and "singularity" in str(runner.fault)
+    assert rig.arm.moves == []
+
+
 # -- resuming ---------------------------------------------------------------------------------------------
 def test_a_job_stopped_in_its_survey_resumes_with_the_stations_not_yet_captured(tmp_path: Path) -> None:
     rig = _rig(tmp_path)
