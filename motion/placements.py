@@ -116,9 +116,21 @@ def _fewest(covers: NDArray[np.bool_], min_overlap: float, first: int | None) ->
         cuts.append(LinearConstraint(row[None, :], lb=-np.inf, ub=len(picked) - 1))
     greedy = _greedy_chain(covers, min_overlap, first)
     if greedy is not None:
-        return greedy
+        return _pruned(greedy, covers, min_overlap, first)
     raise PlacementError("the placements that reach the whole mat overlap too little (less than "
                          f"{min_overlap:.0%}) to be re-localised one after another: add candidates in between")
+
+
+def _pruned(order: list[int], covers: NDArray[np.bool_], min_overlap: float, first: int | None) -> list[int]:
+    """``order`` less every placement the others cover for (still chained), latest first."""
+    kept = list(order)
+    for c in reversed(order[1:]):
+        trial = [k for k in kept if k != c]
+        if covers[trial].any(axis=0).all():
+            chained = _chain(trial, covers, min_overlap, first)
+            if chained is not None:
+                kept = chained
+    return kept
 
 
 def _greedy_chain(covers: NDArray[np.bool_], min_overlap: float, first: int | None) -> list[int] | None:
