@@ -2,18 +2,29 @@
 
 One file per cell holds everything geometric the cell believes: the camera it was made with (serial,
 image size, K, distortion), where the camera, probe and gun sit on the flange, where the board was in
-base, the calibration's own metrics, and when it was made (ISO 8601, UTC). The cell refuses to run on
-a file made for another camera (``CalibrationMismatch``) and warns or refuses when it is old.
+base, the ToF depth correction, what was validated (each check's figure, limit and verdict, and when),
+the calibration's own metrics, and when it was made (ISO 8601, UTC). The cell refuses to run on a file
+made for another camera (``CalibrationMismatch``), warns or refuses when it is old, and refuses one
+that has not passed validation (``calibration.gates.check_validated``).
 
-Layout (schema_version 1)::
+Layout (schema_version 2)::
 
-    {"schema_version": 1, "created_utc": "2026-12-14T12:00:00Z",
+    {"schema_version": 2, "created_utc": "2026-12-14T12:00:00Z",
      "camera": {"serial": "...", "width": 1280, "height": 720,
                 "K": [[fx,0,cx],[0,fy,cy],[0,0,1]], "distortion": [k1,k2,p1,p2,k3]},
      "T_flange_camera": [[...4x4...]], "T_flange_probe": [[...]], "T_flange_gun": [[...]],
-     "T_base_board": [[...]] | null, "metrics": {...}}
+     "T_base_board": [[...]] | null,
+     "depth_model": {"line": [a0, a1], "tilt": [gx, gy], "range_mm": [lo, hi],
+                     "knots_mm": [...], "coefficients_mm": [...]} | null,
+     "validation": {"validated_utc": "...Z", "passed": true,
+                    "checks": [{"name": "mat.probe_max_mm", "figure": 0.9, "limit": 2.0, "unit": "mm",
+                                "passed": true}, ...]} | null,
+     "metrics": {...}}
 
+Version 1 files (no depth model, no validation record) still load: their depth is used uncorrected
+and ``check_validated`` refuses them, saying why. Newer versions are refused with the version named.
 Transforms are 4x4 row-major, mm. Unknown top-level keys are rejected (a typo must not pass silently).
+Saving keeps the file it replaces beside it as ``<name>.<n>`` (n = 1, 2, ...; the highest is the newest).
 """
 
 from __future__ import annotations
@@ -30,40 +41,27 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from calibration.atomic_file import write_text_atomically
+from calibration.depth_model import DepthCalibrationError, DepthModel
+from calibration.errors import (
+    CalibrationError,
+    CalibrationFileError,
+    CalibrationFileMissing,
+    CalibrationMismatch,
+    CalibrationNotValidated,
+    CalibrationStale,
+    CalibrationStaleWarning,
+    CalibrationVersionError,
+)
+from calibration.gates import REQUIRED_CHECKS, CheckResult, ValidationRecord, check_validated
 from calibration.transforms import Matrix4
 from vision.capture import CameraIntrinsics, CaptureError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+READABLE_VERSIONS = (1, 2)
 _TRANSFORMS = ("T_flange_camera", "T_flange_probe", "T_flange_gun")
-_KEYS = {"schema_version", "created_utc", "camera", *_TRANSFORMS, "T_base_board", "metrics"}
-
-
-class CalibrationError(ValueError):
-    """Base of the calibration-file errors."""
-
-
-class CalibrationFileError(CalibrationError):
-    """The file is unreadable or malformed; the message names the file and the field."""
-
-
-class CalibrationFileMissing(CalibrationFileError, FileNotFoundError):
-    """There is no calibration file at the path."""
-
-
-class CalibrationVersionError(CalibrationFileError):
-    """The file's schema_version is not one this software reads."""
-
-
-class CalibrationMismatch(CalibrationError):
-    """The calibration was made with another camera than the one connected."""
-
-
-class CalibrationStale(CalibrationError):
-    """The calibration is older than allowed (or dated in the future)."""
-
-
-class CalibrationStaleWarning(UserWarning):
-    """The calibration is older than the warning limit."""
+_KEYS_V1 = {"schema_version", "created_utc", "camera", *_TRANSFORMS, "T_base_board", "metrics"}
+_KEYS = {*_KEYS_V1, "depth_model", "validation"}
+_OPTIONAL = {"T_base_board", "metrics", "depth_model", "validation"}
 
 
 def check_rigid(T: ArrayLike, name: str, tol: float = 1e-6) -> Matrix4:
@@ -97,7 +95,9 @@ def check_rigid(T: ArrayLike, name: str, tol: float = 1e-6) -> Matrix4:
 class CellCalibration:
     """Everything the cell believes about its geometry. Transforms are 4x4, mm (``T_a_b``: b into a).
 
-    ``T_base_board`` is where the calibration board was (None if not measured). ``metrics`` holds the
+    ``T_base_board`` is where the calibration board was (None if not measured). ``depth_model`` is the
+    ToF depth correction (None: the depth is used as the camera gives it). ``validation`` records the
+    checks the calibration passed or failed (None: never validated). ``metrics`` holds the
     calibration's own figures (JSON-serialisable). ``created_utc`` is timezone-aware UTC.
     """
 
@@ -109,6 +109,8 @@ class CellCalibration:
     T_base_board: Matrix4 | None = None
     metrics: dict[str, Any] = field(default_factory=dict)
     created_utc: datetime = field(default_factory=lambda: datetime.now(UTC))
+    depth_model: DepthModel | None = None
+    validation: ValidationRecord | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.camera_serial, str) or not self.camera_serial:
@@ -126,16 +128,23 @@ class CellCalibration:
         object.__setattr__(self, "created_utc", self.created_utc.astimezone(UTC))
 
     def approx_equal(self, other: CellCalibration, tol: float = 1e-9) -> bool:
-        """Same camera, intrinsics, transforms (within ``tol``), metrics and date (to the second)."""
+        """Same camera, intrinsics, transforms (within ``tol``), depth model, validation, metrics and date
+        (to the second)."""
         def same(a: Matrix4 | None, b: Matrix4 | None) -> bool:
             return (a is None and b is None) or (a is not None and b is not None and np.allclose(a, b, atol=tol))
         return (self.camera_serial == other.camera_serial and self.intrinsics == other.intrinsics
                 and all(same(getattr(self, n), getattr(other, n)) for n in (*_TRANSFORMS, "T_base_board"))
                 and self.metrics == other.metrics
+                and _json_or_none(self.depth_model) == _json_or_none(other.depth_model)
+                and _json_or_none(self.validation) == _json_or_none(other.validation)
                 and abs((self.created_utc - other.created_utc).total_seconds()) < 1.0)
 
     def age(self, now: datetime | None = None) -> timedelta:
         return (now or datetime.now(UTC)) - self.created_utc
+
+
+def _json_or_none(obj: DepthModel | ValidationRecord | None) -> Any:
+    return None if obj is None else obj.to_json()
 
 
 def calibration_from_known(
@@ -147,10 +156,13 @@ def calibration_from_known(
     T_base_board: ArrayLike | None = None,
     metrics: dict[str, Any] | None = None,
     created_utc: datetime | None = None,
+    depth_model: DepthModel | None = None,
+    validation: ValidationRecord | None = None,
 ) -> CellCalibration:
     """A calibration from values known by other means (the sim rig's truth, a CAD model, a datasheet).
 
-    ``metrics`` defaults to ``{"source": "known"}`` so a file written this way says it was not measured.
+    ``metrics`` defaults to ``{"source": "known"}`` so a file written this way says it was not measured;
+    with no ``validation`` it is not validated either (``check_validated`` refuses it).
     """
     return CellCalibration(
         camera_serial=camera_serial, intrinsics=intrinsics,
@@ -158,7 +170,7 @@ def calibration_from_known(
         T_flange_gun=np.array(T_flange_gun, dtype=float),
         T_base_board=None if T_base_board is None else np.array(T_base_board, dtype=float),
         metrics=dict(metrics) if metrics is not None else {"source": "known"},
-        created_utc=created_utc or datetime.now(UTC),
+        created_utc=created_utc or datetime.now(UTC), depth_model=depth_model, validation=validation,
     )
 
 
@@ -181,14 +193,19 @@ def to_json_dict(cal: CellCalibration) -> dict[str, Any]:
                    "K": intr.K.tolist(), "distortion": list(intr.distortion)},
         **{name: np.asarray(getattr(cal, name)).tolist() for name in _TRANSFORMS},
         "T_base_board": None if cal.T_base_board is None else cal.T_base_board.tolist(),
+        "depth_model": _json_or_none(cal.depth_model),
+        "validation": _json_or_none(cal.validation),
         "metrics": cal.metrics,
     }
 
 
-def save_calibration(path: str | os.PathLike[str], cal: CellCalibration) -> Path:
+def save_calibration(path: str | os.PathLike[str], cal: CellCalibration, *, keep_previous: bool = True) -> Path:
     """Write ``cal`` to ``path`` atomically: a temp file in the same folder, fsync, then os.replace.
 
-    An interrupted or failed write leaves any existing file untouched.
+    With ``keep_previous`` an existing file is kept beside it as ``<name>.<n>`` (the next free n, so
+    ``.1`` is the oldest and the highest the newest): a hard link made just before the replace (a copy
+    where links are not supported), removed again if the replace fails. An interrupted or failed write
+    leaves the existing file untouched and no archive or temp file behind.
 
     Raises:
         CalibrationFileError: the metrics are not JSON-serialisable (nothing is written).
@@ -199,7 +216,37 @@ def save_calibration(path: str | os.PathLike[str], cal: CellCalibration) -> Path
         text = json.dumps(to_json_dict(cal), indent=2, default=_json_default, allow_nan=False)
     except (TypeError, ValueError) as exc:
         raise CalibrationFileError(f"{target}: cannot serialise calibration: {exc}") from None
-    return write_text_atomically(target, text + "\n")
+    archive = _archive_previous(target) if keep_previous and target.exists() else None
+    try:
+        return write_text_atomically(target, text + "\n")
+    except BaseException:
+        if archive is not None:
+            archive.unlink(missing_ok=True)
+        raise
+
+
+def previous_versions(path: str | os.PathLike[str]) -> list[Path]:
+    """The archived versions of the calibration file at ``path``, oldest first."""
+    target = Path(path)
+    numbered = []
+    for p in target.parent.glob(f"{target.name}.*"):
+        suffix = p.name[len(target.name) + 1:]
+        if suffix.isdigit():
+            numbered.append((int(suffix), p))
+    return [p for _, p in sorted(numbered)]
+
+
+def _archive_previous(target: Path) -> Path:
+    import shutil
+
+    existing = previous_versions(target)
+    n = int(existing[-1].name.rsplit(".", 1)[1]) + 1 if existing else 1
+    archive = target.with_name(f"{target.name}.{n}")
+    try:
+        os.link(target, archive)
+    except OSError:
+        shutil.copy2(target, archive)
+    return archive
 
 
 def _parse_time(value: Any, source: str) -> datetime:
@@ -250,13 +297,17 @@ def from_json_dict(data: Any, source: str = "calibration") -> CellCalibration:
     if "schema_version" not in data:
         raise CalibrationVersionError(f"{source}: no schema_version (not a calibration file?)")
     version = data["schema_version"]
-    if version != SCHEMA_VERSION or isinstance(version, bool):
+    if isinstance(version, bool) or version not in READABLE_VERSIONS:
         raise CalibrationVersionError(f"{source}: schema_version {version!r} is not supported "
-                                      f"(this software reads version {SCHEMA_VERSION})")
-    unknown = sorted(set(data) - _KEYS)
+                                      f"(this software reads versions {', '.join(map(str, READABLE_VERSIONS))}; "
+                                      "a newer file needs newer software)")
+    keys = _KEYS_V1 if version == 1 else _KEYS
+    unknown = sorted(set(data) - keys)
     if unknown:
-        raise CalibrationFileError(f"{source}: unknown field(s) {', '.join(unknown)}")
-    missing = sorted(k for k in _KEYS - {"T_base_board", "metrics"} if k not in data)
+        raise CalibrationFileError(f"{source}: unknown field(s) {', '.join(unknown)}"
+                                   + (" (a version 1 file has no such field)" if version == 1 and set(unknown) & _KEYS
+                                      else ""))
+    missing = sorted(k for k in keys - _OPTIONAL if k not in data)
     if missing:
         raise CalibrationFileError(f"{source}: missing field(s) {', '.join(missing)}")
     serial, intr = _parse_camera(data["camera"], source)
@@ -268,9 +319,18 @@ def from_json_dict(data: Any, source: str = "calibration") -> CellCalibration:
     metrics = data.get("metrics", {})
     if not isinstance(metrics, dict):
         raise CalibrationFileError(f"{source}: metrics must be an object")
+    depth_model = None
+    if data.get("depth_model") is not None:
+        try:
+            depth_model = DepthModel.from_json(data["depth_model"], f"{source}: depth_model")
+        except DepthCalibrationError as exc:
+            raise CalibrationFileError(str(exc)) from None
+    validation = None
+    if data.get("validation") is not None:
+        validation = ValidationRecord.from_json(data["validation"], source)
     return CellCalibration(serial, intr, transforms["T_flange_camera"], transforms["T_flange_probe"],
                            transforms["T_flange_gun"], T_base_board, metrics,
-                           _parse_time(data["created_utc"], source))
+                           _parse_time(data["created_utc"], source), depth_model, validation)
 
 
 def _matrix(value: Any, name: str) -> NDArray[np.float64]:
@@ -350,8 +410,29 @@ def check_staleness(
 
 
 __all__ = [
-    "SCHEMA_VERSION", "CalibrationError", "CalibrationFileError", "CalibrationFileMissing", "CalibrationMismatch",
-    "CalibrationStale", "CalibrationStaleWarning", "CalibrationVersionError", "CellCalibration",
-    "calibration_from_known", "check_matches_camera", "check_rigid", "check_staleness", "from_json_dict",
-    "load_calibration", "save_calibration", "to_json_dict",
+    "READABLE_VERSIONS",
+    "REQUIRED_CHECKS",
+    "SCHEMA_VERSION",
+    "CalibrationError",
+    "CalibrationFileError",
+    "CalibrationFileMissing",
+    "CalibrationMismatch",
+    "CalibrationNotValidated",
+    "CalibrationStale",
+    "CalibrationStaleWarning",
+    "CalibrationVersionError",
+    "CellCalibration",
+    "CheckResult",
+    "DepthModel",
+    "ValidationRecord",
+    "calibration_from_known",
+    "check_matches_camera",
+    "check_rigid",
+    "check_staleness",
+    "check_validated",
+    "from_json_dict",
+    "load_calibration",
+    "previous_versions",
+    "save_calibration",
+    "to_json_dict",
 ]

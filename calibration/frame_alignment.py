@@ -9,19 +9,24 @@ base. Two methods:
 - ``align_touches`` (default): a least-squares rigid fit (Kabsch/Umeyama, via scipy) over N ≥ 9
   touches, with leave-one-out residuals (each touch predicted by a fit without it: the honest error)
   and a scale diagnostic. A fit with free scale should give 1 within noise; a real departure means the
-  board's square size is not what the software believes ("the square size looks wrong").
+  board's square size is not what the software believes ("the square size looks wrong"). The scale is
+  also the board's measured print scale (a print is off by up to ~0.2 %): it is metric, because the arm
+  is, and the procedure uses it to make the board's PnP distances metric.
+  Touches whose leave-one-out residual exceeds the limit (``calibration.touch_flags``: 3 robust RMS,
+  at least 1 mm) are flagged, so that one slipped touch can be redone rather than hidden in the fit.
 
 Units: mm. Board points are in the board frame (``calibration.board``), touches in base.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
+from calibration.touch_flags import TouchFlags, flag_touches
 from calibration.transforms import Matrix4, make_transform
 
 
@@ -33,6 +38,15 @@ class SquareSizeSuspect(FrameAlignmentError):
     """The touches fit the board only at a scale other than 1: the square size looks wrong."""
 
 
+class TouchesFlagged(FrameAlignmentError):
+    """Some touches' residuals exceed the limit; ``flagged`` holds their indices (0-based, worst first).
+    Redo those touches (the others stand) before the fit is used."""
+
+    def __init__(self, message: str, flagged: tuple[int, ...]) -> None:
+        super().__init__(message)
+        self.flagged = flagged
+
+
 @dataclass(frozen=True)
 class FrameAlignment:
     """T_base_board (4x4, mm) with its diagnostics.
@@ -40,7 +54,8 @@ class FrameAlignment:
     ``residuals_mm`` are the fit's residual distances per touch; ``loo_residuals_mm`` the distances from
     each touch to the prediction of a fit made without it. ``scale`` is the free-scale (Umeyama) fit's
     scale with its 1σ ``scale_std``; ``scale_suspect`` is set when |scale − 1| exceeds what noise
-    explains; ``message`` says so in words. ``method`` is "kabsch" or "three_point".
+    explains; ``message`` says so in words. ``method`` is "kabsch" or "three_point". ``flags`` judges
+    each touch's leave-one-out residual (``calibration.touch_flags``).
     """
 
     T_base_board: Matrix4
@@ -51,6 +66,7 @@ class FrameAlignment:
     scale_suspect: bool
     method: str
     message: str = ""
+    flags: TouchFlags = field(default_factory=lambda: TouchFlags(float("inf"), (), 0.0))
 
     @property
     def rms_mm(self) -> float:
@@ -105,11 +121,15 @@ def align_touches(
     scale_k_sigma: float = 4.0,
     min_extent_mm: float = 20.0,
     raise_on_scale: bool = False,
+    flag_k: float = 3.0,
+    flag_floor_mm: float = 1.0,
 ) -> FrameAlignment:
     """Rigid least-squares T_base_board from N touches of known board points.
 
     ``probe_sigma_mm`` is the expected touch noise (1σ per axis); the scale diagnostic uses the larger of
     it and the fit's own residual noise. The scale is flagged when |scale − 1| > ``scale_k_sigma``·σ_scale.
+    A touch is flagged when its leave-one-out residual exceeds max(``flag_k``·robust RMS, ``flag_floor_mm``);
+    the fit is still returned (the caller decides: redo the touch, or refuse).
 
     Raises:
         FrameAlignmentError: fewer than ``min_points`` touches, mismatched arrays, or touches that are
@@ -147,7 +167,8 @@ def align_touches(
                    f"(±{scale_std:.4f}); check the board's square size")
         if raise_on_scale:
             raise SquareSizeSuspect(message)
-    return FrameAlignment(T, residuals, loo, scale, scale_std, suspect, "kabsch", message)
+    flags = flag_touches(loo, k=flag_k, floor_mm=flag_floor_mm)
+    return FrameAlignment(T, residuals, loo, scale, scale_std, suspect, "kabsch", message, flags)
 
 
 def align_three_point(

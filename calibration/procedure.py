@@ -1,10 +1,17 @@
 """The calibration procedure, step by step, for the wizard to drive: intrinsics → probe alignment →
-hand-eye → validation → result.
+hand-eye → depth → gun TCP → validation → result.
 
 Pure orchestration: it talks to the cell only through ``CalibrationPorts``, a Protocol defined here
-(the wizard adapts the arm and camera ports to it; the tests adapt the sim). Every step can be redone;
-redoing one discards the steps that depend on it. Bad data raises (too few views found, degenerate
-touches, narrow pose set); a failed validation is reported, and ``result`` refuses it unless told.
+(the wizard adapts the arm and camera ports to it; the tests adapt the sim), and, for the tool-centre
+touches, ``MarkTouchPorts``. Every step can be redone; redoing one discards the steps that depend on
+it; one touch of the probe alignment or of the gun TCP can be redone alone. Bad data raises (too few
+views found, degenerate touches, narrow pose set); a failed check is reported, and ``result`` refuses
+it unless told.
+
+The board's print scale is measured (the probe alignment's free-scale fit is metric, because the arm
+is) and, with ``use_board_scale``, every PnP after the alignment uses the board at its measured size:
+a 0.2 % print error would otherwise put 0.2 % into every PnP distance, the hand-eye translation and
+the depth calibration's reference.
 
 Frames: base, flange, OpenCV camera, board (``calibration.board``); mm.
 """
@@ -12,7 +19,7 @@ Frames: base, flange, OpenCV camera, board (``calibration.board``); mm.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
@@ -21,8 +28,11 @@ from numpy.typing import NDArray
 from calibration.board import BoardObservation, BoardSpec
 from calibration.calibration_file import CellCalibration
 from calibration.coverage import Coverage, image_coverage
+from calibration.depth_model import DepthCalibrationError, DepthFit, board_plane_samples, fit_depth_model
+from calibration.depth_points import points_from_depth
 from calibration.detection import BoardNotFound, ChessboardDetector
-from calibration.frame_alignment import FrameAlignment, align_touches
+from calibration.frame_alignment import FrameAlignment, TouchesFlagged, align_touches
+from calibration.gates import CheckResult, GateLimits, ValidationRecord
 from calibration.hand_eye import (
     HandEyeResult,
     calibrate_hand_eye,
@@ -31,6 +41,7 @@ from calibration.hand_eye import (
     solve_board_pose,
 )
 from calibration.intrinsics import IntrinsicsResult, calibrate_intrinsics
+from calibration.tool_tcp import TcpFit, TcpTouchFlagged, calibrate_tcp, tcp_touch_orientations
 from calibration.transforms import Matrix4, apply, rotation_angle_deg
 from calibration.validation import DisplacementReport, ProbeCheck, displacement_test, probe_check
 
@@ -40,7 +51,12 @@ class ProcedureError(ValueError):
 
 
 class ValidationFailed(ProcedureError):
-    """The probe check exceeded its tolerance; the calibration should not be used."""
+    """A check failed (the probe check exceeded its tolerance, a touch is flagged, ...); the calibration
+    should not be used. ``failed`` lists the failed checks."""
+
+    def __init__(self, message: str, failed: tuple[CheckResult, ...] = ()) -> None:
+        super().__init__(message)
+        self.failed = failed
 
 
 @dataclass(frozen=True)
@@ -72,6 +88,16 @@ class CalibrationPorts(Protocol):
     def probe_touch(self, col: int, row: int, guess_base_mm: NDArray[np.float64] | None) -> NDArray[np.float64]:
         """Touch inner corner (col, row) of the board with the probe (guided by ``guess_base_mm`` if
         known) and return the probe TCP position the arm reports, base frame, mm (3,)."""
+        ...
+
+
+class MarkTouchPorts(Protocol):
+    """Touches of the fixed touch-off mark with a tool's tip, for the tool-centre calibration."""
+
+    def mark_touch(self, tool: str, R_base_tool: NDArray[np.float64], index: int, total: int) -> Matrix4:
+        """Bring ``tool``'s tip ("gun" or "probe") onto the mark with the tool at about orientation
+        ``R_base_tool`` (3x3, base frame; tool z points into the mark) and return the flange pose the arm
+        reports then (4x4, mm). ``index``/``total`` number the touch for the operator (1-based)."""
         ...
 
 
@@ -112,6 +138,9 @@ class CalibrationProcedure:
     the expected touch noise; ``tolerance_mm`` the probe check's pass limit; a frame is refused when the
     flange pose read back after it differs by more than ``settle_tolerance_mm``/``_deg``. ``on_view``
     is called after each intrinsic view with (index, board found, coverage so far) for the wizard.
+    ``use_board_scale``: PnP uses the board at the size the probe alignment measured. ``limits``: what
+    the checks are judged against (``calibration.gates``). ``T_flange_gun`` is the gun's drawing until
+    the gun TCP step measures it.
     """
 
     ports: CalibrationPorts
@@ -127,13 +156,24 @@ class CalibrationProcedure:
     settle_tolerance_deg: float = 0.02
     detector: ChessboardDetector | None = None
     on_view: Callable[[int, bool, Coverage | None], None] | None = None
+    use_board_scale: bool = True
+    limits: GateLimits = field(default_factory=GateLimits)
 
     intrinsics: IntrinsicsResult | None = field(default=None, init=False)
     frame_alignment: FrameAlignment | None = field(default=None, init=False)
     hand_eye: HandEyeResult | None = field(default=None, init=False)
+    depth: DepthFit | None = field(default=None, init=False)
+    gun_tcp: TcpFit | None = field(default=None, init=False)
     displacement: DisplacementReport | None = field(default=None, init=False)
     probe: ProbeCheck | None = field(default=None, init=False)
+    probe_depth: ProbeCheck | None = field(default=None, init=False)
     touched_corners: tuple[tuple[int, int], ...] = field(default=(), init=False)
+    board_scale: float = field(default=1.0, init=False)
+    board_scale_std: float = field(default=float("nan"), init=False)
+    _touched: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)), init=False)
+    _alignment_guesses: list[NDArray[np.float64] | None] = field(default_factory=list, init=False)
+    _mark_touches: list[tuple[str, NDArray[np.float64], Matrix4]] = field(default_factory=list, init=False)
+    _mark_ports: MarkTouchPorts | None = field(default=None, init=False)
     _views: list[CalibrationView] = field(default_factory=list, init=False)
     _observations: list[BoardObservation] = field(default_factory=list, init=False)
     _serial: str | None = field(default=None, init=False)
@@ -173,12 +213,30 @@ class CalibrationProcedure:
             raise ProcedureError(f"run the {step} step first")
         return value
 
-    def _board_corners_base(self, view: CalibrationView) -> NDArray[np.float64]:
-        """(N, 3) board corners in base as the vision chain sees them in ``view``."""
+    def _metric(self, obs: BoardObservation) -> BoardObservation:
+        """The observation with the board's corners at its measured size (the print scale applied)."""
+        if self.board_scale == 1.0:
+            return obs
+        return BoardObservation(obs.object_points * self.board_scale, obs.image_points, obs.canonical)
+
+    def metric_corner_points(self) -> NDArray[np.float64]:
+        """(N, 3) the board's inner corners in the board frame at its measured size (mm)."""
+        return self.board.corner_points() * self.board_scale
+
+    def _board_corners_base(self, view: CalibrationView, obs: BoardObservation | None = None) -> NDArray[np.float64]:
+        """(N, 3) board corners in base as the vision chain sees them in ``view`` (PnP)."""
         intr = self._need(self.intrinsics, "intrinsics").intrinsics
         X = self._need(self.hand_eye, "hand-eye").T_flange_camera
-        T_cb = solve_board_pose(self._detect(view), intr)
-        return apply(view.T_base_flange @ X @ T_cb, self.board.corner_points())
+        T_cb = solve_board_pose(self._metric(obs or self._detect(view)), intr)
+        return apply(view.T_base_flange @ X @ T_cb, self.metric_corner_points())
+
+    def _invalidate(self, *, hand_eye: bool = False, depth: bool = False) -> None:
+        """Drop the validation (and, when asked, the hand-eye and the depth) after an input changed."""
+        self.displacement = self.probe = self.probe_depth = None
+        if hand_eye:
+            self.hand_eye = None
+        if depth:
+            self.depth = None
 
     # -- steps -----------------------------------------------------------------------------------
     def run_intrinsics(self, poses: Sequence[Matrix4], min_views: int = 6) -> IntrinsicsResult:
@@ -188,7 +246,8 @@ class CalibrationProcedure:
         Raises:
             IntrinsicsError: fewer than ``min_views`` usable views, or the fit failed.
         """
-        self.intrinsics = self.hand_eye = self.displacement = self.probe = None
+        self.intrinsics = None
+        self._invalidate(hand_eye=True, depth=True)
         self._views, self._observations, self._serial = [], [], None
         for i, pose in enumerate(poses):
             view = self._capture(pose)
@@ -217,19 +276,71 @@ class CalibrationProcedure:
                             T_base_board_guess: Matrix4 | None = None) -> FrameAlignment:
         """Touch the given board corners (default: a spread 5x5 grid) and fit T_base_board.
 
+        The fit's free scale is the board's measured print scale; with ``use_board_scale`` the rigid fit
+        is made on the board at that size, and the hand-eye (which uses it) is discarded too. Touches
+        beyond the limit are flagged in the result (``flags``); ``redo_touch`` redoes one.
+
         Raises:
             FrameAlignmentError: too few or degenerate touches.
         """
-        self.frame_alignment = self.displacement = self.probe = None
-        if self.hand_eye_method == "known_board":
-            self.hand_eye = None
+        self.frame_alignment = None
+        self._invalidate(hand_eye=self.use_board_scale or self.hand_eye_method == "known_board", depth=True)
         corners = list(corners) if corners is not None else default_touch_corners(self.board)
-        board_pts = np.array([self.board.corner_points()[self.board.corner_index(c, r)] for c, r in corners])
-        guesses = apply(T_base_board_guess, board_pts) if T_base_board_guess is not None else [None] * len(corners)
+        board_pts = self._corner_points(corners)
+        guesses: list[NDArray[np.float64] | None] = (
+            list(apply(T_base_board_guess, board_pts)) if T_base_board_guess is not None else [None] * len(corners))
         touched = np.array([self.ports.probe_touch(c, r, g) for (c, r), g in zip(corners, guesses, strict=True)])
-        self.frame_alignment = align_touches(board_pts, touched, probe_sigma_mm=self.probe_sigma_mm)
         self.touched_corners = tuple(corners)
-        return self.frame_alignment
+        self._alignment_guesses = guesses
+        self._touched = touched
+        return self._fit_alignment()
+
+    def _corner_points(self, corners: Sequence[tuple[int, int]]) -> NDArray[np.float64]:
+        """(N, 3) nominal board-frame points of the named inner corners (mm)."""
+        return np.array([self.board.corner_points()[self.board.corner_index(c, r)] for c, r in corners])
+
+    def _fit_alignment(self) -> FrameAlignment:
+        board_pts = self._corner_points(self.touched_corners)
+        nominal = align_touches(board_pts, self._touched, probe_sigma_mm=self.probe_sigma_mm)
+        if self.use_board_scale:
+            self.board_scale, self.board_scale_std = nominal.scale, nominal.scale_std
+            metric = align_touches(board_pts * nominal.scale, self._touched, probe_sigma_mm=self.probe_sigma_mm)
+            # Keep the nominal fit's scale diagnostic (the metric fit's scale is 1 by construction).
+            fit = replace(metric, scale=nominal.scale, scale_std=nominal.scale_std,
+                          scale_suspect=nominal.scale_suspect, message=nominal.message)
+        else:
+            self.board_scale, self.board_scale_std = 1.0, nominal.scale_std
+            fit = nominal
+        self.frame_alignment = fit
+        return fit
+
+    def redo_touch(self, index: int) -> FrameAlignment:
+        """Touch alignment corner ``index`` (0-based) again, keep the others, and refit.
+
+        Raises:
+            ProcedureError: no alignment yet, or ``index`` out of range.
+            FrameAlignmentError: the refit is degenerate.
+        """
+        self._need(self.frame_alignment, "probe alignment")
+        if not 0 <= index < len(self.touched_corners):
+            raise ProcedureError(f"there is no touch {index + 1}: the alignment has {len(self.touched_corners)}")
+        self._invalidate(hand_eye=self.use_board_scale or self.hand_eye_method == "known_board", depth=True)
+        c, r = self.touched_corners[index]
+        touched = self._touched.copy()
+        touched[index] = self.ports.probe_touch(c, r, self._alignment_guesses[index])
+        self._touched = touched
+        return self._fit_alignment()
+
+    def check_touches(self) -> None:
+        """Refuse a probe alignment that keeps a flagged touch.
+
+        Raises:
+            TouchesFlagged: naming the touches (1-based) and their residuals.
+        """
+        fa = self._need(self.frame_alignment, "probe alignment")
+        if fa.flags.any:
+            raise TouchesFlagged("probe alignment: " + fa.flags.describe(fa.loo_residuals_mm) + "; redo "
+                                 + ("that touch" if len(fa.flags.flagged) == 1 else "those touches"), fa.flags.flagged)
 
     def run_hand_eye(self, poses: Sequence[Matrix4]) -> HandEyeResult:
         """Capture a board view at each flange pose and solve T_flange_camera by ``hand_eye_method``.
@@ -239,7 +350,8 @@ class CalibrationProcedure:
             HandEyeError, PoseSetTooNarrow: too few views found, or the poses rotate too little.
         """
         intr = self._need(self.intrinsics, "intrinsics").intrinsics
-        self.hand_eye = self.displacement = self.probe = None  # a failed redo leaves the step undone
+        self.hand_eye = None  # a failed redo leaves the step undone
+        self._invalidate()
         flanges: list[Matrix4] = []
         observations: list[BoardObservation] = []
         depths: list[NDArray[np.uint16] | None] = []
@@ -257,16 +369,108 @@ class CalibrationProcedure:
             depths += [v.depth for v in self._views]
         if self.hand_eye_method == "known_board":
             fa = self._need(self.frame_alignment, "frame alignment")
-            T_cb = [solve_board_pose(o, intr, d if self.use_depth else None)
+            T_cb = [solve_board_pose(self._metric(o), intr, d if self.use_depth else None)
                     for o, d in zip(observations, depths, strict=True)]
             self.hand_eye = hand_eye_from_known_board(fa.T_base_board, flanges, T_cb)
             return self.hand_eye
+        observations = [self._metric(o) for o in observations]
         T_cb = [solve_board_pose(o, intr) for o in observations]
         result = calibrate_hand_eye(flanges, T_cb)
         if self.hand_eye_method == "refined":
             result = refine_hand_eye(result, flanges, observations, intr)
         self.hand_eye = result
         return result
+
+    def run_depth(self, poses: Sequence[Matrix4], min_views: int = 6) -> DepthFit:
+        """Capture the board at each flange pose (several heights) and fit the ToF depth correction
+        against the board plane (PnP with the calibrated intrinsics and the board at its measured size).
+
+        Raises:
+            ProcedureError: intrinsics not done yet (or, with ``use_board_scale``, the probe alignment).
+            DepthCalibrationError: too few views with depth, or too narrow a range of depths.
+        """
+        intr = self._need(self.intrinsics, "intrinsics").intrinsics
+        if self.use_board_scale:
+            self._need(self.frame_alignment, "probe alignment")
+        self.depth = None
+        self._invalidate()
+        samples = []
+        rng = np.random.default_rng(0)
+        for pose in poses:
+            view = self._capture(pose)
+            if view.depth is None:
+                continue
+            try:
+                obs = self._detect(view)
+            except BoardNotFound:
+                continue
+            T_cb = solve_board_pose(self._metric(obs), intr)
+            try:
+                samples.append(board_plane_samples(obs, view.depth, intr, T_cb, rng=rng))
+            except DepthCalibrationError:
+                continue
+        self.depth = fit_depth_model(samples, min_views=min_views)
+        return self.depth
+
+    def run_gun_tcp(self, ports: MarkTouchPorts, orientations: Sequence[NDArray[np.float64]] | None = None,
+                    anchor_orientations: Sequence[NDArray[np.float64]] = ()) -> TcpFit:
+        """Touch the fixed mark with the gun's nose at each orientation (default: 3 tool-down, 12 tilted
+        35°) and fit the gun's TCP. ``anchor_orientations``: touches of the same mark with the probe
+        (its offset known), which pin the mark's position down at the working orientation.
+
+        Raises:
+            TcpCalibrationError: too few touches, or too little rotation between them.
+        """
+        self.gun_tcp = None
+        R_list = list(orientations) if orientations is not None else tcp_touch_orientations(35.0, 12)
+        plan = [("gun", R) for R in R_list] + [("probe", R) for R in anchor_orientations]
+        touches = [(tool, R, ports.mark_touch(tool, R, i, len(plan))) for i, (tool, R) in enumerate(plan, start=1)]
+        self._mark_touches = touches
+        self._mark_ports = ports
+        return self._fit_gun_tcp()
+
+    def _fit_gun_tcp(self) -> TcpFit:
+        gun = [F for tool, _, F in self._mark_touches if tool == "gun"]
+        anchors = [apply(F @ self.T_flange_probe, np.zeros(3)) for tool, _, F in self._mark_touches if tool == "probe"]
+        self.gun_tcp = calibrate_tcp(gun, anchor_points_base_mm=np.array(anchors) if anchors else None,
+                                     touch_sigma_mm=self.probe_sigma_mm, anchor_sigma_mm=self.probe_sigma_mm)
+        return self.gun_tcp
+
+    def redo_gun_touch(self, index: int) -> TcpFit:
+        """Touch the mark again for gun touch ``index`` (0-based, as numbered in the fit), keep the others.
+
+        Raises:
+            ProcedureError: no gun TCP touches yet, or ``index`` out of range.
+        """
+        if not self._mark_touches:
+            raise ProcedureError("run the gun TCP step first")
+        gun_idx = [i for i, (tool, _, _) in enumerate(self._mark_touches) if tool == "gun"]
+        if not 0 <= index < len(gun_idx):
+            raise ProcedureError(f"there is no gun touch {index + 1}: the step has {len(gun_idx)}")
+        k = gun_idx[index]
+        tool, R, _ = self._mark_touches[k]
+        assert self._mark_ports is not None
+        self._mark_touches[k] = (tool, R, self._mark_ports.mark_touch(tool, R, index + 1, len(self._mark_touches)))
+        return self._fit_gun_tcp()
+
+    def check_gun_touches(self) -> None:
+        """Refuse a gun TCP fit that keeps a flagged touch.
+
+        Raises:
+            TcpTouchFlagged: naming the touches (1-based) and their residuals.
+        """
+        fit = self._need(self.gun_tcp, "gun TCP")
+        if fit.flags.any:
+            raise TcpTouchFlagged("gun TCP: " + fit.flags.describe(fit.loo_residuals_mm) + "; redo "
+                                  + ("that touch" if len(fit.flags.flagged) == 1 else "those touches"),
+                                  fit.flags.flagged)
+
+    @property
+    def T_flange_gun_measured(self) -> Matrix4:
+        """The gun's TCP: measured when the gun TCP step ran, else the drawing's."""
+        if self.gun_tcp is None:
+            return np.asarray(self.T_flange_gun, float)
+        return self.gun_tcp.T_flange_tool(self.T_flange_gun)
 
     def run_validation(
         self,
@@ -286,32 +490,51 @@ class CalibrationProcedure:
         """
         self._need(self.hand_eye, "hand-eye")
         intr = self._need(self.intrinsics, "intrinsics").intrinsics
-        self.displacement = self.probe = None
+        self._invalidate()
         X = self.hand_eye.T_flange_camera  # type: ignore[union-attr]
         base_view = self._capture(T_base_flange_view)
+        base_obs = self._detect(base_view)
         T_base_cam0 = base_view.T_base_flange @ X
         centre = self.board.corner_index(self.board.cols // 2, self.board.rows // 2)
-        obj = self.board.corner_points()[centre]
-        p0 = apply(T_base_cam0 @ solve_board_pose(self._detect(base_view), intr), obj)
+        obj = self.metric_corner_points()[centre]
+        p0 = apply(T_base_cam0 @ solve_board_pose(self._metric(base_obs), intr), obj)
         originals, moved, commanded = [], [], []
         for d in displacements_mm:
             shifted = np.array(T_base_flange_view, dtype=float)
             shifted[:3, 3] += np.asarray(d, float)
             view = self._capture(shifted)
-            T_cb = solve_board_pose(self._detect(view), intr)
+            T_cb = solve_board_pose(self._metric(self._detect(view)), intr)
             originals.append(p0)
             moved.append(apply(T_base_cam0 @ T_cb, obj))
             commanded.append(-(view.T_base_flange[:3, 3] - base_view.T_base_flange[:3, 3]))
         self.displacement = displacement_test(np.array(originals), np.array(moved), np.array(commanded))
 
         holdouts = list(holdouts) if holdouts is not None else holdout_corners(self.board, self.touched_corners)
-        vision_all = self._board_corners_base(base_view)
+        vision_all = self._board_corners_base(base_view, base_obs)
         idx = [self.board.corner_index(c, r) for c, r in holdouts]
         vision = vision_all[idx]
+        depth_path = self._corners_through_depth(base_view, base_obs, idx)
         probe = np.array([self.ports.probe_touch(c, r, v) for (c, r), v in zip(holdouts, vision, strict=True)])
         self.ports.move_flange(np.asarray(T_base_flange_view, float))  # back to the view pose, clear of the board
         self.probe = probe_check(vision, probe, tolerance_mm=self.tolerance_mm)
+        if depth_path is not None and np.all(np.isfinite(depth_path)):
+            self.probe_depth = probe_check(depth_path, probe, tolerance_mm=self.limits.board_depth_probe_max_mm)
         return self.displacement, self.probe
+
+    def _corners_through_depth(self, view: CalibrationView, obs: BoardObservation, idx: Sequence[int]
+                               ) -> NDArray[np.float64] | None:
+        """(N, 3) the corners ``idx`` in base through the depth path, as the cell's vision would place
+        them: the corner's pixel, the depth around it corrected as the camera driver corrects it (the
+        depth model, rounded to uint16 mm), the ray through the pixel; None without a depth image."""
+        if view.depth is None:
+            return None
+        intr = self._need(self.intrinsics, "intrinsics").intrinsics
+        X = self._need(self.hand_eye, "hand-eye").T_flange_camera
+        depth = view.depth
+        if self.depth is not None:
+            depth = self.depth.model.correct_image(depth, self.depth.model.tilt_map(intr))
+        cam = points_from_depth(obs.image_points[list(idx)], depth, intr)
+        return apply(view.T_base_flange @ X, cam)
 
     # -- result ----------------------------------------------------------------------------------
     def metrics(self) -> dict[str, Any]:
@@ -326,7 +549,10 @@ class CalibrationProcedure:
         if self.frame_alignment is not None:
             fa = self.frame_alignment
             m = {"touches": int(fa.residuals_mm.size), "rms_mm": fa.rms_mm, "loo_rms_mm": fa.loo_rms_mm,
-                 "scale": fa.scale, "scale_suspect": fa.scale_suspect, "message": fa.message}
+                 "loo_residuals_mm": fa.loo_residuals_mm.tolist(), "limit_mm": fa.flags.limit_mm,
+                 "flagged": [i + 1 for i in fa.flags.flagged],
+                 "scale": fa.scale, "scale_std": fa.scale_std, "scale_suspect": fa.scale_suspect,
+                 "message": fa.message, "board_scale_used": self.board_scale}
             out["frame_alignment"] = m
         if self.hand_eye is not None:
             he = self.hand_eye
@@ -336,38 +562,81 @@ class CalibrationProcedure:
             if he.rotation_spread is not None:
                 m["rotation_spread_deg"] = he.rotation_spread.max_pair_deg
             out["hand_eye"] = m
+        if self.depth is not None:
+            out["depth"] = self.depth.as_dict()
+        if self.gun_tcp is not None:
+            out["gun_tcp"] = {**self.gun_tcp.as_dict(),
+                              "change_from_drawing_mm": float(np.linalg.norm(
+                                  self.gun_tcp.t_flange_mm - np.asarray(self.T_flange_gun, float)[:3, 3]))}
         if self.displacement is not None or self.probe is not None:
             out["validation"] = {
                 "displacement": self.displacement.as_dict() if self.displacement else None,
                 "probe": self.probe.as_dict() if self.probe else None,
+                "probe_depth": self.probe_depth.as_dict() if self.probe_depth else None,
             }
         return out
 
+    def checks(self) -> tuple[CheckResult, ...]:
+        """The gates for what has been run (a step not run has no check: ``check_validated`` then names it
+        missing). Limits from ``limits``."""
+        lim = self.limits
+        out: list[CheckResult] = []
+        if self.intrinsics is not None:
+            out.append(CheckResult("intrinsics.rms_px", self.intrinsics.rms_px, lim.intrinsics_rms_px, "px"))
+        if self.frame_alignment is not None:
+            out.append(CheckResult("frame_alignment.flagged_touches", len(self.frame_alignment.flags.flagged),
+                                   lim.flagged_touches, "touches"))
+        if self.hand_eye is not None and self.hand_eye.reprojection_rms_px is not None:
+            out.append(CheckResult("hand_eye.reprojection_rms_px", self.hand_eye.reprojection_rms_px,
+                                   lim.hand_eye_reprojection_rms_px, "px"))
+        if self.depth is not None:
+            out.append(CheckResult("depth.view_bias_max_mm", self.depth.view_bias_max_mm, lim.depth_view_bias_max_mm,
+                                   "mm"))
+        if self.gun_tcp is not None:
+            out.append(CheckResult("gun_tcp.flagged_touches", len(self.gun_tcp.flags.flagged), lim.flagged_touches,
+                                   "touches"))
+            out.append(CheckResult("gun_tcp.std_max_mm", float(self.gun_tcp.std_mm.max()), lim.gun_tcp_std_max_mm,
+                                   "mm"))
+        if self.probe is not None:
+            out.append(CheckResult("board.probe_max_mm", self.probe.max_mm, self.probe.tolerance_mm, "mm"))
+        if self.probe_depth is not None:
+            out.append(CheckResult("board.depth_probe_max_mm", self.probe_depth.max_mm, self.probe_depth.tolerance_mm,
+                                   "mm"))
+        return tuple(out)
+
     def result(self, allow_failed: bool = False) -> CalibrationOutcome:
-        """The CellCalibration and its metrics.
+        """The CellCalibration (with the depth model, the measured gun TCP and the validation record of
+        ``checks``) and its metrics.
 
         Raises:
             ProcedureError: a step is missing.
-            ValidationFailed: the probe check failed (unless ``allow_failed``).
+            ValidationFailed: a check failed (unless ``allow_failed``); the probe check's message names
+                its error and tolerance.
         """
         intr = self._need(self.intrinsics, "intrinsics")
         he = self._need(self.hand_eye, "hand-eye")
         probe = self._need(self.probe, "validation")
-        if not probe.passed and not allow_failed:
-            raise ValidationFailed(f"probe check failed: max error {probe.max_mm:.2f} mm exceeds "
-                                   f"{probe.tolerance_mm:.2f} mm (RMS {probe.rms_mm:.2f} mm)")
+        record = ValidationRecord(self.checks())
+        if not allow_failed and not record.passed:
+            reasons = []
+            if not probe.passed:
+                reasons.append(f"probe check failed: max error {probe.max_mm:.2f} mm exceeds "
+                               f"{probe.tolerance_mm:.2f} mm (RMS {probe.rms_mm:.2f} mm)")
+            reasons += [c.describe() for c in record.failed if c.name != "board.probe_max_mm"]
+            raise ValidationFailed("; ".join(reasons), record.failed)
         board = self.frame_alignment.T_base_board if self.frame_alignment is not None else he.T_base_board
         metrics = self.metrics()
         cal = CellCalibration(
             camera_serial=self._serial or "unknown", intrinsics=intr.intrinsics,
             T_flange_camera=np.array(he.T_flange_camera), T_flange_probe=np.array(self.T_flange_probe, float),
-            T_flange_gun=np.array(self.T_flange_gun, float),
+            T_flange_gun=np.array(self.T_flange_gun_measured, float),
             T_base_board=None if board is None else np.array(board), metrics=metrics,
+            depth_model=None if self.depth is None else self.depth.model, validation=record,
         )
         return CalibrationOutcome(cal, metrics)
 
 
 __all__ = [
-    "CalibrationOutcome", "CalibrationPorts", "CalibrationProcedure", "CalibrationView",
+    "CalibrationOutcome", "CalibrationPorts", "CalibrationProcedure", "CalibrationView", "MarkTouchPorts",
     "ProcedureError", "ValidationFailed", "default_touch_corners", "holdout_corners",
 ]

@@ -102,7 +102,7 @@ def test_missing_file(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize(("mutate", "error", "match"), [
-    (lambda d: d.update(schema_version=2), CalibrationVersionError, "schema_version 2 is not supported"),
+    (lambda d: d.update(schema_version=3), CalibrationVersionError, "schema_version 3 is not supported"),
     (lambda d: d.pop("schema_version"), CalibrationVersionError, "no schema_version"),
     (lambda d: d.pop("T_flange_gun"), CalibrationFileError, "missing field.*T_flange_gun"),
     (lambda d: d.update(extra=1), CalibrationFileError, "unknown field.*extra"),

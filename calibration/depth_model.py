@@ -1,0 +1,508 @@
+"""ToF depth calibration: the correction from the depth a ToF camera reports to the true camera-frame z.
+
+A ToF camera's depth is off by a constant (a few mm), by a scale (its datasheet's ~1 % accuracy class),
+by a periodic "wiggling" term of a millimetre or two that depends on the distance (the modulation's
+harmonics), and, through its registration to the colour image, by a slight tilt: a rotation of the
+ToF-to-RGB extrinsic by ω puts a depth error of about z·(ω_x·y − ω_y·x) at normalised image
+coordinates (x, y). The correction of a measured depth d (mm) at (x, y) is
+
+    z = f(d) + d · (g_x · x + g_y · y)
+
+where f is a cubic spline in d (a P-spline: B-splines on evenly spaced knots with a penalty on second
+differences, Eilers & Marx 1996, so that a large penalty leaves a straight line: offset and scale only)
+and g are the tilt gains. Beyond the calibrated depth range f continues as the straight line fitted
+over the range (the wiggling is unknown there). How much wiggling to fit, and whether the tilt pays, is
+chosen by cross-validation over whole views (a view's own plane error is correlated, so its samples must
+be held out together); the simplest model within 2 % of the best held-out RMS wins.
+
+The reference z comes from the board plane (``board_plane_samples``): the board pose from PnP gives the
+plane in the camera frame, and each sampled pixel's ray meets it at the true z. PnP distance scales with
+the board's print scale, so the caller must pass a T_camera_board computed with the board's MEASURED
+size (the frame alignment's or the hand-eye's metric scale), or a 0.2 % print error becomes a 0.2 %
+depth scale error.
+
+Units: mm; (x, y) are undistorted normalised image coordinates (x/z, y/z) of the OpenCV camera frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.interpolate import BSpline
+
+from calibration.board import BoardObservation
+from calibration.transforms import Matrix4
+from vision.capture import CameraIntrinsics
+
+DEGREE = 3
+_MAX_DEPTH = 65535
+
+
+class DepthCalibrationError(ValueError):
+    """The depth samples cannot calibrate the depth (too few views, too narrow a depth range, bad data)."""
+
+
+@dataclass(frozen=True, eq=False)
+class DepthModel:
+    """The correction z = f(d) + d·(g_x·x + g_y·y) (mm), see the module docstring.
+
+    ``knots_mm``: the spline's full knot vector (mm of measured depth); ``coefficients_mm`` its B-spline
+    coefficients (mm); an empty knot vector means f is the straight line alone. ``line`` = (a0, a1): the
+    straight line z = a0 + a1·d that f follows outside ``range_mm`` = (lo, hi), the measured depths the
+    fit saw. ``tilt`` = (g_x, g_y), dimensionless gains per unit of normalised image coordinate.
+    """
+
+    line: tuple[float, float] = (0.0, 1.0)
+    tilt: tuple[float, float] = (0.0, 0.0)
+    range_mm: tuple[float, float] = (0.0, float(_MAX_DEPTH))
+    knots_mm: tuple[float, ...] = ()
+    coefficients_mm: tuple[float, ...] = ()
+
+    def __post_init__(self) -> None:
+        values = (*self.line, *self.tilt, *self.range_mm, *self.knots_mm, *self.coefficients_mm)
+        if not all(np.isfinite(v) for v in values):
+            raise DepthCalibrationError("depth model: every number must be finite")
+        if len(self.line) != 2 or len(self.tilt) != 2 or len(self.range_mm) != 2:
+            raise DepthCalibrationError("depth model: line, tilt and range_mm take two numbers each")
+        if not 0.5 < self.line[1] < 2.0:
+            raise DepthCalibrationError(f"depth model: scale {self.line[1]} is not plausible (0.5-2)")
+        lo, hi = self.range_mm
+        if not 0 <= lo < hi:
+            raise DepthCalibrationError(f"depth model: range {self.range_mm} is not an interval of depths")
+        if self.knots_mm:
+            t = np.asarray(self.knots_mm)
+            if np.any(np.diff(t) < 0) or len(self.coefficients_mm) != len(t) - DEGREE - 1:
+                raise DepthCalibrationError("depth model: knots must increase and number coefficients + 4")
+        elif self.coefficients_mm:
+            raise DepthCalibrationError("depth model: coefficients without knots")
+
+    @classmethod
+    def identity(cls) -> DepthModel:
+        """No correction (z = d)."""
+        return cls()
+
+    @property
+    def is_identity(self) -> bool:
+        return self.line == (0.0, 1.0) and self.tilt == (0.0, 0.0) and not self.knots_mm
+
+    @property
+    def sensor_scale(self) -> float:
+        """How much longer than the truth the sensor reads (1.01 = 1 % long), from the straight line."""
+        return 1.0 / self.line[1]
+
+    @property
+    def sensor_offset_mm(self) -> float:
+        """The sensor's constant error (mm) in d ≈ sensor_scale·z + sensor_offset_mm."""
+        return -self.line[0] / self.line[1]
+
+    def f(self, depth_mm: ArrayLike) -> NDArray[np.float64]:
+        """The depth-only part f(d) of the correction (mm), for measured depths ``depth_mm``."""
+        d = np.asarray(depth_mm, dtype=float)
+        a0, a1 = self.line
+        out = a0 + a1 * d
+        if self.knots_mm:
+            lo, hi = self.range_mm
+            inside = (d >= lo) & (d <= hi)
+            spline = BSpline(np.asarray(self.knots_mm), np.asarray(self.coefficients_mm), DEGREE, extrapolate=False)
+            out = np.where(inside, spline(np.clip(d, lo, hi)), out)
+            # Continuous at the ends: beyond the range, the line shifted to meet the spline's end value.
+            for end in (lo, hi):
+                gap = float(spline(np.array([end]))[0]) - (a0 + a1 * end)
+                side = d < lo if end == lo else d > hi
+                out = np.where(side, out + gap, out)
+        return np.asarray(out, dtype=float)
+
+    def correct_mm(self, depth_mm: ArrayLike, x: ArrayLike = 0.0, y: ArrayLike = 0.0) -> NDArray[np.float64]:
+        """Corrected z (mm, float) for measured depths at normalised image coordinates (x, y)."""
+        d = np.asarray(depth_mm, dtype=float)
+        return self.f(d) + d * (self.tilt[0] * np.asarray(x, float) + self.tilt[1] * np.asarray(y, float))
+
+    @cached_property
+    def lookup_table(self) -> NDArray[np.float64]:
+        """f(d) for every uint16 depth d (65536 floats, mm); f(0) = 0 keeps "no return" as it is."""
+        table = self.f(np.arange(_MAX_DEPTH + 1, dtype=float))
+        table[0] = 0.0
+        table.setflags(write=False)
+        return table
+
+    def correct_image(self, depth: NDArray[np.uint16],
+                      tilt_map: NDArray[np.float64] | None = None) -> NDArray[np.uint16]:
+        """A corrected copy of a uint16 depth image (mm, 0 = no return, kept 0).
+
+        ``tilt_map`` is g_x·x + g_y·y for every pixel (``tilt_map`` of this model and the image's
+        intrinsics); None when the model has no tilt.
+
+        Raises:
+            DepthCalibrationError: the image is not uint16 2D, or ``tilt_map`` has another shape.
+        """
+        d = np.asarray(depth)
+        if d.dtype != np.uint16 or d.ndim != 2:
+            raise DepthCalibrationError(f"expected an (H, W) uint16 depth image, got {d.dtype} {d.shape}")
+        z = self.lookup_table[d]
+        if self.tilt != (0.0, 0.0):
+            if tilt_map is None or tilt_map.shape != d.shape:
+                raise DepthCalibrationError(f"the depth model has a tilt: it needs a tilt map of shape {d.shape}")
+            z = z + d * tilt_map
+        out = np.clip(np.rint(z), 1, _MAX_DEPTH).astype(np.uint16)
+        out[d == 0] = 0
+        return out
+
+    def tilt_map(self, intrinsics: CameraIntrinsics) -> NDArray[np.float64]:
+        """g_x·x + g_y·y at every pixel of an image with ``intrinsics`` (H, W)."""
+        rays = normalised_pixel_grid(intrinsics)
+        return self.tilt[0] * rays[..., 0] + self.tilt[1] * rays[..., 1]
+
+    def to_json(self) -> dict[str, Any]:
+        return {"line": list(self.line), "tilt": list(self.tilt), "range_mm": list(self.range_mm),
+                "knots_mm": list(self.knots_mm), "coefficients_mm": list(self.coefficients_mm),
+                "sensor_scale": self.sensor_scale, "sensor_offset_mm": self.sensor_offset_mm}
+
+    @classmethod
+    def from_json(cls, data: Any, source: str = "depth model") -> DepthModel:
+        """Raises DepthCalibrationError naming the field when ``data`` is malformed."""
+        if not isinstance(data, dict):
+            raise DepthCalibrationError(f"{source}: expected an object")
+        keys = {"line", "tilt", "range_mm", "knots_mm", "coefficients_mm"}
+        unknown = sorted(set(data) - keys - {"sensor_scale", "sensor_offset_mm"})
+        missing = sorted(keys - set(data))
+        if unknown or missing:
+            raise DepthCalibrationError(f"{source}: " + "; ".join(
+                ([f"unknown field(s) {', '.join(unknown)}"] if unknown else [])
+                + ([f"missing field(s) {', '.join(missing)}"] if missing else [])))
+        values: dict[str, tuple[float, ...]] = {}
+        for key in sorted(keys):
+            v = data[key]
+            if not isinstance(v, list) or not all(isinstance(x, int | float) and not isinstance(x, bool) for x in v):
+                raise DepthCalibrationError(f"{source}: {key} must be a list of numbers")
+            values[key] = tuple(float(x) for x in v)
+        try:
+            return cls(line=values["line"], tilt=values["tilt"], range_mm=values["range_mm"],  # type: ignore[arg-type]
+                       knots_mm=values["knots_mm"], coefficients_mm=values["coefficients_mm"])
+        except DepthCalibrationError as exc:
+            raise DepthCalibrationError(f"{source}: {exc}") from None
+
+
+_GRID_CACHE: dict[CameraIntrinsics, NDArray[np.float64]] = {}
+
+
+def normalised_pixel_grid(intrinsics: CameraIntrinsics) -> NDArray[np.float64]:
+    """(H, W, 2) undistorted normalised coordinates (x/z, y/z) of every pixel centre (cached)."""
+    cached = _GRID_CACHE.get(intrinsics)
+    if cached is not None:
+        return cached
+    h, w = intrinsics.height, intrinsics.width
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    pix = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
+    rays = np.asarray(cv2.undistortPoints(pix, intrinsics.K, intrinsics.dist_coeffs, criteria=criteria),
+                      dtype=np.float64).reshape(h, w, 2)
+    rays.setflags(write=False)
+    if len(_GRID_CACHE) >= 4:
+        _GRID_CACHE.pop(next(iter(_GRID_CACHE)))
+    _GRID_CACHE[intrinsics] = rays
+    return rays
+
+
+def undistort_pixels(uv: ArrayLike, intrinsics: CameraIntrinsics) -> NDArray[np.float64]:
+    """(N, 2) normalised coordinates (x/z, y/z) of (N, 2) distorted pixels."""
+    pts = np.asarray(uv, dtype=float).reshape(-1, 1, 2)
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-10)
+    return np.asarray(cv2.undistortPoints(pts, intrinsics.K, intrinsics.dist_coeffs, criteria=criteria),
+                      dtype=np.float64).reshape(-1, 2)
+
+
+# -- samples -----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class DepthSamples:
+    """Depth samples of one view: measured depth ``depth_mm`` (N,), normalised coordinates ``x``, ``y``
+    (N,), and the reference z ``z_ref_mm`` (N,) where the pixel's ray meets the board plane."""
+
+    depth_mm: NDArray[np.float64]
+    x: NDArray[np.float64]
+    y: NDArray[np.float64]
+    z_ref_mm: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        n = len(self.depth_mm)
+        if not (len(self.x) == len(self.y) == len(self.z_ref_mm) == n):
+            raise DepthCalibrationError("depth samples: arrays of different lengths")
+
+    def __len__(self) -> int:
+        return len(self.depth_mm)
+
+
+def board_plane_samples(observation: BoardObservation, depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
+                        T_camera_board: Matrix4, *, stride_px: int = 6, inset: float = 0.1,
+                        max_samples: int = 2000, rng: np.random.Generator | None = None) -> DepthSamples:
+    """Samples of the board plane in one view: every ``stride_px``-th pixel inside the detected corners'
+    outline (pulled ``inset`` of the way towards its centre, away from the sheet's edges where a ToF
+    mixes the board with the table), with a valid depth, at most ``max_samples`` (a random subset).
+
+    ``T_camera_board`` must come from the board's metric size (see the module docstring).
+
+    Raises:
+        DepthCalibrationError: the depth image does not match the intrinsics, or no valid return.
+    """
+    d_img = np.asarray(depth)
+    if d_img.shape != (intrinsics.height, intrinsics.width):
+        raise DepthCalibrationError(f"depth image {d_img.shape} does not match the intrinsics "
+                                    f"({intrinsics.height}, {intrinsics.width})")
+    img = observation.image_points
+    hull = cv2.convexHull(img.astype(np.float32)).reshape(-1, 2)
+    centre = hull.mean(axis=0)
+    hull = centre + (hull - centre) * (1.0 - inset)
+    mask = np.zeros(d_img.shape, np.uint8)
+    cv2.fillConvexPoly(mask, np.rint(hull).astype(np.int32), 1)
+    grid = np.zeros_like(mask)
+    grid[::stride_px, ::stride_px] = 1
+    v, u = np.nonzero(mask & grid & (d_img > 0))
+    if len(u) == 0:
+        raise DepthCalibrationError("no valid depth return on the board")
+    if len(u) > max_samples:
+        keep = (rng or np.random.default_rng(0)).choice(len(u), max_samples, replace=False)
+        u, v = u[keep], v[keep]
+    rays = normalised_pixel_grid(intrinsics)[v, u]
+    n = T_camera_board[:3, 2]
+    dist = float(n @ T_camera_board[:3, 3])
+    denom = rays @ n[:2] + n[2]
+    z_ref = dist / denom
+    return DepthSamples(d_img[v, u].astype(float), rays[:, 0].copy(), rays[:, 1].copy(), z_ref)
+
+
+# -- fitting -----------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class CandidateScore:
+    """One model tried: its name, the penalty λ (inf = straight line), tilt on/off, held-out RMS (mm)."""
+
+    name: str
+    smoothing: float
+    tilt: bool
+    cv_rms_mm: float
+
+
+@dataclass(frozen=True)
+class DepthFit:
+    """The fitted ``model`` and how well it fits.
+
+    ``view_bias_mm``: each view's mean residual (corrected − reference, mm) under the final model, the
+    figure that shows a depth-dependent error left over; ``rms_mm`` all samples' RMS residual (includes
+    the sensor's per-pixel noise); ``cv_rms_mm`` the chosen model's held-out RMS; ``candidates`` every
+    model tried with its held-out RMS; ``view_depth_mm`` each view's median measured depth; ``samples``
+    the total used after outlier rejection.
+    """
+
+    model: DepthModel
+    view_bias_mm: NDArray[np.float64]
+    view_depth_mm: NDArray[np.float64]
+    rms_mm: float
+    cv_rms_mm: float
+    candidates: tuple[CandidateScore, ...]
+    chosen: str
+    samples: int
+    line_only_view_bias_mm: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+
+    @property
+    def view_bias_max_mm(self) -> float:
+        return float(np.max(np.abs(self.view_bias_mm))) if self.view_bias_mm.size else float("nan")
+
+    def as_dict(self) -> dict[str, Any]:
+        return {"model": self.model.to_json(), "chosen": self.chosen, "views": int(self.view_bias_mm.size),
+                "samples": self.samples, "rms_mm": self.rms_mm, "cv_rms_mm": self.cv_rms_mm,
+                "view_bias_max_mm": self.view_bias_max_mm, "view_bias_mm": self.view_bias_mm.tolist(),
+                "view_depth_mm": self.view_depth_mm.tolist(),
+                "line_only_view_bias_max_mm": float(np.max(np.abs(self.line_only_view_bias_mm)))
+                if self.line_only_view_bias_mm.size else None,
+                "candidates": [{"name": c.name, "smoothing": c.smoothing, "tilt": c.tilt, "cv_rms_mm": c.cv_rms_mm}
+                               for c in self.candidates]}
+
+
+@dataclass(frozen=True)
+class _Design:
+    knots: NDArray[np.float64]
+    lo: float
+    hi: float
+
+
+def _design(knot_spacing_mm: float, lo: float, hi: float) -> _Design:
+    n_inner = max(int(np.ceil((hi - lo) / knot_spacing_mm)), 1)
+    inner = np.linspace(lo, hi, n_inner + 1)
+    knots = np.concatenate([[lo] * DEGREE, inner, [hi] * DEGREE])
+    return _Design(knots, lo, hi)
+
+
+def _columns(design: _Design, d: NDArray[np.float64], x: NDArray[np.float64], y: NDArray[np.float64],
+             tilt: bool) -> NDArray[np.float64]:
+    B = BSpline.design_matrix(np.clip(d, design.lo, design.hi), design.knots, DEGREE).toarray()
+    cols = [B]
+    if tilt:
+        cols.append(np.column_stack([d * x, d * y]))
+    return np.hstack(cols)
+
+
+def _penalty(n_coef: int, n_extra: int, smoothing: float) -> NDArray[np.float64]:
+    D = np.diff(np.eye(n_coef), n=2, axis=0)
+    P = np.zeros((n_coef + n_extra, n_coef + n_extra))
+    P[:n_coef, :n_coef] = smoothing * (D.T @ D)
+    return P
+
+
+def _solve(A: NDArray[np.float64], z: NDArray[np.float64], w: NDArray[np.float64], P: NDArray[np.float64]
+           ) -> NDArray[np.float64]:
+    Aw = A * w[:, None]
+    return np.asarray(np.linalg.solve(A.T @ Aw + P + 1e-9 * np.eye(A.shape[1]), Aw.T @ z), dtype=float)
+
+
+def _robust_fit(A: NDArray[np.float64], z: NDArray[np.float64], P: NDArray[np.float64],
+                k: float = 3.0, iterations: int = 4) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
+    """Weighted least squares with samples beyond k·(1.4826·MAD) of the residuals dropped (mixed pixels
+    at edges, multipath), refitted a few times."""
+    keep = np.ones(len(z), bool)
+    theta = _solve(A, z, keep.astype(float), P)
+    for _ in range(iterations):
+        r = z - A @ theta
+        med = np.median(r[keep])
+        scale = 1.4826 * np.median(np.abs(r[keep] - med)) + 1e-6
+        new = np.abs(r - med) <= k * max(scale, 0.5)
+        if np.array_equal(new, keep):
+            break
+        keep = new
+        theta = _solve(A, z, keep.astype(float), P)
+    return theta, keep
+
+
+def _supported_range(d: NDArray[np.float64], spacing_mm: float, min_fraction: float = 0.3) -> tuple[float, float]:
+    """The depth range over which the end knot intervals hold enough samples for the spline's end
+    coefficients to be determined (mm): from the 1st to the 99th percentile, trimmed while an end
+    interval holds fewer than ``min_fraction`` of the average interval's samples (and at least 100)."""
+    lo, hi = (float(q) for q in np.percentile(d, [1.0, 99.0]))
+    min_per_interval = max(100.0, min_fraction * len(d) * spacing_mm / max(hi - lo, spacing_mm))
+    while hi - lo > 2 * spacing_mm and np.count_nonzero((d >= lo) & (d < lo + spacing_mm)) < min_per_interval:
+        lo += spacing_mm / 4
+    while hi - lo > 2 * spacing_mm and np.count_nonzero((d > hi - spacing_mm) & (d <= hi)) < min_per_interval:
+        hi -= spacing_mm / 4
+    return lo, hi
+
+
+def _patch_means(r: NDArray[np.float64], d: NDArray[np.float64], x: NDArray[np.float64], y: NDArray[np.float64],
+                 group: NDArray[np.int_], min_count: int = 20) -> list[float]:
+    """Mean residual over patches of each view: quadrant (x, y about the view's median) × near/far half."""
+    out: list[float] = []
+    for g in np.unique(group):
+        m = group == g
+        rv, dv, xv, yv = r[m], d[m], x[m], y[m]
+        med = np.median(rv)
+        rv = np.clip(rv - med, -5.0, 5.0) + med  # a pixel outlier must not decide the model
+        key = ((xv > np.median(xv)).astype(int) * 4 + (yv > np.median(yv)).astype(int) * 2
+               + (dv > np.median(dv)).astype(int))
+        out += [float(rv[key == k].mean()) for k in range(8) if np.count_nonzero(key == k) >= min_count]
+    return out
+
+
+def _scaled_penalty(smoothing: float, n_samples: int, n_coef: int) -> float:
+    """λ relative to the data: the penalty weighs like ``smoothing`` samples per coefficient."""
+    return smoothing * n_samples / n_coef
+
+
+def fit_depth_model(views: Sequence[DepthSamples], *, knot_spacing_mm: float = 20.0,
+                    smoothings: Sequence[float] = (1e6, 1.0, 1e-2, 1e-4), folds: int = 5,
+                    prefer_simpler_within: float = 0.05, min_gain_mm: float = 0.01, min_views: int = 6,
+                    min_range_mm: float = 150.0) -> DepthFit:
+    """Fit the correction to the views' samples, choosing the model by cross-validation over views.
+
+    ``smoothings``: the penalties tried (relative to the data; 1e6 is, in effect, the straight line);
+    each with and without the tilt. The held-out figure is the RMS of the mean residual over patches of
+    each held-out view (its quadrants, near and far half: ~8 patches a view), so the sensor's per-pixel
+    noise averages out and what is left is the model's systematic error. A more flexible model must beat
+    the simpler one's figure by ``prefer_simpler_within`` (a fraction) and by ``min_gain_mm`` to be chosen.
+
+    Raises:
+        DepthCalibrationError: fewer than ``min_views`` views with samples, or their measured depths span
+            less than ``min_range_mm`` (the scale would not be determined).
+    """
+    used = [v for v in views if len(v) > 0]
+    if len(used) < min_views:
+        raise DepthCalibrationError(f"depth calibration needs at least {min_views} board views with depth, got "
+                                    f"{len(used)}")
+    d = np.concatenate([v.depth_mm for v in used])
+    x = np.concatenate([v.x for v in used])
+    y = np.concatenate([v.y for v in used])
+    z = np.concatenate([v.z_ref_mm for v in used])
+    group = np.concatenate([np.full(len(v), i) for i, v in enumerate(used)])
+    if not (np.all(np.isfinite(d)) and np.all(np.isfinite(z)) and np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+        raise DepthCalibrationError("depth samples contain NaN or infinite values")
+    lo, hi = _supported_range(d, knot_spacing_mm)
+    if hi - lo < min_range_mm:
+        raise DepthCalibrationError(f"the board views' depths span only {hi - lo:.0f} mm ({lo:.0f}-{hi:.0f}); "
+                                    f"depth calibration needs {min_range_mm:.0f} mm: view the board from "
+                                    "several heights")
+    inside = (d >= lo) & (d <= hi)  # the model is fitted where it is defined; beyond, it extrapolates
+    d, x, y, z, group = d[inside], x[inside], y[inside], z[inside], group[inside]
+    design = _design(knot_spacing_mm, lo, hi)
+    n_coef = len(design.knots) - DEGREE - 1
+    A_full = _columns(design, d, x, y, tilt=True)
+    # Outliers (mixed pixels at edges, multipath) are found once, against a flexible fit of all views,
+    # so that the cross-validation below can use plain least squares on precomputed normal equations.
+    P_flex = _penalty(n_coef, 2, _scaled_penalty(min(smoothings), len(z), n_coef))
+    _, keep = _robust_fit(A_full, z, P_flex)
+    A_full, z, d, x, y, group = A_full[keep], z[keep], d[keep], x[keep], y[keep], group[keep]
+    fold = (np.arange(len(used)) % min(folds, len(used)))[group]
+    n_folds = int(fold.max()) + 1
+    normal = [(A_full[fold == k].T @ A_full[fold == k], A_full[fold == k].T @ z[fold == k]) for k in range(n_folds)]
+    N_all = sum(n for n, _ in normal)
+    b_all = sum(b for _, b in normal)
+
+    scores: list[CandidateScore] = []
+    for smoothing in smoothings:
+        for tilt in (False, True):
+            p = n_coef + (2 if tilt else 0)
+            P = _penalty(n_coef, p - n_coef, _scaled_penalty(smoothing, len(z), n_coef))
+            held: list[float] = []
+            for k in range(n_folds):
+                N = (N_all - normal[k][0])[:p, :p] + P + 1e-9 * np.eye(p)
+                theta = np.linalg.solve(N, (b_all - normal[k][1])[:p])
+                test = fold == k
+                r = z[test] - A_full[test, :p] @ theta
+                held += _patch_means(r, d[test], x[test], y[test], group[test])
+            rr = np.asarray(held)
+            name = ("line" if smoothing >= 1e5 else f"spline λ={smoothing:g}") + (" + tilt" if tilt else "")
+            scores.append(CandidateScore(name, float(smoothing), tilt, float(np.sqrt(np.mean(rr**2)))))
+    # Simplest first (line, no tilt; then more flexible): keep a candidate only if it beats the current
+    # choice clearly.
+    order = sorted(range(len(scores)), key=lambda i: (-scores[i].smoothing, scores[i].tilt))
+    best = order[0]
+    for i in order[1:]:
+        gain = scores[best].cv_rms_mm - scores[i].cv_rms_mm
+        if gain > prefer_simpler_within * scores[best].cv_rms_mm and gain > min_gain_mm:
+            best = i
+    chosen = scores[best]
+    p = n_coef + (2 if chosen.tilt else 0)
+    P = _penalty(n_coef, p - n_coef, _scaled_penalty(chosen.smoothing, len(z), n_coef))
+    theta = np.linalg.solve(N_all[:p, :p] + P + 1e-9 * np.eye(p), b_all[:p])
+    coef = theta[:n_coef]
+    tilt_gains = (float(theta[n_coef]), float(theta[n_coef + 1])) if chosen.tilt else (0.0, 0.0)
+    # The straight line through the spline over the range (for extrapolation and the summary figures).
+    grid = np.linspace(lo, hi, 200)
+    spline_vals = BSpline(design.knots, coef, DEGREE)(grid)
+    a1, a0 = np.polyfit(grid, spline_vals, 1)
+    line_only = chosen.smoothing >= 1e5
+    model = DepthModel(line=(float(a0), float(a1)), tilt=tilt_gains, range_mm=(lo, hi),
+                       knots_mm=() if line_only else tuple(float(t) for t in design.knots),
+                       coefficients_mm=() if line_only else tuple(float(c) for c in coef))
+    resid = model.correct_mm(d, x, y) - z
+    bias = np.array([np.mean(resid[group == i]) for i in range(len(used))])
+    line_model = DepthModel(line=(float(a0), float(a1)), tilt=tilt_gains, range_mm=(lo, hi))
+    resid_line = line_model.correct_mm(d, x, y) - z
+    bias_line = np.array([np.mean(resid_line[group == i]) for i in range(len(used))])
+    depth_med = np.array([np.median(v.depth_mm) for v in used])
+    return DepthFit(model, bias, depth_med, float(np.sqrt(np.mean(resid**2))), chosen.cv_rms_mm,
+                    tuple(scores), chosen.name, len(z), bias_line)
+
+
+__all__ = ["CandidateScore", "DepthCalibrationError", "DepthFit", "DepthModel", "DepthSamples",
+           "board_plane_samples", "fit_depth_model", "normalised_pixel_grid", "undistort_pixels"]
