@@ -1,19 +1,22 @@
 """ToF depth calibration: the correction from the depth a ToF camera reports to the true camera-frame z.
 
-A ToF camera's depth is off by a constant (a few mm), by a scale (its datasheet's ~1 % accuracy class),
-by a periodic "wiggling" term of a millimetre or two that depends on the distance (the modulation's
-harmonics), and, through its registration to the colour image, by a slight tilt: a rotation of the
-ToF-to-RGB extrinsic by ω puts a depth error of about z·(ω_x·y − ω_y·x) at normalised image
-coordinates (x, y). The correction of a measured depth d (mm) at (x, y) is
+A ToF camera measures range (the phase of light along each pixel's ray), and its errors are errors of
+range: a constant (a few mm), a scale (its datasheet's ~1 % accuracy class), and a periodic "wiggling"
+of a millimetre or two that depends on the range (the modulation's harmonics). Its depth image holds z
+(the range divided by the ray's length L = √(1 + x² + y²) at normalised image coordinates (x, y)), so a
+constant range offset reads 20 % smaller in z in the image's corners than at its centre. Through its
+registration to the colour image it also gets a slight tilt: a rotation of the ToF-to-RGB extrinsic by
+ω puts a depth error of about z·(ω_x·y − ω_y·x). The correction of a measured depth d (mm) at (x, y) is
 
-    z = f(d) + d · (g_x · x + g_y · y)
+    z = f(d·L) / L + d · (g_x · x + g_y · y)
 
-where f is a cubic spline in d (a P-spline: B-splines on evenly spaced knots with a penalty on second
-differences, Eilers & Marx 1996, so that a large penalty leaves a straight line: offset and scale only)
-and g are the tilt gains. Beyond the calibrated depth range f continues as the straight line fitted
-over the range (the wiggling is unknown there). How much wiggling to fit, and whether the tilt pays, is
-chosen by cross-validation over whole views (a view's own plane error is correlated, so its samples must
-be held out together); the simplest model within 2 % of the best held-out RMS wins.
+where f maps measured range to true range: a cubic spline (a P-spline: B-splines on evenly spaced
+knots with a penalty on second differences, Eilers & Marx 1996, so that a large penalty leaves a
+straight line: offset and scale only), and g are the tilt gains. Beyond the calibrated range f continues
+as the straight line fitted over the range (the wiggling is unknown there). How much wiggling to fit,
+and whether the tilt pays, is chosen by cross-validation over whole views (a view's own plane error is
+correlated, so its samples must be held out together); a more flexible model must clearly beat the
+simpler one's held-out error to be chosen.
 
 The reference z comes from the board plane (``board_plane_samples``): the board pose from PnP gives the
 plane in the camera frame, and each sampled pixel's ray meets it at the true z. PnP distance scales with
@@ -34,6 +37,7 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import sparse
 from scipy.interpolate import BSpline
 
 from calibration.board import BoardObservation
@@ -42,6 +46,8 @@ from vision.capture import CameraIntrinsics
 
 DEGREE = 3
 _MAX_DEPTH = 65535
+_LUT_STEP_MM = 1.0
+_LUT_MAX_RANGE_MM = 1.8 * _MAX_DEPTH  # a uint16 depth at the widest lens's corner rays
 
 
 class DepthCalibrationError(ValueError):
@@ -50,12 +56,13 @@ class DepthCalibrationError(ValueError):
 
 @dataclass(frozen=True, eq=False)
 class DepthModel:
-    """The correction z = f(d) + d·(g_x·x + g_y·y) (mm), see the module docstring.
+    """The correction z = f(d·L)/L + d·(g_x·x + g_y·y) (mm), see the module docstring.
 
-    ``knots_mm``: the spline's full knot vector (mm of measured depth); ``coefficients_mm`` its B-spline
-    coefficients (mm); an empty knot vector means f is the straight line alone. ``line`` = (a0, a1): the
-    straight line z = a0 + a1·d that f follows outside ``range_mm`` = (lo, hi), the measured depths the
-    fit saw. ``tilt`` = (g_x, g_y), dimensionless gains per unit of normalised image coordinate.
+    ``knots_mm``: the spline's full knot vector (mm of measured range); ``coefficients_mm`` its B-spline
+    coefficients (mm of true range); an empty knot vector means f is the straight line alone. ``line`` =
+    (a0, a1): the straight line f(r) = a0 + a1·r that f follows outside ``range_mm`` = (lo, hi), the
+    measured ranges the fit saw. ``tilt`` = (g_x, g_y), dimensionless gains per unit of normalised image
+    coordinate.
     """
 
     line: tuple[float, float] = (0.0, 1.0)
@@ -98,12 +105,12 @@ class DepthModel:
 
     @property
     def sensor_offset_mm(self) -> float:
-        """The sensor's constant error (mm) in d ≈ sensor_scale·z + sensor_offset_mm."""
+        """The sensor's constant range error (mm) in r_measured ≈ sensor_scale·r + sensor_offset_mm."""
         return -self.line[0] / self.line[1]
 
-    def f(self, depth_mm: ArrayLike) -> NDArray[np.float64]:
-        """The depth-only part f(d) of the correction (mm), for measured depths ``depth_mm``."""
-        d = np.asarray(depth_mm, dtype=float)
+    def f(self, range_mm: ArrayLike) -> NDArray[np.float64]:
+        """The range correction f(r) (mm of true range) for measured ranges ``range_mm``."""
+        d = np.asarray(range_mm, dtype=float)
         a0, a1 = self.line
         out = a0 + a1 * d
         if self.knots_mm:
@@ -121,42 +128,45 @@ class DepthModel:
     def correct_mm(self, depth_mm: ArrayLike, x: ArrayLike = 0.0, y: ArrayLike = 0.0) -> NDArray[np.float64]:
         """Corrected z (mm, float) for measured depths at normalised image coordinates (x, y)."""
         d = np.asarray(depth_mm, dtype=float)
-        return self.f(d) + d * (self.tilt[0] * np.asarray(x, float) + self.tilt[1] * np.asarray(y, float))
+        xa, ya = np.asarray(x, float), np.asarray(y, float)
+        L = np.sqrt(1.0 + xa * xa + ya * ya)
+        return self.f(d * L) / L + d * (self.tilt[0] * xa + self.tilt[1] * ya)
 
     @cached_property
-    def lookup_table(self) -> NDArray[np.float64]:
-        """f(d) for every uint16 depth d (65536 floats, mm); f(0) = 0 keeps "no return" as it is."""
-        table = self.f(np.arange(_MAX_DEPTH + 1, dtype=float))
-        table[0] = 0.0
+    def _range_table(self) -> NDArray[np.float64]:
+        """f on a 1 mm grid of measured range, for the images' per-pixel interpolation."""
+        table = self.f(np.arange(0.0, _LUT_MAX_RANGE_MM + _LUT_STEP_MM, _LUT_STEP_MM))
         table.setflags(write=False)
         return table
 
-    def correct_image(self, depth: NDArray[np.uint16],
-                      tilt_map: NDArray[np.float64] | None = None) -> NDArray[np.uint16]:
-        """A corrected copy of a uint16 depth image (mm, 0 = no return, kept 0).
+    def pixel_maps(self, intrinsics: CameraIntrinsics) -> DepthPixelMaps:
+        """What ``correct_image`` needs per pixel of an image with ``intrinsics`` (compute once per camera)."""
+        rays = normalised_pixel_grid(intrinsics)
+        L = np.sqrt(1.0 + rays[..., 0] ** 2 + rays[..., 1] ** 2)
+        tilt = self.tilt[0] * rays[..., 0] + self.tilt[1] * rays[..., 1]
+        return DepthPixelMaps(intrinsics, L, None if self.tilt == (0.0, 0.0) else tilt)
 
-        ``tilt_map`` is g_x·x + g_y·y for every pixel (``tilt_map`` of this model and the image's
-        intrinsics); None when the model has no tilt.
+    def correct_image(self, depth: NDArray[np.uint16], maps: DepthPixelMaps) -> NDArray[np.uint16]:
+        """A corrected copy of a uint16 depth image (mm, 0 = no return, kept 0), as the camera driver
+        delivers it (rounded to whole mm). ``maps``: ``pixel_maps`` of the image's intrinsics.
 
         Raises:
-            DepthCalibrationError: the image is not uint16 2D, or ``tilt_map`` has another shape.
+            DepthCalibrationError: the image is not uint16 2D, or ``maps`` are for another image size.
         """
         d = np.asarray(depth)
         if d.dtype != np.uint16 or d.ndim != 2:
             raise DepthCalibrationError(f"expected an (H, W) uint16 depth image, got {d.dtype} {d.shape}")
-        z = self.lookup_table[d]
-        if self.tilt != (0.0, 0.0):
-            if tilt_map is None or tilt_map.shape != d.shape:
-                raise DepthCalibrationError(f"the depth model has a tilt: it needs a tilt map of shape {d.shape}")
-            z = z + d * tilt_map
+        if maps.ray_length.shape != d.shape:
+            raise DepthCalibrationError(f"depth image {d.shape} does not match the pixel maps {maps.ray_length.shape}")
+        df = d.astype(np.float64)
+        r = df * maps.ray_length
+        table = self._range_table
+        z = np.interp(r.ravel(), np.arange(len(table)) * _LUT_STEP_MM, table).reshape(d.shape) / maps.ray_length
+        if maps.tilt is not None:
+            z += df * maps.tilt
         out = np.clip(np.rint(z), 1, _MAX_DEPTH).astype(np.uint16)
         out[d == 0] = 0
         return out
-
-    def tilt_map(self, intrinsics: CameraIntrinsics) -> NDArray[np.float64]:
-        """g_x·x + g_y·y at every pixel of an image with ``intrinsics`` (H, W)."""
-        rays = normalised_pixel_grid(intrinsics)
-        return self.tilt[0] * rays[..., 0] + self.tilt[1] * rays[..., 1]
 
     def to_json(self) -> dict[str, Any]:
         return {"line": list(self.line), "tilt": list(self.tilt), "range_mm": list(self.range_mm),
@@ -186,6 +196,16 @@ class DepthModel:
                        knots_mm=values["knots_mm"], coefficients_mm=values["coefficients_mm"])
         except DepthCalibrationError as exc:
             raise DepthCalibrationError(f"{source}: {exc}") from None
+
+
+@dataclass(frozen=True, eq=False)
+class DepthPixelMaps:
+    """Per-pixel values a depth correction needs for one image size: the ray length L (H, W) and the tilt
+    term g_x·x + g_y·y (H, W; None without tilt), for ``intrinsics``."""
+
+    intrinsics: CameraIntrinsics
+    ray_length: NDArray[np.float64]
+    tilt: NDArray[np.float64] | None
 
 
 _GRID_CACHE: dict[CameraIntrinsics, NDArray[np.float64]] = {}
@@ -278,7 +298,8 @@ def board_plane_samples(observation: BoardObservation, depth: NDArray[np.uint16]
 # -- fitting -----------------------------------------------------------------------------------------
 @dataclass(frozen=True)
 class CandidateScore:
-    """One model tried: its name, the penalty λ (inf = straight line), tilt on/off, held-out RMS (mm)."""
+    """One model tried: its name, the penalty λ (1e6: the straight line), whether the tilt was applied,
+    and its held-out RMS (mm)."""
 
     name: str
     smoothing: float
@@ -306,6 +327,7 @@ class DepthFit:
     chosen: str
     samples: int
     line_only_view_bias_mm: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    tilt_t: tuple[float, float] = (0.0, 0.0)
 
     @property
     def view_bias_max_mm(self) -> float:
@@ -315,7 +337,7 @@ class DepthFit:
         return {"model": self.model.to_json(), "chosen": self.chosen, "views": int(self.view_bias_mm.size),
                 "samples": self.samples, "rms_mm": self.rms_mm, "cv_rms_mm": self.cv_rms_mm,
                 "view_bias_max_mm": self.view_bias_max_mm, "view_bias_mm": self.view_bias_mm.tolist(),
-                "view_depth_mm": self.view_depth_mm.tolist(),
+                "view_depth_mm": self.view_depth_mm.tolist(), "tilt_t": list(self.tilt_t),
                 "line_only_view_bias_max_mm": float(np.max(np.abs(self.line_only_view_bias_mm)))
                 if self.line_only_view_bias_mm.size else None,
                 "candidates": [{"name": c.name, "smoothing": c.smoothing, "tilt": c.tilt, "cv_rms_mm": c.cv_rms_mm}
@@ -337,12 +359,14 @@ def _design(knot_spacing_mm: float, lo: float, hi: float) -> _Design:
 
 
 def _columns(design: _Design, d: NDArray[np.float64], x: NDArray[np.float64], y: NDArray[np.float64],
-             tilt: bool) -> NDArray[np.float64]:
-    B = BSpline.design_matrix(np.clip(d, design.lo, design.hi), design.knots, DEGREE).toarray()
-    cols = [B]
-    if tilt:
-        cols.append(np.column_stack([d * x, d * y]))
-    return np.hstack(cols)
+             tilt: bool) -> sparse.csr_array:
+    """Design matrix of z = Σ c_k B_k(d·L) / L (+ g_x·d·x + g_y·d·y), sparse (4 B-splines a row)."""
+    L = np.sqrt(1.0 + x * x + y * y)
+    B = sparse.csr_array(BSpline.design_matrix(np.clip(d * L, design.lo, design.hi), design.knots, DEGREE))
+    B = sparse.csr_array(sparse.diags_array(1.0 / L) @ B)
+    if not tilt:
+        return B
+    return sparse.csr_array(sparse.hstack([B, sparse.csr_array(np.column_stack([d * x, d * y]))]))
 
 
 def _penalty(n_coef: int, n_extra: int, smoothing: float) -> NDArray[np.float64]:
@@ -352,13 +376,20 @@ def _penalty(n_coef: int, n_extra: int, smoothing: float) -> NDArray[np.float64]
     return P
 
 
-def _solve(A: NDArray[np.float64], z: NDArray[np.float64], w: NDArray[np.float64], P: NDArray[np.float64]
+def _normal(A: sparse.csr_array, z: NDArray[np.float64], w: NDArray[np.float64] | None = None
+            ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """AᵀWA (dense, small) and AᵀWz."""
+    Aw = A if w is None else sparse.csr_array(sparse.diags_array(w) @ A)
+    return np.asarray((A.T @ Aw).toarray()), np.asarray(Aw.T @ z)
+
+
+def _solve(A: sparse.csr_array, z: NDArray[np.float64], w: NDArray[np.float64], P: NDArray[np.float64]
            ) -> NDArray[np.float64]:
-    Aw = A * w[:, None]
-    return np.asarray(np.linalg.solve(A.T @ Aw + P + 1e-9 * np.eye(A.shape[1]), Aw.T @ z), dtype=float)
+    N, b = _normal(A, z, w)
+    return np.asarray(np.linalg.solve(N + P + 1e-9 * np.eye(A.shape[1]), b), dtype=float)
 
 
-def _robust_fit(A: NDArray[np.float64], z: NDArray[np.float64], P: NDArray[np.float64],
+def _robust_fit(A: sparse.csr_array, z: NDArray[np.float64], P: NDArray[np.float64],
                 k: float = 3.0, iterations: int = 4) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
     """Weighted least squares with samples beyond k·(1.4826·MAD) of the residuals dropped (mixed pixels
     at edges, multipath), refitted a few times."""
@@ -412,11 +443,13 @@ def _scaled_penalty(smoothing: float, n_samples: int, n_coef: int) -> float:
 def fit_depth_model(views: Sequence[DepthSamples], *, knot_spacing_mm: float = 20.0,
                     smoothings: Sequence[float] = (1e6, 1.0, 1e-2, 1e-4), folds: int = 5,
                     prefer_simpler_within: float = 0.05, min_gain_mm: float = 0.01, min_views: int = 6,
-                    min_range_mm: float = 150.0) -> DepthFit:
+                    min_range_mm: float = 150.0, tilt_min_t: float = 3.0) -> DepthFit:
     """Fit the correction to the views' samples, choosing the model by cross-validation over views.
 
-    ``smoothings``: the penalties tried (relative to the data; 1e6 is, in effect, the straight line);
-    each with and without the tilt. The held-out figure is the RMS of the mean residual over patches of
+    The tilt is estimated from each view's own depth slope (with the view's own intercept), averaged
+    over views, and kept when it is ``tilt_min_t`` standard errors (across views) from zero; the range
+    spline is then fitted with it fixed. ``smoothings``: the spline penalties tried (relative to the data;
+    1e6 is, in effect, the straight line). The held-out figure is the RMS of the mean residual over patches of
     each held-out view (its quadrants, near and far half: ~8 patches a view), so the sensor's per-pixel
     noise averages out and what is left is the model's systematic error. A more flexible model must beat
     the simpler one's figure by ``prefer_simpler_within`` (a fraction) and by ``min_gain_mm`` to be chosen.
@@ -436,56 +469,68 @@ def fit_depth_model(views: Sequence[DepthSamples], *, knot_spacing_mm: float = 2
     group = np.concatenate([np.full(len(v), i) for i, v in enumerate(used)])
     if not (np.all(np.isfinite(d)) and np.all(np.isfinite(z)) and np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
         raise DepthCalibrationError("depth samples contain NaN or infinite values")
-    lo, hi = _supported_range(d, knot_spacing_mm)
+    r = d * np.sqrt(1.0 + x * x + y * y)  # measured range
+    lo, hi = _supported_range(r, knot_spacing_mm)
     if hi - lo < min_range_mm:
-        raise DepthCalibrationError(f"the board views' depths span only {hi - lo:.0f} mm ({lo:.0f}-{hi:.0f}); "
+        raise DepthCalibrationError(f"the board views' ranges span only {hi - lo:.0f} mm ({lo:.0f}-{hi:.0f}); "
                                     f"depth calibration needs {min_range_mm:.0f} mm: view the board from "
                                     "several heights")
-    inside = (d >= lo) & (d <= hi)  # the model is fitted where it is defined; beyond, it extrapolates
+    inside = (r >= lo) & (r <= hi)  # the model is fitted where it is defined; beyond, it extrapolates
     d, x, y, z, group = d[inside], x[inside], y[inside], z[inside], group[inside]
     design = _design(knot_spacing_mm, lo, hi)
     n_coef = len(design.knots) - DEGREE - 1
-    A_full = _columns(design, d, x, y, tilt=True)
+    A = _columns(design, d, x, y, tilt=False)
     # Outliers (mixed pixels at edges, multipath) are found once, against a flexible fit of all views,
-    # so that the cross-validation below can use plain least squares on precomputed normal equations.
-    P_flex = _penalty(n_coef, 2, _scaled_penalty(min(smoothings), len(z), n_coef))
-    _, keep = _robust_fit(A_full, z, P_flex)
-    A_full, z, d, x, y, group = A_full[keep], z[keep], d[keep], x[keep], y[keep], group[keep]
+    # so that what follows can use plain least squares on precomputed normal equations.
+    P_flex = _penalty(n_coef, 0, _scaled_penalty(min(smoothings), len(z), n_coef))
+    _, keep = _robust_fit(A, z, P_flex)
+    A, z, d, x, y, group = A[keep], z[keep], d[keep], x[keep], y[keep], group[keep]
+    tilt_cols = np.column_stack([d * x, d * y])
+
+    # The tilt, from within views only: a registration rotation shows as the same depth slope across
+    # every view, while a view's mean also carries errors of its own (its plane's distance, and the
+    # rotation's effect on a tilted plane), which a joint fit would confuse with the tilt.
+    gains = np.zeros(2)
+    N_flex, _ = _normal(A, z)
+    for _ in range(3):
+        theta = np.linalg.solve(N_flex + P_flex + 1e-9 * np.eye(n_coef), A.T @ (z - tilt_cols @ gains))
+        resid = A @ theta + tilt_cols @ gains - z
+        slopes = _within_view_slopes(resid, tilt_cols, group)
+        gains = gains - slopes.mean(axis=0)
+    slopes = _within_view_slopes(A @ theta + tilt_cols @ gains - z, tilt_cols, group)
+    spread = slopes.std(axis=0, ddof=1) / np.sqrt(len(slopes)) if len(slopes) > 2 else np.full(2, np.inf)
+    tilt_t = np.abs(gains) / np.maximum(spread, 1e-12)
+    use_tilt = bool(np.max(tilt_t) > tilt_min_t)
+    if not use_tilt:
+        gains = np.zeros(2)
+    z_fit = z - tilt_cols @ gains
+
     fold = (np.arange(len(used)) % min(folds, len(used)))[group]
     n_folds = int(fold.max()) + 1
-    normal = [(A_full[fold == k].T @ A_full[fold == k], A_full[fold == k].T @ z[fold == k]) for k in range(n_folds)]
+    normal = [_normal(A[fold == k], z_fit[fold == k]) for k in range(n_folds)]
     N_all = sum(n for n, _ in normal)
     b_all = sum(b for _, b in normal)
-
     scores: list[CandidateScore] = []
     for smoothing in smoothings:
-        for tilt in (False, True):
-            p = n_coef + (2 if tilt else 0)
-            P = _penalty(n_coef, p - n_coef, _scaled_penalty(smoothing, len(z), n_coef))
-            held: list[float] = []
-            for k in range(n_folds):
-                N = (N_all - normal[k][0])[:p, :p] + P + 1e-9 * np.eye(p)
-                theta = np.linalg.solve(N, (b_all - normal[k][1])[:p])
-                test = fold == k
-                r = z[test] - A_full[test, :p] @ theta
-                held += _patch_means(r, d[test], x[test], y[test], group[test])
-            rr = np.asarray(held)
-            name = ("line" if smoothing >= 1e5 else f"spline λ={smoothing:g}") + (" + tilt" if tilt else "")
-            scores.append(CandidateScore(name, float(smoothing), tilt, float(np.sqrt(np.mean(rr**2)))))
-    # Simplest first (line, no tilt; then more flexible): keep a candidate only if it beats the current
-    # choice clearly.
-    order = sorted(range(len(scores)), key=lambda i: (-scores[i].smoothing, scores[i].tilt))
+        P = _penalty(n_coef, 0, _scaled_penalty(smoothing, len(z), n_coef))
+        held: list[float] = []
+        for k in range(n_folds):
+            theta = np.linalg.solve(N_all - normal[k][0] + P + 1e-9 * np.eye(n_coef), b_all - normal[k][1])
+            test = fold == k
+            held += _patch_means(z_fit[test] - A[test] @ theta, d[test], x[test], y[test], group[test])
+        name = ("line" if smoothing >= 1e5 else f"spline λ={smoothing:g}") + (" + tilt" if use_tilt else "")
+        scores.append(CandidateScore(name, float(smoothing), use_tilt, float(np.sqrt(np.mean(np.square(held))))))
+    # Simplest first (the straight line, then more flexible): a candidate must beat the choice clearly.
+    order = sorted(range(len(scores)), key=lambda i: -scores[i].smoothing)
     best = order[0]
     for i in order[1:]:
         gain = scores[best].cv_rms_mm - scores[i].cv_rms_mm
         if gain > prefer_simpler_within * scores[best].cv_rms_mm and gain > min_gain_mm:
             best = i
     chosen = scores[best]
-    p = n_coef + (2 if chosen.tilt else 0)
-    P = _penalty(n_coef, p - n_coef, _scaled_penalty(chosen.smoothing, len(z), n_coef))
-    theta = np.linalg.solve(N_all[:p, :p] + P + 1e-9 * np.eye(p), b_all[:p])
-    coef = theta[:n_coef]
-    tilt_gains = (float(theta[n_coef]), float(theta[n_coef + 1])) if chosen.tilt else (0.0, 0.0)
+    P = _penalty(n_coef, 0, _scaled_penalty(chosen.smoothing, len(z), n_coef))
+    coef = np.linalg.solve(N_all + P + 1e-9 * np.eye(n_coef), b_all)
+    tilt_gains = (float(gains[0]), float(gains[1]))
     # The straight line through the spline over the range (for extrapolation and the summary figures).
     grid = np.linspace(lo, hi, 200)
     spline_vals = BSpline(design.knots, coef, DEGREE)(grid)
@@ -501,7 +546,23 @@ def fit_depth_model(views: Sequence[DepthSamples], *, knot_spacing_mm: float = 2
     bias_line = np.array([np.mean(resid_line[group == i]) for i in range(len(used))])
     depth_med = np.array([np.median(v.depth_mm) for v in used])
     return DepthFit(model, bias, depth_med, float(np.sqrt(np.mean(resid**2))), chosen.cv_rms_mm,
-                    tuple(scores), chosen.name, len(z), bias_line)
+                    tuple(scores), chosen.name, len(z), bias_line, (float(tilt_t[0]), float(tilt_t[1])))
+
+
+def _within_view_slopes(resid: NDArray[np.float64], tilt_cols: NDArray[np.float64],
+                        group: NDArray[np.int_], min_count: int = 50) -> NDArray[np.float64]:
+    """(V, 2) each view's least-squares slope of ``resid`` on the tilt columns (d·x, d·y), with the view's
+    own intercept; views with too few samples or no spread in x or y are left out."""
+    out = []
+    for g in np.unique(group):
+        m = group == g
+        if np.count_nonzero(m) < min_count:
+            continue
+        cols = tilt_cols[m] - tilt_cols[m].mean(axis=0)
+        if np.min(np.linalg.svd(cols, compute_uv=False)) < 1e-6:
+            continue
+        out.append(np.linalg.lstsq(cols, resid[m] - resid[m].mean(), rcond=None)[0])
+    return np.asarray(out, dtype=float).reshape(-1, 2)
 
 
 __all__ = ["CandidateScore", "DepthCalibrationError", "DepthFit", "DepthModel", "DepthSamples",

@@ -49,8 +49,9 @@ class GateLimits:
     depth correction. ``gun_tcp_std_max_mm``: the gun TCP's largest 1σ component from its fit.
     ``board_probe_max_mm``, ``board_depth_probe_max_mm``: the largest vision-vs-probe error at the board's
     hold-out corners, through PnP and through the corrected depth. ``mat_probe_max_mm``: the same at the
-    mat's crossings, through the cell's vision (the check that matters most). ``flagged_touches``: how
-    many flagged touches a fit may keep (none).
+    mat's crossings, through the cell's vision (the check that matters most). ``mat_displacement_max_mm``:
+    the paper's displacement test on the mat (a sanity check: it cannot see an offset). ``flagged_touches``:
+    how many flagged touches a fit may keep (none).
     """
 
     intrinsics_rms_px: float = 0.3
@@ -60,6 +61,7 @@ class GateLimits:
     board_probe_max_mm: float = 2.0
     board_depth_probe_max_mm: float = 2.0
     mat_probe_max_mm: float = 2.0
+    mat_displacement_max_mm: float = 1.0
     flagged_touches: int = 0
 
 

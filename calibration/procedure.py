@@ -532,7 +532,7 @@ class CalibrationProcedure:
         X = self._need(self.hand_eye, "hand-eye").T_flange_camera
         depth = view.depth
         if self.depth is not None:
-            depth = self.depth.model.correct_image(depth, self.depth.model.tilt_map(intr))
+            depth = self.depth.model.correct_image(depth, self.depth.model.pixel_maps(intr))
         cam = points_from_depth(obs.image_points[list(idx)], depth, intr)
         return apply(view.T_base_flange @ X, cam)
 

@@ -97,7 +97,7 @@ def plan_flange_poses(
     board: BoardSpec, T_base_board_guess: Matrix4, T_flange_camera_guess: Matrix4,
     intrinsics_guess: CameraIntrinsics, views: Sequence[ViewSpec], margin_px: float = 25.0,
     max_distance_mm: float | None = None, distance_step_mm: float = 25.0,
-    reachable: Callable[[Matrix4], bool] | None = None,
+    reachable: Callable[[Matrix4], bool] | None = None, keep_distance: bool = False,
 ) -> list[Matrix4]:
     """T_base_flange for each view that keeps the board fully in the image; the others are skipped.
 
@@ -105,15 +105,18 @@ def plan_flange_poses(
     ``distance_step_mm`` steps, and if no distance fits, its aim pixel is pulled towards the image
     centre (in tenths) and the search repeated. This puts the board as far towards its target border
     as the board's size allows. ``reachable`` (T_base_flange → bool), if given, vetoes candidates the
-    arm cannot reach (the planner knows nothing of the arm's kinematics).
+    arm cannot reach (the planner knows nothing of the arm's kinematics). With ``keep_distance`` each
+    view stays at its own distance and only its aim pixel is pulled towards the centre until it fits
+    (the depth calibration needs its distances as planned).
     """
     poses = []
     centre = (intrinsics_guess.width / 2.0, intrinsics_guess.height / 2.0)
     for view in views:
-        limit = view.distance_mm if max_distance_mm is None else max_distance_mm
+        limit = view.distance_mm if max_distance_mm is None or keep_distance else max_distance_mm
         distances = np.arange(view.distance_mm, limit + 1e-9, distance_step_mm) if limit > view.distance_mm \
             else np.array([view.distance_mm])
-        pulls = (0.0,) if view.aim_px is None or max_distance_mm is None else tuple(np.linspace(0, 1, 11))
+        pulls = (0.0,) if view.aim_px is None or (max_distance_mm is None and not keep_distance) \
+            else tuple(np.linspace(0, 1, 11))
         pose = None
         for pull in pulls:
             aim = None if view.aim_px is None else (
@@ -163,4 +166,21 @@ def hand_eye_views(distance_mm: float = 700.0, tilt_deg: float = 20.0, n_directi
     for k in range(n_directions):
         roll = 20.0 if k % 2 == 0 else -20.0
         specs.append(ViewSpec(distance_mm + 60.0 * ((k % 3) - 1), tilt_deg, 360.0 * k / n_directions, roll))
+    return specs
+
+
+def depth_views(intrinsics: CameraIntrinsics, near_mm: float = 520.0, far_mm: float = 1060.0, step_mm: float = 60.0,
+                tilt_deg: float = 12.0) -> list[ViewSpec]:
+    """Views for the depth calibration, to plan with ``keep_distance``: the board from heights ``step_mm``
+    apart (the ToF's scale and its wiggling show only across distances; a tilt of ``tilt_deg`` spreads
+    each view over ±45 mm of depth, so together they cover the range without gaps, which the spline
+    needs), at the image centre and towards each of its four corners as far as the board fits (the
+    registration tilt and the ray-length dependence show only across the image). Mild tilts only: the
+    board plane from PnP is best, and a ToF's return cleanest, near normal incidence."""
+    w, h = intrinsics.width, intrinsics.height
+    aims = ((0.5, 0.5), (0.15, 0.15), (0.85, 0.15), (0.85, 0.85), (0.15, 0.85))
+    specs: list[ViewSpec] = []
+    for k, d in enumerate(np.arange(near_mm, far_mm + 1e-9, step_mm)):
+        for j, (ax, ay) in enumerate(aims):
+            specs.append(ViewSpec(float(d), tilt_deg, 90.0 * ((j + k) % 4) + 45.0 * (k % 2), 0.0, (w * ax, h * ay)))
     return specs

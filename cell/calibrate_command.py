@@ -1,12 +1,16 @@
 """``rebar-cell calibrate`` (the calibration wizard) and ``rebar-cell validate`` (its two validations alone).
 
-``--sim`` runs against the simulated cell through the same device ports as the real one: a chessboard on
-the mat area for ``calibrate``, the rebar mat for ``validate``, the sim operator hand-guiding the probe
-(σ 0.3 mm). The sim cell starts from the deliberately perturbed calibration (~1 % focal, 3 mm and 1° of
-hand-eye), and ``--json`` scores the result against the sim's truth. Without ``--sim`` the devices come
-from the configuration (a UR arm and an OAK camera are required) and a person answers the prompts.
+``--sim`` runs against the simulated cell through the same device ports as the real one: a chessboard and
+a touch-off mark on the mat area for ``calibrate``, then the rebar mat for its mat validation and for
+``validate``, the sim operator hand-guiding the probe (σ 0.3 mm) and the gun. The world is the one
+``--config``'s ``[sim]`` section describes (``errors``, ``error_seed``, the mat), the same a job with that
+configuration runs in. The sim cell starts from what an uncalibrated cell believes (factory intrinsics,
+the drawings), and ``--json`` scores the result against the sim's truth. Without ``--sim`` the devices
+come from the configuration (a UR arm and an OAK camera are required) and a person answers the prompts.
 
-Exit codes: 0 saved / passed; 1 not saved, aborted, or validation failed; 2 bad input or a device error.
+``calibrate`` saves only a calibration that passed every check, the mat validation included; the file it
+replaces is kept beside it (``<name>.<n>``). Exit codes: 0 saved / passed; 1 not saved (a check failed,
+aborted); 2 bad input or a device error.
 """
 
 from __future__ import annotations
@@ -30,12 +34,14 @@ from calibration.calibration_file import (
 from calibration.validation import ValidationError
 from cell.compose import RealCellRefused, load_config, sim_validation_calibration, validation_cell, wizard_cell
 from cell.config import CellConfig, ConfigError
-from cell.wizard import CalibrationWizard, WizardFailed, WizardSettings
+from cell.wizard import CalibrationWizard, MatValidate, WizardFailed, WizardSettings
 from cell.wizard_ports import ArmCameraPorts, ProbeOperator, WizardAborted
 from cell.wizard_report import displacement_table, probe_text
 from cell.wizard_ui import ConsoleUI, GuidedThenConfirmed, TerminalOperator
 from cell.wizard_validate import MatValidation, MatValidationError, MatValidator
+from drivers.depth_correction import corrected_camera
 from drivers.errors import DeviceError, DevicesNotConnectedError
+from drivers.ports import ArmPort, CameraPort
 
 
 def add_calibrate_parser(sub: Any) -> argparse.ArgumentParser:
@@ -102,18 +108,36 @@ def _calibrate(args: argparse.Namespace, ui: ConsoleUI) -> int:
             ui.say("Jog the arm so the camera sees the whole board from about 700 mm, clear of everything.")
             if ui.ask("Press Enter when it does (q aborts):") == "q":
                 raise WizardAborted("aborted before calibrating")
-        wizard = CalibrationWizard(ports, ui, cell.initial, args.out, board=cell.board,
-                                   settings=WizardSettings(reachable=cell.reachable), evaluate=cell.evaluate)
+        settings = WizardSettings(reachable=cell.reachable)
+        tolerance = settings.limits.mat_probe_max_mm
+        on_mat: MatValidate
+        if cell.simulated:
+            def on_mat(calibration: CellCalibration) -> MatValidation:
+                # The board is cleared away: the same world's mat, as the cell will tie it.
+                ui.say("The board is taken away: validating the new calibration at the crossings of the mat.")
+                return _validate_on_mat(calibration, "the new calibration", tolerance, ui, config, sim=True,
+                                        seed=args.seed)
+        else:
+            def on_mat(calibration: CellCalibration) -> MatValidation:
+                ui.say("Take the board away. Jog the arm so the camera looks down at the mat from about 700 mm, "
+                       "with room to move 50 mm in +x and 60 mm in +y.")
+                if ui.ask("Press Enter when it does (q aborts):") == "q":
+                    raise WizardAborted("aborted before the mat validation")
+                return _run_mat_validator(calibration, cell.arm, cell.camera, operator, tolerance, ui,
+                                          config.vision.method)
+        wizard = CalibrationWizard(ports, ui, cell.initial, args.out, board=cell.board, settings=settings,
+                                   evaluate=cell.evaluate, validate_on_mat=on_mat)
         result = wizard.run()
     metrics: dict[str, Any] = {**result.metrics, "saved": None if result.saved is None else str(result.saved),
                                "passed": result.passed}
-    if cell.simulated and result.saved is not None and result.outcome is not None:
-        # The board is cleared away and the mat validation runs at the crossings, as the cell will tie them.
-        ui.say("The board is taken away: validating the new calibration at the crossings of the mat.")
-        on_mat = _validate_on_mat(result.outcome.calibration, str(result.saved), 2.0, ui, config, sim=True,
-                                  seed=args.seed)
-        metrics["validation_board"] = metrics.get("validation")
-        metrics["validation"] = on_mat.as_dict()
+    metrics.pop("validation_mat", None)
+    metrics["validation_board"] = metrics.get("validation")
+    metrics["validation"] = None if result.mat is None else result.mat.as_dict()
+    metrics["checks"] = [c.to_json() for c in result.checks]
+    if result.saved is None:
+        failed = [c.name for c in result.checks if not c.passed]
+        ui.say(f"Not saved ({'failed: ' + ', '.join(failed) if failed else 'a required check is missing'}); "
+               f"{args.out} was not changed.", style="red")
     _write_json(args.json, metrics)
     return 0 if result.saved is not None else 1
 
@@ -152,15 +176,29 @@ def _validate_on_mat(calibration: CellCalibration, source: str, tolerance_mm: fl
                      config: CellConfig, *, sim: bool, seed: int) -> MatValidation:
     """The two validations at the mat's crossings: the displacement test and the probe-touch check."""
     with validation_cell(config, sim=sim, seed=seed, operator=TerminalOperator(ui)) as cell:
-        check_matches_camera(calibration, cell.camera.serial)
-        ports = ArmCameraPorts(cell.arm, cell.camera, cell.operator, calibration.T_flange_probe)
         if not sim:
             ui.say("Jog the arm so the camera looks down at the mat from about 700 mm, with room to move "
                    "50 mm in +x and 60 mm in +y.")
             if ui.ask("Press Enter when it does (q aborts):") == "q":
                 raise WizardAborted("aborted before validating")
         ui.say(f"Validating {source} (camera {calibration.camera_serial}).")
-        result = MatValidator(ports, calibration, method=config.vision.method, tolerance_mm=tolerance_mm).run()
+        return _run_mat_validator(calibration, cell.arm, cell.camera, cell.operator, tolerance_mm, ui,
+                                  config.vision.method)
+
+
+def _run_mat_validator(calibration: CellCalibration, arm: ArmPort, camera: CameraPort, operator: ProbeOperator,
+                       tolerance_mm: float, ui: ConsoleUI, method: str) -> MatValidation:
+    """Both mat checks from where the arm is, with the camera's depth corrected by ``calibration`` as the
+    job will correct it, and their tables printed.
+
+    Raises:
+        CalibrationMismatch: the calibration was made for another camera.
+        MatValidationError, ValidationError, WizardAborted, DeviceError: see ``MatValidator.run``.
+    """
+    check_matches_camera(calibration, camera.serial)
+    seen = corrected_camera(camera, calibration.depth_model, calibration.intrinsics)
+    ports = ArmCameraPorts(arm, seen, operator, calibration.T_flange_probe)
+    result = MatValidator(ports, calibration, method=method, tolerance_mm=tolerance_mm).run()
     shift = ", ".join(f"{v:+.0f}" for v in result.shift_mm)
     ui.show(displacement_table(result.displacement,
                                f"Displacement test (the paper's Table 3): tool moved ({shift}) mm; a crossing "

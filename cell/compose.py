@@ -226,7 +226,8 @@ def wizard_cell(config: CellConfig, *, sim: bool, seed: int, initial_path: Path 
     if sim:
         from mocks.sim_calibration_cell import build_sim_calibration_cell
 
-        rig = build_sim_calibration_cell(seed)
+        world = config.sim if isinstance(config.sim, SimWorldSettings) else SimWorldSettings()
+        rig = build_sim_calibration_cell(world, seed=seed)  # the world [sim] describes, as a job's
         with rig.arm, rig.camera:
             yield WizardCell(rig.arm, rig.camera, rig.operator, rig.initial, rig.board, rig.reachable, rig.evaluate,
                              simulated=True)

@@ -10,9 +10,11 @@ import numpy as np
 from rich.table import Table
 
 from calibration.coverage import Coverage
-from calibration.frame_alignment import FrameAlignment
+from calibration.depth_model import DepthFit
+from calibration.frame_alignment import FrameAlignment, TouchesFlagged
 from calibration.hand_eye import HandEyeResult
 from calibration.intrinsics import IntrinsicsResult
+from calibration.tool_tcp import TcpFit, TcpTouchFlagged
 from calibration.transforms import Matrix4, rotation_angle_deg
 from calibration.validation import DisplacementReport, ProbeCheck
 
@@ -44,13 +46,51 @@ def touch_text(index: int, total: int, label: str, point: np.ndarray, fit: Frame
             f"this touch {fit.loo_residuals_mm[-1]:.2f} mm, worst {fit.loo_residuals_mm.max():.2f} mm")
 
 
+def _residual_list(residuals: np.ndarray, flagged: tuple[int, ...]) -> str:
+    """Each touch's residual (1-based), the flagged ones marked with '!'."""
+    return ", ".join(f"{i + 1}: {r:.2f}{'!' if i in flagged else ''}" for i, r in enumerate(residuals))
+
+
 def alignment_text(fit: FrameAlignment) -> str:
     lines = [f"T_base_board from {fit.residuals_mm.size} touches ({fit.method}): fit RMS {fit.rms_mm:.3f} mm, "
              f"leave-one-out RMS {fit.loo_rms_mm:.3f} mm (max {fit.loo_residuals_mm.max():.3f} mm), "
-             f"scale {fit.scale:.5f} ± {fit.scale_std:.5f}"]
+             f"board print scale {fit.scale:.5f} ± {fit.scale_std:.5f}",
+             f"leave-one-out residual per touch (mm; limit {fit.flags.limit_mm:.2f}): "
+             + _residual_list(fit.loo_residuals_mm, fit.flags.flagged)]
     if fit.message:
         lines.append("WARNING: " + fit.message)
     return "\n".join(lines)
+
+
+def depth_text(fit: DepthFit) -> str:
+    """The depth model and how well it fits: the sensor's offset and scale, the wiggling (if fitted),
+    the tilt, each candidate's held-out error, and the views' residual biases."""
+    m = fit.model
+    cands = ", ".join(f"{c.name} {c.cv_rms_mm:.3f}" for c in fit.candidates)
+    return (f"depth model ({fit.chosen}) from {fit.view_bias_mm.size} views, {fit.samples} samples, ranges "
+            f"{m.range_mm[0]:.0f}-{m.range_mm[1]:.0f} mm: the sensor reads {100 * (m.sensor_scale - 1):+.3f} % "
+            f"{m.sensor_offset_mm:+.2f} mm in range; registration tilt ({m.tilt[0]:+.2e}, {m.tilt[1]:+.2e}) "
+            f"({fit.tilt_t[0]:.1f}σ, {fit.tilt_t[1]:.1f}σ)\n"
+            f"held-out patch RMS per model (mm): {cands}\n"
+            f"view bias after correction: max {fit.view_bias_max_mm:.2f} mm (straight line alone: "
+            f"{np.max(np.abs(fit.line_only_view_bias_mm)):.2f} mm); pixel RMS {fit.rms_mm:.2f} mm")
+
+
+def gun_tcp_text(fit: TcpFit, T_flange_gun_drawing: Matrix4) -> str:
+    """The measured gun TCP against its drawing, and each touch's leave-one-out residual."""
+    drawing = np.asarray(T_flange_gun_drawing, float)[:3, 3]
+    moved = float(np.linalg.norm(fit.t_flange_mm - drawing))
+    return (f"gun TCP {np.round(fit.t_flange_mm, 2).tolist()} mm in the flange frame ({moved:.2f} mm from the "
+            f"drawing's {np.round(drawing, 2).tolist()}), ±{np.round(fit.std_mm, 2).tolist()} mm (1σ); mark at "
+            f"{np.round(fit.point_base_mm, 1).tolist()} mm; fit RMS {fit.rms_mm:.2f} mm over "
+            f"{fit.residuals_mm.size} touches, tool axes spread {fit.tilt_spread_deg:.0f}°\n"
+            f"leave-one-out residual per touch (mm; limit {fit.flags.limit_mm:.2f}): "
+            + _residual_list(fit.loo_residuals_mm, fit.flags.flagged))
+
+
+def flagged_text(exc: TouchesFlagged | TcpTouchFlagged) -> str:
+    """What to do about flagged touches."""
+    return f"{exc} (the other touches stand; redo only the flagged one)"
 
 
 def hand_eye_text(result: HandEyeResult, T_flange_camera_before: Matrix4) -> str:

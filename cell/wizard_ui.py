@@ -78,7 +78,8 @@ class TerminalOperator:
         count = f"[{request.index}/{request.total}] " if request.total else ""
         seen = "" if request.image_uv is None else (
             f" — seen at pixel ({request.image_uv[0]:.0f}, {request.image_uv[1]:.0f})")
-        self.ui.say(f"{count}Freedrive is on. Bring the probe tip to {request.label}{seen}.")
+        tip = "probe tip" if request.tool == "probe" else f"{request.tool}'s nose"
+        self.ui.say(f"{count}Freedrive is on. Bring the {tip} to {request.label}{seen}.")
         if self.ui.ask("Press Enter when the tip rests on it (q aborts):") == "q":
             raise WizardAborted("aborted by the operator during a probe touch")
 

@@ -15,10 +15,7 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Self
 
-import numpy as np
-from numpy.typing import NDArray
-
-from calibration.depth_model import DepthModel
+from calibration.depth_model import DepthModel, DepthPixelMaps
 from drivers.ports import CameraPort
 from vision.capture import CameraIntrinsics, Capture
 
@@ -36,7 +33,7 @@ class DepthCorrectedCamera:
         self.camera = camera
         self.model = model
         self.intrinsics = intrinsics
-        self._tilt: tuple[CameraIntrinsics, NDArray[np.float64]] | None = None
+        self._maps: DepthPixelMaps | None = None
         self.frames_corrected = 0
 
     @property
@@ -50,15 +47,13 @@ class DepthCorrectedCamera:
     def __exit__(self, *exc: object) -> None:
         self.camera.__exit__(*exc)
 
-    def _tilt_map(self, frame: Capture) -> NDArray[np.float64] | None:
-        if self.model.tilt == (0.0, 0.0):
-            return None
+    def _pixel_maps(self, frame: Capture) -> DepthPixelMaps:
         intr = self.intrinsics
         if intr is None or (intr.height, intr.width) != frame.depth.shape:
             intr = frame.intrinsics
-        if self._tilt is None or self._tilt[0] != intr:
-            self._tilt = (intr, self.model.tilt_map(intr))
-        return self._tilt[1]
+        if self._maps is None or self._maps.intrinsics != intr:
+            self._maps = self.model.pixel_maps(intr)
+        return self._maps
 
     def capture(self) -> Capture:
         """One frame from the wrapped camera with its depth corrected (a new array; the rest unchanged).
@@ -67,7 +62,7 @@ class DepthCorrectedCamera:
             DeviceTimeoutError, DeviceNotConnectedError: as the wrapped camera raises them.
         """
         frame = self.camera.capture()
-        depth = self.model.correct_image(frame.depth, self._tilt_map(frame))
+        depth = self.model.correct_image(frame.depth, self._pixel_maps(frame))
         self.frames_corrected += 1
         return replace(frame, depth=depth)
 
