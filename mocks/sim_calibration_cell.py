@@ -18,7 +18,7 @@ Frames: base, board (``calibration.board``); mm.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Any, cast
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -37,7 +37,6 @@ from mocks.rig import SimRig
 from mocks.sim_arm import MAX_JOINT_STEP_RAD, PATH_CHECK_STEP_MM, SimArm
 from mocks.sim_camera import SimCamera
 from mocks.sim_clock import SimClock
-from mocks.sim_errors import SimErrors
 from mocks.sim_operator import SimOperator
 
 # The board lies flat on the mat area (the mat's top is near z = -332 mm), turned 3° about base z.
@@ -134,14 +133,6 @@ def starting_calibration(rig: SimRig) -> CellCalibration:
                                   metrics={"source": "sim: factory intrinsics and drawings"})
 
 
-def _board_scene(board: BoardSpec, T_base_board: NDArray[np.float64], errors: SimErrors) -> ChessboardScene:
-    """The board as this world prints it (``ChessboardScene.for_world``), where the scene supports it."""
-    for_world = getattr(ChessboardScene, "for_world", None)
-    if for_world is None:  # a simulator without print errors yet: the ideal print
-        return ChessboardScene(board, T_base_board)
-    return cast(ChessboardScene, for_world(board, T_base_board, errors))
-
-
 def build_sim_calibration_cell(settings: SimWorldSettings | None = None, *, seed: int = 0,
                                board: BoardSpec | None = None, T_base_board: NDArray[np.float64] | None = None,
                                probe_sigma_mm: float = 0.3, gun_sigma_mm: float = 0.3) -> SimCalibrationRig:
@@ -154,7 +145,7 @@ def build_sim_calibration_cell(settings: SimWorldSettings | None = None, *, seed
     rig = settings.rig()
     board = board or BoardSpec()
     T_bb = np.array(SIM_T_BASE_BOARD if T_base_board is None else T_base_board, dtype=float)
-    scene = _board_scene(board, T_bb, rig.errors)
+    scene = ChessboardScene.for_world(board, T_bb, rig.errors)
     T_base_camera = camera_pose_for_view(board, T_bb, ViewSpec(700.0), rig.intrinsics)
     clock = SimClock()
     arm = SimArm(rig, clock, T_base_camera @ invert(rig.T_flange_camera), seed=seed)
