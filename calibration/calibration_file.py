@@ -2,8 +2,9 @@
 
 One file per cell holds everything geometric the cell believes: the camera it was made with (serial,
 image size, K, distortion), where the camera, probe and gun sit on the flange, where the board was in
-base, the ToF depth correction, what was validated (each check's figure, limit and verdict, and when),
-the calibration's own metrics, and when it was made (ISO 8601, UTC). The cell refuses to run on a file
+base, the ToF depth correction, the local correction of the vision's tie points, what was validated
+(each check's figure, limit and verdict, and when), the calibration's own metrics, and when it was made
+(ISO 8601, UTC). The cell refuses to run on a file
 made for another camera (``CalibrationMismatch``), warns or refuses when it is old, and refuses one
 that has not passed validation (``calibration.gates.check_validated``).
 
@@ -16,12 +17,14 @@ Layout (schema_version 2)::
      "T_base_board": [[...]] | null,
      "depth_model": {"line": [a0, a1], "tilt": [gx, gy], "range_mm": [lo, hi],
                      "knots_mm": [...], "coefficients_mm": [...]} | null,
+     "local_correction": {"offset_mm": [dx, dy, dz], "gradient": [[..2..] x3], "origin_xy_mm": [x, y],
+                          "touches": n, "loo_rms_mm": r, "loo_max_mm": m} | null,
      "validation": {"validated_utc": "...Z", "passed": true,
                     "checks": [{"name": "mat.probe_max_mm", "figure": 0.9, "limit": 2.0, "unit": "mm",
                                 "passed": true}, ...]} | null,
      "metrics": {...}}
 
-Version 1 files (no depth model, no validation record) still load: their depth is used uncorrected
+Version 1 files (no depth model, local correction or validation record) still load: their depth is used uncorrected
 and ``check_validated`` refuses them, saying why. Newer versions are refused with the version named.
 Transforms are 4x4 row-major, mm. Unknown top-level keys are rejected (a typo must not pass silently).
 Saving keeps the file it replaces beside it as ``<name>.<n>`` (n = 1, 2, ...; the highest is the newest).
@@ -53,6 +56,7 @@ from calibration.errors import (
     CalibrationVersionError,
 )
 from calibration.gates import REQUIRED_CHECKS, CheckResult, ValidationRecord, check_validated
+from calibration.local_correction import LocalCorrection, LocalCorrectionError
 from calibration.transforms import Matrix4
 from vision.capture import CameraIntrinsics, CaptureError
 
@@ -60,8 +64,8 @@ SCHEMA_VERSION = 2
 READABLE_VERSIONS = (1, 2)
 _TRANSFORMS = ("T_flange_camera", "T_flange_probe", "T_flange_gun")
 _KEYS_V1 = {"schema_version", "created_utc", "camera", *_TRANSFORMS, "T_base_board", "metrics"}
-_KEYS = {*_KEYS_V1, "depth_model", "validation"}
-_OPTIONAL = {"T_base_board", "metrics", "depth_model", "validation"}
+_KEYS = {*_KEYS_V1, "depth_model", "local_correction", "validation"}
+_OPTIONAL = {"T_base_board", "metrics", "depth_model", "local_correction", "validation"}
 
 
 def check_rigid(T: ArrayLike, name: str, tol: float = 1e-6) -> Matrix4:
@@ -96,7 +100,8 @@ class CellCalibration:
     """Everything the cell believes about its geometry. Transforms are 4x4, mm (``T_a_b``: b into a).
 
     ``T_base_board`` is where the calibration board was (None if not measured). ``depth_model`` is the
-    ToF depth correction (None: the depth is used as the camera gives it). ``validation`` records the
+    ToF depth correction (None: the depth is used as the camera gives it). ``local_correction`` is added
+    to every vision tie point in base before the tool goes there (None: none). ``validation`` records the
     checks the calibration passed or failed (None: never validated). ``metrics`` holds the
     calibration's own figures (JSON-serialisable). ``created_utc`` is timezone-aware UTC.
     """
@@ -111,6 +116,7 @@ class CellCalibration:
     created_utc: datetime = field(default_factory=lambda: datetime.now(UTC))
     depth_model: DepthModel | None = None
     validation: ValidationRecord | None = None
+    local_correction: LocalCorrection | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.camera_serial, str) or not self.camera_serial:
@@ -137,13 +143,20 @@ class CellCalibration:
                 and self.metrics == other.metrics
                 and _json_or_none(self.depth_model) == _json_or_none(other.depth_model)
                 and _json_or_none(self.validation) == _json_or_none(other.validation)
+                and _json_or_none(self.local_correction) == _json_or_none(other.local_correction)
                 and abs((self.created_utc - other.created_utc).total_seconds()) < 1.0)
+
+    def correct_tie_points(self, points_base_mm: ArrayLike) -> NDArray[np.float64]:
+        """The vision's tie points (N, 3) or (3,), base mm, with the local correction applied (if any): where
+        the tool must go for them."""
+        p = np.asarray(points_base_mm, dtype=float)
+        return p.copy() if self.local_correction is None else self.local_correction.apply(p)
 
     def age(self, now: datetime | None = None) -> timedelta:
         return (now or datetime.now(UTC)) - self.created_utc
 
 
-def _json_or_none(obj: DepthModel | ValidationRecord | None) -> Any:
+def _json_or_none(obj: DepthModel | ValidationRecord | LocalCorrection | None) -> Any:
     return None if obj is None else obj.to_json()
 
 
@@ -158,6 +171,7 @@ def calibration_from_known(
     created_utc: datetime | None = None,
     depth_model: DepthModel | None = None,
     validation: ValidationRecord | None = None,
+    local_correction: LocalCorrection | None = None,
 ) -> CellCalibration:
     """A calibration from values known by other means (the sim rig's truth, a CAD model, a datasheet).
 
@@ -171,6 +185,7 @@ def calibration_from_known(
         T_base_board=None if T_base_board is None else np.array(T_base_board, dtype=float),
         metrics=dict(metrics) if metrics is not None else {"source": "known"},
         created_utc=created_utc or datetime.now(UTC), depth_model=depth_model, validation=validation,
+        local_correction=local_correction,
     )
 
 
@@ -194,6 +209,7 @@ def to_json_dict(cal: CellCalibration) -> dict[str, Any]:
         **{name: np.asarray(getattr(cal, name)).tolist() for name in _TRANSFORMS},
         "T_base_board": None if cal.T_base_board is None else cal.T_base_board.tolist(),
         "depth_model": _json_or_none(cal.depth_model),
+        "local_correction": _json_or_none(cal.local_correction),
         "validation": _json_or_none(cal.validation),
         "metrics": cal.metrics,
     }
@@ -328,9 +344,15 @@ def from_json_dict(data: Any, source: str = "calibration") -> CellCalibration:
     validation = None
     if data.get("validation") is not None:
         validation = ValidationRecord.from_json(data["validation"], source)
+    local = None
+    if data.get("local_correction") is not None:
+        try:
+            local = LocalCorrection.from_json(data["local_correction"], f"{source}: local_correction")
+        except LocalCorrectionError as exc:
+            raise CalibrationFileError(str(exc)) from None
     return CellCalibration(serial, intr, transforms["T_flange_camera"], transforms["T_flange_probe"],
                            transforms["T_flange_gun"], T_base_board, metrics,
-                           _parse_time(data["created_utc"], source), depth_model, validation)
+                           _parse_time(data["created_utc"], source), depth_model, validation, local)
 
 
 def _matrix(value: Any, name: str) -> NDArray[np.float64]:

@@ -257,14 +257,43 @@ class DepthSamples:
         return len(self.depth_mm)
 
 
-def board_plane_samples(observation: BoardObservation, depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
-                        T_camera_board: Matrix4, *, stride_px: int = 6, inset: float = 0.1,
-                        max_samples: int = 2000, rng: np.random.Generator | None = None) -> DepthSamples:
-    """Samples of the board plane in one view: every ``stride_px``-th pixel inside the detected corners'
-    outline (pulled ``inset`` of the way towards its centre, away from the sheet's edges where a ToF
-    mixes the board with the table), with a valid depth, at most ``max_samples`` (a random subset).
+@dataclass(frozen=True)
+class BoardSurface:
+    """The board's real surface as a height field in its own frame: ``z_mm`` (rows, cols) at the grid
+    ``xs_mm`` (cols,) × ``ys_mm`` (rows,) (the refined corners; a bowed print stands off its plane)."""
 
-    ``T_camera_board`` must come from the board's metric size (see the module docstring).
+    xs_mm: NDArray[np.float64]
+    ys_mm: NDArray[np.float64]
+    z_mm: NDArray[np.float64]
+
+    @classmethod
+    def from_corners(cls, corners_mm: ArrayLike, cols: int, rows: int) -> BoardSurface:
+        """From (cols·rows, 3) corners in OpenCV's row-major order (board frame, mm)."""
+        c = np.asarray(corners_mm, dtype=float).reshape(rows, cols, 3)
+        return cls(c[0, :, 0].copy(), c[:, 0, 1].copy(), c[:, :, 2].copy())
+
+    def height(self, X: NDArray[np.float64], Y: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The surface's z (mm) at board-frame (X, Y), bilinear between corners, held at the edges."""
+        from scipy.interpolate import RegularGridInterpolator
+
+        interp = RegularGridInterpolator((self.ys_mm, self.xs_mm), self.z_mm, bounds_error=False, fill_value=None)
+        Yc = np.clip(Y, self.ys_mm.min(), self.ys_mm.max())
+        Xc = np.clip(X, self.xs_mm.min(), self.xs_mm.max())
+        return np.asarray(interp(np.column_stack([Yc, Xc])), dtype=float)
+
+
+def board_plane_samples(observation: BoardObservation, depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
+                        T_camera_board: Matrix4, *, surface: BoardSurface | None = None, stride_px: int = 6,
+                        inset: float = 0.1, max_samples: int = 2000,
+                        rng: np.random.Generator | None = None) -> DepthSamples:
+    """Samples of the board in one view: every ``stride_px``-th pixel inside the detected corners'
+    outline (pulled ``inset`` of the way towards its centre, away from the sheet's edges where a ToF
+    mixes the board with the table), with a valid depth, at most ``max_samples`` (a random subset). The
+    reference z is where the pixel's ray meets the board: its plane, or with ``surface`` its real
+    (bowed) surface.
+
+    ``T_camera_board`` must come from the board's metric size (see the module docstring), and
+    ``surface`` be in the same board frame.
 
     Raises:
         DepthCalibrationError: the depth image does not match the intrinsics, or no valid return.
@@ -292,6 +321,11 @@ def board_plane_samples(observation: BoardObservation, depth: NDArray[np.uint16]
     dist = float(n @ T_camera_board[:3, 3])
     denom = rays @ n[:2] + n[2]
     z_ref = dist / denom
+    if surface is not None:  # one step onto the bowed surface (its slope is tiny: one step is exact to µm)
+        R, t = T_camera_board[:3, :3], T_camera_board[:3, 3]
+        hit = np.column_stack([rays * z_ref[:, None], z_ref]) - t
+        board_xy = hit @ R[:, :2]
+        z_ref = (dist + surface.height(board_xy[:, 0], board_xy[:, 1])) / denom
     return DepthSamples(d_img[v, u].astype(float), rays[:, 0].copy(), rays[:, 1].copy(), z_ref)
 
 
@@ -352,9 +386,13 @@ class _Design:
 
 
 def _design(knot_spacing_mm: float, lo: float, hi: float) -> _Design:
+    """Equally spaced knots over [lo, hi], continued by ``DEGREE`` more on each side (not repeated at the
+    ends): then a straight line has equally spaced coefficients, so the second-difference penalty leaves
+    it alone, as a P-spline needs (Eilers & Marx 1996)."""
     n_inner = max(int(np.ceil((hi - lo) / knot_spacing_mm)), 1)
     inner = np.linspace(lo, hi, n_inner + 1)
-    knots = np.concatenate([[lo] * DEGREE, inner, [hi] * DEGREE])
+    h = inner[1] - inner[0]
+    knots = np.concatenate([lo - h * np.arange(DEGREE, 0, -1), inner, hi + h * np.arange(1, DEGREE + 1)])
     return _Design(knots, lo, hi)
 
 
@@ -565,5 +603,5 @@ def _within_view_slopes(resid: NDArray[np.float64], tilt_cols: NDArray[np.float6
     return np.asarray(out, dtype=float).reshape(-1, 2)
 
 
-__all__ = ["CandidateScore", "DepthCalibrationError", "DepthFit", "DepthModel", "DepthSamples",
+__all__ = ["BoardSurface", "CandidateScore", "DepthCalibrationError", "DepthFit", "DepthModel", "DepthSamples",
            "board_plane_samples", "fit_depth_model", "normalised_pixel_grid", "undistort_pixels"]

@@ -35,6 +35,7 @@ REQUIRED_CHECKS: tuple[str, ...] = (
     "board.probe_max_mm",
     "board.depth_probe_max_mm",
     "mat.probe_max_mm",
+    "mat.correction_mm",
 )
 """The checks ``check_validated`` insists on (a file made by the wizard records them all)."""
 
@@ -50,7 +51,9 @@ class GateLimits:
     ``board_probe_max_mm``, ``board_depth_probe_max_mm``: the largest vision-vs-probe error at the board's
     hold-out corners, through PnP and through the corrected depth. ``mat_probe_max_mm``: the same at the
     mat's crossings, through the cell's vision (the check that matters most). ``mat_displacement_max_mm``:
-    the paper's displacement test on the mat (a sanity check: it cannot see an offset). ``flagged_touches``:
+    the paper's displacement test on the mat (a sanity check: it cannot see an offset).
+    ``mat_correction_max_mm``: the largest local correction of the vision's points believed (a larger one
+    means a step went wrong, not that the arm is that far off). ``flagged_touches``:
     how many flagged touches a fit may keep (none).
     """
 
@@ -62,6 +65,7 @@ class GateLimits:
     board_depth_probe_max_mm: float = 2.0
     mat_probe_max_mm: float = 2.0
     mat_displacement_max_mm: float = 1.0
+    mat_correction_max_mm: float = 3.0
     flagged_touches: int = 0
 
 

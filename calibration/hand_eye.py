@@ -61,7 +61,8 @@ def solve_board_pose(
     intrinsics: CameraIntrinsics,
     depth_mm: NDArray[np.uint16] | None = None,
 ) -> Matrix4:
-    """T_camera_board from one board view by PnP (IPPE, then Levenberg-Marquardt refinement).
+    """T_camera_board from one board view by PnP (IPPE on the corners flattened onto the board's plane,
+    then Levenberg-Marquardt refinement on the corners as given, which may stand off it by a bow).
 
     With ``depth_mm`` (the registered depth image), the paper's "depth replaces the computed z": the
     median ratio of measured depth to PnP depth at the corners rescales the translation along the line
@@ -74,7 +75,9 @@ def solve_board_pose(
     """
     obj = observation.object_points
     img = observation.image_points
-    ok, rvec, tvec = cv2.solvePnP(obj, img, intrinsics.K, intrinsics.dist_coeffs, flags=cv2.SOLVEPNP_IPPE)
+    flat = obj.copy()
+    flat[:, 2] = 0.0  # IPPE needs a plane; a bowed print's refined corners are refined by LM below
+    ok, rvec, tvec = cv2.solvePnP(flat, img, intrinsics.K, intrinsics.dist_coeffs, flags=cv2.SOLVEPNP_IPPE)
     if not ok:
         raise HandEyeError("solvePnP failed on the board view")
     rvec, tvec = cv2.solvePnPRefineLM(obj, img, intrinsics.K, intrinsics.dist_coeffs, rvec, tvec)

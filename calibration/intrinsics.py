@@ -1,4 +1,14 @@
-"""Camera intrinsics by Zhang's method (``cv2.calibrateCameraExtended``) over several board views.
+"""Camera intrinsics by Zhang's method over several board views, releasing the board's shape.
+
+A printed board is not its file: it is bowed by a fraction of a millimetre and each corner sits a few
+hundredths off the grid. Zhang's method assumes the file's flat grid, and a 0.4 mm bow is enough to
+move the focal length by 0.3 % (which then scales every PnP distance). So by default the board's corner
+positions are refined with the intrinsics (``cv2.calibrateCameraROExtended``, the "release object"
+method of Strobl & Hirzinger, "More accurate pinhole camera calibration with imperfect planar target",
+ICCV workshops 2011): three corners stay fixed (the first, the last, and the end of the first row), which
+keep the file's scale along that row; the rest move in 3D. The refined shape is returned
+(``object_points``) for the later steps. ``release_object=False`` is the plain method
+(``cv2.calibrateCameraExtended``).
 
 What the paper reports, and more: the coefficients with their standard deviations (its Table 1), the
 mean reprojection error per axis (Table 2), the error of every image, and each image's rotation and
@@ -60,6 +70,8 @@ class IntrinsicsResult:
     ``mean_abs_error_px`` is the mean |reprojection error| along (x, y) over all corners used; ``rms_px``
     the overall RMS. ``views`` covers the views kept, ``rejected`` the views dropped as outliers, in the
     order they were dropped. ``T_camera_board`` holds each kept view's board pose (4x4, mm).
+    ``object_points`` (N, 3): the board's corners as the fit found them (board frame, mm, in the order of
+    the views' points), or None when the shape was not released; ``object_std_mm`` their 1σ (N, 3).
     """
 
     intrinsics: CameraIntrinsics
@@ -69,6 +81,8 @@ class IntrinsicsResult:
     views: tuple[ViewReport, ...]
     rejected: tuple[RejectedView, ...]
     T_camera_board: tuple[NDArray[np.float64], ...]
+    object_points: NDArray[np.float64] | None = None
+    object_std_mm: NDArray[np.float64] | None = None
 
     @property
     def used_indices(self) -> tuple[int, ...]:
@@ -96,23 +110,43 @@ class _Fit:
     std_intr: NDArray[np.float64]
     std_extr: NDArray[np.float64]
     per_view: NDArray[np.float64]
+    object_points: NDArray[np.float64] | None = None
+    object_std: NDArray[np.float64] | None = None
 
 
-def _fit(obs: Sequence[BoardObservation], size: tuple[int, int], flags: int) -> _Fit:
+def _f64(a: object) -> NDArray[np.float64]:
+    return np.asarray(a, dtype=np.float64)
+
+
+def _fixed_point(obs: Sequence[BoardObservation]) -> int | None:
+    """The index of the third fixed corner (the end of the first row) when every view holds the same
+    full, ordered grid of corners (the release-object method needs that), else None."""
+    first = obs[0].object_points
+    if not all(o.object_points.shape == first.shape and np.allclose(o.object_points, first) for o in obs):
+        return None
+    row = np.flatnonzero(np.isclose(first[:, 1], first[0, 1]))
+    return int(row[-1]) if len(row) >= 3 and row[-1] < len(first) - 1 else None
+
+
+def _fit(obs: Sequence[BoardObservation], size: tuple[int, int], flags: int, release_object: bool) -> _Fit:
     obj = [o.object_points.astype(np.float32) for o in obs]
     img = [o.image_points.astype(np.float32).reshape(-1, 1, 2) for o in obs]
     criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 100, 1e-12)
+    fixed = _fixed_point(obs) if release_object else None
     try:
-        rms, K, dist, rvecs, tvecs, std_i, std_e, per_view = cv2.calibrateCameraExtended(
-            obj, img, size, np.eye(3), np.zeros(5), flags=flags, criteria=criteria
-        )
+        if fixed is None:
+            rms, K, dist, rvecs, tvecs, std_i, std_e, per_view = cv2.calibrateCameraExtended(
+                obj, img, size, np.eye(3), np.zeros(5), flags=flags, criteria=criteria)
+            new_obj = std_o = None
+        else:
+            rms, K, dist, rvecs, tvecs, new_obj, std_i, std_e, std_o, per_view = cv2.calibrateCameraROExtended(
+                obj, img, size, fixed, np.eye(3), np.zeros(5), flags=flags, criteria=criteria)
     except cv2.error as exc:
         raise IntrinsicsError(f"calibrateCamera failed: {exc.err}") from None
-    def f64(a: object) -> NDArray[np.float64]:
-        return np.asarray(a, dtype=np.float64)
-
-    return _Fit(float(rms), f64(K), f64(dist).ravel(), [f64(r) for r in rvecs], [f64(t) for t in tvecs],
-                f64(std_i).ravel(), f64(std_e).ravel(), f64(per_view).ravel())
+    return _Fit(float(rms), _f64(K), _f64(dist).ravel(), [_f64(r) for r in rvecs], [_f64(t) for t in tvecs],
+                _f64(std_i).ravel(), _f64(std_e).ravel(), _f64(per_view).ravel(),
+                None if new_obj is None else _f64(new_obj).reshape(-1, 3),
+                None if std_o is None else _f64(std_o).reshape(-1, 3))
 
 
 def calibrate_intrinsics(
@@ -124,8 +158,10 @@ def calibrate_intrinsics(
     mad_k: float = 4.0,
     min_threshold_px: float = 0.15,
     flags: int = 0,
+    release_object: bool = True,
 ) -> IntrinsicsResult:
-    """Calibrate from board views; ``image_size`` is (width, height) px.
+    """Calibrate from board views; ``image_size`` is (width, height) px. With ``release_object`` (and
+    every view a full board in the same corner order) the board's shape is refined too (module docstring).
 
     Outlier rejection: after each fit, a view whose RMS exceeds
     max(median + ``mad_k`` · 1.4826 · MAD, ``min_threshold_px``) is dropped — the worst one only — and
@@ -140,7 +176,7 @@ def calibrate_intrinsics(
     width, height = image_size
     indices = list(range(len(obs)))
     rejected: list[RejectedView] = []
-    fit = _fit(obs, (width, height), flags)
+    fit = _fit(obs, (width, height), flags, release_object)
     while reject_outliers and len(indices) > min_views:
         errs = fit.per_view
         med = float(np.median(errs))
@@ -151,13 +187,14 @@ def calibrate_intrinsics(
             break
         rejected.append(RejectedView(indices[worst], float(errs[worst]), threshold))
         del indices[worst]
-        fit = _fit([obs[i] for i in indices], (width, height), flags)
+        fit = _fit([obs[i] for i in indices], (width, height), flags, release_object)
 
     used = [obs[i] for i in indices]
     K, dist = fit.K, fit.dist
     residuals = []
     for o, rvec, tvec in zip(used, fit.rvecs, fit.tvecs, strict=True):
-        px, _ = cv2.projectPoints(o.object_points, rvec, tvec, K, dist)
+        points = o.object_points if fit.object_points is None else fit.object_points
+        px, _ = cv2.projectPoints(points, rvec, tvec, K, dist)
         residuals.append(px.reshape(-1, 2) - o.image_points)
     res = np.concatenate(residuals)
     std = fit.std_intr
@@ -192,4 +229,6 @@ def calibrate_intrinsics(
         views=tuple(views),
         rejected=tuple(rejected),
         T_camera_board=tuple(T_camera_board),
+        object_points=fit.object_points,
+        object_std_mm=fit.object_std,
     )

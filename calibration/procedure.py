@@ -28,7 +28,13 @@ from numpy.typing import NDArray
 from calibration.board import BoardObservation, BoardSpec
 from calibration.calibration_file import CellCalibration
 from calibration.coverage import Coverage, image_coverage
-from calibration.depth_model import DepthCalibrationError, DepthFit, board_plane_samples, fit_depth_model
+from calibration.depth_model import (
+    BoardSurface,
+    DepthCalibrationError,
+    DepthFit,
+    board_plane_samples,
+    fit_depth_model,
+)
 from calibration.depth_points import points_from_depth
 from calibration.detection import BoardNotFound, ChessboardDetector
 from calibration.frame_alignment import FrameAlignment, TouchesFlagged, align_touches
@@ -213,15 +219,31 @@ class CalibrationProcedure:
             raise ProcedureError(f"run the {step} step first")
         return value
 
+    def board_shape(self) -> NDArray[np.float64]:
+        """(N, 3) the board's inner corners as printed, at the file's scale (board frame, mm): the shape the
+        intrinsics step refined (bow, corner jitter) when it did, else the file's flat grid."""
+        shape = None if self.intrinsics is None else self.intrinsics.object_points
+        if shape is None or shape.shape != (self.board.n_corners, 3):
+            return self.board.corner_points()
+        return np.asarray(shape, dtype=float)
+
+    def metric_corner_points(self) -> NDArray[np.float64]:
+        """(N, 3) the board's inner corners in the board frame as printed and at its measured size (mm)."""
+        return self.board_shape() * self.board_scale
+
     def _metric(self, obs: BoardObservation) -> BoardObservation:
-        """The observation with the board's corners at its measured size (the print scale applied)."""
+        """The observation with the board's corners as printed and at its measured size (the refined
+        shape and the print scale applied). A partial view (fewer corners) gets the scale only."""
+        if obs.object_points.shape == (self.board.n_corners, 3) and np.allclose(obs.object_points,
+                                                                                self.board.corner_points()):
+            return BoardObservation(self.metric_corner_points(), obs.image_points, obs.canonical)
         if self.board_scale == 1.0:
             return obs
         return BoardObservation(obs.object_points * self.board_scale, obs.image_points, obs.canonical)
 
-    def metric_corner_points(self) -> NDArray[np.float64]:
-        """(N, 3) the board's inner corners in the board frame at its measured size (mm)."""
-        return self.board.corner_points() * self.board_scale
+    def board_surface(self) -> BoardSurface:
+        """The board's real surface at its measured size, for the depth step's reference."""
+        return BoardSurface.from_corners(self.metric_corner_points(), self.board.cols, self.board.rows)
 
     def _board_corners_base(self, view: CalibrationView, obs: BoardObservation | None = None) -> NDArray[np.float64]:
         """(N, 3) board corners in base as the vision chain sees them in ``view`` (PnP)."""
@@ -296,8 +318,9 @@ class CalibrationProcedure:
         return self._fit_alignment()
 
     def _corner_points(self, corners: Sequence[tuple[int, int]]) -> NDArray[np.float64]:
-        """(N, 3) nominal board-frame points of the named inner corners (mm)."""
-        return np.array([self.board.corner_points()[self.board.corner_index(c, r)] for c, r in corners])
+        """(N, 3) the named inner corners as printed, at the file's scale (board frame, mm)."""
+        shape = self.board_shape()
+        return np.array([shape[self.board.corner_index(c, r)] for c, r in corners])
 
     def _fit_alignment(self) -> FrameAlignment:
         board_pts = self._corner_points(self.touched_corners)
@@ -396,6 +419,7 @@ class CalibrationProcedure:
         self._invalidate()
         samples = []
         rng = np.random.default_rng(0)
+        surface = self.board_surface()
         for pose in poses:
             view = self._capture(pose)
             if view.depth is None:
@@ -406,24 +430,29 @@ class CalibrationProcedure:
                 continue
             T_cb = solve_board_pose(self._metric(obs), intr)
             try:
-                samples.append(board_plane_samples(obs, view.depth, intr, T_cb, rng=rng))
+                samples.append(board_plane_samples(obs, view.depth, intr, T_cb, surface=surface, rng=rng))
             except DepthCalibrationError:
                 continue
         self.depth = fit_depth_model(samples, min_views=min_views)
         return self.depth
 
     def run_gun_tcp(self, ports: MarkTouchPorts, orientations: Sequence[NDArray[np.float64]] | None = None,
-                    anchor_orientations: Sequence[NDArray[np.float64]] = ()) -> TcpFit:
+                    anchor_orientations: Sequence[NDArray[np.float64]] | None = None) -> TcpFit:
         """Touch the fixed mark with the gun's nose at each orientation (default: 3 tool-down, 12 tilted
         35°) and fit the gun's TCP. ``anchor_orientations``: touches of the same mark with the probe
-        (its offset known), which pin the mark's position down at the working orientation.
+        (default: 3 tool-down turns), which pin the mark's position down at the working orientation: the
+        gun is then measured relative to the probe where both work, tool-down, so the arm's kinematic
+        error there is common to both and cancels (on the sim's worlds: gun TCP error ≤ 0.31 mm with the
+        anchors, up to 0.60 mm without).
 
         Raises:
             TcpCalibrationError: too few touches, or too little rotation between them.
         """
         self.gun_tcp = None
         R_list = list(orientations) if orientations is not None else tcp_touch_orientations(35.0, 12)
-        plan = [("gun", R) for R in R_list] + [("probe", R) for R in anchor_orientations]
+        anchors = (list(anchor_orientations) if anchor_orientations is not None
+                   else tcp_touch_orientations(0.0, 0, roll_steps_deg=(0.0, 120.0, -120.0)))
+        plan = [("gun", R) for R in R_list] + [("probe", R) for R in anchors]
         touches = [(tool, R, ports.mark_touch(tool, R, i, len(plan))) for i, (tool, R) in enumerate(plan, start=1)]
         self._mark_touches = touches
         self._mark_ports = ports

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from rich.console import Console
 
 from calibration.calibration_file import (
@@ -31,17 +32,19 @@ from calibration.calibration_file import (
     check_matches_camera,
     load_calibration,
 )
+from calibration.local_correction import LocalCorrectionError
 from calibration.validation import ValidationError
 from cell.compose import RealCellRefused, load_config, sim_validation_calibration, validation_cell, wizard_cell
 from cell.config import CellConfig, ConfigError
 from cell.wizard import CalibrationWizard, MatValidate, WizardFailed, WizardSettings
 from cell.wizard_ports import ArmCameraPorts, ProbeOperator, WizardAborted
-from cell.wizard_report import displacement_table, probe_text
+from cell.wizard_report import correction_text, displacement_table, probe_text
 from cell.wizard_ui import ConsoleUI, GuidedThenConfirmed, TerminalOperator
 from cell.wizard_validate import MatValidation, MatValidationError, MatValidator
 from drivers.depth_correction import corrected_camera
 from drivers.errors import DeviceError, DevicesNotConnectedError
 from drivers.ports import ArmPort, CameraPort
+from motion.stations import FieldOfView, StationUnreachableError, plan_stations
 
 
 def add_calibrate_parser(sub: Any) -> argparse.ArgumentParser:
@@ -116,15 +119,18 @@ def _calibrate(args: argparse.Namespace, ui: ConsoleUI) -> int:
                 # The board is cleared away: the same world's mat, as the cell will tie it.
                 ui.say("The board is taken away: validating the new calibration at the crossings of the mat.")
                 return _validate_on_mat(calibration, "the new calibration", tolerance, ui, config, sim=True,
-                                        seed=args.seed)
+                                        seed=args.seed, fit_correction=True)
         else:
+            if config.mat is None:
+                raise RealCellRefused("the mat validation looks from the job's stations: the configuration needs [mat]")
+            outline, top = np.asarray(config.mat.outline_base_mm, float), float(config.mat.top_z_mm)
+
             def on_mat(calibration: CellCalibration) -> MatValidation:
-                ui.say("Take the board away. Jog the arm so the camera looks down at the mat from about 700 mm, "
-                       "with room to move 50 mm in +x and 60 mm in +y.")
-                if ui.ask("Press Enter when it does (q aborts):") == "q":
+                ui.say("Take the board away and clear the mat. Press Enter when the arm may move over it.")
+                if ui.ask("Press Enter when it may (q aborts):") == "q":
                     raise WizardAborted("aborted before the mat validation")
-                return _run_mat_validator(calibration, cell.arm, cell.camera, operator, tolerance, ui,
-                                          config.vision.method)
+                return _run_mat_validator(calibration, cell.arm, cell.camera, operator, tolerance, ui, config,
+                                          outline, top, cell.reachable, fit_correction=True)
         wizard = CalibrationWizard(ports, ui, cell.initial, args.out, board=cell.board, settings=settings,
                                    evaluate=cell.evaluate, validate_on_mat=on_mat)
         result = wizard.run()
@@ -156,7 +162,7 @@ def run_validate(args: argparse.Namespace, input_fn: Callable[[str], str] | None
         ui.say(f"Aborted ({exc or 'interrupted'}).", style="yellow")
         return 1
     except (ConfigError, CalibrationError, DevicesNotConnectedError, DeviceError, RealCellRefused,
-            MatValidationError, ValidationError) as exc:
+            MatValidationError, ValidationError, LocalCorrectionError, StationUnreachableError) as exc:
         ui.say(f"error: {exc}", style="red")
         return 2
     _write_json(args.json, {"calibration": source, **result.as_dict()})
@@ -173,37 +179,69 @@ def _calibration_to_validate(args: argparse.Namespace, config: CellConfig) -> tu
 
 
 def _validate_on_mat(calibration: CellCalibration, source: str, tolerance_mm: float, ui: ConsoleUI,
-                     config: CellConfig, *, sim: bool, seed: int) -> MatValidation:
-    """The two validations at the mat's crossings: the displacement test and the probe-touch check."""
+                     config: CellConfig, *, sim: bool, seed: int, fit_correction: bool = False) -> MatValidation:
+    """The validations at the mat's crossings, from the job's stations: the displacement test and the
+    probe-touch check (with ``fit_correction``, the local correction fitted and judged by leave-one-out)."""
     with validation_cell(config, sim=sim, seed=seed, operator=TerminalOperator(ui)) as cell:
         if not sim:
-            ui.say("Jog the arm so the camera looks down at the mat from about 700 mm, with room to move "
-                   "50 mm in +x and 60 mm in +y.")
-            if ui.ask("Press Enter when it does (q aborts):") == "q":
+            ui.say("Clear the mat: the arm will visit the job's camera stations over it.")
+            if ui.ask("Press Enter when it may (q aborts):") == "q":
                 raise WizardAborted("aborted before validating")
         ui.say(f"Validating {source} (camera {calibration.camera_serial}).")
-        return _run_mat_validator(calibration, cell.arm, cell.camera, cell.operator, tolerance_mm, ui,
-                                  config.vision.method)
+        return _run_mat_validator(calibration, cell.arm, cell.camera, cell.operator, tolerance_mm, ui, config,
+                                  cell.site.mat_outline_base_mm, cell.site.mat_top_z_mm, cell.reachable,
+                                  fit_correction=fit_correction)
+
+
+def validation_views(calibration: CellCalibration, config: CellConfig, outline_base_mm: NDArray[np.float64],
+                     mat_top_z_mm: float, reachable: Callable[[NDArray[np.float64]], bool],
+                     start_xy_mm: NDArray[np.float64]) -> list[NDArray[np.float64]]:
+    """The flange poses of the job's camera stations for this calibration: the validation looks from where
+    the job will look, so the arm's pose-dependent errors it measures are the job's.
+
+    Raises:
+        ValueError, StationUnreachableError: the stations cannot be planned (as for a job).
+    """
+    intr = calibration.intrinsics
+    fov = FieldOfView.from_intrinsics(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
+    stations = plan_stations(outline_base_mm, fov, config.stations.camera_height_mm, mat_top_z_mm,
+                             calibration.T_flange_camera, border_margin_mm=config.stations.border_margin_mm,
+                             crossing_margin_mm=config.stations.crossing_margin_mm, reachable=reachable,
+                             start_xy_mm=start_xy_mm)
+    return [np.asarray(s.T_base_flange, float) for s in stations]
 
 
 def _run_mat_validator(calibration: CellCalibration, arm: ArmPort, camera: CameraPort, operator: ProbeOperator,
-                       tolerance_mm: float, ui: ConsoleUI, method: str) -> MatValidation:
-    """Both mat checks from where the arm is, with the camera's depth corrected by ``calibration`` as the
+                       tolerance_mm: float, ui: ConsoleUI, config: CellConfig, outline_base_mm: NDArray[np.float64],
+                       mat_top_z_mm: float, reachable: Callable[[NDArray[np.float64]], bool], *,
+                       fit_correction: bool) -> MatValidation:
+    """The mat checks from the job's stations, with the camera's depth corrected by ``calibration`` as the
     job will correct it, and their tables printed.
 
     Raises:
         CalibrationMismatch: the calibration was made for another camera.
-        MatValidationError, ValidationError, WizardAborted, DeviceError: see ``MatValidator.run``.
+        MatValidationError, ValidationError, LocalCorrectionError, WizardAborted, DeviceError: see
+            ``MatValidator.run``.
     """
     check_matches_camera(calibration, camera.serial)
     seen = corrected_camera(camera, calibration.depth_model, calibration.intrinsics)
     ports = ArmCameraPorts(arm, seen, operator, calibration.T_flange_probe)
-    result = MatValidator(ports, calibration, method=method, tolerance_mm=tolerance_mm).run()
+    views = validation_views(calibration, config, np.asarray(outline_base_mm, float), mat_top_z_mm, reachable,
+                             np.asarray(arm.flange_pose(), float)[:2, 3])
+    ui.say(f"Looking from the job's {len(views)} camera stations; a few crossings are touched from each.")
+    result = MatValidator(ports, calibration, method=config.vision.method, tolerance_mm=tolerance_mm,
+                          views=views, fit_correction=fit_correction).run()
     shift = ", ".join(f"{v:+.0f}" for v in result.shift_mm)
     ui.show(displacement_table(result.displacement,
                                f"Displacement test (the paper's Table 3): tool moved ({shift}) mm; a crossing "
                                "seen from the first camera pose moves the opposite way"))
-    ui.say(probe_text(result.probe), style="green" if result.passed else "red")
+    if result.probe_corrected is not None and result.correction is not None:
+        ui.say("as seen: " + probe_text(result.probe))
+        ui.say(correction_text(result.correction))
+        ui.say("corrected, each touch held out: " + probe_text(result.probe_corrected),
+               style="green" if result.passed else "red")
+    else:
+        ui.say(probe_text(result.probe), style="green" if result.passed else "red")
     return result
 
 

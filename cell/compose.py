@@ -29,6 +29,7 @@ from calibration.calibration_file import (
     load_calibration,
 )
 from calibration.procedure import CalibrationProcedure
+from calibration.transforms import apply
 from cell.config import CellConfig, EnvelopeConfig
 from cell.device_kinds import arm_reach, register_real_kinds
 from cell.devices import CellDevices, JobClock, Site, TieInspector
@@ -244,11 +245,14 @@ def wizard_cell(config: CellConfig, *, sim: bool, seed: int, initial_path: Path 
 
 @dataclass
 class ValidationCell:
-    """What the on-mat validation drives: the arm and camera (open) and who touches the crossings."""
+    """What the on-mat validation drives: the arm and camera (open), who touches the crossings, and the
+    site and reach the job's stations are planned from (the validation looks from the job's stations)."""
 
     arm: ArmPort
     camera: CameraPort
     operator: Any
+    site: Site
+    reachable: Callable[[NDArray[np.float64]], bool]
 
 
 def sim_validation_calibration() -> tuple[CellCalibration, str]:
@@ -279,13 +283,17 @@ def validation_cell(config: CellConfig, *, sim: bool, seed: int, operator: Any =
         with tempfile.TemporaryDirectory(prefix="rebar-validate-") as state_dir:
             cell = build_sim_cell(options, Path(state_dir))
             assert cell.arm is not None
+            crossings = cell.world.mat.crossings  # the probe can touch any crossing, blocked for the gun or not
             touch = SimOperator(cell.arm, cell.rig.T_flange_probe, np.random.default_rng(seed + 2000),
-                                tie_points_base_mm=cell.world.tie_points_base)
+                                tie_points_base_mm=apply(cell.world.mat.T_base_mat,
+                                                         np.array([c.tie_point_mm for c in crossings])))
+            envelope = config.envelope or EnvelopeConfig(box_min_mm=SIM_ENVELOPE_MIN_MM, box_max_mm=SIM_ENVELOPE_MAX_MM)
+            site = Site(cell.mat_outline_base_mm(), cell.mat_top_z_mm(), envelope)
             with cell.arm, cell.camera:
-                yield ValidationCell(cell.arm, cell.camera, touch)
+                yield ValidationCell(cell.arm, cell.camera, touch, site, cell.rig.reachable)
         return
     with _real_arm_and_camera(config) as (arm, camera):
-        yield ValidationCell(arm, camera, operator)
+        yield ValidationCell(arm, camera, operator, _site(config, None), arm_reach(config.arm).contains)
 
 
 class RealCellRefused(RuntimeError):

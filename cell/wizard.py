@@ -41,6 +41,7 @@ from calibration.frame_alignment import FrameAlignment, FrameAlignmentError, Tou
 from calibration.gates import REQUIRED_CHECKS, CheckResult, GateLimits, ValidationRecord
 from calibration.hand_eye import HandEyeError, solve_board_pose
 from calibration.intrinsics import IntrinsicsError
+from calibration.local_correction import LocalCorrectionError
 from calibration.procedure import (
     CalibrationOutcome,
     CalibrationProcedure,
@@ -74,13 +75,15 @@ from cell.wizard_report import (
 from cell.wizard_ui import ConsoleUI
 from cell.wizard_validate import MatValidation, MatValidationError
 from drivers.errors import DeviceError
+from motion.stations import StationUnreachableError
 from vision.capture import CameraIntrinsics
 
 STEPS = ("intrinsics", "probe alignment", "hand-eye", "depth", "gun TCP", "board validation", "mat validation")
 STEP_KEYS = tuple(str(i) for i in range(1, len(STEPS) + 1))
 # What a failing step raises: shown to the operator, who may redo the step (or aborts, in --sim).
 STEP_ERRORS = (ProcedureError, IntrinsicsError, HandEyeError, FrameAlignmentError, ValidationError, BoardNotFound,
-               DepthCalibrationError, TcpCalibrationError, MatValidationError, DeviceError)
+               DepthCalibrationError, TcpCalibrationError, MatValidationError, LocalCorrectionError,
+               StationUnreachableError, DeviceError)
 FLAGGED = (TouchesFlagged, TcpTouchFlagged)
 MatValidate = Callable[[CellCalibration], MatValidation]
 """Runs the mat validation for a calibration (the board taken away, the arm over the mat)."""
@@ -105,7 +108,7 @@ class WizardSettings:
     depth_range_mm: tuple[float, float] = (520.0, 1060.0)
     gun_tilt_deg: float = 35.0
     gun_directions: int = 12
-    probe_anchors: int = 0
+    probe_anchors: int = 3
     limits: GateLimits = field(default_factory=GateLimits)
 
 
@@ -442,16 +445,23 @@ class CalibrationWizard:
         if self.mat is not None:
             metrics["validation_mat"] = self.mat.as_dict()
         metrics["checks"] = [c.to_json() for c in record.checks]
-        calibration = replace(outcome.calibration, validation=record, metrics=metrics)
+        local = None if self.mat is None or self.mat.correction is None else self.mat.correction.correction
+        calibration = replace(outcome.calibration, validation=record, metrics=metrics, local_correction=local)
         return CalibrationOutcome(calibration, metrics), record
 
 
 def mat_checks(mat: MatValidation, limits: GateLimits) -> list[CheckResult]:
-    """The mat validation's gates: the probe check at the crossings (the chain that ties), and the
-    displacement test as a sanity check (a limit well above its noise; it cannot see an offset)."""
-    return [CheckResult("mat.probe_max_mm", mat.probe.max_mm, mat.probe.tolerance_mm, "mm"),
-            CheckResult("mat.displacement_max_mm", mat.displacement.max_inaccuracy_mm, limits.mat_displacement_max_mm,
-                        "mm")]
+    """The mat validation's gates: the probe check at the crossings from the job's stations (the chain
+    that ties; with a fitted correction, its leave-one-out errors), the correction's size (a large one
+    means a step above went wrong), and the displacement test as a sanity check (a limit well above its
+    noise; it cannot see an offset)."""
+    checks = [CheckResult("mat.probe_max_mm", mat.decisive.max_mm, mat.decisive.tolerance_mm, "mm"),
+              CheckResult("mat.displacement_max_mm", mat.displacement.max_inaccuracy_mm,
+                          limits.mat_displacement_max_mm, "mm")]
+    if mat.correction is not None:
+        checks.append(CheckResult("mat.correction_mm", mat.correction.correction.magnitude_mm,
+                                  limits.mat_correction_max_mm, "mm"))
+    return checks
 
 
 def _complete(record: ValidationRecord) -> bool:

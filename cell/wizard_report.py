@@ -14,6 +14,7 @@ from calibration.depth_model import DepthFit
 from calibration.frame_alignment import FrameAlignment, TouchesFlagged
 from calibration.hand_eye import HandEyeResult
 from calibration.intrinsics import IntrinsicsResult
+from calibration.local_correction import CorrectionFit
 from calibration.tool_tcp import TcpFit, TcpTouchFlagged
 from calibration.transforms import Matrix4, rotation_angle_deg
 from calibration.validation import DisplacementReport, ProbeCheck
@@ -86,6 +87,16 @@ def gun_tcp_text(fit: TcpFit, T_flange_gun_drawing: Matrix4) -> str:
             f"{fit.residuals_mm.size} touches, tool axes spread {fit.tilt_spread_deg:.0f}°\n"
             f"leave-one-out residual per touch (mm; limit {fit.flags.limit_mm:.2f}): "
             + _residual_list(fit.loo_residuals_mm, fit.flags.flagged))
+
+
+def correction_text(fit: CorrectionFit) -> str:
+    """The local correction of the vision's points and how it was chosen."""
+    c = fit.correction
+    kind = "constant" if c.is_constant else "affine over the mat"
+    affine = "" if fit.affine_loo_rms_mm is None else f", affine {fit.affine_loo_rms_mm:.2f}"
+    return (f"local correction ({kind}, {c.touches} touches): {np.round(c.offset_mm, 2).tolist()} mm "
+            f"({c.magnitude_mm:.2f} mm) added to the vision's points; leave-one-out RMS constant "
+            f"{fit.constant_loo_rms_mm:.2f}{affine} mm")
 
 
 def flagged_text(exc: TouchesFlagged | TcpTouchFlagged) -> str:

@@ -1,19 +1,26 @@
-"""``rebar-cell validate``'s two checks on the MAT, through the device ports and a calibration.
+"""``rebar-cell validate``'s checks on the MAT (and the wizard's last step), through the device ports.
 
-1. The paper's displacement test: from the view pose, detect the crossings; move the tool by the
+1. The paper's displacement test: from the first view pose, detect the crossings; move the tool by the
    commanded shift (+50 mm x, +60 mm y), detect again; at 8 crossings spread over the view, compare
    the displacement the vision measures with the commanded one (both measurements expressed through
    the FIRST camera pose, as if the camera stayed and the mat moved, so the measured displacement is
    minus the tool's). It cannot see a constant offset: both measurements shift alike.
-2. The probe check: at ≥ 9 crossings spread over the view, the vision's tie point (in base, through
-   the calibration) against the point the operator touches with the probe in freedrive.
+2. The probe check: from each view pose (the job's camera stations, so the arm's pose-dependent errors
+   are the job's), a few crossings spread over the view; the vision's tie point (in base, through the
+   calibration) against the point the operator touches with the probe in freedrive, at ≥ 9 crossings in
+   all.
+3. With ``fit_correction`` (the wizard), the local correction of the vision's points is fitted from
+   those touches (``calibration.local_correction``) and the probe check is judged on its leave-one-out
+   errors (each touch against a correction made without it); otherwise the calibration's own
+   correction is applied, as the job applies it.
 
-The calibration's intrinsics replace the camera's own (as the runner does). Frames: base, flange,
-OpenCV camera; mm.
+The calibration's intrinsics replace the camera's own (as the runner does); the camera given is expected
+to deliver corrected depth (``drivers.depth_correction``). Frames: base, flange, OpenCV camera; mm.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -22,7 +29,8 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
 from calibration.calibration_file import CellCalibration
-from calibration.transforms import apply
+from calibration.local_correction import CorrectionFit, fit_local_correction
+from calibration.transforms import Matrix4, apply
 from calibration.validation import DisplacementReport, ProbeCheck, displacement_test, probe_check
 from cell.wizard_ports import ArmCameraPorts, TouchRequest
 from vision import detect_capture
@@ -46,22 +54,42 @@ class MatView:
 
 @dataclass(frozen=True)
 class MatValidation:
-    """Both checks' results, and which crossings (pixel positions in the first view) were used."""
+    """The checks' results and which crossings were used.
+
+    ``probe``: the vision − probe check at the touches as the vision saw them (with the calibration's own
+    correction applied, when not fitting one); ``correction``: the local correction fitted from them
+    (None when not fitting), whose leave-one-out errors are judged in ``probe_corrected``.
+    ``displacement_uv`` and ``probe_uv`` are the pixels used (the probe's in their own views), ``views``
+    how many view poses the touches came from.
+    """
 
     displacement: DisplacementReport
     probe: ProbeCheck
     shift_mm: tuple[float, float, float]
     displacement_uv: NDArray[np.float64]
     probe_uv: NDArray[np.float64]
+    correction: CorrectionFit | None = None
+    probe_corrected: ProbeCheck | None = None
+    views: int = 1
+
+    @property
+    def decisive(self) -> ProbeCheck:
+        """The check that decides: the corrected leave-one-out one when a correction was fitted."""
+        return self.probe_corrected if self.probe_corrected is not None else self.probe
 
     @property
     def passed(self) -> bool:
-        return self.probe.passed
+        return self.decisive.passed
 
     def as_dict(self) -> dict[str, Any]:
-        return {"displacement": {**self.displacement.as_dict(), "shift_mm": list(self.shift_mm)},
-                "probe": {**self.probe.as_dict(), "errors_mm": self.probe.errors_mm.tolist()},
-                "passed": self.passed}
+        out: dict[str, Any] = {"displacement": {**self.displacement.as_dict(), "shift_mm": list(self.shift_mm)},
+                               "probe": {**self.probe.as_dict(), "errors_mm": self.probe.errors_mm.tolist()},
+                               "views": self.views, "passed": self.passed}
+        if self.probe_corrected is not None and self.correction is not None:
+            out["probe_corrected"] = {**self.probe_corrected.as_dict(),
+                                      "errors_mm": self.probe_corrected.errors_mm.tolist()}
+            out["correction"] = self.correction.as_dict()
+        return out
 
 
 def spread_indices(uv: NDArray[np.float64], n: int) -> list[int]:
@@ -77,8 +105,11 @@ def spread_indices(uv: NDArray[np.float64], n: int) -> list[int]:
 
 
 class MatValidator:
-    """Runs the two checks with ``ports`` (arm, camera, operator) and ``calibration``.
+    """Runs the checks with ``ports`` (arm, camera, operator) and ``calibration``.
 
+    ``views``: the flange poses to look from (the job's stations; None: from where the arm is now, with
+    ``probe_points`` touches); ``touches_per_view``: crossings touched from each, at least ``probe_points``
+    in all. ``fit_correction``: fit the local correction (the wizard) rather than apply the calibration's.
     ``edge_margin_px``: crossings this close to the image border are not used (their bars leave the
     view). ``match_mm``: how close the same crossing must come in base across the move.
     """
@@ -86,7 +117,8 @@ class MatValidator:
     def __init__(self, ports: ArmCameraPorts, calibration: CellCalibration, *, method: str = "default",
                  tolerance_mm: float = 2.0, shift_mm: tuple[float, float, float] = (50.0, 60.0, 0.0),
                  displacement_points: int = 8, probe_points: int = 9, edge_margin_px: float = 60.0,
-                 match_mm: float = 15.0) -> None:
+                 match_mm: float = 15.0, views: Sequence[Matrix4] | None = None, touches_per_view: int = 3,
+                 fit_correction: bool = False) -> None:
         self.ports = ports
         self.calibration = calibration
         self.method = method
@@ -96,6 +128,9 @@ class MatValidator:
         self.probe_points = probe_points
         self.edge_margin_px = edge_margin_px
         self.match_mm = match_mm
+        self.views = None if views is None else [np.asarray(v, float) for v in views]
+        self.touches_per_view = touches_per_view
+        self.fit_correction = fit_correction
 
     def _look(self) -> MatView:
         raw: Capture = self.ports.camera.capture()
@@ -111,43 +146,76 @@ class MatValidator:
         return ((view.uv[:, 0] >= m) & (view.uv[:, 0] <= view.width - 1 - m)
                 & (view.uv[:, 1] >= m) & (view.uv[:, 1] <= view.height - 1 - m))
 
+    def _vision_base(self, view: MatView) -> NDArray[np.float64]:
+        """The view's tie points in base as the job would aim at them (the calibration's correction applied
+        unless one is being fitted)."""
+        raw = apply(view.T_base_flange @ self.calibration.T_flange_camera, view.xyz_camera_mm)
+        return raw if self.fit_correction else self.calibration.correct_tie_points(raw)
+
     def run(self) -> MatValidation:
-        """Both checks from where the arm is now (the view pose); the arm ends back there.
+        """The checks from the view poses (or from where the arm is now); the arm ends at the first view.
 
         Raises:
             MatValidationError: too few crossings seen or matched.
             ValidationError: the probe check got too few points.
+            LocalCorrectionError: too few touches to fit the correction.
             WizardAborted: the operator aborted a touch.
             DeviceError: a device failed.
         """
-        X = self.calibration.T_flange_camera
-        T0 = self.ports.flange_pose().copy()
+        views = self.views if self.views else [self.ports.flange_pose().copy()]
+        per_view = self.probe_points if len(views) == 1 else max(self.touches_per_view,
+                                                                  -(-self.probe_points // len(views)))
+        T0 = views[0]
+        self.ports.move_flange(T0)
         first = self._look()
+        X = self.calibration.T_flange_camera
         T_base_cam0 = first.T_base_flange @ X
-        base0 = apply(T_base_cam0, first.xyz_camera_mm)
         shifted = T0.copy()
         shifted[:3, 3] += np.asarray(self.shift_mm, float)
         self.ports.move_flange(shifted)
         second = self._look()
         self.ports.move_flange(T0)
-        displacement, disp_uv = self._displacement(first, second, base0, T_base_cam0)
+        displacement, disp_uv = self._displacement(first, second, apply(T_base_cam0, first.xyz_camera_mm),
+                                                   T_base_cam0)
 
-        inside = np.flatnonzero(self._inside(first))
-        if len(inside) < self.probe_points:
-            raise MatValidationError(f"only {len(inside)} crossings well inside the view; the probe check needs "
+        plan: list[tuple[Matrix4, MatView, NDArray[np.intp]]] = []
+        for k, pose in enumerate(views):
+            view = first if k == 0 else self._look_from(pose)
+            inside = np.flatnonzero(self._inside(view))
+            picks = inside[spread_indices(view.uv[inside], per_view)]
+            plan.append((pose, view, picks))
+        total = sum(len(p) for _, _, p in plan)
+        if total < self.probe_points:
+            raise MatValidationError(f"only {total} crossings well inside the views; the probe check needs "
                                      f"{self.probe_points}")
-        picks = inside[spread_indices(first.uv[inside], self.probe_points)]
-        self.ports.start_series(len(picks))
-        probe = []
-        for k, i in enumerate(picks, start=1):
-            u, v = first.uv[i]
-            where = ", ".join(f"{c:.0f}" for c in base0[i])
-            probe.append(self.ports.touch(TouchRequest(
-                f"the tie point of the crossing at about ({where}) mm", base0[i], image_uv=(float(u), float(v)),
-                index=k, total=len(picks))))
+        self.ports.start_series(total)
+        vision, probe, uvs = [], [], []
+        k = 0
+        for pose, view, picks in plan:
+            self.ports.move_flange(pose)
+            base = self._vision_base(view)
+            for i in picks:
+                k += 1
+                u, v = view.uv[i]
+                where = ", ".join(f"{c:.0f}" for c in base[i])
+                probe.append(self.ports.touch(TouchRequest(
+                    f"the tie point of the crossing at about ({where}) mm", base[i], image_uv=(float(u), float(v)),
+                    index=k, total=total)))
+                vision.append(base[i])
+                uvs.append(view.uv[i])
+            self.ports.move_flange(pose)
         self.ports.move_flange(T0)
-        check = probe_check(base0[picks], np.array(probe), tolerance_mm=self.tolerance_mm)
-        return MatValidation(displacement, check, self.shift_mm, disp_uv, first.uv[picks])
+        vision_a, probe_a = np.array(vision), np.array(probe)
+        check = probe_check(vision_a, probe_a, tolerance_mm=self.tolerance_mm)
+        fit = corrected = None
+        if self.fit_correction:
+            fit = fit_local_correction(vision_a, probe_a)
+            corrected = probe_check(probe_a + fit.loo_errors_mm, probe_a, tolerance_mm=self.tolerance_mm)
+        return MatValidation(displacement, check, self.shift_mm, disp_uv, np.array(uvs), fit, corrected, len(views))
+
+    def _look_from(self, pose: Matrix4) -> MatView:
+        self.ports.move_flange(pose)
+        return self._look()
 
     def _displacement(self, first: MatView, second: MatView, base0: NDArray[np.float64],
                       T_base_cam0: NDArray[np.float64]) -> tuple[DisplacementReport, NDArray[np.float64]]:
