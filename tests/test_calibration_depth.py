@@ -136,7 +136,7 @@ def _board_view(T_camera_board: np.ndarray) -> BoardObservation:
     pts = board.corner_points()
     rvec, _ = cv2.Rodrigues(T_camera_board[:3, :3])
     px, _ = cv2.projectPoints(pts, rvec, T_camera_board[:3, 3], INTR.K, INTR.dist_coeffs)
-    return BoardObservation(pts, px.reshape(-1, 2))
+    return BoardObservation(pts, np.asarray(px, dtype=np.float64).reshape(-1, 2))
 
 
 def test_board_samples_reference_the_plane_and_a_bowed_surface() -> None:
