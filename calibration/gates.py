@@ -29,6 +29,7 @@ REQUIRED_CHECKS: tuple[str, ...] = (
     "intrinsics.rms_px",
     "frame_alignment.flagged_touches",
     "hand_eye.reprojection_rms_px",
+    "depth.cv_rms_mm",
     "depth.view_bias_max_mm",
     "gun_tcp.flagged_touches",
     "gun_tcp.std_max_mm",
@@ -46,8 +47,11 @@ class GateLimits:
 
     ``intrinsics_rms_px``: a reprojection RMS above it means bad corners or a wrong lens model.
     ``hand_eye_reprojection_rms_px``: the joint refinement's RMS; above it, arm poses, intrinsics and
-    views disagree. ``depth_view_bias_max_mm``: the largest mean residual of one board view after the
-    depth correction. ``gun_tcp_std_max_mm``: the gun TCP's largest 1σ component from its fit.
+    views disagree. ``depth_cv_rms_mm``: the depth correction's held-out error (each board view's
+    patches against a model fitted without that view: what an unseen view shows).
+    ``depth_view_bias_max_mm``: the largest mean residual of one board view after the correction (a gross
+    check: a tilted view carries a registration effect of its own, and the range's ends are looser).
+    ``gun_tcp_std_max_mm``: the gun TCP's largest 1σ component from its fit.
     ``board_probe_max_mm``, ``board_depth_probe_max_mm``: the largest vision-vs-probe error at the board's
     hold-out corners, through PnP and through the corrected depth. ``mat_probe_max_mm``: the same at the
     mat's crossings, through the cell's vision (the check that matters most). ``mat_displacement_max_mm``:
@@ -59,7 +63,8 @@ class GateLimits:
 
     intrinsics_rms_px: float = 0.3
     hand_eye_reprojection_rms_px: float = 0.5
-    depth_view_bias_max_mm: float = 0.5
+    depth_cv_rms_mm: float = 0.75
+    depth_view_bias_max_mm: float = 1.5
     gun_tcp_std_max_mm: float = 0.25
     board_probe_max_mm: float = 2.0
     board_depth_probe_max_mm: float = 2.0

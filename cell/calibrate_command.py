@@ -45,6 +45,7 @@ from drivers.depth_correction import corrected_camera
 from drivers.errors import DeviceError, DevicesNotConnectedError
 from drivers.ports import ArmPort, CameraPort
 from motion.stations import FieldOfView, StationUnreachableError, plan_stations
+from vision.clearance import ClearanceParams
 
 
 def add_calibrate_parser(sub: Any) -> argparse.ArgumentParser:
@@ -229,8 +230,9 @@ def _run_mat_validator(calibration: CellCalibration, arm: ArmPort, camera: Camer
     views = validation_views(calibration, config, np.asarray(outline_base_mm, float), mat_top_z_mm, reachable,
                              np.asarray(arm.flange_pose(), float)[:2, 3])
     ui.say(f"Looking from the job's {len(views)} camera stations; a few crossings are touched from each.")
+    clearance = ClearanceParams(radius_mm=config.gun.clearance_radius_mm, max_height_mm=config.gun.clearance_height_mm)
     result = MatValidator(ports, calibration, method=config.vision.method, tolerance_mm=tolerance_mm,
-                          views=views, fit_correction=fit_correction).run()
+                          views=views, fit_correction=fit_correction, clearance=clearance).run()
     shift = ", ".join(f"{v:+.0f}" for v in result.shift_mm)
     ui.show(displacement_table(result.displacement,
                                f"Displacement test (the paper's Table 3): tool moved ({shift}) mm; a crossing "

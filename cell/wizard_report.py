@@ -10,7 +10,7 @@ import numpy as np
 from rich.table import Table
 
 from calibration.coverage import Coverage
-from calibration.depth_model import DepthFit
+from calibration.depth_fit import DepthFit
 from calibration.frame_alignment import FrameAlignment, TouchesFlagged
 from calibration.hand_eye import HandEyeResult
 from calibration.intrinsics import IntrinsicsResult

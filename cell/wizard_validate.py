@@ -35,6 +35,7 @@ from calibration.validation import DisplacementReport, ProbeCheck, displacement_
 from cell.wizard_ports import ArmCameraPorts, TouchRequest
 from vision import detect_capture
 from vision.capture import Capture
+from vision.clearance import ClearanceParams, check_clearance
 
 
 class MatValidationError(RuntimeError):
@@ -43,13 +44,15 @@ class MatValidationError(RuntimeError):
 
 @dataclass(frozen=True)
 class MatView:
-    """One detection: flange pose (reported), tie points in the camera frame (N, 3) and pixels (N, 2)."""
+    """One detection: flange pose (reported), tie points in the camera frame (N, 3) and pixels (N, 2), and
+    which crossings the gun has room for (N,; all True without a clearance check)."""
 
     T_base_flange: NDArray[np.float64]
     xyz_camera_mm: NDArray[np.float64]
     uv: NDArray[np.float64]
     width: int
     height: int
+    clear: NDArray[np.bool_] | None = None
 
 
 @dataclass(frozen=True)
@@ -111,14 +114,19 @@ class MatValidator:
     ``probe_points`` touches); ``touches_per_view``: crossings touched from each, at least ``probe_points``
     in all. ``fit_correction``: fit the local correction (the wizard) rather than apply the calibration's.
     ``edge_margin_px``: crossings this close to the image border are not used (their bars leave the
-    view). ``match_mm``: how close the same crossing must come in base across the move.
+    view); from station views, ``station_margin_px``: the job only ties what a station sees well inside
+    its view (its crossing margin, ~100 mm on the mat), so the touches are taken there too.
+    ``match_mm``: how close the same crossing must come in base across the move. ``clearance``: touch
+    only crossings the job would tie (the gun has room; clutter beside a crossing also disturbs what the
+    vision places there), with the job's own clearance check.
     """
 
     def __init__(self, ports: ArmCameraPorts, calibration: CellCalibration, *, method: str = "default",
                  tolerance_mm: float = 2.0, shift_mm: tuple[float, float, float] = (50.0, 60.0, 0.0),
                  displacement_points: int = 8, probe_points: int = 9, edge_margin_px: float = 60.0,
                  match_mm: float = 15.0, views: Sequence[Matrix4] | None = None, touches_per_view: int = 3,
-                 fit_correction: bool = False) -> None:
+                 fit_correction: bool = False, station_margin_px: float = 150.0,
+                 clearance: ClearanceParams | None = None) -> None:
         self.ports = ports
         self.calibration = calibration
         self.method = method
@@ -131,6 +139,8 @@ class MatValidator:
         self.views = None if views is None else [np.asarray(v, float) for v in views]
         self.touches_per_view = touches_per_view
         self.fit_correction = fit_correction
+        self.station_margin_px = station_margin_px
+        self.clearance = clearance
 
     def _look(self) -> MatView:
         raw: Capture = self.ports.camera.capture()
@@ -139,10 +149,13 @@ class MatValidator:
         detection = detect_capture(capture, self.method)
         xyz = np.array([c.xyz_camera_mm for c in detection.crossings], float).reshape(-1, 3)
         uv = np.array([[c.u, c.v] for c in detection.crossings], float).reshape(-1, 2)
-        return MatView(T_base_flange, xyz, uv, capture.intrinsics.width, capture.intrinsics.height)
+        clear = None if self.clearance is None else np.array(
+            [check_clearance(capture.depth, capture.intrinsics, c, self.clearance).clear for c in detection.crossings],
+            dtype=bool).reshape(-1)
+        return MatView(T_base_flange, xyz, uv, capture.intrinsics.width, capture.intrinsics.height, clear)
 
-    def _inside(self, view: MatView) -> NDArray[np.bool_]:
-        m = self.edge_margin_px
+    def _inside(self, view: MatView, margin_px: float | None = None) -> NDArray[np.bool_]:
+        m = self.edge_margin_px if margin_px is None else margin_px
         return ((view.uv[:, 0] >= m) & (view.uv[:, 0] <= view.width - 1 - m)
                 & (view.uv[:, 1] >= m) & (view.uv[:, 1] <= view.height - 1 - m))
 
@@ -181,7 +194,10 @@ class MatValidator:
         plan: list[tuple[Matrix4, MatView, NDArray[np.intp]]] = []
         for k, pose in enumerate(views):
             view = first if k == 0 else self._look_from(pose)
-            inside = np.flatnonzero(self._inside(view))
+            ok = self._inside(view, self.station_margin_px if self.views else None)
+            if view.clear is not None:
+                ok &= view.clear
+            inside = np.flatnonzero(ok)
             picks = inside[spread_indices(view.uv[inside], per_view)]
             plan.append((pose, view, picks))
         total = sum(len(p) for _, _, p in plan)

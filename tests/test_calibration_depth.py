@@ -9,15 +9,8 @@ import numpy as np
 import pytest
 
 from calibration.board import BoardObservation, BoardSpec
-from calibration.depth_model import (
-    BoardSurface,
-    DepthCalibrationError,
-    DepthModel,
-    DepthSamples,
-    board_plane_samples,
-    fit_depth_model,
-    normalised_pixel_grid,
-)
+from calibration.depth_fit import BoardSurface, DepthSamples, board_plane_samples, fit_depth_model
+from calibration.depth_model import DepthCalibrationError, DepthModel, normalised_pixel_grid
 from calibration.depth_points import points_from_depth
 from calibration.transforms import apply, make_transform, rot_x
 from drivers.depth_correction import DepthCorrectedCamera, corrected_camera

@@ -1,12 +1,16 @@
 """The calibration wizard and `validate`, end to end against the simulated cell THROUGH the device ports:
-the sim arm and sim camera (chessboard or mat scene), and the sim operator hand-guiding the probe in
-teach mode. The cell starts from the deliberately perturbed calibration; results are scored vs truth."""
+the sim arm and sim camera (chessboard or mat scene), and the sim operator hand-guiding the probe and the
+gun in teach mode. The cell starts from factory intrinsics and the drawings; results are scored vs truth.
+
+One realistic world (``[sim] error_seed = 1``: ToF depth errors, arm kinematic error, tools off their
+drawings, a real print) carries the issue's targets; the ideal world carries the interactive paths."""
 
 from __future__ import annotations
 
 import argparse
 import io
 import json
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -14,9 +18,12 @@ import numpy as np
 import pytest
 from rich.console import Console
 
-from calibration.calibration_file import check_matches_camera, load_calibration, save_calibration
+from calibration.calibration_file import check_matches_camera, load_calibration, previous_versions, save_calibration
+from calibration.gates import REQUIRED_CHECKS, GateLimits, check_validated
+from calibration.transforms import make_transform
 from cell.calibrate_command import add_calibrate_parser, add_validate_parser
 from cell.summary import JobSummary
+from cell.wizard import WizardSettings
 from cell.wizard_ports import ArmCameraPorts, TouchRequest, WizardAborted
 from cell.wizard_ui import scripted_input
 from drivers.errors import ProtectiveStopError
@@ -29,10 +36,10 @@ from mocks.sim_operator import SimOperator
 from motion.poses import tool_down_pose
 
 IDEAL_WORLD = str(Path(__file__).with_name("ideal_world.toml"))
-"""The wizard's figures here are those of a world without systematic errors."""
+"""The interactive paths run in a world without systematic errors."""
 SIM = ("--sim", "--config", IDEAL_WORLD)
 
-Calibrated = tuple[Path, dict[str, Any], str]  # the saved file, its --json metrics, the printed text
+Calibrated = tuple[Path, dict[str, Any], str, bytes]  # the saved file, its --json metrics, the text, the old file
 
 
 def _parse(*argv: str) -> argparse.Namespace:
@@ -58,90 +65,140 @@ def _run(*argv: str, answers: list[str] | None = None) -> tuple[int, str, list[s
     return code, out.getvalue(), remaining
 
 
+def _run_answering(*argv: str, replies: list[tuple[str, str]]) -> tuple[int, str, list[tuple[str, str]]]:
+    """Run interactively, answering each prompt by what it asks: the first pending (text, answer) pair
+    whose text is in the prompt answers it; a touch's "Press Enter" and "Enter: next step" get Enter."""
+    out = io.StringIO()
+    pending = list(replies)
+
+    def answer(_prompt: str) -> str:
+        shown = " ".join(out.getvalue().rstrip().splitlines()[-2:])
+        for k, (text, reply) in enumerate(pending):
+            if text in shown:
+                del pending[k]
+                return reply
+        if "Press Enter when the tip rests on it" in shown or "Enter: next step" in shown:
+            return ""
+        raise EOFError(f"no answer for {shown!r}")
+
+    args = _parse(*argv)
+    code = args.handler(args, input_fn=answer, console=Console(file=out, width=200))
+    return code, out.getvalue(), pending
+
+
 @pytest.fixture(scope="module")
-def calibrated(tmp_path_factory: pytest.TempPathFactory) -> Calibrated:
-    """`rebar-cell calibrate --sim --out F --json M`, non-interactive."""
+def realistic(tmp_path_factory: pytest.TempPathFactory) -> Calibrated:
+    """`rebar-cell calibrate --sim --config C --out F --json M` in a realistic world, over an older file."""
     d = tmp_path_factory.mktemp("calibrate")
-    code, text, _ = _run("calibrate", *SIM, "--out", str(d / "cal.json"), "--json", str(d / "metrics.json"))
+    config = d / "world.toml"
+    config.write_text("[sim]\nerrors = 'realistic'\nerror_seed = 1\n")
+    out = d / "cal.json"
+    save_calibration(out, perturbed_calibration(SimRig()))
+    old = out.read_bytes()
+    code, text, _ = _run("calibrate", "--sim", "--config", str(config), "--out", str(out), "--json",
+                         str(d / "metrics.json"))
     assert code == 0, text
-    return d / "cal.json", json.loads((d / "metrics.json").read_text()), text
+    return out, json.loads((d / "metrics.json").read_text()), text, old
 
 
-def test_sim_calibrate_json_meets_targets(calibrated: Calibrated) -> None:
-    path, m, text = calibrated
-    assert m["intrinsics"]["rms_px"] <= 0.1
-    assert m["hand_eye"]["translation_error_mm"] <= 0.5
-    assert m["hand_eye"]["rotation_error_deg"] <= 0.05
-    assert m["frame_alignment"]["error_mm"] <= 0.3
-    probe = m["validation"]["probe"]
-    assert probe["points"] >= 9 and probe["max_mm"] <= 1.5 and probe["rms_mm"] > 0
-    rows = m["validation"]["displacement"]["rows"]
-    assert len(rows) == 8 and all(r["inaccuracy_mm"] < 0.5 for r in rows)  # at 8 crossings of the mat
-    board = m["validation_board"]
-    assert board["probe"]["max_mm"] <= 1.5 and all(r["inaccuracy_mm"] < 0.2 for r in board["displacement"]["rows"])
+def test_realistic_world_calibration_meets_the_targets(realistic: Calibrated) -> None:
+    path, m, text, _ = realistic
+    assert abs(m["depth"]["offset_error_mm"]) <= 0.5 and abs(m["depth"]["scale_error_pct"]) <= 0.1
+    assert m["gun_tcp"]["error_mm"] <= 0.5 and m["gun_tcp"]["measured"] is True
+    assert m["intrinsics"]["rms_px"] <= 0.3 and abs(m["intrinsics"]["fx_error_pct"]) < 0.1
+    mat = m["validation"]
+    assert mat["views"] == 6 and mat["probe"]["points"] >= 9 and mat["probe_corrected"]["max_mm"] <= 2.0
+    assert len(mat["displacement"]["rows"]) == 8 and mat["passed"] is True
+    assert m["validation_board"]["probe_depth"]["max_mm"] <= 2.0  # the depth path at the board's hold-outs
     assert m["saved"] == str(path) and m["passed"] is True
-    # The live figures were shown: coverage grid, per-touch leave-one-out residuals, the Table 3 note.
-    assert "coverage" in text and "leave-one-out RMS" in text and "cannot see" in text
-    # The starting point was really off: the wizard moved the hand-eye by about the perturbation (3 mm, 1°).
-    assert "changed by 3.0" in text or "changed by 2.9" in text
+    assert {c["name"] for c in m["checks"]} >= set(REQUIRED_CHECKS) and all(c["passed"] for c in m["checks"])
+    # The live figures were shown: coverage, per-touch residuals, the depth model, the gun, the mat.
+    for shown in ("coverage", "leave-one-out residual per touch", "depth model", "gun TCP", "local correction",
+                  "cannot see", "All checks passed"):
+        assert shown in text
 
 
-def test_saved_file_is_a_usable_calibration(calibrated: Calibrated) -> None:
-    cal = load_calibration(calibrated[0])
-    rig = SimRig()
-    check_matches_camera(cal, rig.camera_serial)
-    assert abs(cal.intrinsics.fx - rig.intrinsics.fx) / rig.intrinsics.fx < 1e-3
-    assert np.linalg.norm(cal.T_flange_camera[:3, 3] - rig.T_flange_camera[:3, 3]) < 0.5
-    assert calibrated[1]["hand_eye"]["translation_error_mm"] <= 0.5  # scored in the --json metrics
-    assert "translation_error_mm" not in cal.metrics["hand_eye"]  # the file holds no simulator truth
+def test_the_saved_file_records_what_was_validated_and_keeps_the_old_one(realistic: Calibrated) -> None:
+    path, _, _, old = realistic
+    cal = load_calibration(path)
+    check_matches_camera(cal, SimRig().camera_serial)
+    check_validated(cal)
+    assert cal.depth_model is not None and cal.local_correction is not None and cal.validation is not None
+    assert datetime.now(UTC) - cal.validation.validated_utc < timedelta(hours=1)
+    assert {c.name for c in cal.validation.checks} >= set(REQUIRED_CHECKS)
+    assert all(c.figure <= c.limit for c in cal.validation.checks)
+    assert "translation_error_mm" not in cal.metrics["hand_eye"] and "error_mm" not in cal.metrics["gun_tcp"]
+    assert [p.read_bytes() for p in previous_versions(path)] == [old]  # the file it replaced, kept
+    assert not np.allclose(cal.T_flange_gun, SimRig().T_flange_gun_drawing)  # the gun was measured
 
 
-def test_validate_sim_fails_with_perturbed_and_passes_with_calibrated(
-        calibrated: Calibrated, tmp_path: Path) -> None:
-    code, text, _ = _run("validate", *SIM, "--json", str(tmp_path / "before.json"))
-    before = json.loads((tmp_path / "before.json").read_text())
-    assert code == 1 and not before["passed"]
-    assert before["probe"]["max_mm"] > 2.0 and before["probe"]["points"] >= 9
-    assert "FAIL" in text and "cannot see" in text
-
-    after_json = tmp_path / "after.json"
-    code, text, _ = _run("validate", *SIM, "--calibration", str(calibrated[0]), "--json", str(after_json))
+def test_validate_applies_the_files_corrections(realistic: Calibrated, tmp_path: Path) -> None:
+    config = realistic[0].parent / "world.toml"
+    code, text, _ = _run("validate", "--sim", "--config", str(config), "--calibration", str(realistic[0]),
+                         "--json", str(tmp_path / "after.json"))
     after = json.loads((tmp_path / "after.json").read_text())
     assert code == 0 and after["passed"], text
-    probe = after["probe"]
-    assert probe["points"] >= 9 and probe["max_mm"] <= 1.5
-    assert {"rms_mm", "p95_mm", "max_mm", "xy_rms_mm", "xy_max_mm", "z_rms_mm", "z_max_mm"} <= probe.keys()
-    rows = after["displacement"]["rows"]
-    assert len(rows) == 8 and after["displacement"]["shift_mm"] == [50.0, 60.0, 0.0]
-    assert all(r["commanded_mm"] == pytest.approx(np.hypot(50, 60)) for r in rows)
-    # The displacement test is blind to the perturbed calibration's constant offset: both pass it alike.
-    assert max(r["inaccuracy_mm"] for r in rows) < 0.5
-    assert max(r["inaccuracy_mm"] for r in before["displacement"]["rows"]) < 1.5
+    assert after["views"] == 6 and after["probe"]["max_mm"] <= 2.0 and "probe_corrected" not in after
+    code, text, _ = _run("validate", "--sim", "--config", str(config), "--json", str(tmp_path / "before.json"))
+    before = json.loads((tmp_path / "before.json").read_text())
+    assert code == 1 and not before["passed"] and before["probe"]["max_mm"] > 2.0 and "FAIL" in text
 
 
-def test_validate_tolerance_sets_the_verdict(calibrated: Calibrated, tmp_path: Path) -> None:
-    code, text, _ = _run("validate", *SIM, "--calibration", str(calibrated[0]), "--tolerance-mm", "0.05")
-    assert code == 1 and "FAIL against 0.05 mm" in text
+def test_a_failed_check_saves_nothing_and_exits_1(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import cell.calibrate_command as command
 
-
-def test_interactive_wizard_with_scripted_input_redoes_a_step_and_saves(tmp_path: Path) -> None:
+    strict = GateLimits(mat_probe_max_mm=0.05)
+    monkeypatch.setattr(command, "WizardSettings", lambda **kw: WizardSettings(limits=strict, **kw))
     out = tmp_path / "cal.json"
-    answers = ["x", ""]                 # after intrinsics: a wrong key is refused, then Enter goes on
-    answers += [""] * 25 + [""]         # 25 probe touches (Enter each), then on to hand-eye
-    answers += [""]                     # after hand-eye
-    answers += [""] * 9 + [""]          # 9 hold-out touches, then on to saving
-    answers += ["2"] + [""] * 25 + [""]  # at the save prompt: redo the probe alignment, then go on
-    answers += [""] * 9 + [""]          # the validation it invalidated runs again
-    answers += ["s"]
-    code, text, left = _run("calibrate", *SIM, "--interactive", "--out", str(out), answers=answers)
+    save_calibration(out, perturbed_calibration(SimRig()))
+    before = out.read_bytes()
+    code, text, _ = _run("calibrate", *SIM, "--out", str(out), "--json", str(tmp_path / "m.json"))
+    m = json.loads((tmp_path / "m.json").read_text())
+    assert code == 1 and m["passed"] is False and m["saved"] is None
+    assert "failed: mat.probe_max_mm" in text and "was not changed" in text
+    assert out.read_bytes() == before and previous_versions(out) == []
+    failed = [c for c in m["checks"] if not c["passed"]]
+    assert [c["name"] for c in failed] == ["mat.probe_max_mm"] and failed[0]["limit"] == 0.05
+
+
+@pytest.fixture(scope="module")
+def interactive(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, str, list[tuple[str, str]]]:
+    """The interactive wizard in the ideal world; the probe slips 5 mm on the 7th alignment touch."""
+    out = tmp_path_factory.mktemp("interactive") / "cal.json"
+    original = SimOperator.guide_probe
+    count = {"corner": 0}
+
+    def slipping(self: SimOperator, target: Any) -> None:
+        original(self, target)
+        if target.board_corner is not None and not target.mark:
+            count["corner"] += 1
+            if count["corner"] == 7:
+                T = self.arm.true_flange_pose()
+                T[0, 3] += 5.0
+                self.arm.jog_to(T)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(SimOperator, "guide_probe", slipping)
+        code, text, left = _run_answering("calibrate", *SIM, "--interactive", "--out", str(out), replies=[
+            ("Enter: next step; r: redo intrinsics", "x"),   # a wrong key is refused ...
+            ("Enter: next step; r: redo intrinsics", ""),    # ... then Enter goes on
+            ("t 7 redoes touch 7", "t 7"),                   # the slipped touch, redone alone
+            ("s saves to", "s")])
     assert code == 0, text
-    assert left == []
-    assert "'x' is not an option" in text
-    assert text.count("Step 2/4: probe alignment") == 2 and text.count("Step 4/4: validation") == 2
-    assert text.count("Step 3/4: hand-eye") == 1  # the refined hand-eye does not depend on the touches
-    assert text.count("Press Enter when the tip rests on it") == 68
+    return out, text, left
+
+
+def test_interactive_wizard_redoes_one_flagged_touch_and_saves(
+        interactive: tuple[Path, str, list[tuple[str, str]]]) -> None:
+    out, text, left = interactive
+    assert left == [] and "'x' is not an option" in text
+    assert "touch 7 (" in text and "beyond the limit" in text and "redo only the flagged one" in text
+    assert text.count("Step 2/7: probe alignment") == 1  # one touch redone, not the step
+    for step in ("intrinsics", "hand-eye", "depth", "gun TCP", "board validation", "mat validation"):
+        assert f": {step} ==" in text
     cal = load_calibration(out)
-    assert cal.metrics["validation"]["probe"]["max_mm"] <= 1.5
+    check_validated(cal)
+    assert cal.metrics["frame_alignment"]["flagged"] == [] and cal.metrics["frame_alignment"]["touches"] == 25
 
 
 def test_abort_leaves_the_old_file_untouched(tmp_path: Path) -> None:
@@ -194,6 +251,25 @@ def test_touch_reads_the_probe_tcp_in_teach_mode_and_always_leaves_it() -> None:
         arm.move_linear(arm.flange_pose(), 100.0, 100.0)  # left teach mode despite the abort
 
 
+def test_a_touch_of_the_mark_returns_the_flange_pose_with_the_true_tool_on_the_mark() -> None:
+    rig = SimRig()
+    arm = SimArm(rig, SimClock(), tool_down_pose([600.0, 0.0, 0.0]))
+    mark = np.array([700.0, 150.0, -290.0])
+    T_gun = make_transform(np.eye(3), [1.0, -0.5, 261.0])  # the gun's true TCP, off its drawing
+    operator = SimOperator(arm, rig.T_flange_probe, np.random.default_rng(0), mark_base_mm=mark, T_flange_gun=T_gun,
+                           gun_sigma_mm=0.0, angle_sigma_deg=0.0)
+    with arm:
+        ports = ArmCameraPorts(arm, camera=None, operator=operator, T_flange_probe=rig.T_flange_probe)  # type: ignore[arg-type]
+        R = np.diag([1.0, -1.0, -1.0])
+        F = ports.mark_touch("gun", R, 1, 1)
+        assert (F @ T_gun)[:3, 3] == pytest.approx(mark, abs=1e-6)  # the arm's ideal here: reported = true
+        assert F[:3, :3] == pytest.approx(R, abs=1e-9)
+        arm.move_linear(arm.flange_pose(), 100.0, 100.0)  # teach mode was left
+        with pytest.raises(Exception, match="does not know"):
+            ports.mark_touch("laser", R, 1, 1)
+        arm.move_linear(arm.flange_pose(), 100.0, 100.0)  # ... also when the touch failed
+
+
 def test_scripted_input_ends_with_eof() -> None:
     answer = scripted_input(["a"])
     assert answer("?") == "a"
@@ -223,8 +299,9 @@ def test_sim_run_misses_with_the_perturbed_calibration_and_does_not_call_it_a_su
     assert run.returncode == 1 and "not a success" in run.stderr and "off their crossing" in run.stderr
 
 
-def test_sim_run_ties_within_2_mm_with_the_wizards_file(calibrated: Calibrated, tmp_path: Path) -> None:
-    s = _sim_job(tmp_path, {"calibration": {"path": str(calibrated[0])}, "sim": {"errors": "ideal"}})
+def test_sim_run_ties_within_2_mm_with_the_wizards_file(
+        interactive: tuple[Path, str, list[tuple[str, str]]], tmp_path: Path) -> None:
+    s = _sim_job(tmp_path, {"calibration": {"path": str(interactive[0])}, "sim": {"errors": "ideal"}})
     assert s.state == "done"
     assert s.ties_done is not None and s.ties_done >= 20 and s.ties_off_crossing == 0
     assert s.tie_error_mm_max is not None and s.tie_error_mm_max <= 2.0
