@@ -155,7 +155,8 @@ class HandEyeResult:
     ``disagreement_mm``/``_deg`` is the largest gap between the cross-checked methods. ``board_scatter_mm``
     /``_deg`` is the RMS scatter of the board pose each view implies through this T_flange_camera (a
     truth-free consistency figure), and ``T_base_board`` their mean. ``reprojection_rms_px`` is set by the
-    joint refinement. ``warnings`` lists what the operator should see.
+    joint refinement. ``warnings`` lists what the operator should see. ``board_scale`` is the factor on
+    the board's corners the refinement found when its scale was free (1 otherwise).
     """
 
     T_flange_camera: Matrix4
@@ -169,6 +170,7 @@ class HandEyeResult:
     T_base_board: Matrix4 | None = None
     reprojection_rms_px: float | None = None
     warnings: tuple[str, ...] = ()
+    board_scale: float = 1.0
 
 
 def _check_views(T_base_flange: Sequence[Matrix4], T_camera_board: Sequence[Matrix4], min_views: int) -> None:
@@ -260,11 +262,14 @@ def refine_hand_eye(
     observations: Sequence[BoardObservation],
     intrinsics: CameraIntrinsics,
     T_base_board: Matrix4 | None = None,
+    free_scale: bool = False,
 ) -> HandEyeResult:
     """Jointly refine T_flange_camera and T_base_board by minimising all corner reprojection errors.
 
     Starts from ``initial`` (and ``T_base_board`` or ``initial.T_base_board``). Robust (soft-L1) loss,
-    so a single bad corner cannot drag the result.
+    so a single bad corner cannot drag the result. With ``free_scale`` the board's size is a parameter
+    too (a factor on every observation's corners): the arm's motions between views are metric, so the
+    board's print scale is observable from them (``board_scale`` in the result).
 
     Raises:
         HandEyeError: mismatched inputs, non-canonical observations, or no starting board pose.
@@ -280,18 +285,20 @@ def refine_hand_eye(
     flanges = [np.asarray(F, float) for F in T_base_flange]
 
     def residuals(x: NDArray[np.float64]) -> NDArray[np.float64]:
-        X, B = _unpack(x[:6]), _unpack(x[6:])
+        X, B = _unpack(x[:6]), _unpack(x[6:12])
+        s = x[12] if free_scale else 1.0
         out = []
         for F, o in zip(flanges, observations, strict=True):
             T_cb = invert(F @ X) @ B
             rvec, _ = cv2.Rodrigues(T_cb[:3, :3])
-            px, _ = cv2.projectPoints(o.object_points, rvec, T_cb[:3, 3], K, dist)
+            px, _ = cv2.projectPoints(o.object_points * s, rvec, T_cb[:3, 3], K, dist)
             out.append((px.reshape(-1, 2) - o.image_points).ravel())
         return np.concatenate(out)
 
-    x0 = np.concatenate([_pack(initial.T_flange_camera), _pack(np.asarray(start_board, float))])
+    x0 = np.concatenate([_pack(initial.T_flange_camera), _pack(np.asarray(start_board, float)),
+                         [1.0] if free_scale else []])
     sol = least_squares(residuals, x0, loss="soft_l1", f_scale=0.5, x_scale="jac")
-    X, B = _unpack(sol.x[:6]), _unpack(sol.x[6:])
+    X, B = _unpack(sol.x[:6]), _unpack(sol.x[6:12])
     r = sol.fun.reshape(-1, 2)
     rms = float(np.sqrt((r**2).sum(axis=1).mean()))
     candidates = dict(initial.candidates)
@@ -305,4 +312,5 @@ def refine_hand_eye(
         log.warning(warnings[-1])
     return HandEyeResult(X, "refined", candidates, max(initial.disagreement_mm, gap_mm),
                          max(initial.disagreement_deg, gap_deg), initial.rotation_spread,
-                         initial.board_scatter_mm, initial.board_scatter_deg, B, rms, tuple(warnings))
+                         initial.board_scatter_mm, initial.board_scatter_deg, B, rms, tuple(warnings),
+                         float(sol.x[12]) if free_scale else 1.0)

@@ -8,8 +8,10 @@ it; one touch of the probe alignment or of the gun TCP can be redone alone. Bad 
 views found, degenerate touches, narrow pose set); a failed check is reported, and ``result`` refuses
 it unless told.
 
-The board's print scale is measured (the probe alignment's free-scale fit is metric, because the arm
-is) and, with ``use_board_scale``, every PnP after the alignment uses the board at its measured size:
+The board's print scale is measured twice: by the probe alignment's free-scale fit (metric, because the
+arm is), and by the hand-eye refinement with the scale free (the arm's motions between views are metric
+too); the two are independent and their geometric mean is used. With ``use_board_scale``, every PnP
+after the alignment uses the board at its measured size:
 a 0.2 % print error would otherwise put 0.2 % into every PnP distance, the hand-eye translation and
 the depth calibration's reference.
 
@@ -172,6 +174,8 @@ class CalibrationProcedure:
     touched_corners: tuple[tuple[int, int], ...] = field(default=(), init=False)
     board_scale: float = field(default=1.0, init=False)
     board_scale_std: float = field(default=float("nan"), init=False)
+    board_scale_touch: float = field(default=1.0, init=False)
+    board_scale_hand_eye: float | None = field(default=None, init=False)
     _touched: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 3)), init=False)
     _alignment_guesses: list[NDArray[np.float64] | None] = field(default_factory=list, init=False)
     _mark_touches: list[tuple[str, NDArray[np.float64], Matrix4]] = field(default_factory=list, init=False)
@@ -321,8 +325,10 @@ class CalibrationProcedure:
     def _fit_alignment(self) -> FrameAlignment:
         board_pts = self._corner_points(self.touched_corners)
         nominal = align_touches(board_pts, self._touched, probe_sigma_mm=self.probe_sigma_mm)
+        self.board_scale_hand_eye = None
         if self.use_board_scale:
             self.board_scale, self.board_scale_std = nominal.scale, nominal.scale_std
+            self.board_scale_touch = nominal.scale
             metric = align_touches(board_pts * nominal.scale, self._touched, probe_sigma_mm=self.probe_sigma_mm)
             # Keep the nominal fit's scale diagnostic (the metric fit's scale is 1 by construction).
             fit = replace(metric, scale=nominal.scale, scale_std=nominal.scale_std,
@@ -392,11 +398,21 @@ class CalibrationProcedure:
                     for o, d in zip(observations, depths, strict=True)]
             self.hand_eye = hand_eye_from_known_board(fa.T_base_board, flanges, T_cb)
             return self.hand_eye
-        observations = [self._metric(o) for o in observations]
-        T_cb = [solve_board_pose(o, intr) for o in observations]
+        if self.use_board_scale and self.frame_alignment is not None:
+            self.board_scale, self.board_scale_hand_eye = self.board_scale_touch, None  # a redo starts afresh
+        metric = [self._metric(o) for o in observations]
+        T_cb = [solve_board_pose(o, intr) for o in metric]
         result = calibrate_hand_eye(flanges, T_cb)
         if self.hand_eye_method == "refined":
-            result = refine_hand_eye(result, flanges, observations, intr)
+            if self.use_board_scale and self.frame_alignment is not None:
+                # The board's scale from the arm's motions, independent of the touches' estimate: the
+                # geometric mean of the two is the scale used from here on.
+                free = refine_hand_eye(result, flanges, metric, intr, free_scale=True)
+                self.board_scale_hand_eye = self.board_scale_touch * free.board_scale
+                self.board_scale = float(np.sqrt(self.board_scale_touch * self.board_scale_hand_eye))
+                metric = [self._metric(o) for o in observations]
+                result = replace(result, T_flange_camera=free.T_flange_camera, T_base_board=free.T_base_board)
+            result = refine_hand_eye(result, flanges, metric, intr)
         self.hand_eye = result
         return result
 

@@ -31,7 +31,8 @@ def procedure_metrics(self: CalibrationProcedure) -> dict[str, Any]:
              "loo_residuals_mm": fa.loo_residuals_mm.tolist(), "limit_mm": fa.flags.limit_mm,
              "flagged": [i + 1 for i in fa.flags.flagged],
              "scale": fa.scale, "scale_std": fa.scale_std, "scale_suspect": fa.scale_suspect,
-             "message": fa.message, "board_scale_used": self.board_scale}
+             "message": fa.message, "board_scale_used": self.board_scale,
+             "board_scale_touch": self.board_scale_touch, "board_scale_hand_eye": self.board_scale_hand_eye}
         out["frame_alignment"] = m
     if self.hand_eye is not None:
         he = self.hand_eye
