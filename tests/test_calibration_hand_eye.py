@@ -82,6 +82,25 @@ def test_refinement_is_within_a_fraction_of_the_targets(views: tuple) -> None:
     assert np.linalg.norm(refined.T_base_board[:3, 3] - B_TRUE[:3, 3]) < 0.2
 
 
+def test_a_free_scale_recovers_the_boards_print_scale_from_the_arms_motions() -> None:
+    """The board printed 0.2 % large: the arm's metric motions between views pin its scale down."""
+    rng = np.random.default_rng(22)
+    flanges = _flanges()
+    obs = []
+    for F in flanges:
+        T_cb = invert(F @ X_TRUE) @ B_TRUE
+        printed = BOARD.corner_points() * 1.002
+        px, _ = cv2.projectPoints(printed, cv2.Rodrigues(T_cb[:3, :3])[0], T_cb[:3, 3], K, DIST)
+        noisy = px.reshape(-1, 2) + rng.normal(0, 0.05, (BOARD.n_corners, 2))
+        obs.append(BoardObservation(BOARD.corner_points(), noisy))
+    start = calibrate_hand_eye(flanges, [solve_board_pose(o, RIG.intrinsics) for o in obs])
+    fixed = refine_hand_eye(start, flanges, obs, RIG.intrinsics)
+    free = refine_hand_eye(start, flanges, obs, RIG.intrinsics, free_scale=True)
+    assert fixed.board_scale == 1.0 and free.board_scale == pytest.approx(1.002, abs=1e-4)
+    assert _errors(free.T_flange_camera)[0] < _errors(fixed.T_flange_camera)[0]
+    assert free.reprojection_rms_px is not None and free.reprojection_rms_px < 0.1
+
+
 def test_narrow_pose_set_is_refused_with_the_spread_found_and_needed() -> None:
     base = _flanges()[0]
     narrow = [base @ make_transform(rot_x(np.radians(a)) @ rot_y(np.radians(b)), [10.0 * a, 5.0 * b, 0.0])
