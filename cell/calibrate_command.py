@@ -44,7 +44,7 @@ from cell.wizard_validate import MatValidation, MatValidationError, MatValidator
 from drivers.depth_correction import corrected_camera
 from drivers.errors import DeviceError, DevicesNotConnectedError
 from drivers.ports import ArmPort, CameraPort
-from motion.stations import FieldOfView, StationUnreachableError, plan_stations
+from motion.stations import FieldOfView, Station, StationUnreachableError, plan_stations
 from vision.clearance import ClearanceParams
 
 
@@ -194,11 +194,11 @@ def _validate_on_mat(calibration: CellCalibration, source: str, tolerance_mm: fl
                                   fit_correction=fit_correction)
 
 
-def validation_views(calibration: CellCalibration, config: CellConfig, outline_base_mm: NDArray[np.float64],
-                     mat_top_z_mm: float, reachable: Callable[[NDArray[np.float64]], bool],
-                     start_xy_mm: NDArray[np.float64]) -> list[NDArray[np.float64]]:
-    """The flange poses of the job's camera stations for this calibration: the validation looks from where
-    the job will look, so the arm's pose-dependent errors it measures are the job's.
+def validation_stations(calibration: CellCalibration, config: CellConfig, outline_base_mm: NDArray[np.float64],
+                        mat_top_z_mm: float, reachable: Callable[[NDArray[np.float64]], bool],
+                        start_xy_mm: NDArray[np.float64]) -> tuple[Station, ...]:
+    """The job's camera stations for this calibration: the validation looks from where the job will look,
+    so the arm's pose-dependent errors it measures are the job's.
 
     Raises:
         ValueError, StationUnreachableError: the stations cannot be planned (as for a job).
@@ -209,7 +209,7 @@ def validation_views(calibration: CellCalibration, config: CellConfig, outline_b
                              calibration.T_flange_camera, border_margin_mm=config.stations.border_margin_mm,
                              crossing_margin_mm=config.stations.crossing_margin_mm, reachable=reachable,
                              start_xy_mm=start_xy_mm)
-    return [np.asarray(s.T_base_flange, float) for s in stations]
+    return stations
 
 
 def _run_mat_validator(calibration: CellCalibration, arm: ArmPort, camera: CameraPort, operator: ProbeOperator,
@@ -227,12 +227,12 @@ def _run_mat_validator(calibration: CellCalibration, arm: ArmPort, camera: Camer
     check_matches_camera(calibration, camera.serial)
     seen = corrected_camera(camera, calibration.depth_model, calibration.intrinsics)
     ports = ArmCameraPorts(arm, seen, operator, calibration.T_flange_probe)
-    views = validation_views(calibration, config, np.asarray(outline_base_mm, float), mat_top_z_mm, reachable,
-                             np.asarray(arm.flange_pose(), float)[:2, 3])
-    ui.say(f"Looking from the job's {len(views)} camera stations; a few crossings are touched from each.")
+    stations = validation_stations(calibration, config, np.asarray(outline_base_mm, float), mat_top_z_mm, reachable,
+                                   np.asarray(arm.flange_pose(), float)[:2, 3])
+    ui.say(f"Looking from the job's {len(stations)} camera stations; a few crossings are touched from each.")
     clearance = ClearanceParams(radius_mm=config.gun.clearance_radius_mm, max_height_mm=config.gun.clearance_height_mm)
     result = MatValidator(ports, calibration, method=config.vision.method, tolerance_mm=tolerance_mm,
-                          views=views, fit_correction=fit_correction, clearance=clearance).run()
+                          stations=stations, fit_correction=fit_correction, clearance=clearance).run()
     shift = ", ".join(f"{v:+.0f}" for v in result.shift_mm)
     ui.show(displacement_table(result.displacement,
                                f"Displacement test (the paper's Table 3): tool moved ({shift}) mm; a crossing "

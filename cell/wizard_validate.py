@@ -33,6 +33,7 @@ from calibration.local_correction import CorrectionFit, fit_local_correction
 from calibration.transforms import Matrix4, apply
 from calibration.validation import DisplacementReport, ProbeCheck, displacement_test, probe_check
 from cell.wizard_ports import ArmCameraPorts, TouchRequest
+from motion.stations import Station
 from vision import detect_capture
 from vision.capture import Capture
 from vision.clearance import ClearanceParams, check_clearance
@@ -118,7 +119,9 @@ class MatValidator:
     its view (its crossing margin, ~100 mm on the mat), so the touches are taken there too.
     ``match_mm``: how close the same crossing must come in base across the move. ``clearance``: touch
     only crossings the job would tie (the gun has room; clutter beside a crossing also disturbs what the
-    vision places there), with the job's own clearance check.
+    vision places there), with the job's own clearance check. ``stations``: the job's stations (their
+    flange poses are the views): a crossing is touched from the first station whose well-inside area
+    holds it, the one the job takes it from, so it is seen from the pose the job sees it from.
     """
 
     def __init__(self, ports: ArmCameraPorts, calibration: CellCalibration, *, method: str = "default",
@@ -126,7 +129,7 @@ class MatValidator:
                  displacement_points: int = 8, probe_points: int = 9, edge_margin_px: float = 60.0,
                  match_mm: float = 15.0, views: Sequence[Matrix4] | None = None, touches_per_view: int = 3,
                  fit_correction: bool = False, station_margin_px: float = 150.0,
-                 clearance: ClearanceParams | None = None) -> None:
+                 clearance: ClearanceParams | None = None, stations: Sequence[Station] | None = None) -> None:
         self.ports = ports
         self.calibration = calibration
         self.method = method
@@ -136,6 +139,9 @@ class MatValidator:
         self.probe_points = probe_points
         self.edge_margin_px = edge_margin_px
         self.match_mm = match_mm
+        if stations is not None:
+            views = [s.T_base_flange for s in stations]
+        self.stations = None if stations is None else list(stations)
         self.views = None if views is None else [np.asarray(v, float) for v in views]
         self.touches_per_view = touches_per_view
         self.fit_correction = fit_correction
@@ -197,6 +203,11 @@ class MatValidator:
             ok = self._inside(view, self.station_margin_px if self.views else None)
             if view.clear is not None:
                 ok &= view.clear
+            if self.stations is not None:
+                points = apply(view.T_base_flange @ self.calibration.T_flange_camera, view.xyz_camera_mm)
+                ok &= self.stations[k].well_inside(points)
+                for earlier in self.stations[:k]:
+                    ok &= ~earlier.well_inside(points)
             inside = np.flatnonzero(ok)
             picks = inside[spread_indices(view.uv[inside], per_view)]
             plan.append((pose, view, picks))
