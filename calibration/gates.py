@@ -35,6 +35,8 @@ REQUIRED_CHECKS: tuple[str, ...] = (
     "gun_tcp.std_max_mm",
     "board.probe_max_mm",
     "board.depth_probe_max_mm",
+    "mat.probe_rms_mm",
+    "mat.probe_xy_max_mm",
     "mat.probe_max_mm",
     "mat.correction_mm",
 )
@@ -53,8 +55,11 @@ class GateLimits:
     check: a tilted view carries a registration effect of its own, and the range's ends are looser).
     ``gun_tcp_std_max_mm``: the gun TCP's largest 1σ component from its fit.
     ``board_probe_max_mm``, ``board_depth_probe_max_mm``: the largest vision-vs-probe error at the board's
-    hold-out corners, through PnP and through the corrected depth. ``mat_probe_max_mm``: the same at the
-    mat's crossings, through the cell's vision (the check that matters most). ``mat_displacement_max_mm``:
+    hold-out corners, through PnP and through the corrected depth. At the mat's crossings, through the
+    cell's vision (the checks that matter most): ``mat_probe_rms_mm`` (a calibration error is systematic
+    and shows in the RMS over all touches; the probe's own noise gives ~0.5 mm), ``mat_probe_xy_max_mm``
+    (the lateral part at any crossing: what no touch-off can fix) and ``mat_probe_max_mm`` (a gross limit
+    for any one crossing, whose vision may err on its own). ``mat_displacement_max_mm``:
     the paper's displacement test on the mat (a sanity check: it cannot see an offset).
     ``mat_correction_max_mm``: the largest local correction of the vision's points believed (a larger one
     means a step went wrong, not that the arm is that far off). ``flagged_touches``:
@@ -68,7 +73,9 @@ class GateLimits:
     gun_tcp_std_max_mm: float = 0.25
     board_probe_max_mm: float = 2.0
     board_depth_probe_max_mm: float = 2.0
-    mat_probe_max_mm: float = 2.0
+    mat_probe_rms_mm: float = 1.0
+    mat_probe_xy_max_mm: float = 2.0
+    mat_probe_max_mm: float = 3.0
     mat_displacement_max_mm: float = 1.0
     mat_correction_max_mm: float = 3.0
     flagged_touches: int = 0

@@ -452,10 +452,13 @@ class CalibrationWizard:
 
 def mat_checks(mat: MatValidation, limits: GateLimits) -> list[CheckResult]:
     """The mat validation's gates: the probe check at the crossings from the job's stations (the chain
-    that ties; with a fitted correction, its leave-one-out errors), the correction's size (a large one
-    means a step above went wrong), and the displacement test as a sanity check (a limit well above its
-    noise; it cannot see an offset)."""
-    checks = [CheckResult("mat.probe_max_mm", mat.decisive.max_mm, mat.decisive.tolerance_mm, "mm"),
+    that ties; with a fitted correction, its leave-one-out errors): its RMS, its lateral max and its 3D
+    max; the correction's size (a large one means a step above went wrong); and the displacement test as
+    a sanity check (a limit well above its noise; it cannot see an offset)."""
+    d = mat.decisive
+    checks = [CheckResult("mat.probe_rms_mm", d.rms_mm, limits.mat_probe_rms_mm, "mm"),
+              CheckResult("mat.probe_xy_max_mm", d.xy_max_mm, limits.mat_probe_xy_max_mm, "mm"),
+              CheckResult("mat.probe_max_mm", d.max_mm, limits.mat_probe_max_mm, "mm"),
               CheckResult("mat.displacement_max_mm", mat.displacement.max_inaccuracy_mm,
                           limits.mat_displacement_max_mm, "mm")]
     if mat.correction is not None:
