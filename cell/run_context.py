@@ -198,7 +198,7 @@ class RunContext:
     def feasible_or_via_hub(self, T_now: NDArray[np.float64], plan: Callable[[NDArray[np.float64]], list[Waypoint]]
                             ) -> list[Waypoint]:
         """The path ``plan(T_now)`` if the arm can follow its straight moves; else the way through the hub
-        (a pose in front of the base at the path's end height): ``plan`` from there.
+        (in front of the base, at the height the arm is at): ``plan`` from there.
 
         Raises:
             PathUnreachableError: neither way is open.
@@ -208,7 +208,7 @@ class RunContext:
         if self.path_feasible is None or self.path_feasible(T_now, direct, T_flange_tcp):
             return direct
         end = np.asarray(direct[-1].T_base_tcp, dtype=float)
-        hub = tool_down_pose([*HUB_XY_MM, max(end[2, 3], T_now[2, 3])], yaw_of(T_now))
+        hub = tool_down_pose([*HUB_XY_MM, T_now[2, 3]], yaw_of(T_now))  # in at the height it is at, then on
         via = [*self.planner.station_move(T_now, hub), *plan(hub)]
         if self.path_feasible(T_now, via, T_flange_tcp):
             return via

@@ -29,7 +29,6 @@ from calibration.calibration_file import CellCalibration, calibration_from_known
 from calibration.procedure import CalibrationProcedure
 from calibration.transforms import invert, make_transform, rot_z, rotation_angle_deg
 from calibration.view_planning import ViewSpec, camera_pose_for_view
-from mocks.arm_kinematics import nominal_ik_closest, within_limits
 from mocks.calibration_scoring import CalibrationTruth, merge_metrics, score_procedure
 from mocks.cell_plugin import SimWorldSettings
 from mocks.chessboard import ChessboardScene
@@ -38,6 +37,7 @@ from mocks.sim_arm import MAX_JOINT_STEP_RAD, PATH_CHECK_STEP_MM, SimArm
 from mocks.sim_camera import SimCamera
 from mocks.sim_clock import SimClock
 from mocks.sim_operator import SimOperator
+from motion.ur_kinematics import nominal_ik_closest, within_limits
 
 # The board lies flat on the mat area (the mat's top is near z = -332 mm), turned 3° about base z.
 SIM_T_BASE_BOARD = make_transform(rot_z(np.radians(3.0)), [560.0, -140.0, -330.0])
