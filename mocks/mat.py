@@ -104,6 +104,13 @@ class MatSpec:
     missing_bar_fraction: float = 0.0
     clutter_count: int = 2
     seed: int = 7
+    skew_deg: float = 0.0
+    """The lower bars' turn from square to the upper bars (deg): the bars cross at 90 - skew degrees.
+    Skewed bars are cut to the mat's outline (plus the overhang), as on a skewed slab."""
+    clutter_height_mm: tuple[float, float] | None = None
+    """When set, each clutter item's height (mm) is drawn log-uniformly in this range and its plan
+    size follows what lies about on a site (a glove, a coil of tie wire, an offcut, a bucket, a case);
+    when None, the planks and boxes of the standard and hard suites."""
 
     def __post_init__(self) -> None:
         if not 150.0 <= self.bottom_drop_mm <= 400.0:
@@ -111,6 +118,10 @@ class MatSpec:
         for name in ("length_x_mm", "width_y_mm", "upper_spacing_mm", "lower_spacing_mm", "bottom_spacing_mm"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive")
+        if not abs(self.skew_deg) <= 45.0:
+            raise ValueError(f"skew_deg must lie in [-45, 45], got {self.skew_deg}")
+        if self.clutter_height_mm is not None and not 0 < self.clutter_height_mm[0] <= self.clutter_height_mm[1]:
+            raise ValueError(f"clutter_height_mm must be (low, high) with 0 < low <= high, got {self.clutter_height_mm}")
 
 
 @dataclass(frozen=True)
@@ -163,7 +174,7 @@ def build_mat(spec: MatSpec, T_base_mat: NDArray[np.float64] | None = None) -> M
     lower_start = len(bars)
     bars += _bar_family(rng, spec, Layer.TOP_LOWER, along_x=False, spacing=spec.lower_spacing_mm,
                         diameter=spec.lower_diameter_mm, z=top_lower_z, offset=spec.lower_spacing_mm / 2,
-                        missing=spec.missing_bar_fraction)
+                        missing=spec.missing_bar_fraction, skew_deg=spec.skew_deg)
     upper_start = len(bars)
     bars += _bar_family(rng, spec, Layer.TOP_UPPER, along_x=True, spacing=spec.upper_spacing_mm,
                         diameter=spec.upper_diameter_mm, z=top_upper_z, offset=spec.upper_spacing_mm / 2,
@@ -188,28 +199,55 @@ def build_mat(spec: MatSpec, T_base_mat: NDArray[np.float64] | None = None) -> M
 
 
 def _bar_family(rng: np.random.Generator, spec: MatSpec, layer: Layer, *, along_x: bool, spacing: float,
-                diameter: float, z: float, offset: float, missing: float) -> list[Bar]:
+                diameter: float, z: float, offset: float, missing: float, skew_deg: float = 0.0) -> list[Bar]:
+    """One layer's bars. Bars along y may be skewed: they are then laid across a wider span (spacing
+    measured square to them) and cut to the mat's outline plus the overhang."""
     span = spec.width_y_mm if along_x else spec.length_x_mm
     length = spec.length_x_mm if along_x else spec.width_y_mm
+    skew = np.radians(skew_deg)
+    pitch = spacing / np.cos(skew)  # along x, for bars at ``skew`` from y
+    reach = 0.5 * length * abs(np.tan(skew))  # how far a skewed bar's ends lie off its middle, in x
+    first = offset - np.ceil(reach / pitch) * pitch if skew else offset
+    half = (length / 2 + spec.overhang_mm) / np.cos(skew)
+    lo = np.array([-spec.overhang_mm, -spec.overhang_mm])
+    hi = np.array([spec.length_x_mm + spec.overhang_mm, spec.width_y_mm + spec.overhang_mm])
     bars = []
-    for pos in np.arange(offset, span, spacing):
+    for pos in np.arange(first, span + reach, pitch):
         if rng.random() < missing:
             continue
         pos = pos + rng.normal(0.0, spec.position_jitter_mm)
         # Neighbouring bars of one layer never cross on a real mat: each end may wander at most a quarter
         # of the spacing, so two neighbours stay at least half a spacing apart minus the position jitter.
-        max_angle = float(np.arctan(0.25 * spacing / (length / 2 + spec.overhang_mm)))
+        max_angle = float(np.arctan(0.25 * spacing / half))
         angle = float(np.clip(np.radians(rng.normal(0.0, spec.angle_jitter_deg)), -max_angle, max_angle))
-        half = length / 2 + spec.overhang_mm
         centre_along = length / 2
         if along_x:
             c = np.array([centre_along, pos, z])
             d = np.array([np.cos(angle), np.sin(angle), 0.0])
         else:
             c = np.array([pos, centre_along, z])
-            d = np.array([-np.sin(angle), np.cos(angle), 0.0])
-        bars.append(Bar(layer, c - half * d, c + half * d, diameter))
+            d = np.array([-np.sin(angle + skew), np.cos(angle + skew), 0.0])
+        ends = _clip_segment(c - half * d, c + half * d, lo, hi) if skew else (c - half * d, c + half * d)
+        if ends is not None and np.linalg.norm(ends[1] - ends[0]) > 2 * diameter:
+            bars.append(Bar(layer, ends[0], ends[1], diameter))
     return bars
+
+
+def _clip_segment(a: NDArray[np.float64], b: NDArray[np.float64], lo: NDArray[np.float64],
+                  hi: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]] | None:
+    """The part of segment a-b whose plan position lies in the rectangle [lo, hi] (Liang-Barsky)."""
+    d = b - a
+    t0, t1 = 0.0, 1.0
+    for k in (0, 1):
+        if abs(d[k]) < 1e-12:
+            if not lo[k] <= a[k] <= hi[k]:
+                return None
+            continue
+        ta, tb = (lo[k] - a[k]) / d[k], (hi[k] - a[k]) / d[k]
+        t0, t1 = max(t0, min(ta, tb)), min(t1, max(ta, tb))
+    if t1 <= t0:
+        return None
+    return a + t0 * d, a + t1 * d
 
 
 def _plan_intersection(a: Bar, b: Bar) -> NDArray[np.float64] | None:
@@ -231,7 +269,9 @@ def _clutter(rng: np.random.Generator, spec: MatSpec, base_z: float) -> list[Clu
     palette = [(40, 110, 200), (60, 60, 60), (30, 160, 220), (160, 160, 150), (20, 40, 170)]
     boxes = []
     for _ in range(spec.clutter_count):
-        if rng.random() < 0.5:
+        if spec.clutter_height_mm is not None:
+            size = _site_item_size(rng, spec.clutter_height_mm)
+        elif rng.random() < 0.5:
             size = (float(rng.uniform(250, 400)), float(rng.uniform(25, 45)), float(rng.uniform(25, 40)))
         else:
             size = (float(rng.uniform(150, 260)), float(rng.uniform(100, 180)), float(rng.uniform(60, 150)))
@@ -240,3 +280,20 @@ def _clutter(rng: np.random.Generator, spec: MatSpec, base_z: float) -> list[Clu
         color = palette[int(rng.integers(len(palette)))]
         boxes.append(ClutterBox(centre, size, float(rng.uniform(0, np.pi)), color))
     return boxes
+
+
+def _site_item_size(rng: np.random.Generator, heights_mm: tuple[float, float]) -> tuple[float, float, float]:
+    """(x, y, z) mm of something lying on a mat: the height log-uniform in ``heights_mm``, the plan
+    size that of things of that height (a glove or a coil of tie wire is low and hand-sized; an offcut
+    or a spirit level is long; a bucket or a tool case is tall and squat)."""
+    height = float(np.exp(rng.uniform(np.log(heights_mm[0]), np.log(heights_mm[1]))))
+    if height < 30.0:
+        kind = rng.integers(3)
+        if kind == 0:  # a glove, a rag, a coil of tie wire
+            return float(rng.uniform(90, 250)), float(rng.uniform(60, 160)), height
+        if kind == 1:  # an offcut of plywood or a plank
+            return float(rng.uniform(200, 450)), float(rng.uniform(40, 200)), height
+        return float(rng.uniform(40, 90)), float(rng.uniform(30, 70)), height  # a pair of pliers, a chair
+    if height < 120.0:  # a spirit level, a bag of spacers, a drill
+        return float(rng.uniform(120, 600)), float(rng.uniform(40, 180)), height
+    return float(rng.uniform(150, 380)), float(rng.uniform(150, 320)), height  # a bucket, a case

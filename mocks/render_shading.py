@@ -38,7 +38,8 @@ class GBuffer:
 
     ``depth`` is the ray parameter = z-depth in mm (inf = no hit); ``normal`` unit, mat frame;
     ``albedo`` linear BGR; ``material`` MATERIAL_* ids; ``object_index`` the bar's index in
-    ``mat.bars`` or the box's in ``mat.clutter`` (-1 for formwork or nothing).
+    ``mat.bars``, the box's in ``mat.clutter``, or for tie wire its crossing's in ``mat.crossings``
+    (-1 for formwork or nothing).
     """
 
     def __init__(self, h: int, w: int, directions: NDArray[np.floating], origin: NDArray[np.float64]) -> None:

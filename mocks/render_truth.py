@@ -6,7 +6,9 @@ continuous limit of intersecting the projected polylines). The tie point (top of
 the axes' plan intersection) is given in the camera frame and projected to (u_tie, v_tie).
 
 A crossing is listed when (u, v) falls inside the image and the renderer really shows the upper bar at
-the tie pixel at the tie point's depth (so nothing between the camera and the tie point hides it).
+the tie pixel at the tie point's depth (so nothing between the camera and the tie point hides it; the
+wire of the crossing's own tie doesn't hide it either). Each listed crossing says whether it is
+``"tied"`` (its wire was drawn).
 Crossings inside the image that fail that test are counted in ``occluded_crossings``. A listed crossing
 too close to clutter for the gun's nose (the mat's ``occluded`` flag) is still a crossing the picture
 shows; it carries ``"tieable": false``.
@@ -21,8 +23,8 @@ from numpy.typing import NDArray
 
 from calibration.transforms import apply, invert
 from mocks.mat import Layer, Mat
-from mocks.render_rays import project_camera_points
-from mocks.tof_artefacts import MATERIAL_TOP_BAR
+from mocks.render_rays import max_field_radius, project_camera_points
+from mocks.tof_artefacts import MATERIAL_TIE_WIRE, MATERIAL_TOP_BAR
 from vision.capture import CameraIntrinsics
 
 if TYPE_CHECKING:
@@ -75,13 +77,18 @@ def axes_crossing_pixels(mat: Mat, crossing_ids: list[int], T_camera_mat: NDArra
 
 
 def view_truth(mat: Mat, T_base_camera: NDArray[np.float64], T_mat_camera: NDArray[np.float64],
-               intrinsics: CameraIntrinsics, gbuf: GBuffer, hard: bool) -> dict[str, Any]:
-    """The ``truth.json`` content of one view (field names as the shared example capture's)."""
+               intrinsics: CameraIntrinsics, gbuf: GBuffer, hard: bool,
+               tied: frozenset[int] = frozenset()) -> dict[str, Any]:
+    """The ``truth.json`` content of one view (field names as the shared example capture's).
+
+    ``tied``: indices of the crossings drawn with a tie's wire. ``camera_height_mm`` is the camera
+    centre's height above the plane of the tie points, along the mat's normal."""
     T_camera_mat = invert(T_mat_camera)
     w, h = intrinsics.width, intrinsics.height
     ties = np.array([c.tie_point_mm for c in mat.crossings]).reshape(-1, 3)
     tie_cam = apply(T_camera_mat, ties)
-    tie_pix, tie_front = project_camera_points(tie_cam, intrinsics)
+    # Points far outside the field would fold back into the image through the distortion polynomial.
+    tie_pix, tie_front = project_camera_points(tie_cam, intrinsics, max_field_radius(intrinsics))
     near = tie_front & (tie_pix[:, 0] > -50) & (tie_pix[:, 0] < w + 50) & (tie_pix[:, 1] > -50) & \
         (tie_pix[:, 1] < h + 50)
     candidates = [int(i) for i in np.flatnonzero(near)]
@@ -97,7 +104,7 @@ def view_truth(mat: Mat, T_base_camera: NDArray[np.float64], T_mat_camera: NDArr
         if not (converged[k] and 0.0 <= u <= w - 1 and 0.0 <= v <= h - 1):
             continue
         ut, vt = float(tie_pix[i, 0]), float(tie_pix[i, 1])
-        if not _tie_visible(c.upper_bar, tie_cam[i, 2], ut, vt, depth, material, objects,
+        if not _tie_visible(c.upper_bar, c.index, tie_cam[i, 2], ut, vt, depth, material, objects,
                             mat.bars[c.upper_bar].diameter_mm):
             occluded.append(c.index)
             continue
@@ -113,6 +120,7 @@ def view_truth(mat: Mat, T_base_camera: NDArray[np.float64], T_mat_camera: NDArr
             "upper_diameter_mm": mat.bars[c.upper_bar].diameter_mm,
             "lower_diameter_mm": mat.bars[c.lower_bar].diameter_mm,
             "tieable": not c.occluded,
+            "tied": c.index in tied,
         })
     top = (material == MATERIAL_TOP_BAR) & (depth > 0)
     top_diams = sorted({float(b.diameter_mm) for b in mat.bars if b.layer in (Layer.TOP_LOWER, Layer.TOP_UPPER)})
@@ -128,15 +136,22 @@ def view_truth(mat: Mat, T_base_camera: NDArray[np.float64], T_mat_camera: NDArr
         "occluded_crossings": len(occluded),
         "occluded_crossing_indices": occluded,
         "mat_seed": mat.spec.seed,
+        "camera_height_mm": float(T_mat_camera[2, 3] - mat.tie_height_mm),
+        "tied_crossing_indices": sorted(tied),
+        "skew_deg": mat.spec.skew_deg,
     }
 
 
-def _tie_visible(bar_index: int, z_mm: float, u: float, v: float, depth: NDArray[np.float64],
-                 material: NDArray[np.uint8], objects: NDArray[np.int32], diameter_mm: float) -> bool:
-    """Whether the rendered image shows the upper bar at the tie pixel, at the tie point's depth."""
+def _tie_visible(bar_index: int, crossing_index: int, z_mm: float, u: float, v: float,
+                 depth: NDArray[np.float64], material: NDArray[np.uint8], objects: NDArray[np.int32],
+                 diameter_mm: float) -> bool:
+    """Whether the rendered image shows the upper bar at the tie pixel, at the tie point's depth, or
+    the wire of this crossing's own tie (which lies on it)."""
     col, row = round(u), round(v)
     if not (0 <= row < depth.shape[0] and 0 <= col < depth.shape[1]):
         return False
+    if material[row, col] == MATERIAL_TIE_WIRE and objects[row, col] == crossing_index:
+        return True
     return bool(material[row, col] == MATERIAL_TOP_BAR and objects[row, col] == bar_index
                 and abs(depth[row, col] - z_mm) <= max(2.0, 0.5 * diameter_mm))
 

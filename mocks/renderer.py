@@ -2,7 +2,7 @@
 
 ``render_mat`` casts one ray per pixel (rays from undistorting the pixel grid, see ``render_rays``)
 against the formwork plane (z = 0 of the mat frame), every bar of all four layers as a finite
-cylinder, and the clutter boxes. It never tests every ray against every object: each bar's projection
+cylinder, the wire of tied crossings (``render_ties``), and the clutter boxes. It never tests every ray against every object: each bar's projection
 is rasterised as a band (the projected axis, thickened by the bar's apparent width) and only the band's
 pixels are tested; each box only on the pixels whose rays pass within its corners' bounding rectangle. The
 nearest hit fills a G-buffer (z-depth, normal, albedo, material); ``render_shading`` lights it, the
@@ -13,6 +13,7 @@ Depth is the z coordinate in the OpenCV camera frame, in millimetres, registered
 
 from __future__ import annotations
 
+from collections.abc import Collection
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -24,6 +25,7 @@ from mocks.mat import Layer, Mat
 from mocks.render_geometry import intersect_box, intersect_cylinders, intersect_plane_z0
 from mocks.render_rays import NEAR_MM, RayGrid, draw_band, project_polylines, ray_grid, rotate_rows
 from mocks.render_shading import BarLook, GBuffer, Lighting, bar_looks, shade, shade_bars, shade_boxes, shade_formwork
+from mocks.render_ties import TieWire, cast_tie_wires, tie_wires, ties_in_view
 from mocks.render_truth import view_truth
 from mocks.tof_artefacts import (
     MATERIAL_BOTTOM_BAR,
@@ -58,14 +60,17 @@ class RenderedView:
 
 def render_mat(mat: Mat, T_base_camera: NDArray[np.float64], intrinsics: CameraIntrinsics,
                artefacts: ToFArtefacts, rng: np.random.Generator,
-               lighting: Lighting | None = None) -> RenderedView:
+               lighting: Lighting | None = None, tied: Collection[int] = ()) -> RenderedView:
     """Render ``mat`` seen by a camera at ``T_base_camera`` (4x4, mm) with ``intrinsics``.
 
     ``rng`` drives the lighting (unless ``lighting`` is given), the exposure and all sensor noise; the
-    geometry and the mat's textures are deterministic.
+    geometry and the mat's textures are deterministic. ``tied`` lists crossings (indices into
+    ``mat.crossings``, the truth's ``crossing_index``) that already carry a tie: their wire is drawn
+    (``render_ties``; the same wire from every view) and the truth marks them ``"tied"``.
 
     Raises:
-        ValueError: ``T_base_camera`` is not a finite 4x4 matrix, or the camera is below the formwork.
+        ValueError: ``T_base_camera`` is not a finite 4x4 matrix, the camera is below the formwork, or
+            ``tied`` names a crossing the mat doesn't have.
     """
     T_base_camera = np.asarray(T_base_camera, dtype=np.float64)
     if T_base_camera.shape != (4, 4) or not np.all(np.isfinite(T_base_camera)):
@@ -73,20 +78,22 @@ def render_mat(mat: Mat, T_base_camera: NDArray[np.float64], intrinsics: CameraI
     T_mat_camera = invert(mat.T_base_mat) @ T_base_camera
     if T_mat_camera[2, 3] <= 0:
         raise ValueError(f"camera is {T_mat_camera[2, 3]:.0f} mm above the formwork; it must be above it")
+    tied_all = frozenset(int(i) for i in tied)
+    wires = tie_wires(mat, ties_in_view(mat, tied_all, invert(T_mat_camera), intrinsics))
     grid = ray_grid(intrinsics)
     light = lighting if lighting is not None else Lighting.random(rng)
-    gbuf = _cast(mat, T_mat_camera, intrinsics, grid)
+    gbuf = _cast(mat, T_mat_camera, intrinsics, grid, wires)
     linear = shade(gbuf, mat, T_mat_camera, intrinsics, grid, light)
     rgb = artefacts.apply_rgb(linear, rng)
     surface = SurfaceInfo(gbuf.material, gbuf.tof_specular, gbuf.cos_incidence)
     noisy = artefacts.apply(gbuf.depth_mm, surface, rgb, rng)
     depth = np.clip(np.round(noisy), 0, 65535).astype(np.uint16)
-    truth = view_truth(mat, T_base_camera, T_mat_camera, intrinsics, gbuf, artefacts.hard_suite)
+    truth = view_truth(mat, T_base_camera, T_mat_camera, intrinsics, gbuf, artefacts.hard_suite, tied_all)
     return RenderedView(rgb, depth, truth, gbuf)
 
 
 def _cast(mat: Mat, T_mat_camera: NDArray[np.float64], intrinsics: CameraIntrinsics,
-          grid: RayGrid) -> GBuffer:
+          grid: RayGrid, wires: tuple[TieWire, ...] = ()) -> GBuffer:
     """Nearest hit of every pixel ray, written into a fresh G-buffer (flat arrays, mat frame)."""
     h, w = intrinsics.height, intrinsics.width
     R, C = T_mat_camera[:3, :3], T_mat_camera[:3, 3]
@@ -107,6 +114,7 @@ def _cast(mat: Mat, T_mat_camera: NDArray[np.float64], intrinsics: CameraIntrins
         for group in (members[0::2], members[1::2]):
             _cast_bar_group(mat, group, LAYER_ORDER.index(layer), rank, T_camera_mat, intrinsics, grid, gbuf,
                             looks)
+    cast_tie_wires(wires, T_camera_mat, intrinsics, grid, gbuf)
     for box_index, box in enumerate(mat.clutter):
         _cast_box(box_index, box, T_camera_mat, intrinsics, grid, gbuf)
     gbuf.finish(grid.inverse_length)

@@ -1,11 +1,20 @@
 """Random rebar scenes and the on-demand datasets the vision benchmarks read.
 
-``random_scene`` draws one mat (bar diameters, unequal spacings, jitter, missing bars, bottom-mat drop,
-clutter) and one camera (height above the top mat, tilt, yaw over the mat, resolution, lens
-distortion, sensor artefacts). Two suites: ``standard`` (an indoor ToF over a tidy mat) and ``hard``
-(sun, strong noise, drop-out patches, more clutter and tilt, extreme bar sizes, missing bars).
+``random_scene`` draws one mat (bar diameters, unequal spacings, skew, jitter, missing bars, bottom-mat
+drop, clutter) and one camera (height above the top mat, tilt, yaw over the mat, resolution, lens
+distortion, sensor artefacts); ``random_tied`` picks which of its crossings already carry a tie (a
+share drawn per scene), whose wire the renderer draws. Three suites:
 
-Run ``python -m mocks.scenes --suite standard|hard --out DIR [--count N] [--seed S]`` to write a
+- ``standard``: an indoor ToF over a tidy mat;
+- ``hard``: sun, strong noise, drop-out patches, more clutter and tilt, extreme bar sizes, missing bars;
+- ``wide``: the physical range the default detector is written for (docs/vision.md), with standard ToF
+  artefacts: EN 10080 / BS 4449 and ASTM A615 bar sizes from 6 to 57 mm drawn per family (so the two
+  bars of a crossing may differ by any ratio in that range), spacings 50-400 mm (never under the
+  clear spacing of max(25 mm, one diameter)), bars crossing at 60-120 degrees, camera heights
+  400-1,500 mm above the top mat, tilt up to 15 degrees, clutter from a few mm (a glove, a coil of tie
+  wire) to a few hundred mm tall.
+
+Run ``python -m mocks.scenes --suite standard|hard|wide --out DIR [--count N] [--seed S]`` to write a
 dataset: one capture folder per scene (``vision.capture`` format, with ``truth.json``) and an
 ``index.json``. Datasets are generated, never committed.
 """
@@ -33,16 +42,36 @@ from mocks.tof_artefacts import ToFArtefacts
 from vision.capture import CameraIntrinsics, Capture, write_capture
 from vision.scoring import TRUTH_FILE
 
-SUITES = ("standard", "hard")
+SUITES = ("standard", "hard", "wide")
 DEFAULT_COUNT = 80
-"""Scenes per suite by default. With seed 0 this gives 1959 visible crossings (standard) and 1422
-(hard): the hard suite's missing bars, thick bars and clutter leave about 18 per scene against 24."""
+"""Scenes per suite by default (enough for over a thousand visible crossings in each suite)."""
 INDEX_FILE = "index.json"
+GENERATOR_VERSION = 2
+"""Bumped whenever the same seed would render different scenes; caches of datasets key on it.
+(2: tie wire at tied crossings, skewed and site-range mats.)"""
+
+EN_10080_DIAMETERS_MM = (6.0, 8.0, 10.0, 12.0, 16.0, 20.0, 25.0, 32.0, 40.0)
+"""Preferred nominal sizes of EN 10080 / BS 4449 ribbed bars."""
+ASTM_A615_DIAMETERS_MM = (9.5, 12.7, 15.9, 19.1, 22.2, 25.4, 28.7, 32.3, 35.8, 43.0, 57.3)
+"""ASTM A615 bar designations #3-#11, #14 and #18 (nominal diameters, mm)."""
+MIN_RANGE_MM = 250.0
+"""Nearest clutter's top may come to the camera: the OAK ToF's 0.2 m minimum range, with a margin."""
+MIN_BAR_PX = 3.0
+"""Thinnest a bar may look in a wide-suite frame: a station is planned low enough for that (a 6 mm bar
+at 1.5 m is 1.8 px on a 640-px-wide 70-degree sensor, below what any depth camera resolves)."""
 
 
 @dataclass(frozen=True)
 class SuiteRanges:
-    """The distributions one suite draws from (mm, degrees, fractions)."""
+    """The distributions one suite draws from (mm, degrees, fractions). Pairs are (low, high).
+
+    ``skew_deg``: the largest turn of the lower bars from square (either way). ``clutter_height_mm``:
+    None for the planks and boxes of the standard and hard suites, else the heights of site clutter
+    (see ``mocks.mat.MatSpec``). ``spacing_log``: spacings drawn log-uniformly rather than uniformly.
+    ``tied_share``: the share of a scene's crossings already tied is drawn uniformly in this range.
+    ``min_bar_px``: when positive, a camera height at which the thinnest bar would look narrower than
+    this (px) is redrawn below the height where it doesn't.
+    """
 
     diameters_mm: tuple[float, ...]
     jitter_mm: tuple[float, float]
@@ -51,6 +80,13 @@ class SuiteRanges:
     clutter: tuple[int, int]
     tilt_deg: tuple[float, float]
     artefacts: ToFArtefacts
+    height_mm: tuple[float, float] = (500.0, 1100.0)
+    spacing_mm: tuple[float, float] = (100.0, 300.0)
+    spacing_log: bool = False
+    skew_deg: float = 0.0
+    clutter_height_mm: tuple[float, float] | None = None
+    tied_share: tuple[float, float] = (0.0, 1.0)
+    min_bar_px: float = 0.0
 
 
 SUITE_RANGES = {
@@ -58,6 +94,10 @@ SUITE_RANGES = {
                             (0.0, 8.0), ToFArtefacts.standard()),
     "hard": SuiteRanges((10.0, 12.0, 25.0, 28.0, 32.0), (2.5, 6.0), (0.4, 1.5), (0.05, 0.2), (2, 5),
                         (4.0, 12.0), ToFArtefacts.hard()),
+    "wide": SuiteRanges(tuple(sorted(EN_10080_DIAMETERS_MM + ASTM_A615_DIAMETERS_MM)), (1.0, 4.0), (0.1, 1.0),
+                        (0.0, 0.05), (0, 4), (0.0, 15.0), ToFArtefacts.standard(), height_mm=(400.0, 1500.0),
+                        spacing_mm=(50.0, 400.0), spacing_log=True, skew_deg=30.0, clutter_height_mm=(3.0, 400.0),
+                        min_bar_px=MIN_BAR_PX),
 }
 
 
@@ -104,18 +144,33 @@ def random_scene(rng: np.random.Generator, suite: str) -> tuple[Mat, NDArray[np.
     """
     ranges = suite_ranges(suite)
     intr = random_intrinsics(rng)
-    height = rng.uniform(500.0, 1100.0)
+    height = rng.uniform(*ranges.height_mm)
     tilt = np.radians(rng.uniform(*ranges.tilt_deg))
     half_diag = np.arctan(max_field_radius(intr))
     reach = height * np.tan(min(half_diag + tilt, np.radians(75.0)))
     side = 2 * reach * rng.uniform(1.0, 1.3)
+    length_x, width_y = float(side * rng.uniform(1.0, 1.2)), float(side * rng.uniform(0.9, 1.1))
+    upper_d, lower_d = float(rng.choice(ranges.diameters_mm)), float(rng.choice(ranges.diameters_mm))
+    spacings = [_spacing(rng, ranges) for _ in range(2)]
+    skew = float(rng.uniform(-ranges.skew_deg, ranges.skew_deg)) if ranges.skew_deg else 0.0
+    if ranges.min_bar_px > 0:
+        # A station is planned low enough to resolve the thinnest bar.
+        highest = min(upper_d, lower_d) * min(intr.fx, intr.fy) / ranges.min_bar_px
+        if height > highest:
+            height = float(rng.uniform(ranges.height_mm[0], max(highest, ranges.height_mm[0])))
+    # Bars of one layer are never closer than the clear spacing max(25 mm, one diameter) allows.
+    spacings = [max(sp, d + max(25.0, d)) for sp, d in zip(spacings, (upper_d, lower_d), strict=True)]
+    clutter_heights = None
+    if ranges.clutter_height_mm is not None:
+        clutter_heights = (ranges.clutter_height_mm[0],
+                           max(ranges.clutter_height_mm[0], min(ranges.clutter_height_mm[1], height - MIN_RANGE_MM)))
     spec = MatSpec(
-        length_x_mm=float(side * rng.uniform(1.0, 1.2)),
-        width_y_mm=float(side * rng.uniform(0.9, 1.1)),
-        upper_diameter_mm=float(rng.choice(ranges.diameters_mm)),
-        lower_diameter_mm=float(rng.choice(ranges.diameters_mm)),
-        upper_spacing_mm=float(rng.uniform(100.0, 300.0)),
-        lower_spacing_mm=float(rng.uniform(100.0, 300.0)),
+        length_x_mm=length_x,
+        width_y_mm=width_y,
+        upper_diameter_mm=upper_d,
+        lower_diameter_mm=lower_d,
+        upper_spacing_mm=spacings[0],
+        lower_spacing_mm=spacings[1],
         bottom_diameter_mm=float(rng.choice((10.0, 12.0, 16.0))),
         bottom_spacing_mm=float(rng.uniform(150.0, 300.0)),
         bottom_drop_mm=float(rng.uniform(150.0, 260.0)),
@@ -124,6 +179,8 @@ def random_scene(rng: np.random.Generator, suite: str) -> tuple[Mat, NDArray[np.
         missing_bar_fraction=float(rng.uniform(*ranges.missing)),
         clutter_count=int(rng.integers(ranges.clutter[0], ranges.clutter[1] + 1)),
         seed=int(rng.integers(2**31)),
+        skew_deg=skew,
+        clutter_height_mm=clutter_heights,
     )
     T_base_mat = make_transform(rot_z(rng.uniform(-np.pi, np.pi)),
                                 [rng.uniform(500, 1000), rng.uniform(-400, 400), rng.uniform(-700, -500)])
@@ -135,6 +192,24 @@ def random_scene(rng: np.random.Generator, suite: str) -> tuple[Mat, NDArray[np.
     centre = np.array([spec.length_x_mm, spec.width_y_mm]) * (0.5 + rng.uniform(-0.12, 0.12, 2))
     T_mat_camera = make_transform(tilt_R @ down, [centre[0], centre[1], mat.tie_height_mm + height])
     return mat, T_base_mat @ T_mat_camera, intr, ranges.artefacts
+
+
+def _spacing(rng: np.random.Generator, ranges: SuiteRanges) -> float:
+    lo, hi = ranges.spacing_mm
+    if ranges.spacing_log:
+        return float(np.exp(rng.uniform(np.log(lo), np.log(hi))))
+    return float(rng.uniform(lo, hi))
+
+
+def random_tied(rng: np.random.Generator, mat: Mat, suite: str) -> tuple[int, ...]:
+    """Indices of the crossings of ``mat`` that already carry a tie: each one with a probability (the
+    share) drawn per scene from the suite's ``tied_share``.
+
+    Raises:
+        ValueError: unknown suite.
+    """
+    share = rng.uniform(*suite_ranges(suite).tied_share)
+    return tuple(int(i) for i in np.flatnonzero(rng.random(len(mat.crossings)) < share))
 
 
 def generate_suite(suite: str, out_dir: str | Path, count: int = DEFAULT_COUNT, seed: int = 0) -> list[Path]:
@@ -161,7 +236,9 @@ def generate_suite(suite: str, out_dir: str | Path, count: int = DEFAULT_COUNT, 
     for i in range(count):
         rng = np.random.default_rng([seed, SUITES.index(suite), i])
         mat, T_base_camera, intr, artefacts = random_scene(rng, suite)
-        view = render_mat(mat, T_base_camera, intr, artefacts, rng)
+        # Ties from a generator of their own: the same scene with or without ties is the same scene.
+        tied = random_tied(np.random.default_rng([seed, SUITES.index(suite), i, 1]), mat, suite)
+        view = render_mat(mat, T_base_camera, intr, artefacts, rng, tied=tied)
         truth = {**view.truth, "suite": suite, "scene": i, "dataset_seed": seed}
         capture = Capture(rgb=view.rgb, depth=view.depth, intrinsics=intr, serial=SimRig().camera_serial,
                           timestamp_s=float(i), T_base_camera=T_base_camera,
@@ -169,9 +246,11 @@ def generate_suite(suite: str, out_dir: str | Path, count: int = DEFAULT_COUNT, 
         name = f"{suite}_{i:04d}"
         paths.append(write_capture(out / name, capture, sidecars={TRUTH_FILE: truth}))
         entries.append({"path": name, "crossings": len(truth["crossings"]),
+                        "tied_crossings": sum(bool(c["tied"]) for c in truth["crossings"]),
                         "occluded_crossings": truth["occluded_crossings"], "width": intr.width,
-                        "height": intr.height, "hard": truth["hard"]})
-    index = {"suite": suite, "seed": seed, "count": count,
+                        "height": intr.height, "hard": truth["hard"],
+                        "camera_height_mm": round(truth["camera_height_mm"], 1)})
+    index = {"suite": suite, "seed": seed, "count": count, "generator_version": GENERATOR_VERSION,
              "total_crossings": sum(e["crossings"] for e in entries),
              "generation_s": round(time.perf_counter() - started, 2), "scenes": entries}
     (out / INDEX_FILE).write_text(json.dumps(index, indent=1))

@@ -7,7 +7,8 @@ would report (float mm, 0 = no return):
 - range-dependent noise, sigma = ``relative_noise * z + constant_noise_mm`` (larger on dark surfaces,
   whose weak return has more shot noise);
 - flying pixels at depth discontinuities: values part-way between the foreground and background;
-- holes where bars are shiny (a specular highlight saturates the sensor) and at grazing incidence;
+- holes where bars or galvanised tie wire are shiny (a specular highlight saturates the sensor) and at
+  grazing incidence;
 - random single-pixel and clumped drop-outs;
 - optionally, large sunlit patches where ambient infrared swamps the signal (the hard suite).
 
@@ -28,6 +29,7 @@ MATERIAL_FORMWORK = 1
 MATERIAL_BOTTOM_BAR = 2
 MATERIAL_TOP_BAR = 3
 MATERIAL_CLUTTER = 4
+MATERIAL_TIE_WIRE = 5
 
 
 _LUT_STEPS = 4095
@@ -158,7 +160,8 @@ class ToFArtefacts:
         out = out + gaussian_noise(shape, rng) * sigma
         lost = ~valid | (out <= 0)
         if self.specular_hole_threshold <= 1.0:
-            bars = (surface.material == MATERIAL_TOP_BAR) | (surface.material == MATERIAL_BOTTOM_BAR)
+            bars = (surface.material == MATERIAL_TOP_BAR) | (surface.material == MATERIAL_BOTTOM_BAR) | (
+                surface.material == MATERIAL_TIE_WIRE)
             glint = bars & (surface.specular > self.specular_hole_threshold)
             lost |= cv2.dilate(glint.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool) & bars
         if self.grazing_cos > 0:

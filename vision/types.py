@@ -23,6 +23,10 @@ class Crossing:
     ``yaw_rad``: direction of the upper bar's axis projected on the camera x-y plane, atan2(dy, dx),
     folded into (-pi/2, pi/2].
     ``upper_dir_camera``, ``lower_dir_camera``: (3,) unit axis directions of the two bars.
+    ``tied``: whether the crossing already carries a tie's wire (``tied_confidence >= 0.5``).
+    ``tied_confidence``: in [0, 1], how sure the method is that a tie is there; a crossing it can't see
+    well enough stays near 0 (untied: taking a missed tie for done is the error to avoid). The seed
+    method doesn't classify ties: False, 0.
     """
 
     u: float
@@ -32,6 +36,8 @@ class Crossing:
     yaw_rad: float
     upper_dir_camera: NDArray[np.float64]
     lower_dir_camera: NDArray[np.float64]
+    tied: bool = False
+    tied_confidence: float = 0.0
 
 
 @dataclass(frozen=True)
