@@ -56,7 +56,7 @@ def test_bar_extents_cover_each_bar() -> None:
     mask = np.zeros((120, 200), np.uint8)
     mask[55:61, 20:180] = 1   # horizontal, 160 px long
     mask[10:110, 97:103] = 1  # vertical, 100 px long
-    bars = find_bars(mask, 6.0)
+    bars = find_bars(mask)
     lengths = sorted(round(b.t_max - b.t_min) for b in bars)
     assert len(bars) == 2
     assert abs(lengths[0] - 100) <= 3 and abs(lengths[1] - 160) <= 3

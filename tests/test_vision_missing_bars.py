@@ -1,5 +1,5 @@
-"""A bar the directional opening cannot see (its depth broken into pieces shorter than the opening's
-kernel by drop-out) is recovered from its family's spacing, and its crossings are found."""
+"""A bar broken by drop-out still yields its crossings; and a bar the family finder missed is
+hypothesised from its family's spacing and confirmed in the top-layer mask (missing_bars)."""
 
 from __future__ import annotations
 
@@ -8,9 +8,10 @@ import math
 import numpy as np
 import pytest
 
-import vision.grid.pipeline as pipeline
 from tests.test_vision_detect import INTR, render_grid
 from vision import detect_crossings
+from vision.grid.families import CoarseBar
+from vision.grid.missing_bars import missing_bars
 from vision.scoring import combine, score_frame
 
 
@@ -58,10 +59,36 @@ def test_a_bar_broken_by_drop_out_still_yields_its_crossings(broken_bar: tuple[n
     assert whole.tie_max_mm < 2.0
 
 
-def test_without_the_hypotheses_that_bar_is_lost(broken_bar: tuple[np.ndarray, dict, dict],
-                                                 monkeypatch: pytest.MonkeyPatch) -> None:
-    """The scene above really needs the missing-bar stage (else the first test proves nothing)."""
-    depth, _, on_bar = broken_bar
-    monkeypatch.setattr(pipeline, "missing_bars", lambda *args: [])
-    det = detect_crossings(np.zeros((INTR.height, INTR.width, 3), np.uint8), depth, INTR)
-    assert combine([score_frame(det, on_bar)]).recall < 0.5
+def _family_masks(with_middle_bar: bool) -> tuple[np.ndarray, np.ndarray, list[CoarseBar]]:
+    """A plane-view mask of five horizontal 6 px bars 40 px apart and four vertical ones; the coarse
+    bars found, all but the middle horizontal one. With ``with_middle_bar``, that bar is in the mask
+    but broken: no return over half of it."""
+    band = np.zeros((240, 400), np.uint8)
+    holes = np.zeros_like(band)
+    rows = [40, 80, 120, 160, 200]
+    for y in rows:
+        if y != 120 or with_middle_bar:
+            band[y - 3:y + 3, 10:390] = 1
+    holes[117:123, 10:390:20] = 1
+    holes[117:123, 11:390:20] = 1
+    band &= 1 - holes
+    for x in (60, 160, 260, 360):
+        band[10:230, x - 3:x + 3] = 1
+    found = [CoarseBar(0, np.array([200.0, float(y)]), np.array([1.0, 0.0]), -190.0, 190.0, 6.0, 380)
+             for y in rows if y != 120]
+    found += [CoarseBar(1, np.array([float(x), 120.0]), np.array([0.0, 1.0]), -110.0, 110.0, 6.0, 220)
+              for x in (60, 160, 260, 360)]
+    return band, holes, found
+
+
+def test_a_bar_missed_in_a_familys_gap_is_hypothesised_and_confirmed() -> None:
+    band, holes, found = _family_masks(with_middle_bar=True)
+    extra = missing_bars(found, band, holes)
+    assert len(extra) == 1
+    assert extra[0].family == 0 and extra[0].centroid[1] == pytest.approx(119.5, abs=1.5)
+    assert extra[0].t_max - extra[0].t_min > 300
+
+
+def test_no_bar_is_made_up_where_the_gap_is_empty() -> None:
+    band, holes, found = _family_masks(with_middle_bar=False)
+    assert missing_bars(found, band, holes) == []

@@ -1,6 +1,7 @@
-"""The default detector's defences against what broke it on hard scenes: ToF flying pixels around tall
-clutter, thin bars joined into ladders by a thick crossing bar, noisy sheets tilting the plane, and the
-grouped median its axis fits lean on."""
+"""The default detector's defences against what broke it on hard and wide scenes: ToF flying pixels
+around tall clutter, a thin family seen only between the bars of a dense thick one, lines running
+across a family's ridges, noisy sheets tilting the plane, and the grouped median its axis fits lean
+on."""
 
 from __future__ import annotations
 
@@ -12,8 +13,8 @@ import pytest
 
 from tests.test_vision_detect import INTR, _rgb, render_grid
 from vision import detect_crossings
-from vision.grid.bar_axis import _median_by
-from vision.grid.families import _bars_of_family
+from vision.grid.families import find_bars
+from vision.grid.stats import grouped_median
 from vision.grid.top_layer import _refine_plane, ransac_plane
 
 BOX = (420, 540, 150, 330)  # u0, u1, v0, v1: the top face of a box, seen near the frame's right side
@@ -61,24 +62,49 @@ def test_flying_pixels_round_a_tall_box_do_not_grow_its_footprint() -> None:
     assert _found(noisy, wanted) == len(wanted)
 
 
-def test_a_ladder_is_not_taken_for_a_bar() -> None:
-    """Two thin parallel strips joined by a rung (a piece of a thick crossing bar that survived this
-    family's opening) form one long component whose line runs between them, over nothing."""
-    opened = np.zeros((120, 400), np.uint8)
-    opened[40:43, 20:380] = 1
-    opened[80:83, 20:380] = 1
-    opened[40:83, 195:209] = 1
-    bars = _bars_of_family(opened, 0, 0.0, 11, 3.0, None)
-    centres_y = sorted(b.centroid[1] for b in bars)
-    assert all(min(abs(y - 41.0), abs(y - 81.0)) < 2.0 for y in centres_y), centres_y
+def test_a_thin_family_under_a_dense_thick_one_is_found() -> None:
+    """43 mm bars at 86 mm over 10 mm bars: the thin bars show only in 43 mm gaps, as long as the thick
+    bars are wide. No directional opening separates them (its kernel would have to be longer and
+    shorter than 43 mm at once); their centre lines still line up."""
+    mask = np.zeros((400, 600), np.uint8)
+    thick_rows = list(range(20, 400, 28))        # 14 px wide, 28 px apart (the plane view at 3 mm)
+    thin_cols = list(range(30, 600, 45))         # 4 px wide
+    for y in thick_rows:
+        mask[y - 7:y + 7, :] = 1
+    for x in thin_cols:
+        mask[:, x - 2:x + 2] = 1
+    bars = find_bars(mask)
+    by_width = sorted(bars, key=lambda b: b.width_px)
+    thin = [b for b in by_width if b.width_px < 8]
+    thick = [b for b in by_width if b.width_px >= 8]
+    assert sorted(round(b.centroid[0]) for b in thin) == pytest.approx([x - 0.5 for x in thin_cols], abs=1.5)
+    assert len(thick) >= len(thick_rows) - 2  # the outermost, cut by the view's edge, may go
+    for b in thin:
+        assert abs(b.direction[0]) < 0.01 and b.t_max - b.t_min > 350
+
+
+def test_a_line_across_a_familys_ridges_is_not_a_bar() -> None:
+    """A line two degrees across many thin parallel bars runs along each one's ridge for a while and
+    collects as many votes as a short bar, but lies over gaps most of its length."""
+    mask = np.zeros((300, 800), np.uint8)
+    rows = list(range(15, 300, 18))
+    for y in rows:
+        mask[y - 2:y + 2, :] = 1
+    mask[:, 395:405] = 1  # one bar of the other family
+    bars = [b for b in find_bars(mask) if b.width_px < 6]
+    assert len(bars) == len(rows)
+    for b in bars:
+        assert abs(b.direction[1]) < np.sin(np.radians(0.3))
 
 
 def test_a_lone_strip_is_a_bar() -> None:
-    opened = np.zeros((120, 400), np.uint8)
-    opened[40:43, 20:380] = 1
-    bars = _bars_of_family(opened, 0, 0.0, 11, 3.0, None)
-    assert len(bars) == 1 and bars[0].centroid[1] == pytest.approx(41.0, abs=1.0)
-    assert bars[0].t_max - bars[0].t_min == pytest.approx(360.0, abs=4.0)
+    mask = np.zeros((120, 400), np.uint8)
+    mask[40:43, 20:380] = 1
+    mask[10:110, 200:204] = 1
+    bars = find_bars(mask)
+    strip = [b for b in bars if abs(b.direction[0]) > 0.9]
+    assert len(strip) == 1 and strip[0].centroid[1] == pytest.approx(41.0, abs=1.0)
+    assert strip[0].t_max - strip[0].t_min == pytest.approx(360.0, abs=4.0)
 
 
 def test_refit_of_a_noisy_sheet_finds_its_tilt() -> None:
@@ -102,7 +128,7 @@ def test_grouped_median_matches_numpy(seed: int) -> None:
     rng = np.random.default_rng(seed)
     groups = np.sort(rng.integers(0, 6, 700))
     values = rng.normal(size=700) * 40.0 + 900.0
-    got = _median_by(groups, values, 8)
+    got = grouped_median(groups, values, 8)
     for k in range(8):
         if np.any(groups == k):
             assert got[k] == pytest.approx(float(np.median(values[groups == k])), abs=1e-9)

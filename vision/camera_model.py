@@ -83,14 +83,26 @@ def block_mean(depth: NDArray[np.uint16], step: int) -> NDArray[np.float32]:
 
 
 _GRIDS: dict[tuple[object, ...], tuple[NDArray[np.float32], NDArray[np.float32]]] = {}
+LENSES_KEPT = 4
+"""Per-lens tables are kept for this many lenses (a cell has one; the bench's scenes one each)."""
+
+
+def _evict(cache: dict[tuple[object, ...], object], lens_key: tuple[object, ...], key_len: int) -> None:
+    """Drop the tables of the least recently added lenses beyond LENSES_KEPT, never ``lens_key``'s (a
+    whole-cache clear part-way through ``vision.api.prepare_camera`` threw away tables it had just
+    built)."""
+    lenses = list(dict.fromkeys(k[:key_len] for k in cache))
+    for old in lenses[: max(len(lenses) - LENSES_KEPT, 0)]:
+        if old != lens_key:
+            for k in [k for k in cache if k[:key_len] == old]:
+                del cache[k]
 
 
 def _normalised_grid(key: tuple[object, ...], intrinsics: CameraIntrinsics,
                      step: int, blocks: bool) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
     full_key = (*key, step, blocks)
     if full_key not in _GRIDS:
-        if len(_GRIDS) > 40:
-            _GRIDS.clear()
+        _evict(_GRIDS, key, len(key))  # type: ignore[arg-type]
         if blocks:
             h, w = intrinsics.height // step, intrinsics.width // step
             vs, us = np.mgrid[0:h, 0:w] * float(step) + (step - 1) / 2.0
@@ -116,10 +128,10 @@ class UndistortedView:
         h = intrinsics.height // step
         w = intrinsics.width // step
         self.shape = (h, w)
-        key = (*_key(intrinsics), step)
+        lens_key = _key(intrinsics)
+        key = (*lens_key, step)
         if key not in _VIEWS:
-            if len(_VIEWS) > 40:
-                _VIEWS.clear()
+            _evict(_VIEWS, lens_key, len(lens_key))  # type: ignore[arg-type]
             gx, gy = block_grid(intrinsics, step)
             # Cover the undistorted extent of the image with the same number of pixels.
             x0, x1 = float(gx.min()), float(gx.max())

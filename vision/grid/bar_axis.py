@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 
 from vision.camera_model import distort_normalised
 from vision.capture import CameraIntrinsics
+from vision.grid.stats import grouped_median
 from vision.grid.top_layer import BAND_ABOVE_MM, BAND_BELOW_MM, TopLayer
 
 
@@ -89,10 +90,12 @@ def _lookup(depth: NDArray[np.uint16], uv: NDArray[np.float64]) -> NDArray[np.fl
 
 def refine_lines(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane: TopLayer, bars: BarLines,
                  step_px: float = 5.0, min_profiles: int = 6,
-                 above_mm: float = BAND_ABOVE_MM, step_widths: float = 0.25) -> tuple[BarLines, NDArray[np.float64]]:
+                 above_mm: float = BAND_ABOVE_MM, step_widths: float = 0.25,
+                 below_mm: float = BAND_BELOW_MM) -> tuple[BarLines, NDArray[np.float64]]:
     """Fit every bar's centre line to full-resolution depth profiles around its coarse line.
 
-    ``above_mm`` is the band's upper limit above the plane (raised for noisy depth). Profiles run
+    ``above_mm`` and ``below_mm`` bound the band around the plane (raised for noisy depth, lowered for
+    thick bars). Profiles run
     across the bar every ``step_px`` or ``step_widths`` bar widths, whichever is longer (a wide bar's
     centre is as sure from fewer profiles: each spans more pixels); samples 1 px apart over +-(width + 4) px. In-band
     samples (inside the top-layer band) form a run around the coarse centre; profiles whose run touches
@@ -136,7 +139,7 @@ def refine_lines(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane:
     nrm_n = ((n[0] * nrm[bar_of, 0] + n[1] * nrm[bar_of, 1]) / f).astype(np.float32)
     g = ray_n[:, None] + offs.astype(np.float32)[None, :] * nrm_n[:, None]
     h = z * g - np.float32(plane.offset_mm)
-    inband = (z > 0) & (h > -BAND_BELOW_MM) & (h < above_mm)
+    inband = (z > 0) & (h > -below_mm) & (h < above_mm)
     # No return says nothing: the run around the centre goes on through it, and ends at the first
     # sample that returned depth out of the band (or left the image).
     unknown = (z == 0) & inside
@@ -220,29 +223,10 @@ def _band_on_both_sides(inband: NDArray[np.bool_], reach: int) -> NDArray[np.boo
     return left & right
 
 
-def _median_by(groups: NDArray[np.int64], values: NDArray[np.float64], n: int) -> NDArray[np.float64]:
-    """Median of ``values`` per group 0..n-1 (NaN for empty groups).
-
-    One float sort of group + value scaled into [0, 0.5): several times cheaper than a two-key
-    lexsort."""
-    g = np.sort(groups)
-    if values.size == 0:
-        return np.full(n, np.nan)
-    lo_v, span = float(values.min()), float(np.ptp(values)) + 1e-9
-    v = (np.sort(groups + 0.5 * (values - lo_v) / span) - g) * (2.0 * span) + lo_v
-    starts = np.searchsorted(g, np.arange(n))
-    ends = np.searchsorted(g, np.arange(n), side="right")
-    out = np.full(n, np.nan)
-    has = ends > starts
-    lo = (starts + ends - 1) // 2
-    hi = (starts + ends) // 2
-    out[has] = 0.5 * (v[lo[has]] + v[hi[has]])
-    return out
-
-
 def fit_axes(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane: TopLayer, bars: BarLines,
              line_error_px: NDArray[np.float64], step_px: float = 3.0, min_points: int = 8,
-             slope_prior_px: float = 150.0, above_mm: float = BAND_ABOVE_MM, step_widths: float = 0.15) -> BarAxes:
+             slope_prior_px: float = 150.0, above_mm: float = BAND_ABOVE_MM, step_widths: float = 0.15,
+             below_mm: float = BAND_BELOW_MM) -> BarAxes:
     """Every bar's 3D axis from the depth on its central image line (see module docstring).
 
     The axis lies in the plane through the camera centre and the bar's image line, which the profile
@@ -269,7 +253,7 @@ def fit_axes(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane: Top
     n = plane.normal
     ray_n = rays @ n
     h_surface = z * ray_n - plane.offset_mm
-    ok = (z > 0) & (h_surface > -BAND_BELOW_MM) & (h_surface < above_mm)
+    ok = (z > 0) & (h_surface > -below_mm) & (h_surface < above_mm)
     sw = np.bincount(bar_of, ok, n_bars)
     z_mean = np.bincount(bar_of, ok * z, n_bars) / np.maximum(sw, 1)
     diameter = bars.width_px * z_mean / f
@@ -286,11 +270,11 @@ def fit_axes(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane: Top
     sin_psi = np.sqrt(np.maximum(1.0 - cos_psi * cos_psi, 0.0))
     h_axis = h_surface + r[bar_of] / np.maximum(sin_psi, 0.2) * ray_n / ray_len
     sp = (s - 0.5 * (bars.s_min + bars.s_max)[bar_of]) * f  # px from the bar's middle
-    alpha = _median_by(bar_of[ok], h_axis[ok], n_bars)
+    alpha = grouped_median(bar_of[ok], h_axis[ok], n_bars)
     alpha = np.where(np.isfinite(alpha), alpha, 0.0)
     beta = np.zeros(n_bars)
     res = h_axis - alpha[bar_of]
-    mad = _median_by(bar_of[ok], np.abs(res[ok]), n_bars)
+    mad = grouped_median(bar_of[ok], np.abs(res[ok]), n_bars)
     sigma = np.maximum(np.where(np.isfinite(mad), 1.4826 * mad, 1.0), 1.0)
     weight = (ok & (np.abs(res) < 2.5 * sigma[bar_of])).astype(np.float64)
     lam = slope_prior_px ** 2

@@ -1,7 +1,18 @@
-"""Coarse bar lines of the top layer: two families of near-parallel bars in an undistorted mask.
+"""Coarse bar lines of the top layer: two families of parallel strips in the plane view.
 
-Works on the top-layer mask resampled into an undistorted pinhole view (vision.camera_model
-.UndistortedView), where bars are straight. Pixel units here are that view's pixels.
+Works on the top-layer mask resampled onto the plane (``vision.grid.plane_view.PlaneView``), where every
+bar of a family is a straight strip of one direction and one width, wherever it lies and however the
+camera is tilted. Pixel units here are that view's pixels.
+
+A family is found from the centre lines of its strips, not from its area: the ridge of the mask's
+distance transform across the family's direction (one pixel per column of strip, however wide the
+strip), voted into a narrow Hough accumulator (offset x a few degrees around the family's direction).
+Collinear pieces of one bar, however short (a thin bar seen only in the gaps between thick bars over
+it, a bar broken by drop-outs), vote for the same line; the other family's centre lines cross the
+accumulator's lines at 60 degrees or more and only add a flat floor. A directional opening instead
+needs a kernel longer than the other family's bars are wide and shorter than the gaps between them,
+which doesn't exist when a thin family lies under a dense thick one (43 mm bars at 86 mm leave 43 mm
+gaps).
 """
 
 from __future__ import annotations
@@ -11,12 +22,35 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from numpy.typing import NDArray
+from scipy.signal import find_peaks
+
+from vision.grid.stats import grouped_median, order_statistic
+
+MIN_FAMILY_SEPARATION_DEG = 40.0
+"""Bars cross at 60 to 120 degrees (docs/vision.md): two families' directions differ by 60 degrees or
+more; this leaves room for the estimate's error."""
+ANGLE_SPAN_DEG = 3.0
+ANGLE_STEP_DEG = 0.25
+"""The accumulator spans the family's direction +- ANGLE_SPAN_DEG: the dominant direction's error
+(half a degree) and how far one bar of a mat strays from its family (placing jitter, about a degree)."""
+MIN_LENGTH_WIDTHS = 6.0
+"""A bar shows along at least six of its widths (shorter strips are clutter or a bar's stub)."""
+MIN_COVER = 0.25
+"""Its centre line's ridge covers at least a quarter of its seen extent: crossings and holes break the
+ridge, but a bar of one family is hidden by the other's bars on at most about half its length (the
+clear spacing is at least one diameter)."""
+MIN_ON_MASK = 0.6
+"""Along its line, at least this share of the pixels that show the mat (returned depth, not hidden by
+nearer clutter) is top layer (bars crossing it count: they lie on it or under it). A line a degree or
+two across a family runs through its bars' ridges for a while each and collects votes from many of
+them, but runs over gaps most of its length."""
 
 
 @dataclass(frozen=True)
 class CoarseBar:
-    """A bar found in the undistorted view: centroid and unit direction (view px), its extent along the
-    direction relative to the centroid, and its mean width (view px). ``family`` is 0 or 1."""
+    """A bar found in the plane view: centroid and unit direction (view px), its extent along the
+    direction relative to the centroid, its width (view px) and how many ridge pixels support it.
+    ``family`` is 0 or 1."""
 
     family: int
     centroid: NDArray[np.float64]
@@ -27,231 +61,240 @@ class CoarseBar:
     pixels: int
 
 
-def dominant_directions(mask: NDArray[np.uint8], min_separation_deg: float = 30.0) -> tuple[float, float]:
+def dominant_directions(mask: NDArray[np.uint8], min_separation_deg: float = MIN_FAMILY_SEPARATION_DEG,
+                        exclude: NDArray[np.uint8] | None = None) -> tuple[float, float]:
     """The two dominant line directions (radians, in [0, pi)) of a binary mask, from the histogram of
-    edge orientations weighted by gradient magnitude.
+    edge orientations weighted by gradient magnitude (see ``orientation_histogram``); the second at
+    least ``min_separation_deg`` from the first.
+
+    Raises:
+        ValueError: the mask has no edges.
+    """
+    smooth = orientation_histogram(mask, exclude)
+    first = int(np.argmax(smooth))
+    return float(np.radians(first + 0.5)), _second_direction(smooth, first, min_separation_deg)
+
+
+def _second_direction(smooth: NDArray[np.float64], first: int, min_separation_deg: float) -> float:
+    dist = np.abs((np.arange(180) - first + 90) % 180 - 90)
+    return float(np.radians(int(np.argmax(np.where(dist >= min_separation_deg, smooth, -1.0))) + 0.5))
+
+
+def orientation_histogram(mask: NDArray[np.uint8], exclude: NDArray[np.uint8] | None = None) -> NDArray[np.float64]:
+    """Edge directions of a binary mask, 1-degree bins over [0, 180), weighted by gradient magnitude and
+    lightly smoothed. Edges within two pixels of ``exclude`` are left out: what hides the mat (clutter,
+    no return) or bars already found outline no bar's edge.
 
     Raises:
         ValueError: the mask has no edges.
     """
     # Half resolution (area mean), then round off the pixel staircase.
-    half = cv2.resize(mask.astype(np.float32), (mask.shape[1] // 2, mask.shape[0] // 2), interpolation=cv2.INTER_AREA)
+    half = cv2.resize(mask.astype(np.float32), (max(mask.shape[1] // 2, 1), max(mask.shape[0] // 2, 1)),
+                      interpolation=cv2.INTER_AREA)
     m = cv2.GaussianBlur(half, (0, 0), 0.75)
     gx = cv2.Sobel(m, cv2.CV_32F, 1, 0, ksize=3)
     gy = cv2.Sobel(m, cv2.CV_32F, 0, 1, ksize=3)
     mag, grad_deg = cv2.cartToPolar(gx, gy, angleInDegrees=True)  # about 0.3 degrees: bins are 1
     sel = mag > 0.05 * float(mag.max()) if mag.size else mag > 0
+    if exclude is not None:
+        near = cv2.resize(cv2.dilate(exclude, np.ones((5, 5), np.uint8)), (half.shape[1], half.shape[0]),
+                          interpolation=cv2.INTER_NEAREST)
+        sel &= near == 0
     if not np.any(sel):
         raise ValueError("mask has no edges")
     # Edge direction is perpendicular to the gradient.
     edge_deg = (grad_deg[sel] + 90.0).astype(np.int64) % 180
     hist = np.bincount(edge_deg, weights=mag[sel], minlength=180)
     kernel = np.exp(-0.5 * (np.arange(-6, 7) / 2.0) ** 2)
-    smooth = np.convolve(np.concatenate([hist[-6:], hist, hist[:6]]), kernel, mode="same")[6:-6]
-    first = int(np.argmax(smooth))
-    dist = np.abs((np.arange(180) - first + 90) % 180 - 90)
-    masked = np.where(dist >= min_separation_deg, smooth, -1.0)
-    second = int(np.argmax(masked))
-    return float(np.radians(first + 0.5)), float(np.radians(second + 0.5))
+    return np.asarray(np.convolve(np.concatenate([hist[-6:], hist, hist[:6]]), kernel, mode="same")[6:-6],
+                      dtype=np.float64)
 
 
-def line_kernel(angle_rad: float, length: int) -> NDArray[np.uint8]:
-    """A 1-px digital line of ``length`` px at ``angle_rad`` (image x right, y down), as a kernel."""
-    half = length // 2
-    k = np.zeros((2 * half + 1, 2 * half + 1), np.uint8)
-    dx, dy = np.cos(angle_rad) * half, np.sin(angle_rad) * half
-    cv2.line(k, (round(half - dx), round(half - dy)), (round(half + dx), round(half + dy)),
-             1, 1)
-    return k
+def _ridge(dist: NDArray[np.float32], angle: float) -> NDArray[np.uint8]:
+    """Pixels where the distance transform peaks across direction ``angle`` (radians): the centre lines
+    of strips running that way, one pixel thick. Strict on one side, so a plateau (a strip of the other
+    family running along the normal) gives none."""
+    nx, ny = -np.sin(angle), np.cos(angle)
+    h, w = dist.shape
+    shifted = []
+    for sign in (1.0, -1.0):
+        M = np.array([[1.0, 0.0, sign * nx], [0.0, 1.0, sign * ny]], dtype=np.float32)
+        shifted.append(cv2.warpAffine(dist, M, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+                                      borderMode=cv2.BORDER_CONSTANT, borderValue=0))
+    return ((dist >= shifted[0]) & (dist > shifted[1]) & (dist >= 0.9)).astype(np.uint8)
 
 
-_COORDS: dict[tuple[int, ...], tuple[NDArray[np.float64], NDArray[np.float64]]] = {}
+def find_bars(band: NDArray[np.uint8], unknown: NDArray[np.uint8] | None = None,
+              hiding: NDArray[np.uint8] | None = None) -> list[CoarseBar]:
+    """Both families of bars in a top-layer mask of the plane view (see module docstring).
 
-
-def _pixel_coords(shape: tuple[int, ...], step: int = 1) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Flattened x and y (in units of ``step`` px) of every ``step``-th pixel of an image (cached)."""
-    key = (*shape, step)
-    if key not in _COORDS:
-        ys, xs = np.mgrid[0:shape[0]:step, 0:shape[1]:step] // step
-        _COORDS[key] = (xs.ravel().astype(np.float64), ys.ravel().astype(np.float64))
-    return _COORDS[key]
-
-
-def _line_from_moments(m: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64],
-                                                      NDArray[np.float64], NDArray[np.float64]]:
-    """Centroids (K, 2), unit directions (K, 2) and the two variances (K,), (K,) of K pixel sets given
-    their moment sums m = (K, 6): count, sum x, sum y, sum xx, sum xy, sum yy."""
-    n = np.maximum(m[:, 0], 1.0)
-    cx, cy = m[:, 1] / n, m[:, 2] / n
-    sxx = m[:, 3] / n - cx * cx
-    sxy = m[:, 4] / n - cx * cy
-    syy = m[:, 5] / n - cy * cy
-    tr, dt = sxx + syy, sxx * syy - sxy * sxy
-    disc = np.sqrt(np.maximum(tr * tr / 4 - dt, 0.0))
-    l1, l2 = tr / 2 + disc, np.maximum(tr / 2 - disc, 0.0)
-    ang = 0.5 * np.arctan2(2 * sxy, sxx - syy)
-    return np.stack([cx, cy], axis=1), np.stack([np.cos(ang), np.sin(ang)], axis=1), l1, l2
-
-
-def find_bars(mask: NDArray[np.uint8], bar_width_px: float, min_length_px: float | None = None,
-              kernel_angles_deg: tuple[float, ...] = (-10.0, 0.0, 10.0)) -> list[CoarseBar]:
-    """Split the top-layer mask into two families by directional opening and fit a line to each bar.
-
-    ``bar_width_px`` is the expected apparent bar width in this view. The opening's line kernel is three
-    widths long: it removes the other family (whose extent along this direction is about one width)
-    and keeps bars within about +-15 degrees of its angle; ``kernel_angles_deg`` around the dominant
-    direction cover the fan of directions that perspective gives one family. Bar fragments broken by
-    occlusion or holes are merged when collinear, tested both ways (the paper's bidirectional
-    projection). Component statistics come from moment sums (np.bincount), so the cost doesn't grow
-    with the number of bars.
+    ``unknown`` marks pixels that returned no depth; small holes of it inside the band are filled
+    first, so a drop-out inside a bar doesn't break its centre line. ``hiding`` marks nearer clutter.
+    The outlines of both are no bars' edges.
 
     Raises:
         ValueError: the mask has no edges (no bars).
     """
-    theta = dominant_directions(mask)
-    length = int(max(7, round(3.0 * bar_width_px))) | 1
-    runs = [_family_bars(mask, fam, ang, length, bar_width_px, min_length_px, kernel_angles_deg)
-            for fam, ang in enumerate(theta)]
-    bars = [runs[0][0], runs[1][0]]
-    # Families of very different diameters: a kernel sized for the mean width is too long for the thin
-    # family (its pieces between crossings vanish). Take the thick family out of the mask, then open
-    # what is left with a kernel sized for the thin bars.
-    for fam in (0, 1):
-        other = bars[1 - fam]
-        if not other:
-            continue
-        w_other = float(np.median([b.width_px for b in other]))
-        w_own = float(np.median([b.width_px for b in bars[fam]])) if bars[fam] else w_other / 2
-        if w_other < 1.5 * w_own and bars[fam]:
-            continue
-        # Even when the kernel stays as long, the thick bars must go: where one is a little wider than
-        # the kernel it survives this family's opening and joins neighbouring thin bars into ladders.
-        thick = 1 - np.asarray(cv2.dilate(runs[1 - fam][1], np.ones((3, 3), np.uint8)), dtype=np.uint8)
-        short = int(max(5, round(3.0 * min(w_own, bar_width_px)))) | 1
-        width = min(w_own, bar_width_px)
-        if short < length - 2:
-            opened = _open_family(mask & thick, theta[fam], short, kernel_angles_deg)
-            bars[fam] = _bars_of_family(opened, fam, theta[fam], short, width, 2.0 * length)
-        else:  # the same kernel: what it kept, less the thick bars
-            bars[fam] = _bars_of_family(runs[fam][1] & thick, fam, theta[fam], length, width, 2.0 * length)
-    return bars[0] + bars[1]
-
-
-def _open_family(mask: NDArray[np.uint8], ang: float, length: int,
-                 kernel_angles_deg: tuple[float, ...]) -> NDArray[np.uint8]:
-    """The union of the mask's openings with ``length``-px line kernels at ``ang`` + each delta."""
-    opened = np.zeros_like(mask)
-    for delta in kernel_angles_deg:
-        opened |= np.asarray(cv2.morphologyEx(mask, cv2.MORPH_OPEN, line_kernel(ang + np.radians(delta), length)),
-                             dtype=np.uint8)
-    return opened
-
-
-def _family_bars(mask: NDArray[np.uint8], fam: int, ang: float, length: int, bar_width_px: float,
-                 min_length_px: float | None, kernel_angles_deg: tuple[float, ...]
-                 ) -> tuple[list[CoarseBar], NDArray[np.uint8]]:
-    """The bars of one family (directional opening at ``ang`` with a ``length``-px line kernel, then
-    ``_bars_of_family``) and the opened mask."""
-    opened = _open_family(mask, ang, length, kernel_angles_deg)
-    return _bars_of_family(opened, fam, ang, length, bar_width_px, min_length_px), opened
-
-
-def _bars_of_family(opened: NDArray[np.uint8], fam: int, ang: float, length: int, bar_width_px: float,
-                    min_length_px: float | None) -> list[CoarseBar]:
-    """Bars from a family's opened mask: components, moment lines, strip test, collinear merging."""
-    min_len = 2.0 * length if min_length_px is None else min_length_px
-    bars: list[CoarseBar] = []
-    n_lab, labels = cv2.connectedComponents(opened, connectivity=8)
-    if n_lab <= 1:
-        return bars
-    # Moments from every other pixel in each direction: plenty for a coarse line, four times cheaper.
-    lab = np.ascontiguousarray(labels[::2, ::2]).ravel()
-    xs_f, ys_f = _pixel_coords(labels.shape, 2)
-    bar_width_px = bar_width_px / 2.0
-    length_eff = length / 2.0
-    on = lab > 0
-    lab_on, x_on, y_on = lab[on], xs_f[on], ys_f[on]
-    m = np.stack([np.bincount(lab_on, w, n_lab) for w in
-                  (None, x_on, y_on, x_on * x_on, x_on * y_on, y_on * y_on)], axis=1)[1:].astype(np.float64)
-    c, d, l1, l2 = _line_from_moments(m)
-    ang_d = np.arctan2(d[:, 1], d[:, 0]) % np.pi
-    off = np.abs((ang_d - ang + np.pi / 2) % np.pi - np.pi / 2)
-    good = (m[:, 0] >= length_eff * bar_width_px * 0.8) & (l1 >= 9.0 * l2) & (off <= np.radians(25.0))
-    idx = np.flatnonzero(good)
-    if idx.size == 0:
-        return bars
-    # Extent of each component along its own line, from its pixels' projections.
-    t = (x_on - c[lab_on - 1, 0]) * d[lab_on - 1, 0] + (y_on - c[lab_on - 1, 1]) * d[lab_on - 1, 1]
-    lo_all = np.full(n_lab, np.inf)
-    hi_all = np.full(n_lab, -np.inf)
-    lab_i = np.asarray(lab_on, dtype=np.intp)
-    np.minimum.at(lo_all, lab_i, t)  # per-label extremes (ufunc.at: fast since numpy 1.25)
-    np.maximum.at(hi_all, lab_i, t)
-    t_min, t_max = lo_all[idx + 1], hi_all[idx + 1]
-    # A strip's spread across its line is its width (sqrt(12 var)), which is also its area over its
-    # length. Two bars joined by a piece of a crossing bar (a ladder) are elongated too, but spread far
-    # wider than their area says: their line runs between the bars, over nothing.
-    area_width = m[idx, 0] / np.maximum(t_max - t_min, 1.0)
-    strip = np.sqrt(12.0 * l2[idx]) <= 2.0 * area_width + 1.0
-    idx, t_min, t_max = idx[strip], t_min[strip], t_max[strip]
-    if idx.size == 0:
-        return bars
-    c, d, m = c[idx], d[idx], m[idx]
-    e0, e1 = c + t_min[:, None] * d, c + t_max[:, None] * d
-    # Each piece's own width sets how far off its line a piece of the same bar may be: a family's
-    # diameter may be three times the frame's mean.
-    offset = np.maximum(0.75, 0.6 * np.maximum(area_width[strip], bar_width_px))
-    group = _merge_collinear(e0, e1, c, d, offset)
-    n_groups = int(group.max()) + 1
-    mom = np.zeros((n_groups, 6))
-    np.add.at(mom, group, m)
-    cc, dd, _, _ = _line_from_moments(mom)
-    # Each group's extent along its line, from its pieces' ends.
-    t0 = np.einsum("ij,ij->i", e0 - cc[group], dd[group])
-    t1 = np.einsum("ij,ij->i", e1 - cc[group], dd[group])
-    lo = np.full(n_groups, np.inf)
-    hi = np.full(n_groups, -np.inf)
-    np.minimum.at(lo, group, np.minimum(t0, t1))
-    np.maximum.at(hi, group, np.maximum(t0, t1))
-    lo, hi = 2.0 * lo - 1.0, 2.0 * hi + 1.0  # back to full view pixels
-    for g in np.flatnonzero(hi - lo >= min_len):
-        width = 4.0 * float(mom[g, 0]) / max(float(hi[g] - lo[g]), 1.0)  # each moment pixel stands for 4
-        bars.append(CoarseBar(fam, 2.0 * cc[g], dd[g], float(lo[g]), float(hi[g]), width, int(4 * mom[g, 0])))
+    exclude = np.zeros_like(band)
+    for m in (unknown, hiding):
+        if m is not None:
+            exclude |= m
+    smooth = orientation_histogram(band, exclude)
+    first = int(np.argmax(smooth))
+    filled = band
+    if unknown is not None:
+        closed = np.asarray(cv2.morphologyEx(band, cv2.MORPH_CLOSE, np.ones((3, 3), np.uint8)), dtype=np.uint8)
+        filled = band | (closed & unknown)
+    # Beyond the array is background (OpenCV's transform would count it as foreground: a bar along the
+    # view's edge would peak on the edge, outside the part seen).
+    padded = cv2.copyMakeBorder(filled, 1, 1, 1, 1, cv2.BORDER_CONSTANT, value=0)
+    dist = np.asarray(cv2.distanceTransform(padded, cv2.DIST_L2, 3), dtype=np.float32)[1:-1, 1:-1]
+    known = (1 - exclude) | filled  # no return and nearer clutter say nothing about the mat
+    bars = _family(filled, known, dist, 0, float(np.radians(first + 0.5)))
+    # The second family's direction from what the first leaves: a thin family's short pieces between
+    # thick bars have weak edges next to the thick family's long ones (and to clutter's outline).
+    found = np.zeros_like(band)
+    for b in bars:
+        p0, p1 = b.centroid + b.t_min * b.direction, b.centroid + b.t_max * b.direction
+        cv2.line(found, (round(p0[0]), round(p0[1])), (round(p1[0]), round(p1[1])), (1,),
+                 max(1, round(b.width_px + 2)))
+    try:
+        rest = orientation_histogram(band & (1 - found), exclude | found)
+    except ValueError:
+        rest = smooth
+    bars += _family(filled, known, dist, 1, _second_direction(rest, first, MIN_FAMILY_SEPARATION_DEG))
     return bars
 
 
-def _merge_collinear(e0: NDArray[np.float64], e1: NDArray[np.float64], centres: NDArray[np.float64],
-                     dirs: NDArray[np.float64], max_offset_px: NDArray[np.float64],
-                     max_angle_deg: float = 3.0) -> NDArray[np.int64]:
-    """Group collinear fragments (end points e0, e1, centres, unit directions: (k, 2) each); return
-    each one's group, 0 .. G-1 in order of first appearance.
-    ``max_offset_px`` (per fragment): how far another piece's ends may lie off its line (a pair uses
-    the smaller of its two)."""
-    k = e0.shape[0]
-    if k < 2:
-        return np.zeros(k, np.int64)
-    lengths = np.linalg.norm(e1 - e0, axis=1)
-    nrm = np.stack([-dirs[:, 1], dirs[:, 0]], axis=1)
-    parallel = np.abs(dirs @ dirs.T) >= np.cos(np.radians(max_angle_deg))
-    # off[i, j]: largest distance of j's ends from i's line; lever[i, j]: their farthest reach along it.
-    n_c = np.einsum("ij,ij->i", nrm, centres)[:, None]
-    d_c = np.einsum("ij,ij->i", dirs, centres)[:, None]
-    off = np.maximum(np.abs(nrm @ e0.T - n_c), np.abs(nrm @ e1.T - n_c))
-    lever = np.maximum(np.abs(dirs @ e0.T - d_c), np.abs(dirs @ e1.T - d_c))
-    longer = lengths[:, None] >= lengths[None, :]
-    # The shorter piece's ends lie near the longer one's line, and the longer one's ends near the
-    # shorter one's line, with a tolerance growing with the lever arm (its direction is less sure).
-    pair_offset = np.minimum(max_offset_px[:, None], max_offset_px[None, :])
-    tol = pair_offset + lever * np.tan(np.radians(max_angle_deg))
-    ok_ij = np.where(longer, off <= pair_offset, off <= tol)
-    ok = parallel & ok_ij & ok_ij.T
-    # Connected components: every piece takes the smallest index among its neighbours until nothing
-    # changes (a group is a handful of pieces, so a few rounds; far cheaper than a sparse graph here).
-    np.fill_diagonal(ok, True)
-    label = np.arange(k)
-    while True:
-        new = np.where(ok, label[None, :], k).min(axis=1)
-        if np.array_equal(new, label):
-            break
-        label = new
-    return np.asarray(np.unique(label, return_inverse=True)[1], dtype=np.int64).reshape(-1)
+def _family(mask: NDArray[np.uint8], known: NDArray[np.uint8], dist: NDArray[np.float32], fam: int,
+            ang: float) -> list[CoarseBar]:
+    """The bars of one family: peaks of the ridge's Hough accumulator around direction ``ang``, each
+    checked and refitted to the ridge pixels along it."""
+    ys, xs = np.nonzero(_ridge(dist, ang))
+    if xs.size < 10:
+        return []
+    h, w = mask.shape
+    xc, yc = xs.astype(np.float32) - np.float32(w / 2), ys.astype(np.float32) - np.float32(h / 2)
+    deltas = np.radians(np.arange(-ANGLE_SPAN_DEG, ANGLE_SPAN_DEG + 1e-9, ANGLE_STEP_DEG))
+    normals = ang + np.pi / 2 + deltas
+    # Offsets from the view's centre: lines of one family at slightly different angles keep
+    # comparable offsets there.
+    r_max = int(np.ceil(np.hypot(w, h) / 2)) + 2
+    rho = np.rint(np.outer(np.cos(normals), xc) + np.outer(np.sin(normals), yc)).astype(np.int32) + r_max
+    n_r = 2 * r_max + 1
+    acc = np.bincount((np.arange(len(deltas), dtype=np.int32)[:, None] * n_r + rho).ravel(),
+                      minlength=len(deltas) * n_r).reshape(len(deltas), n_r)
+    # A bar's ridge may wander over two offset bins; the best angle per offset.
+    acc3 = acc[:, :-2] + acc[:, 1:-1] + acc[:, 2:]
+    best_angle = np.argmax(acc3, axis=0)
+    profile = acc3[best_angle, np.arange(acc3.shape[1])].astype(np.float64)
+    # Bars of one family lie two widths apart or more, and show along six widths at a quarter cover.
+    typical = max(2.0 * order_statistic(dist[ys, xs], 0.5) - 0.5, 1.0)
+    least = max(6.0, MIN_COVER * MIN_LENGTH_WIDTHS * typical)
+    peaks, _ = find_peaks(np.r_[0.0, profile, 0.0], height=least, distance=max(2, round(typical)),
+                          prominence=0.5 * least)
+    peaks -= 1
+    if peaks.size == 0:
+        return []
+    peaks = peaks[np.argsort(-profile[peaks])]
+    # The ridge pixels along each peak's line (within a bin of it), all peaks at once.
+    members = [np.flatnonzero(np.abs(rho[int(best_angle[r])] - (r + 1)) <= 1) for r in peaks.tolist()]
+    sizes = np.array([m.size for m in members])
+    group = np.repeat(np.arange(peaks.size), sizes)
+    idx = np.concatenate(members)
+    candidates = _fit_all(xs[idx], ys[idx], group, peaks.size, dist, mask, known, fam, ang)
+    accepted: list[CoarseBar] = []
+    for bar in candidates:  # strongest peak first
+        if bar is not None and not any(_too_close(bar, other) for other in accepted):
+            accepted.append(bar)
+    if not accepted:
+        return []
+    widths = np.array([b.width_px for b in accepted])
+    typical = float(np.median(widths))
+    # One family is one bar size: a strip much wider or narrower is something else (a plank, a sliver).
+    # (A bar along the view's edge, half of it out of view, is half as wide.)
+    return [b for b in accepted if 0.4 * typical <= b.width_px <= 2.0 * typical + 1.0]
+
+
+def _too_close(a: CoarseBar, b: CoarseBar) -> bool:
+    """Whether line ``b`` comes within the wider bar's width of line ``a`` (or crosses it) where their
+    extents overlap: two bars of one family never do (they lie a clear spacing apart), so ``b`` is
+    ``a`` seen again, or a line through the ridges of several bars."""
+    n = np.array([-a.direction[1], a.direction[0]])
+    ta = float(a.centroid @ a.direction)
+    tb = float(b.centroid @ a.direction)
+    cos = float(b.direction @ a.direction)
+    lo = max(ta + a.t_min, tb + b.t_min * abs(cos))
+    hi = min(ta + a.t_max, tb + b.t_max * abs(cos))
+    if hi <= lo:
+        return False
+    offsets = []
+    for t in (lo, hi):
+        # b's point whose projection on a's direction is t, then its offset from a's line.
+        s = (t - tb) / (cos if abs(cos) > 1e-6 else 1e-6)
+        q = b.centroid + s * b.direction
+        offsets.append(float((q - a.centroid) @ n))
+    reach = max(a.width_px, b.width_px)
+    return offsets[0] * offsets[1] <= 0 or min(abs(offsets[0]), abs(offsets[1])) < reach
+
+
+def _fit_all(xs: NDArray[np.int64], ys: NDArray[np.int64], group: NDArray[np.int64], k: int,
+             dist: NDArray[np.float32], mask: NDArray[np.uint8], known: NDArray[np.uint8], fam: int,
+             ang: float) -> list[CoarseBar | None]:
+    """A bar through each group 0..k-1 of ridge pixels (xs, ys) near one accumulator peak, or None
+    where they don't make one: a least-squares line (twice, keeping the pixels within a third of a width
+    of it), its width from the distance transform, its extent, and the tests of the module's constants.
+    All groups at once (moment sums by np.bincount): a frame has tens of peaks per family."""
+    out: list[CoarseBar | None] = [None] * k
+    px, py = xs.astype(np.float64), ys.astype(np.float64)
+    nominal = np.array([np.cos(ang), np.sin(ang)])
+    d = np.tile(nominal, (k, 1))
+    width = np.ones(k)
+    for _ in range(2):
+        n = np.bincount(group, minlength=k).astype(np.float64)
+        nz = np.maximum(n, 1.0)
+        cx, cy = np.bincount(group, px, k) / nz, np.bincount(group, py, k) / nz
+        qx, qy = px - cx[group], py - cy[group]
+        theta = 0.5 * np.arctan2(2.0 * np.bincount(group, qx * qy, k),
+                                 np.bincount(group, qx * qx, k) - np.bincount(group, qy * qy, k))
+        d = np.stack([np.cos(theta), np.sin(theta)], axis=1)
+        d *= np.where(d @ nominal < 0, -1.0, 1.0)[:, None]
+        off = -qx * d[group, 1] + qy * d[group, 0]
+        # A strip 2k or 2k + 1 px wide peaks at k or k + 1 px from the background.
+        width = np.maximum(2.0 * np.nan_to_num(grouped_median(group, dist[ys, xs].astype(np.float64), k)) - 0.5,
+                           1.0)
+        keep = np.abs(off) <= np.maximum(1.0, width / 3.0)[group]
+        px, py, xs, ys, group = px[keep], py[keep], xs[keep], ys[keep], group[keep]
+    n = np.bincount(group, minlength=k).astype(np.float64)
+    nz = np.maximum(n, 1.0)
+    cx, cy = np.bincount(group, px, k) / nz, np.bincount(group, py, k) / nz
+    t = (px - cx[group]) * d[group, 0] + (py - cy[group]) * d[group, 1]
+    t_min, t_max = np.full(k, np.inf), np.full(k, -np.inf)
+    np.minimum.at(t_min, group, t)
+    np.maximum.at(t_max, group, t)
+    # A strip's ridge stops about half its width short of the strip's ends.
+    t_min, t_max = t_min - 0.5 * width + 0.5, t_max + 0.5 * width - 0.5
+    length = t_max - t_min + 1.0
+    ok = (n >= 6) & (np.abs(d[:, 0] * nominal[1] - d[:, 1] * nominal[0]) <= np.sin(np.radians(ANGLE_SPAN_DEG + 0.5)))
+    ok &= (length >= MIN_LENGTH_WIDTHS * width) & (n >= MIN_COVER * length)
+    cand = np.flatnonzero(ok)
+    if cand.size == 0:
+        return out
+    # Along each line, the share of the pixels showing the mat that is top layer.
+    steps = np.ceil(length[cand]).astype(np.int64)
+    owner = np.repeat(np.arange(cand.size), steps)
+    ts = t_min[cand][owner] + (np.arange(owner.size) - np.repeat(np.cumsum(steps) - steps, steps))
+    c_of, d_of = cand[owner], d[cand[owner]]
+    lx = np.clip(np.rint(cx[c_of] + ts * d_of[:, 0]).astype(np.int64), 0, mask.shape[1] - 1)
+    ly = np.clip(np.rint(cy[c_of] + ts * d_of[:, 1]).astype(np.int64), 0, mask.shape[0] - 1)
+    seen = known[ly, lx] > 0
+    on = np.bincount(owner, seen & (mask[ly, lx] > 0), cand.size)
+    n_seen = np.bincount(owner, seen, cand.size)
+    for j, g in enumerate(cand.tolist()):
+        if on[j] < MIN_ON_MASK * max(n_seen[j], 1.0):
+            continue
+        mid_t = 0.5 * (t_min[g] + t_max[g])
+        mid = np.array([cx[g], cy[g]]) + mid_t * d[g]
+        out[g] = CoarseBar(fam, mid, d[g].copy(), float(t_min[g] - mid_t), float(t_max[g] - mid_t), float(width[g]),
+                           int(n[g]))
+    return out

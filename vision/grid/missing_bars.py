@@ -1,7 +1,7 @@
-"""Bars the directional opening missed (long depth drop-outs, sunlit patches, thin bars), hypothesised
+"""Bars the family finder missed (long depth drop-outs, sunlit patches, bars thinned by noise), hypothesised
 on each family's spacing and confirmed along their whole line in the top-layer mask.
 
-Works in the undistorted view (vision.camera_model.UndistortedView), view pixels. Once a family's
+Works in the plane view (vision.grid.plane_view.PlaneView), view pixels. Once a family's
 direction and spacing are known from the bars found, a missing bar can only lie in a gap between found
 bars wider than about 1.5 spacings, or one spacing beyond the outermost. Each hypothesis is accepted
 when, counting only pixels that returned depth (no-return pixels say nothing), a strip half a bar wide

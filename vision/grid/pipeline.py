@@ -14,18 +14,19 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 
-from vision.camera_model import UndistortedView, block_grid, block_mean, distort_normalised, normalised_grid
+from vision.camera_model import block_grid, block_mean, distort_normalised, normalised_grid
 from vision.capture import CameraIntrinsics
 from vision.grid.bar_axis import BarAxes, BarLines, fit_axes, refine_lines
-from vision.grid.families import find_bars
+from vision.grid.families import CoarseBar, find_bars
 from vision.grid.missing_bars import missing_bars
+from vision.grid.plane_view import PlaneView
 from vision.grid.stats import order_statistic
 from vision.grid.top_layer import (
     BAND_ABOVE_MM,
-    BAND_BELOW_MM,
     CLUTTER_ABOVE_MM,
     TopLayer,
     TopLayerNotFound,
+    band_below_mm,
     top_layer_hypotheses,
 )
 from vision.types import Crossing, Detection, fold_yaw
@@ -70,11 +71,13 @@ def sparse_step(intrinsics: CameraIntrinsics, step: int) -> int:
 PX_PER_BAR = 4.0
 
 
-def _working_step(top_depth_mm: float, intrinsics: CameraIntrinsics, params: GridParams) -> int:
-    """The coarse stages' block size: about 3 px per nominal bar at the top layer's depth (the formwork
-    and the bottom mat lie deeper and don't count), 1 to 4 px."""
-    px_per_bar = params.nominal_bar_mm * intrinsics.fx / max(top_depth_mm, 1.0)
-    return int(np.clip(np.floor(px_per_bar / PX_PER_BAR), 1, 4))
+def _working_resolution(top_depth_mm: float, intrinsics: CameraIntrinsics, params: GridParams) -> tuple[float, int]:
+    """The coarse stages' plane-view pixel (mm) and the block size of the depth they read: about
+    PX_PER_BAR pixels across a nominal bar, never finer than a captured pixel at the top layer's depth
+    (the formwork and the bottom mat lie deeper and don't count); blocks 1 to 4 px."""
+    pixel_mm = max(top_depth_mm, 1.0) / intrinsics.fx
+    mm_per_px = max(params.nominal_bar_mm / PX_PER_BAR, pixel_mm)
+    return mm_per_px, int(np.clip(np.floor(mm_per_px / pixel_mm), 1, 4))
 
 
 def detect_grid(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
@@ -97,8 +100,15 @@ def detect_grid(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
     try:
         for k, plane in enumerate(hypotheses):
             if frame is None:
-                frame = _working_frame(depth, intrinsics, params, _working_step(plane.depth_mm, intrinsics, params))
+                mm_per_px, step = _working_resolution(plane.depth_mm, intrinsics, params)
+                frame = _working_frame(depth, intrinsics, params, step, mm_per_px)
             found = _detect_on_plane(frame, plane)
+            finer = _finer_resolution(found, frame, plane)
+            if finer is not None:
+                # Thin bars (6-10 mm) look 2-3 px wide at the coarse pixel: look again, finer.
+                frame = _working_frame(depth, intrinsics, params, finer[1], finer[0])
+                again = _detect_on_plane(frame, plane)
+                found = again if again.score >= found.score else found
             if best is None or found.score > best.score:
                 best = found
             # A healthy first guess is the answer; else the other sheets are tried (several at most).
@@ -111,13 +121,32 @@ def detect_grid(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
     return Detection(tuple(best.crossings), best.plane.depth_mm, "default")
 
 
+MIN_FAMILY_PX = 2.5
+"""A family found narrower than this (view px), or not found at all, asks for a finer pixel."""
+
+
+def _finer_resolution(found: _Found, frame: _Frame, plane: TopLayer) -> tuple[float, int] | None:
+    """A finer (plane-view pixel mm, block size) to look again at, when a family was missed or found
+    thinner than MIN_FAMILY_PX, and the captured pixel allows one; else None."""
+    pixel_mm = max(plane.depth_mm, 1.0) / frame.intrinsics.fx
+    if frame.mm_per_px <= 1.05 * pixel_mm or found.thinnest_mm >= MIN_FAMILY_PX * frame.mm_per_px:
+        return None
+    wanted = THINNEST_BAR_MM / PX_PER_BAR if found.thinnest_mm <= 0 else found.thinnest_mm / PX_PER_BAR
+    mm_per_px = max(pixel_mm, min(wanted, 0.75 * frame.mm_per_px))
+    return mm_per_px, int(np.clip(np.floor(mm_per_px / pixel_mm), 1, 4))
+
+
+THINNEST_BAR_MM = 6.0
+"""The thinnest bar of the physical range (EN 10080's 6 mm)."""
+
+
 def _working_frame(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, params: GridParams,
-                   step: int) -> _Frame:
+                   step: int, mm_per_px: float) -> _Frame:
     """Block means of the depth at ``step``, then a 3x3 median: the coarse masks see a fraction of
     the sensor noise, on a fraction of the pixels."""
     gx, gy = block_grid(intrinsics, step)
     zf = np.asarray(cv2.medianBlur(block_mean(depth, step), 3), dtype=np.float32)
-    return _Frame(depth, intrinsics, params, step, zf, zf > 0, gx, gy, depth_noise_mm(zf),
+    return _Frame(depth, intrinsics, params, step, mm_per_px, zf, zf > 0, gx, gy, depth_noise_mm(zf),
                   depth_noise_mm(depth, stride=16))
 
 
@@ -132,6 +161,7 @@ class _Frame:
     intrinsics: CameraIntrinsics
     params: GridParams
     step: int
+    mm_per_px: float  # the plane view's pixel
     zf: NDArray[np.float32]
     valid: NDArray[np.bool_]
     gx: NDArray[np.float32]
@@ -153,6 +183,8 @@ class _Found:
     plane: TopLayer
     crossings: list[Crossing]
     healthy: bool
+    thinnest_mm: float = 0.0
+    """The narrower family's median width in the coarse view (mm); 0 when a family is missing."""
 
     @property
     def score(self) -> tuple[bool, float]:
@@ -170,7 +202,8 @@ def _detect_on_plane(frame: _Frame, plane: TopLayer) -> _Found:
     noise_small, noise_full = frame.noise_small_mm, frame.noise_full_mm
     above_small = max(BAND_ABOVE_MM, 4.0 * noise_small)
     above_full = max(BAND_ABOVE_MM, 4.0 * noise_full)
-    band = (valid & (h > -BAND_BELOW_MM) & (h < above_small)).astype(np.uint8)
+    below = band_below_mm(h[::2, ::2][valid[::2, ::2]], noise_small)
+    band = (valid & (h > -below) & (h < above_small)).astype(np.uint8)
     clutter_min = above_small + CLUTTER_ABOVE_MM - BAND_ABOVE_MM
     clutter = (valid & (h >= clutter_min)).astype(np.uint8)
     f_small = intrinsics.fx / step
@@ -195,41 +228,37 @@ def _detect_on_plane(frame: _Frame, plane: TopLayer) -> _Found:
             near_side = cv2.dilate(foot_of_side, np.ones((2 * trim + 1, 2 * trim + 1), np.uint8))
             trimmed = band & near_side
             band &= 1 - near_side
-    view = UndistortedView(intrinsics, step)
+    try:
+        view = PlaneView(intrinsics, plane.normal, plane.offset_mm, frame.mm_per_px, step)
+    except ValueError:
+        return none
     # One nearest-neighbour remap carries all five masks (bit planes). The band dropped beside side
     # feet is unknown, like no return: it neither supports a crossing nor denies one.
     packed = view.remap(band | (clutter << 1) | ((~valid).astype(np.uint8) << 2) | (foot_of_side << 3)
                         | (trimmed << 4))
     band_v, clutter_v, holes_v, side_v, trimmed_v = (np.asarray((packed >> k) & 1, dtype=np.uint8)
                                                      for k in (0, 1, 2, 3, 4))
+    holes_v |= 1 - view.inside()  # beyond the frame's footprint nothing is known either
     foot_v = _footprint(clutter, nearest, gx, gy, plane, view) if clutter.any() else clutter_v
     if band_v.sum() < 100:
         return none
-    # Mean bar width: area over half the outline length (a strip of length L, width w has 2L outline).
-    outline = int(np.count_nonzero(band_v)) - int(np.count_nonzero(cv2.erode(band_v, np.ones((3, 3), np.uint8))))
-    width_v = float(2.0 * np.count_nonzero(band_v) / max(outline, 1))
     try:
-        coarse = find_bars(band_v, width_v)
+        coarse = find_bars(band_v, holes_v, clutter_v | trimmed_v)
     except ValueError:
         return none
-    scale = intrinsics.fx / view.f  # full-res px per view px
     if not coarse:
         return none
+    fam_widths = [float(np.median([cb.width_px for cb in coarse if cb.family == k])) * view.mm_per_px
+                  if any(cb.family == k for cb in coarse) else 0.0 for k in (0, 1)]
+    thinnest = min(fam_widths)
     coarse = coarse + missing_bars(coarse, band_v, holes_v)
-    lines = BarLines(
-        point=view.to_normalised(np.array([cb.centroid for cb in coarse])),
-        direction=np.array([cb.direction for cb in coarse]),
-        s_min=np.array([cb.t_min for cb in coarse]) / view.f,
-        s_max=np.array([cb.t_max for cb in coarse]) / view.f,
-        width_px=np.array([cb.width_px for cb in coarse]) * scale,
-        family=np.array([cb.family for cb in coarse], dtype=np.int64),
-    )
+    lines = _normalised_lines(coarse, view, intrinsics)
     # Per family: the profile window follows the family's width (diameters may differ 3:1).
-    parts = [refine_lines(depth, intrinsics, plane, lines.take(lines.family == k), above_mm=above_full)
-             for k in (0, 1)]
+    parts = [refine_lines(depth, intrinsics, plane, lines.take(lines.family == k), above_mm=above_full,
+                          below_mm=below) for k in (0, 1)]
     lines = BarLines.concat([p[0] for p in parts])
     line_error = np.concatenate([p[1] for p in parts])
-    axes = fit_axes(depth, intrinsics, plane, lines, line_error, above_mm=above_full)
+    axes = fit_axes(depth, intrinsics, plane, lines, line_error, above_mm=above_full, below_mm=below)
     crossings = _crossings(axes, plane, depth, intrinsics, view, band_v, clutter_v | trimmed_v, side_v, foot_v,
                            holes_v, params, noise_full)
     fam = axes.lines.family
@@ -241,7 +270,22 @@ def _detect_on_plane(frame: _Frame, plane: TopLayer) -> _Found:
     # One or two long pieces on top may be clutter (a plank, a pipe) as well as bars: then the other
     # sheets get a chance too.
     several = int(np.count_nonzero(fam == upper)) >= 3
-    return _Found(plane, crossings, both and on_plane and several and bool(crossings))
+    return _Found(plane, crossings, both and on_plane and several and bool(crossings), thinnest)
+
+
+def _normalised_lines(coarse: list[CoarseBar], view: PlaneView, intrinsics: CameraIntrinsics) -> BarLines:
+    """The plane view's coarse bars as lines in normalised image coordinates (a homography maps lines
+    to lines), with their widths in full-resolution pixels at their middle's depth."""
+    c = np.array([cb.centroid for cb in coarse])
+    d = np.array([cb.direction for cb in coarse])
+    e0 = view.to_normalised(c + np.array([cb.t_min for cb in coarse])[:, None] * d)
+    e1 = view.to_normalised(c + np.array([cb.t_max for cb in coarse])[:, None] * d)
+    half = 0.5 * np.linalg.norm(e1 - e0, axis=1)
+    direction = (e1 - e0) / np.maximum(2.0 * half, 1e-12)[:, None]
+    width_mm = np.array([cb.width_px for cb in coarse]) * view.mm_per_px
+    return BarLines(point=0.5 * (e0 + e1), direction=direction, s_min=-half, s_max=half,
+                    width_px=width_mm * intrinsics.fx / view.depth_at(c),
+                    family=np.array([cb.family for cb in coarse], dtype=np.int64))
 
 
 SHEET_TOLERANCE_MM = 8.0
@@ -249,7 +293,7 @@ SIDE_FOOT_MM = 30.0  # clutter pixels this far above the clutter threshold are t
 
 
 def _footprint(clutter: NDArray[np.uint8], nearest: NDArray[np.float32], gx: NDArray[np.float32],
-               gy: NDArray[np.float32], plane: TopLayer, view: UndistortedView) -> NDArray[np.uint8]:
+               gy: NDArray[np.float32], plane: TopLayer, view: PlaneView) -> NDArray[np.uint8]:
     """Where the clutter stands on the mat, in the undistorted view: its pixels dropped along the normal
     onto the top-layer plane (its plan outline, seen from the camera). A box's top is seen displaced
     from its footprint (it is nearer the camera); the gun's clearance is measured in plan, from the
@@ -263,9 +307,7 @@ def _footprint(clutter: NDArray[np.uint8], nearest: NDArray[np.float32], gx: NDA
     xs, ys = xy_px[:, 0], xy_px[:, 1]
     z = nearest[ys, xs].astype(np.float64)
     X = np.stack([gx[ys, xs] * z, gy[ys, xs] * z, z], axis=1)
-    foot = X - np.outer(X @ plane.normal - plane.offset_mm, plane.normal)
-    foot = foot[foot[:, 2] > 1.0]
-    pv = view.from_normalised(foot[:, :2] / foot[:, 2:3])
+    pv = view.from_camera(X)
     hv, wv = view.shape
     ix, iy = np.rint(pv[:, 0]).astype(np.int64), np.rint(pv[:, 1]).astype(np.int64)
     inside = (ix >= 0) & (ix < wv) & (iy >= 0) & (iy < hv)
@@ -324,7 +366,7 @@ def _window_mean(mask: NDArray[np.uint8], ix: NDArray[np.int64], iy: NDArray[np.
 
 
 def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
-               view: UndistortedView, band_v: NDArray[np.uint8], clutter_v: NDArray[np.uint8],
+               view: PlaneView, band_v: NDArray[np.uint8], clutter_v: NDArray[np.uint8],
                side_v: NDArray[np.uint8], foot_v: NDArray[np.uint8], holes_v: NDArray[np.uint8],
                params: GridParams, noise_mm: float = 0.0) -> list[Crossing]:
     """Every upper x lower pair whose lines cross within both bars, inside the image, on visible mat
@@ -374,7 +416,7 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
     ok &= (ix >= 0) & (ix < wv) & (iy >= 0) & (iy < hv)
     # Support: in a window about half a bar wide, the fraction of pixels that are top layer or give no
     # return (a sun patch or drop-out hides nothing; a box top does). Box filters, read at the point.
-    rad = max(1, round(0.5 * float(np.median(axes.diameter_mm)) / plane.depth_mm * view.f))
+    rad = max(1, round(0.5 * float(np.median(axes.diameter_mm)) / view.mm_per_px))
     ixc, iyc = np.clip(ix, 0, wv - 1), np.clip(iy, 0, hv - 1)
     hidden_v = holes_v | clutter_v
     seen = _window_mean(band_v, ixc, iyc, rad)
@@ -398,12 +440,9 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
     support = 0.5 + 0.5 * np.clip(seen / np.maximum(seen + unknown, 1e-6), 0.0, 1.0)
     if clutter_v.any():
         # In plan, the gun's clearance from the clutter's footprint; in the image, a little room from
-        # the clutter seen (its sides).
-        # (view px per mm at the plane's depth along each crossing's ray; the masks are quantised to
-        # a view pixel, which is given to the crossing.)
-        ray_n = plane.normal[0] * xy[:, 0] + plane.normal[1] * xy[:, 1] + plane.normal[2]
-        z_local = np.clip(plane.offset_mm / np.where(np.abs(ray_n) > 1e-6, ray_n, -1.0), 1.0, None)
-        px_per_mm = view.f / z_local
+        # the clutter seen (its sides). (The masks are quantised to a view pixel, which is given to
+        # the crossing.)
+        px_per_mm = 1.0 / view.mm_per_px
         # Not on the footprint (a crossing under clutter whose top gave no return would pass the
         # hidden-tie test), and at least the margin away from it.
         ok &= _distance_at(foot_v, ixc, iyc, ok) >= np.maximum(params.clutter_margin_mm * px_per_mm - 1.0, 0.5)

@@ -20,12 +20,21 @@ from numpy.typing import NDArray
 
 from vision.grid.stats import order_statistic, spread
 
-# Band kept around the top of the upper bars, mm along the normal. Below: the lower bars' silhouettes
-# reach (r_lower + 2 r_upper) below the upper tops, under 45 mm for bars up to 32/25 mm. Above: depth
-# noise; boxes lying on the mat rise 25 mm or more above it.
-BAND_BELOW_MM = 55.0
+# The band kept around the top of the upper bars, mm along the normal (docs/vision.md, "Physical
+# ranges"). Below: measured per frame (``band_below_mm``): the top mat's surfaces reach from the upper
+# bars' tops down to the lower bars' silhouettes, d_upper + r_lower (1 + sin(view angle)) below them:
+# 9 mm for 6 mm bars on 6 mm bars, 109 mm for 57 mm on 57 mm seen 53 degrees off the normal; the bottom
+# mat's tops lie at least 125 mm below them on any mat whose layers are 150 mm or more apart.
+BAND_BELOW_MAX_MM = 110.0
+BAND_BELOW_MIN_MM = 20.0
+# Above: the plane's offset error and depth noise (widened to 4 sigma where the depth is noisier).
 BAND_ABOVE_MM = 12.0
+# Clutter rises this much above the band: a tie's pigtail stands up to 25 mm above the bar it is
+# twisted on, so clutter starts above that (and lower clutter -- a glove, an offcut -- is told from bars
+# by its shape, see pipeline).
 CLUTTER_ABOVE_MM = 15.0
+BAND_BELOW_MM = 55.0
+"""The band's lower limit where none was measured (tests, single-bar helpers)."""
 
 
 class TopLayerNotFound(ValueError):
@@ -112,6 +121,40 @@ def _refine_plane(P: NDArray[np.float64], n: NDArray[np.float64], d: float,
             break
         n, d = _fit_plane_lsq(P[inliers])
     return n, d
+
+
+def band_below_mm(h: NDArray[np.float32], noise_mm: float, bin_mm: float = 2.0) -> float:
+    """How far below the plane (mm) the top mat's surfaces reach, from heights ``h`` (mm, valid pixels
+    of the frame): scanning down from the plane, the last height still above the floor of flying
+    pixels and sensor noise before the histogram stays on that floor for INNER_GAP_MAX_MM; plus 2 sigma
+    of the noise and a bin. The floor is three times the lower quartile of the histogram down to 60 mm
+    under the deepest band allowed (its level in the gap towards the bottom mat), or 5 % of the top
+    sheet's peak, whichever is higher. Bounded to [BAND_BELOW_MIN_MM, BAND_BELOW_MAX_MM].
+
+    Inside the top mat the heights have a gap too: nothing is seen between an upper bar's axis and the
+    lower bars' tops, up to r_upper (29 mm for 57 mm bars) below its axis; the gap above the bottom mat is
+    100 mm or more."""
+    lo = -(BAND_BELOW_MAX_MM + 60.0)
+    sel = h[(h > lo) & (h < 10.0)]
+    if sel.size < 100:
+        return BAND_BELOW_MAX_MM
+    counts = np.bincount(((sel - lo) / bin_mm).astype(np.int64), minlength=int(np.ceil((10.0 - lo) / bin_mm)) + 1)
+    top_bin = int((0.0 - lo) / bin_mm)
+    peak = float(counts[max(top_bin - 4, 0):top_bin + 3].max())
+    floor = float(np.percentile(counts[:max(top_bin - 5, 1)], 25))
+    populated = counts > max(3.0 * floor, 0.05 * peak)
+    run = int(np.ceil(INNER_GAP_MAX_MM / bin_mm))
+    last = top_bin
+    for b in range(top_bin, -1, -1):
+        if populated[b]:
+            last = b
+        elif last - b >= run:
+            break
+    edge = (top_bin - last + 1) * bin_mm
+    return float(np.clip(edge + 2.0 * noise_mm + bin_mm, BAND_BELOW_MIN_MM, BAND_BELOW_MAX_MM))
+
+
+INNER_GAP_MAX_MM = 35.0
 
 
 def _modes(h: NDArray[np.float64], bin_mm: float = 2.0, sigma_mm: float = 3.0, window_mm: float = 6.0,
