@@ -32,7 +32,7 @@ def detect_crossings(rgb: NDArray[np.uint8], depth: NDArray[np.uint16], intrinsi
     if method == "default":
         if params is not None and not isinstance(params, GridParams):
             raise ValueError(f"method 'default' takes GridParams, got {type(params).__name__}")
-        return detect_grid(depth, intrinsics, params)
+        return detect_grid(depth, intrinsics, params, rgb)
     if method == "seed":
         if params is not None and not isinstance(params, SeedParams):
             raise ValueError(f"method 'seed' takes SeedParams, got {type(params).__name__}")

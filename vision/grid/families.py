@@ -30,7 +30,7 @@ MIN_FAMILY_SEPARATION_DEG = 40.0
 """Bars cross at 60 to 120 degrees (docs/vision.md): two families' directions differ by 60 degrees or
 more; this leaves room for the estimate's error."""
 ANGLE_SPAN_DEG = 3.0
-ANGLE_STEP_DEG = 0.25
+ANGLE_STEP_DEG = 0.5
 """The accumulator spans the family's direction +- ANGLE_SPAN_DEG: the dominant direction's error
 (half a degree) and how far one bar of a mat strays from its family (placing jitter, about a degree)."""
 MIN_LENGTH_WIDTHS = 6.0
@@ -80,6 +80,50 @@ def _second_direction(smooth: NDArray[np.float64], first: int, min_separation_de
     return float(np.radians(int(np.argmax(np.where(dist >= min_separation_deg, smooth, -1.0))) + 0.5))
 
 
+@dataclass(frozen=True)
+class _Edges:
+    """Edge pixels of a mask at half resolution: their direction (whole degrees, [0, 180)), gradient
+    magnitude and (x, y) at half resolution."""
+
+    degrees: NDArray[np.int64]
+    weight: NDArray[np.float32]
+    x: NDArray[np.int64]
+    y: NDArray[np.int64]
+
+
+def _edges(mask: NDArray[np.uint8]) -> _Edges:
+    # Half resolution (area mean), then round off the pixel staircase.
+    half = cv2.resize(mask.astype(np.float32), (max(mask.shape[1] // 2, 1), max(mask.shape[0] // 2, 1)),
+                      interpolation=cv2.INTER_AREA)
+    m = cv2.GaussianBlur(half, (0, 0), 0.75)
+    gx = cv2.Sobel(m, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(m, cv2.CV_32F, 0, 1, ksize=3)
+    mag, grad_deg = cv2.cartToPolar(gx, gy, angleInDegrees=True)  # about 0.3 degrees: bins are 1
+    ys, xs = np.nonzero(mag > 0.05 * float(mag.max())) if mag.size else (np.zeros(0, np.int64),) * 2
+    # Edge direction is perpendicular to the gradient.
+    return _Edges((grad_deg[ys, xs] + 90.0).astype(np.int64) % 180, np.asarray(mag[ys, xs], dtype=np.float32),
+                  xs, ys)
+
+
+def _histogram(edges: _Edges, exclude: NDArray[np.uint8] | None) -> NDArray[np.float64]:
+    """The edges' direction histogram (1-degree bins, lightly smoothed), leaving out edges within two
+    pixels of ``exclude`` (full resolution).
+
+    Raises:
+        ValueError: no edges are left.
+    """
+    sel = np.ones(edges.x.size, bool)
+    if exclude is not None:
+        near = cv2.dilate(exclude, np.ones((5, 5), np.uint8))
+        sel = near[np.minimum(2 * edges.y, near.shape[0] - 1), np.minimum(2 * edges.x, near.shape[1] - 1)] == 0
+    if not np.any(sel):
+        raise ValueError("mask has no edges")
+    hist = np.bincount(edges.degrees[sel], weights=edges.weight[sel], minlength=180)
+    kernel = np.exp(-0.5 * (np.arange(-6, 7) / 2.0) ** 2)
+    return np.asarray(np.convolve(np.concatenate([hist[-6:], hist, hist[:6]]), kernel, mode="same")[6:-6],
+                      dtype=np.float64)
+
+
 def orientation_histogram(mask: NDArray[np.uint8], exclude: NDArray[np.uint8] | None = None) -> NDArray[np.float64]:
     """Edge directions of a binary mask, 1-degree bins over [0, 180), weighted by gradient magnitude and
     lightly smoothed. Edges within two pixels of ``exclude`` are left out: what hides the mat (clutter,
@@ -88,40 +132,22 @@ def orientation_histogram(mask: NDArray[np.uint8], exclude: NDArray[np.uint8] | 
     Raises:
         ValueError: the mask has no edges.
     """
-    # Half resolution (area mean), then round off the pixel staircase.
-    half = cv2.resize(mask.astype(np.float32), (max(mask.shape[1] // 2, 1), max(mask.shape[0] // 2, 1)),
-                      interpolation=cv2.INTER_AREA)
-    m = cv2.GaussianBlur(half, (0, 0), 0.75)
-    gx = cv2.Sobel(m, cv2.CV_32F, 1, 0, ksize=3)
-    gy = cv2.Sobel(m, cv2.CV_32F, 0, 1, ksize=3)
-    mag, grad_deg = cv2.cartToPolar(gx, gy, angleInDegrees=True)  # about 0.3 degrees: bins are 1
-    sel = mag > 0.05 * float(mag.max()) if mag.size else mag > 0
-    if exclude is not None:
-        near = cv2.resize(cv2.dilate(exclude, np.ones((5, 5), np.uint8)), (half.shape[1], half.shape[0]),
-                          interpolation=cv2.INTER_NEAREST)
-        sel &= near == 0
-    if not np.any(sel):
-        raise ValueError("mask has no edges")
-    # Edge direction is perpendicular to the gradient.
-    edge_deg = (grad_deg[sel] + 90.0).astype(np.int64) % 180
-    hist = np.bincount(edge_deg, weights=mag[sel], minlength=180)
-    kernel = np.exp(-0.5 * (np.arange(-6, 7) / 2.0) ** 2)
-    return np.asarray(np.convolve(np.concatenate([hist[-6:], hist, hist[:6]]), kernel, mode="same")[6:-6],
-                      dtype=np.float64)
+    return _histogram(_edges(mask), exclude)
 
 
 def _ridge(dist: NDArray[np.float32], angle: float) -> NDArray[np.uint8]:
     """Pixels where the distance transform peaks across direction ``angle`` (radians): the centre lines
-    of strips running that way, one pixel thick. Strict on one side, so a plateau (a strip of the other
-    family running along the normal) gives none."""
-    nx, ny = -np.sin(angle), np.cos(angle)
+    of strips running that way, one pixel thick. Compared with the neighbours one step across, along the
+    nearest of the eight pixel directions (within 22.5 degrees of the true normal: a strip's profile
+    peaks there too). Strict on one side, so a plateau (a strip of the other family running along the
+    normal) gives none."""
+    k = int(np.rint(((angle + np.pi / 2) % np.pi) / (np.pi / 4))) % 4
+    dx, dy = ((1, 0), (1, 1), (0, 1), (-1, 1))[k]
+    padded = np.pad(dist, 1)
     h, w = dist.shape
-    shifted = []
-    for sign in (1.0, -1.0):
-        M = np.array([[1.0, 0.0, sign * nx], [0.0, 1.0, sign * ny]], dtype=np.float32)
-        shifted.append(cv2.warpAffine(dist, M, (w, h), flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                                      borderMode=cv2.BORDER_CONSTANT, borderValue=0))
-    return ((dist >= shifted[0]) & (dist > shifted[1]) & (dist >= 0.9)).astype(np.uint8)
+    ahead = padded[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+    behind = padded[1 - dy:1 - dy + h, 1 - dx:1 - dx + w]
+    return ((dist >= ahead) & (dist > behind) & (dist >= 0.9)).astype(np.uint8)
 
 
 def find_bars(band: NDArray[np.uint8], unknown: NDArray[np.uint8] | None = None,
@@ -139,7 +165,8 @@ def find_bars(band: NDArray[np.uint8], unknown: NDArray[np.uint8] | None = None,
     for m in (unknown, hiding):
         if m is not None:
             exclude |= m
-    smooth = orientation_histogram(band, exclude)
+    edges = _edges(band)
+    smooth = _histogram(edges, exclude)
     first = int(np.argmax(smooth))
     filled = band
     if unknown is not None:
@@ -159,7 +186,7 @@ def find_bars(band: NDArray[np.uint8], unknown: NDArray[np.uint8] | None = None,
         cv2.line(found, (round(p0[0]), round(p0[1])), (round(p1[0]), round(p1[1])), (1,),
                  max(1, round(b.width_px + 2)))
     try:
-        rest = orientation_histogram(band & (1 - found), exclude | found)
+        rest = _histogram(edges, exclude | found)
     except ValueError:
         rest = smooth
     bars += _family(filled, known, dist, 1, _second_direction(rest, first, MIN_FAMILY_SEPARATION_DEG))
@@ -197,11 +224,23 @@ def _family(mask: NDArray[np.uint8], known: NDArray[np.uint8], dist: NDArray[np.
     if peaks.size == 0:
         return []
     peaks = peaks[np.argsort(-profile[peaks])]
-    # The ridge pixels along each peak's line (within a bin of it), all peaks at once.
-    members = [np.flatnonzero(np.abs(rho[int(best_angle[r])] - (r + 1)) <= 1) for r in peaks.tolist()]
-    sizes = np.array([m.size for m in members])
-    group = np.repeat(np.arange(peaks.size), sizes)
-    idx = np.concatenate(members)
+    # The ridge pixels along each peak's line (within a bin of it), all peaks at once: per angle bin
+    # with peaks, a table from offset to peak.
+    idx_parts, group_parts = [], []
+    peak_angle = best_angle[peaks]
+    for a in np.unique(peak_angle).tolist():
+        table = np.full(n_r + 2, -1, np.int64)
+        for j in np.flatnonzero(peak_angle == a).tolist():
+            r = int(peaks[j]) + 1
+            table[r - 1:r + 2] = np.where(table[r - 1:r + 2] < 0, j, table[r - 1:r + 2])
+        owner = table[rho[a]]
+        hit = np.flatnonzero(owner >= 0)
+        idx_parts.append(hit)
+        group_parts.append(owner[hit])
+    idx = np.concatenate(idx_parts)
+    group = np.concatenate(group_parts)
+    order = np.argsort(group, kind="stable")
+    idx, group = idx[order], group[order]
     candidates = _fit_all(xs[idx], ys[idx], group, peaks.size, dist, mask, known, fam, ang)
     accepted: list[CoarseBar] = []
     for bar in candidates:  # strongest peak first

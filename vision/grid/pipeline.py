@@ -7,6 +7,7 @@ only the per-bar profile fits read full-resolution depth. See docs/vision.md.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import cv2
@@ -21,8 +22,11 @@ from vision.grid.families import CoarseBar, find_bars
 from vision.grid.missing_bars import missing_bars
 from vision.grid.plane_view import PlaneView
 from vision.grid.stats import order_statistic
+from vision.grid.ties import tie_decision, tie_evidence
 from vision.grid.top_layer import (
     BAND_ABOVE_MM,
+    BAND_BELOW_MAX_MM,
+    BAND_BELOW_MIN_MM,
     CLUTTER_ABOVE_MM,
     TopLayer,
     TopLayerNotFound,
@@ -81,7 +85,7 @@ def _working_resolution(top_depth_mm: float, intrinsics: CameraIntrinsics, param
 
 
 def detect_grid(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
-                params: GridParams | None = None) -> Detection:
+                params: GridParams | None = None, rgb: NDArray[np.uint8] | None = None) -> Detection:
     """Detect the top layer's crossings in a registered depth frame (uint16 mm, 0 = none).
 
     Raises nothing for an empty scene: a frame with no grid-like layer gives no crossings.
@@ -118,7 +122,20 @@ def detect_grid(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
         if best is None:
             return Detection((), None, "default")
     assert best is not None
-    return Detection(tuple(best.crossings), best.plane.depth_mm, "default")
+    return Detection(tuple(_with_ties(best, depth, rgb, intrinsics, frame)), best.plane.depth_mm, "default")
+
+
+def _with_ties(found: _Found, depth: NDArray[np.uint16], rgb: NDArray[np.uint8] | None,
+               intrinsics: CameraIntrinsics, frame: _Frame | None) -> list[Crossing]:
+    """The crossings found, each told tied or untied (vision.grid.ties)."""
+    if not found.crossings or found.axes is None or found.pairs is None or frame is None:
+        return found.crossings
+    tie = np.array([c.xyz_camera_mm for c in found.crossings])
+    evidence = tie_evidence(depth, intrinsics, found.plane, found.axes, found.pairs.upper, found.pairs.lower, tie,
+                            frame.noise_full_mm, rgb)
+    tied, confidence = tie_decision(evidence)
+    return [dataclasses.replace(c, tied=bool(t), tied_confidence=float(p))
+            for c, t, p in zip(found.crossings, tied, confidence, strict=True)]
 
 
 MIN_FAMILY_PX = 2.5
@@ -185,6 +202,8 @@ class _Found:
     healthy: bool
     thinnest_mm: float = 0.0
     """The narrower family's median width in the coarse view (mm); 0 when a family is missing."""
+    axes: BarAxes | None = None
+    pairs: _Pairs | None = None
 
     @property
     def score(self) -> tuple[bool, float]:
@@ -253,14 +272,23 @@ def _detect_on_plane(frame: _Frame, plane: TopLayer) -> _Found:
     thinnest = min(fam_widths)
     coarse = coarse + missing_bars(coarse, band_v, holes_v)
     lines = _normalised_lines(coarse, view, intrinsics)
+    # The profiles must see each bar's whole silhouette: the lower bar's reaches d_upper + r_lower
+    # (1 + sin(view angle)) below the upper tops. The histogram's estimate can fall short of it where
+    # steep flanks give few pixels per millimetre of height; the families' widths bound it (either one
+    # may be the upper).
+    if min(fam_widths) > 0:
+        w0, w1 = fam_widths
+        reach = max(w0 + 0.5 * w1, w1 + 0.5 * w0) + 0.5 * max(w0, w1) * _sin_view(intrinsics)
+        below = float(np.clip(max(below, reach + 2.0 * noise_full), BAND_BELOW_MIN_MM, BAND_BELOW_MAX_MM))
     # Per family: the profile window follows the family's width (diameters may differ 3:1).
     parts = [refine_lines(depth, intrinsics, plane, lines.take(lines.family == k), above_mm=above_full,
                           below_mm=below) for k in (0, 1)]
     lines = BarLines.concat([p[0] for p in parts])
     line_error = np.concatenate([p[1] for p in parts])
     axes = fit_axes(depth, intrinsics, plane, lines, line_error, above_mm=above_full, below_mm=below)
-    crossings = _crossings(axes, plane, depth, intrinsics, view, band_v, clutter_v | trimmed_v, side_v, foot_v,
-                           holes_v, params, noise_full)
+    pairs = _crossings(axes, plane, depth, intrinsics, view, band_v, clutter_v | trimmed_v, side_v, foot_v,
+                       holes_v, params, noise_full)
+    crossings = pairs.crossings
     fam = axes.lines.family
     both = bool(np.any(fam == 0) and np.any(fam == 1))
     tops = [float(np.median(axes.top_height_mm[fam == k])) if np.any(fam == k) else -np.inf for k in (0, 1)]
@@ -270,7 +298,13 @@ def _detect_on_plane(frame: _Frame, plane: TopLayer) -> _Found:
     # One or two long pieces on top may be clutter (a plank, a pipe) as well as bars: then the other
     # sheets get a chance too.
     several = int(np.count_nonzero(fam == upper)) >= 3
-    return _Found(plane, crossings, both and on_plane and several and bool(crossings), thinnest)
+    return _Found(plane, crossings, both and on_plane and several and bool(crossings), thinnest, axes, pairs)
+
+
+def _sin_view(intrinsics: CameraIntrinsics) -> float:
+    """The sine of the widest angle (from the optical axis) the frame sees, tilt aside."""
+    half_diag = np.hypot(intrinsics.width / intrinsics.fx, intrinsics.height / intrinsics.fy) / 2.0
+    return float(np.sin(np.arctan(half_diag)))
 
 
 def _normalised_lines(coarse: list[CoarseBar], view: PlaneView, intrinsics: CameraIntrinsics) -> BarLines:
@@ -368,7 +402,7 @@ def _window_mean(mask: NDArray[np.uint8], ix: NDArray[np.int64], iy: NDArray[np.
 def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrinsics: CameraIntrinsics,
                view: PlaneView, band_v: NDArray[np.uint8], clutter_v: NDArray[np.uint8],
                side_v: NDArray[np.uint8], foot_v: NDArray[np.uint8], holes_v: NDArray[np.uint8],
-               params: GridParams, noise_mm: float = 0.0) -> list[Crossing]:
+               params: GridParams, noise_mm: float = 0.0) -> _Pairs:
     """Every upper x lower pair whose lines cross within both bars, inside the image, on visible mat
     and away from clutter; with its parallax-correct tie point. The masks are in the undistorted view:
     top layer, clutter (with the band dropped beside its sides' feet), the foot of clutter's sides,
@@ -377,7 +411,7 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
     ``noise_mm``: the depth noise (one pixel, mm), which widens the hidden-tie test."""
     fam = axes.lines.family
     if not (np.any(fam == 0) and np.any(fam == 1)):
-        return []
+        return NO_PAIRS
     tops = [float(np.median(axes.top_height_mm[fam == k])) for k in (0, 1)]
     upper_f = 0 if tops[0] >= tops[1] else 1
     iu_all = np.flatnonzero(fam == upper_f)
@@ -448,7 +482,7 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
         ok &= _distance_at(foot_v, ixc, iyc, ok) >= np.maximum(params.clutter_margin_mm * px_per_mm - 1.0, 0.5)
         ok &= _distance_at(side_v, ixc, iyc, ok) + 1.0 >= params.clutter_trim_mm * px_per_mm
     if not np.any(ok):
-        return []
+        return NO_PAIRS
     sel = np.flatnonzero(ok)
     iu, il, uv, support, sin_angle = iu[sel], il[sel], uv[sel], support[sel], sin_angle[sel]
     # Intersection of the two axes seen along the mat normal: P_u + t d_u + k n = P_l + s d_l.
@@ -497,6 +531,19 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
     a_u = Au[sel] / np.linalg.norm(Au[sel], axis=1, keepdims=True)
     a_l = Al[sel] / np.linalg.norm(Al[sel], axis=1, keepdims=True)
     yaw = np.arctan2(a_u[:, 1], a_u[:, 0])
-    return [Crossing(u=float(uv[k, 0]), v=float(uv[k, 1]), confidence=float(conf[k]), xyz_camera_mm=tie[k].copy(),
-                     yaw_rad=fold_yaw(float(yaw[i])), upper_dir_camera=a_u[i], lower_dir_camera=a_l[i])
-            for i, k in enumerate(sel.tolist())]
+    found = [Crossing(u=float(uv[k, 0]), v=float(uv[k, 1]), confidence=float(conf[k]), xyz_camera_mm=tie[k].copy(),
+                      yaw_rad=fold_yaw(float(yaw[i])), upper_dir_camera=a_u[i], lower_dir_camera=a_l[i])
+             for i, k in enumerate(sel.tolist())]
+    return _Pairs(found, iu[sel], il[sel])
+
+
+@dataclass(frozen=True)
+class _Pairs:
+    """Crossings found, with the indices of their upper and lower bars among the frame's axes."""
+
+    crossings: list[Crossing]
+    upper: NDArray[np.int64]
+    lower: NDArray[np.int64]
+
+
+NO_PAIRS = _Pairs([], np.zeros(0, np.int64), np.zeros(0, np.int64))

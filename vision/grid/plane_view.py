@@ -98,8 +98,10 @@ class PlaneView:
         return np.asarray(out, dtype=np.uint8)
 
     def inside(self) -> NDArray[np.uint8]:
-        """1 where a view pixel sees the frame, 0 beyond its footprint."""
-        return self.remap(np.ones(self.block_shape, np.uint8))
+        """1 where a view pixel sees the frame, 0 beyond its footprint (where ``remap`` reads nothing)."""
+        hb, wb = self.block_shape
+        ok = (self.map_x > -0.5) & (self.map_x < wb - 0.5) & (self.map_y > -0.5) & (self.map_y < hb - 0.5)
+        return ok.astype(np.uint8)
 
     def to_camera(self, ij: NDArray[np.float64]) -> NDArray[np.float64]:
         """Camera-frame plane points (..., 3) of view pixel positions (..., 2)."""
