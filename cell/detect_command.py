@@ -3,9 +3,11 @@
     rebar-cell detect CAPTURE_DIR... --json OUT [--method seed|default] [--overlay DIR]
 
 The JSON is {"captures": [{"capture": <path as given>, "time_ms": <detection only>, "crossings":
-[{"u", "v", "confidence", "xyz_camera_mm": [x, y, z], "yaw_deg"}]}]}. It is written atomically (a
-temporary file renamed into place) and only when every capture was read and detected: a bad capture
-is reported by name and nothing is written.
+[{"u", "v", "confidence", "xyz_camera_mm": [x, y, z], "yaw_deg", "tied", "tied_confidence"}]}]}.
+``tied`` says whether the crossing already carries a tie's wire (``tied_confidence`` >= 0.5); the
+seed method doesn't classify ties (false, 0). It is written atomically (a temporary file renamed into
+place) and only when every capture was read and detected: a bad capture is reported by name and
+nothing is written.
 """
 
 from __future__ import annotations
@@ -43,16 +45,20 @@ def add_detect_parser(subparsers: Any) -> argparse.ArgumentParser:
 def _crossings_json(det: Detection) -> list[dict[str, Any]]:
     return [{"u": round(c.u, 3), "v": round(c.v, 3), "confidence": round(c.confidence, 4),
              "xyz_camera_mm": [round(float(x), 3) for x in c.xyz_camera_mm],
-             "yaw_deg": round(math.degrees(c.yaw_rad), 3)} for c in det.crossings]
+             "yaw_deg": round(math.degrees(c.yaw_rad), 3), "tied": bool(c.tied),
+             "tied_confidence": round(float(c.tied_confidence), 4)} for c in det.crossings]
 
 
 def draw_overlay(capture: Capture, det: Detection) -> np.ndarray:
-    """The capture's colour image with each crossing marked (cross + confidence)."""
+    """The capture's colour image with each crossing marked (cross + confidence; a circle round the
+    crossings reported tied)."""
     img = capture.rgb.copy()
     for c in det.crossings:
         centre = (round(c.u), round(c.v))
         colour = (0, int(255 * c.confidence), int(255 * (1 - c.confidence)))
         cv2.drawMarker(img, centre, colour, cv2.MARKER_CROSS, 14, 2)
+        if c.tied:
+            cv2.circle(img, centre, 10, (255, 200, 0), 2)
         cv2.putText(img, f"{c.confidence:.2f}", (centre[0] + 6, centre[1] - 6), cv2.FONT_HERSHEY_SIMPLEX, 0.35,
                     colour, 1, cv2.LINE_AA)
     return img

@@ -14,7 +14,18 @@ from drivers.ports import CameraPort
 from mocks.mat import MatSpec, build_mat
 from mocks.renderer import RenderedView
 from mocks.rig import SimRig
-from mocks.scenes import INDEX_FILE, generate_suite, main, random_intrinsics, random_scene
+from mocks.scenes import (
+    ASTM_A615_DIAMETERS_MM,
+    EN_10080_DIAMETERS_MM,
+    INDEX_FILE,
+    MIN_BAR_PX,
+    MIN_RANGE_MM,
+    generate_suite,
+    main,
+    random_intrinsics,
+    random_scene,
+    random_tied,
+)
 from mocks.sim_camera import MatScene, SceneRenderer, SimCamera
 from mocks.tof_artefacts import ToFArtefacts
 from vision.capture import CameraIntrinsics, read_capture
@@ -42,6 +53,44 @@ def test_random_scenes_stay_in_their_ranges(suite: str) -> None:
         reach = height / -T_mat_camera[2, 2]
         hit = T_mat_camera[:3, 3] + reach * T_mat_camera[:3, 2]
         assert 0 < hit[0] < s.length_x_mm and 0 < hit[1] < s.width_y_mm
+
+
+def test_wide_scenes_cover_the_physical_range() -> None:
+    """The wide suite draws what docs/vision.md promises: bar sizes 6-57 mm per family, spacings
+    50-400 mm (never under the clear spacing), crossings at 60-120 degrees, 400-1500 mm, tilt to 15
+    degrees, clutter from a few mm to a few hundred (never nearer the camera than its range)."""
+    rng = np.random.default_rng(21)
+    diameters, skews, heights, clutter_heights = set(), [], [], []
+    sizes = set(EN_10080_DIAMETERS_MM + ASTM_A615_DIAMETERS_MM)
+    for _ in range(60):
+        mat, T_base_camera, intr, art = random_scene(rng, "wide")
+        s = mat.spec
+        T_mat_camera = invert(mat.T_base_mat) @ T_base_camera
+        height = T_mat_camera[2, 3] - mat.tie_height_mm
+        assert 400.0 - 1e-9 <= height <= 1500.0
+        assert np.degrees(np.arccos(-T_mat_camera[2, 2])) <= 15.0 + 1e-9
+        assert {s.upper_diameter_mm, s.lower_diameter_mm} <= sizes
+        for d, spacing in ((s.upper_diameter_mm, s.upper_spacing_mm), (s.lower_diameter_mm, s.lower_spacing_mm)):
+            assert max(50.0, d + max(25.0, d)) - 1e-9 <= spacing <= 400.0
+        # A station low enough to resolve the thinnest bar.
+        assert min(s.upper_diameter_mm, s.lower_diameter_mm) * intr.fx / height >= MIN_BAR_PX - 1e-9
+        assert abs(s.skew_deg) <= 30.0 and not art.hard_suite
+        for box in mat.clutter:
+            assert box.size_mm[2] <= max(3.0, height - MIN_RANGE_MM) + 1e-9
+            clutter_heights.append(box.size_mm[2])
+        diameters |= {s.upper_diameter_mm, s.lower_diameter_mm}
+        skews.append(abs(s.skew_deg))
+        heights.append(height)
+    assert {6.0, 40.0} <= diameters and max(diameters) >= 43.0
+    assert max(skews) > 20.0 and min(heights) < 600.0 and max(heights) > 1300.0
+    assert min(clutter_heights) < 10.0 and max(clutter_heights) > 100.0
+
+
+def test_a_share_of_crossings_is_tied() -> None:
+    rng = np.random.default_rng(3)
+    mat, _, _, _ = random_scene(rng, "standard")
+    shares = [len(random_tied(np.random.default_rng(k), mat, "standard")) / len(mat.crossings) for k in range(20)]
+    assert min(shares) < 0.25 and max(shares) > 0.75
 
 
 def test_random_lens_distortion_is_monotonic_and_varied() -> None:

@@ -41,7 +41,8 @@ def test_detect_writes_json_and_overlays(capture: Path, tmp_path: Path) -> None:
     assert entry["time_ms"] > 0
     assert len(entry["crossings"]) >= 55
     c = entry["crossings"][0]
-    assert set(c) == {"u", "v", "confidence", "xyz_camera_mm", "yaw_deg"}
+    assert set(c) == {"u", "v", "confidence", "xyz_camera_mm", "yaw_deg", "tied", "tied_confidence"}
+    assert isinstance(c["tied"], bool) and 0.0 <= c["tied_confidence"] <= 1.0
     assert len(c["xyz_camera_mm"]) == 3 and -90 < c["yaw_deg"] <= 90
     assert len(list((tmp_path / "ov").glob("*.png"))) == 1
 
