@@ -18,6 +18,7 @@ from mocks.renderer import RenderedView, render_mat
 from mocks.tof_artefacts import MATERIAL_TIE_WIRE, ToFArtefacts
 from vision import detect_crossings, prepare_camera
 from vision.capture import CameraIntrinsics
+from vision.grid.pipeline import detect_grid
 from vision.grid.ties import UNJUDGED_CONFIDENCE, TieEvidence, tie_decision
 from vision.types import Crossing, Detection
 
@@ -113,14 +114,22 @@ def test_a_bare_mat_has_no_ties() -> None:
 
 
 def test_what_cannot_be_judged_is_reported_untied() -> None:
-    strong = np.array([200.0, 200.0, 200.0])
-    evidence = TieEvidence(depth_mm2=strong, tall_mm2=np.array([0.0, 50.0, 0.0]), colour_mm2=strong,
-                           bar_mm2=strong, seen=np.array([1.0, 1.0, 0.2]), resolution_mm=np.ones(3))
+    """Strong evidence beside clutter, or where little of the upper bar was seen, is not trusted."""
+    strong = np.full(3, 200.0)
+    evidence = TieEvidence(colour_mm2=strong, looked_mm2=strong, usable=np.array([1.0, 1.0, 0.1]),
+                           near_clutter=np.array([False, True, False]), resolution_mm=np.ones(3))
     tied, confidence = tie_decision(evidence)
     assert tied.tolist() == [True, False, False]
     assert confidence[0] > 0.99 and np.all(confidence[1:] <= UNJUDGED_CONFIDENCE)
-    none = TieEvidence(*(np.zeros(1) for _ in range(4)), np.ones(1), np.ones(1))
+    none = TieEvidence(np.zeros(1), np.zeros(1), np.ones(1), np.zeros(1, bool), np.ones(1))
     assert tie_decision(none)[1][0] == 0.0
+
+
+def test_without_colour_every_crossing_is_untied() -> None:
+    view, _ = _view(1)
+    prepare_camera(INTR)
+    det = detect_grid(view.depth, INTR)  # no rgb
+    assert det.crossings and not any(c.tied or c.tied_confidence > 0 for c in det.crossings)
 
 
 def test_the_bench_counts_both_errors_apart() -> None:

@@ -132,7 +132,7 @@ def _with_ties(found: _Found, depth: NDArray[np.uint16], rgb: NDArray[np.uint8] 
         return found.crossings
     tie = np.array([c.xyz_camera_mm for c in found.crossings])
     evidence = tie_evidence(depth, intrinsics, found.plane, found.axes, found.pairs.upper, found.pairs.lower, tie,
-                            frame.noise_full_mm, rgb)
+                            frame.noise_full_mm, rgb, found.pairs.clutter_mm)
     tied, confidence = tie_decision(evidence)
     return [dataclasses.replace(c, tied=bool(t), tied_confidence=float(p))
             for c, t, p in zip(found.crossings, tied, confidence, strict=True)]
@@ -472,6 +472,7 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
                 evid &= (band_near[qy, qx] > 0) | (holes_near[qy, qx] > 0) | outside
         ok &= ~extended | evid
     support = 0.5 + 0.5 * np.clip(seen / np.maximum(seen + unknown, 1e-6), 0.0, 1.0)
+    foot_mm = np.full(ok.shape, np.inf)
     if clutter_v.any():
         # In plan, the gun's clearance from the clutter's footprint; in the image, a little room from
         # the clutter seen (its sides). (The masks are quantised to a view pixel, which is given to
@@ -479,12 +480,14 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
         px_per_mm = 1.0 / view.mm_per_px
         # Not on the footprint (a crossing under clutter whose top gave no return would pass the
         # hidden-tie test), and at least the margin away from it.
-        ok &= _distance_at(foot_v, ixc, iyc, ok) >= np.maximum(params.clutter_margin_mm * px_per_mm - 1.0, 0.5)
+        foot_px = _distance_at(foot_v, ixc, iyc, ok)
+        foot_mm = foot_px * view.mm_per_px
+        ok &= foot_px >= np.maximum(params.clutter_margin_mm * px_per_mm - 1.0, 0.5)
         ok &= _distance_at(side_v, ixc, iyc, ok) + 1.0 >= params.clutter_trim_mm * px_per_mm
     if not np.any(ok):
         return NO_PAIRS
     sel = np.flatnonzero(ok)
-    iu, il, uv, support, sin_angle = iu[sel], il[sel], uv[sel], support[sel], sin_angle[sel]
+    iu, il, uv, support, sin_angle, foot_mm = iu[sel], il[sel], uv[sel], support[sel], sin_angle[sel], foot_mm[sel]
     # Intersection of the two axes seen along the mat normal: P_u + t d_u + k n = P_l + s d_l.
     n = plane.normal
     Pu, Au = axes.axis_point[iu], axes.axis_direction[iu]
@@ -510,7 +513,7 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
     if not np.all(visible):
         keep = np.flatnonzero(visible)
         iu, il, uv, support, sin_angle, tie = iu[keep], il[keep], uv[keep], support[keep], sin_angle[keep], tie[keep]
-        Au, Al = Au[keep], Al[keep]
+        Au, Al, foot_mm = Au[keep], Al[keep], foot_mm[keep]
     se_u, se_l = axes.line_error_px[iu], axes.line_error_px[il]
     conf = np.clip(sin_angle * np.minimum(support, 1.0) * np.exp(-0.5 * (se_u ** 2 + se_l ** 2) / 0.3 ** 2), 0, 1)
     # One crossing per place: a bar seen as two pieces, each extended, gives the same crossing twice,
@@ -534,16 +537,18 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
     found = [Crossing(u=float(uv[k, 0]), v=float(uv[k, 1]), confidence=float(conf[k]), xyz_camera_mm=tie[k].copy(),
                       yaw_rad=fold_yaw(float(yaw[i])), upper_dir_camera=a_u[i], lower_dir_camera=a_l[i])
              for i, k in enumerate(sel.tolist())]
-    return _Pairs(found, iu[sel], il[sel])
+    return _Pairs(found, iu[sel], il[sel], foot_mm[sel])
 
 
 @dataclass(frozen=True)
 class _Pairs:
-    """Crossings found, with the indices of their upper and lower bars among the frame's axes."""
+    """Crossings found, with the indices of their upper and lower bars among the frame's axes and
+    their distance to clutter."""
 
     crossings: list[Crossing]
     upper: NDArray[np.int64]
     lower: NDArray[np.int64]
+    clutter_mm: NDArray[np.float64]  # plan distance to clutter's footprint, mm (inf for none)
 
 
-NO_PAIRS = _Pairs([], np.zeros(0, np.int64), np.zeros(0, np.int64))
+NO_PAIRS = _Pairs([], np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0))

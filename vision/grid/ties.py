@@ -1,23 +1,24 @@
 """Tied or untied: is the wire of an earlier tie on a crossing?
 
 A tie is annealed wire, 1.2-1.6 mm thick, wrapped diagonally round the two bars and twisted into a
-pigtail 10-25 mm long that sticks out from a corner of the crossing, bent anywhere from nearly flat to
-nearly upright; the wire is black annealed steel or galvanised. Two kinds of evidence, each measured as
-an area (mm^2) around the crossing against what the crossing's two fitted bars alone would show:
+pigtail 10-25 mm long that sticks out from a corner of the crossing; the wire is black annealed steel or
+galvanised. From above, the wrap always crosses the top of the upper bar along one of the crossing's
+diagonals, through (near) its middle. Depth can't see it: the wrap stands a millimetre or so proud of
+the bar, under a ToF camera's noise (2-4 mm at a metre), and a pigtail is a few pixels. Colour can:
+black and galvanised wire are both greyer than rust, black wire darker than any finish of bar.
 
-- **Depth**: samples standing clear of the fitted cylinders (nearer than their surface, or beside them
-  at the top mat's height) by more than the noise, away from silhouettes (where a ToF camera's flying
-  pixels lie). A pigtail, and the wire going down past the bars at the corners, give tens of mm^2; the
-  wrap on the bars is a millimetre proud of them and mostly below the noise.
-- **Colour**: bar samples whose colour departs from that bar's own appearance elsewhere along it, at
-  the same place across it (shading, highlights and rust vary across a bar far more than along it):
-  darker, or greyer, than the bar there. Black and galvanised wire are both greyer than rust;
-  black wire is darker than any finish of bar; galvanised wire on a grey bar differs in neither and
-  is left to depth. The bar's own rate of such samples is subtracted.
+So the evidence is the upper bar's samples along the diagonals (within a few degrees, seen from the
+crossing's middle, out to where the wrap leaves the bar) whose colour departs from that bar's own
+appearance elsewhere along it, at the same place across it (shading, highlights and rust vary across a
+bar far more than along it): greyer, or darker and no redder, or brighter and greyer. Rust and ribs
+depart by chance too; what the bar shows elsewhere, at the same place across it, and three Poisson
+sigmas of it, are subtracted. The upper bar is used because nothing shades it at a crossing (the lower
+bar lies in the upper one's shadow there, tied or not).
 
-What must not happen is a missed tie reported done, so evidence that could be something else leaves a
-crossing untied with a low confidence: clutter beside the crossing (extra material standing higher
-than a pigtail can, or far more of it than a tie has), too little of the crossing seen.
+What must not happen is a missed tie reported done, so a crossing that can't be judged is reported
+untied with a low confidence: clutter within a tie's reach (its colours and shadows are no bar's), too
+little of the bar seen, no colour image. A wire narrower than a pixel shows little: the bench reports
+the accuracy by camera height.
 
 Frames: camera frame (OpenCV), mm; pixels of the distorted image.
 """
@@ -36,20 +37,10 @@ from vision.grid.stats import grouped_median
 from vision.grid.top_layer import TopLayer
 
 PIGTAIL_MM = 25.0
-"""The longest pigtail."""
-REACH_MM = 15.0
-"""How far past the crossing's corner the neighbourhood looks: most of a pigtail (and the
-neighbourhood's area is what this stage costs)."""
-DEPTH_SAMPLE_MM = 2.0
-"""Depth samples about this far apart on the top layer (a pigtail is two 1.2-1.6 mm wires twisted)."""
+"""The longest pigtail: what a tie reaches past its crossing's corner."""
 CLEAR_MM = 3.0
-"""Material counts as extra when it stands at least this far (and 3 sigma of the noise) clear of the
-fitted bars: a wrapped wire adds 1.2-1.6 mm; the fit is good to a fraction of a millimetre."""
-EDGE_PX = 1.5
-"""Samples within this many pixels of a fitted bar's silhouette are left out: a ToF pixel straddling
-a bar's edge mixes the bar's depth and the background's (a flying pixel)."""
-TALL_MM = 35.0
-"""Extra material higher than this above the bars' tops is not wire (a pigtail stands at most 25 mm)."""
+"""A sample shows the upper bar when its depth lies within this (and 3 sigma of the noise, and a
+pigtail's length) of the fitted cylinder's surface."""
 CROSS_BINS = 8
 """Bins across a bar for its appearance profile."""
 PROFILE_ALONG = 48
@@ -57,139 +48,60 @@ PROFILE_ALONG = 48
 Z_COLOUR = 3.5
 """A sample departs from its bar's appearance beyond this many robust sigmas."""
 DIAGONAL_DEG = 12.0
-DIAGONAL_STEPS = 2
-"""Departures within this angle of a diagonal, seen from the crossing's middle, may be the wrap (a tie
+"""Samples within this angle of a diagonal, seen from the crossing's middle, may show the wrap (a tie
 is wrapped along a diagonal, turned by a few degrees; the two bars' directions are fitted to a
 fraction of a degree)."""
+DIAGONAL_STEPS = 2
+"""Rays each side of a diagonal sampled within DIAGONAL_DEG."""
 MIN_RATE = 0.005
 """The least rate of departing samples assumed for any bar (rust and ribs have heavy tails)."""
 
 
 @dataclass(frozen=True)
 class TieEvidence:
-    """Per crossing (arrays of length K), areas in mm^2.
+    """Per crossing (arrays of length K).
 
-    ``depth_mm2``: samples clear of the fitted bars (see module docstring).
-    ``tall_mm2``: those standing higher than TALL_MM above the bars' tops (clutter, not wire).
-    ``colour_mm2``: bar samples departing from their bar's appearance, beyond the bar's own rate.
-    ``bar_mm2``: the bar area the colour test looked at (0 without colour).
-    ``seen``: share of the samples that returned depth, in [0, 1].
+    ``colour_mm2``: upper-bar samples along the diagonals departing from the bar's appearance, beyond
+    chance (mm^2 of samples; see ``_colour``).
+    ``looked_mm2``: the samples looked at (mm^2; 0 without colour).
+    ``usable``: share of the samples along the diagonals on the fitted upper bar that showed it (not
+    something standing on it, and a reference known), in [0, 1].
+    ``near_clutter``: clutter's footprint lies within a tie's reach of the crossing.
     ``resolution_mm``: the image's pixel at the crossing, mm.
     """
 
-    depth_mm2: NDArray[np.float64]
-    tall_mm2: NDArray[np.float64]
     colour_mm2: NDArray[np.float64]
-    bar_mm2: NDArray[np.float64]
-    seen: NDArray[np.float64]
+    looked_mm2: NDArray[np.float64]
+    usable: NDArray[np.float64]
+    near_clutter: NDArray[np.bool_]
     resolution_mm: NDArray[np.float64]
 
 
 def tie_evidence(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane: TopLayer, axes: BarAxes,
-                 iu: NDArray[np.int64], il: NDArray[np.int64], tie: NDArray[np.float64],
-                 noise_mm: float, rgb: NDArray[np.uint8] | None = None) -> TieEvidence:
+                 iu: NDArray[np.int64], il: NDArray[np.int64], tie: NDArray[np.float64], noise_mm: float,
+                 rgb: NDArray[np.uint8] | None = None,
+                 clutter_mm: NDArray[np.float64] | None = None) -> TieEvidence:
     """The evidence of a tie at each crossing (upper bar ``iu``, lower bar ``il`` of ``axes``, tie
-    points ``tie`` (K, 3)), from the full-resolution ``depth`` (uint16 mm, 0 = no return) and, when
-    given, the registered ``rgb`` (BGR uint8).
-
-    The neighbourhood of a crossing reaches a pigtail's length past its corner, but stops short of the
-    neighbouring bars of either family, so only the crossing's own two bars need modelling."""
+    points ``tie`` (K, 3)), from the registered ``rgb`` (BGR uint8; without it, none) and the
+    full-resolution ``depth`` (uint16 mm, 0 = no return), which says where the upper bar's surface is.
+    ``clutter_mm``: each crossing's plan distance to clutter's footprint (mm; inf for none).
+    ``noise_mm``: the depth noise, which sets how far a sample may stand off a bar's surface and still
+    show the bar."""
     k = len(iu)
-    if k == 0:
-        z0 = np.zeros(0)
-        return TieEvidence(z0, z0, z0, z0, z0, z0)
-    f = float(intrinsics.fx)
     r = 0.5 * axes.diameter_mm
-    r_max = np.maximum(r[iu], r[il])
-    clear = _clear_radius(axes, iu, il, tie, plane)
-    reach = np.maximum(np.minimum(1.2 * r_max + REACH_MM, clear - 1.0), 1.2 * r_max)
-    px_mm = np.maximum(tie[:, 2], 1.0) / f
-    s = _samples(intrinsics, tie, reach, px_mm, DEPTH_SAMPLE_MM)
-    zs = depth[s.v, s.u].astype(np.float64)
-    valid = zs > 0
-    n_s = s.u.size
-    model = np.full(n_s, np.inf)
-    which = np.full(n_s, -1)
-    across = np.zeros(n_s)
-    edge = np.zeros((2, n_s), bool)
-    gap = np.full(n_s, np.inf)
-    ray2 = np.einsum("ij,ij->i", s.ray, s.ray)
-    edge_mm = (EDGE_PX * px_mm)[s.owner]
-    for j, bars in enumerate((iu, il)):
-        hit_t, d_min, side, dist = _against_cylinder(s.ray, ray2, zs, s.owner, axes.axis_point[bars],
-                                                     axes.axis_direction[bars], r[bars])
-        nearer = hit_t < model
-        which = np.where(nearer, j, which)
-        across = np.where(nearer, side, across)
-        model = np.minimum(model, hit_t)
-        edge[j] = np.abs(d_min - r[bars][s.owner]) < edge_mm
-        gap = np.minimum(gap, dist)
-    height = zs * (s.ray @ plane.normal) - plane.offset_mm  # above the upper bars' tops
-    # A pigtail rises from the upper bar's flank, above its axis; a pixel mixing a bar's edge with what
-    # lies behind it lies below that bar's axis.
-    lowest = -r[iu][s.owner]
-    threshold = max(CLEAR_MM, 3.0 * noise_mm)
-    on_bar = np.isfinite(model)
-    # On a bar: nearer than its surface (a ToF pixel mixing a bar's edge with what is behind lies
-    # farther, never nearer). Beside the bars: clear of both, at the top mat's height, and not at a
-    # silhouette (where such mixed pixels do lie).
-    # The fit places a bar to a fraction of a pixel: towards its silhouette, where its surface falls away
-    # steeply, that is millimetres of depth.
-    q = np.minimum(np.abs(across), 0.999)
-    slack = threshold + 0.7 * px_mm[s.owner] * q / np.sqrt(1.0 - q * q)
-    at_edge = edge[0] | edge[1]
-    # On the lower bar beside the upper one's silhouette, a mixed pixel lies between the two: nearer than
-    # the lower bar. (Under the upper bar, the lower one's silhouette is hidden: no depth edge there.)
-    behind_edge = (which == 1) & edge[0]
-    # Either way the point must lie clear of both fitted cylinders: a bar's own pixels, where the fit of
-    # a thin bar is a little narrow, are not taken for something on the other.
-    extra = valid & (gap > threshold) & np.where(on_bar, ~behind_edge & (model - zs > slack),
-                                                 ~at_edge & (height > lowest))
-    area = (px_mm * np.maximum(1, np.rint(DEPTH_SAMPLE_MM / px_mm)))[s.owner] ** 2
-    # (Noise tails beyond 3 sigma give a sample or two in every neighbourhood.)
-    depth_mm2 = _beyond_chance(np.bincount(s.owner, extra, k), 0.0015 * np.bincount(s.owner, valid & on_bar, k), area,
-                               s.owner, k)
-    tall_mm2 = np.asarray(np.bincount(s.owner, (extra & (height > TALL_MM)) * area, k), dtype=np.float64)
-    seen = np.bincount(s.owner, valid, k) / np.maximum(np.bincount(s.owner, minlength=k), 1)
-    colour_mm2, bar_mm2 = np.zeros(k), np.zeros(k)
-    if rgb is not None:
-        colour_mm2, bar_mm2 = _colour(rgb, depth, intrinsics, axes, iu, il, tie, reach, px_mm, threshold)
-    return TieEvidence(depth_mm2, tall_mm2, colour_mm2, bar_mm2, seen, px_mm)
-
-
-@dataclass(frozen=True)
-class _Samples:
-    """Pixels (u, v) around each crossing (``owner``), their normalised rays (N, 3) with z = 1."""
-
-    owner: NDArray[np.int64]
-    u: NDArray[np.int64]
-    v: NDArray[np.int64]
-    ray: NDArray[np.float64]
-
-
-def _samples(intrinsics: CameraIntrinsics, tie: NDArray[np.float64], reach: NDArray[np.float64],
-             px_mm: NDArray[np.float64], spacing_mm: float) -> _Samples:
-    """A disc of pixels of radius ``reach`` (mm) round each tie pixel, ``spacing_mm`` apart or every
-    pixel."""
-    k = len(tie)
-    stride = np.maximum(1, np.rint(spacing_mm / px_mm)).astype(np.int64)
-    rad = np.ceil(reach / px_mm).astype(np.int64)
-    n_side = 2 * (rad // stride) + 1
-    counts = n_side * n_side
-    owner = np.repeat(np.arange(k), counts)
-    local = np.arange(owner.size) - np.repeat(np.cumsum(counts) - counts, counts)
-    half = (n_side // 2)[owner]
-    du = (local % n_side[owner] - half) * stride[owner]
-    dv = (local // n_side[owner] - half) * stride[owner]
-    tie_uv = distort_normalised(tie[:, :2] / tie[:, 2:3], intrinsics)
-    u = np.rint(tie_uv[owner, 0]).astype(np.int64) + du
-    v = np.rint(tie_uv[owner, 1]).astype(np.int64) + dv
-    keep = (du * du + dv * dv <= rad[owner] ** 2) & (u >= 0) & (u < intrinsics.width) & (v >= 0) & (
-        v < intrinsics.height)
-    owner, u, v = owner[keep], u[keep], v[keep]
-    gx, gy = block_grid(intrinsics, 1)  # pixel centres at step 1; built by vision.api.prepare_camera
-    ray = np.stack([gx[v, u], gy[v, u], np.ones(u.size, np.float32)], axis=1).astype(np.float64)
-    return _Samples(owner, u, v, ray)
+    px_mm = np.maximum(tie[:, 2], 1.0) / float(intrinsics.fx)
+    # Clutter within a pigtail's reach of the crossing's corner makes it unjudged; the wrap lies on the
+    # upper bar within about both radii of the crossing, so the bar's appearance is read beyond that.
+    near = np.zeros(k, bool)
+    if clutter_mm is not None:
+        near = np.asarray(clutter_mm) < 1.5 * np.maximum(r[iu], r[il]) + PIGTAIL_MM
+    wrap = 1.5 * (r[iu] + r[il]) + 5.0
+    if k == 0 or rgb is None:
+        z = np.zeros(k)
+        return TieEvidence(z, z, z, near, px_mm)
+    colour_mm2, looked_mm2, usable = _colour(rgb, depth, intrinsics, axes, iu, il, tie, wrap, px_mm,
+                                             max(CLEAR_MM, 3.0 * noise_mm))
+    return TieEvidence(colour_mm2, looked_mm2, usable, near, px_mm)
 
 
 def _against_cylinder(ray: NDArray[np.float64], ray2: NDArray[np.float64], z: NDArray[np.float64],
@@ -229,8 +141,9 @@ def _against_cylinder(ray: NDArray[np.float64], ray2: NDArray[np.float64], z: ND
 
 def _colour(rgb: NDArray[np.uint8], depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, axes: BarAxes,
             iu: NDArray[np.int64], il: NDArray[np.int64], tie: NDArray[np.float64], reach: NDArray[np.float64],
-            px_mm: NDArray[np.float64], threshold: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """(colour_mm2, bar_mm2) per crossing: see TieEvidence and the module docstring.
+            px_mm: NDArray[np.float64], threshold: float
+            ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """(colour_mm2, looked_mm2, usable) per crossing: see TieEvidence and the module docstring.
 
     Where the wrap can be: it always crosses the top of the upper bar, within about both radii of the
     crossing along it, along one of the crossing's diagonals through (near) its middle. Departures
@@ -262,7 +175,7 @@ def _colour(rgb: NDArray[np.uint8], depth: NDArray[np.uint16], intrinsics: Camer
     v = np.rint(tie_uv[owner, 1] + t * np.sin(ang)).astype(np.int64)
     inside = (u >= 0) & (u < intrinsics.width) & (v >= 0) & (v < intrinsics.height)
     owner, u, v = owner[inside], u[inside], v[inside]
-    gx, gy = block_grid(intrinsics, 1)
+    gx, gy = block_grid(intrinsics, 1)  # pixel centres at step 1; built by vision.api.prepare_camera
     ray = np.stack([gx[v, u], gy[v, u], np.ones(u.size, np.float32)], axis=1).astype(np.float64)
     zs = depth[v, u].astype(np.float64)
     hit_t, _, across, _ = _against_cylinder(ray, np.einsum("ij,ij->i", ray, ray), zs, owner, axes.axis_point[iu],
@@ -270,8 +183,8 @@ def _colour(rgb: NDArray[np.uint8], depth: NDArray[np.uint16], intrinsics: Camer
     # On the upper bar's middle 85 % (colour is disturbed only by the blend of a bar's edge with what
     # lies beside it); where depth says something else stands there (clutter), the colour isn't the
     # bar's; a hole in the depth (a glint on galvanised wire) says nothing.
-    usable = np.isfinite(hit_t) & (np.abs(across) <= 0.85) & (
-        (zs == 0) | (np.abs(hit_t - zs) <= max(threshold, PIGTAIL_MM)))
+    on_bar = np.isfinite(hit_t) & (np.abs(across) <= 0.85)
+    usable = on_bar & ((zs == 0) | (np.abs(hit_t - zs) <= max(threshold, PIGTAIL_MM)))
     used = np.unique(iu)
     prof = _profiles(rgb, depth, intrinsics, axes, used, iu, il, tie, reach, threshold)
     bins = np.clip(((across + 1.0) * 0.5 * CROSS_BINS).astype(np.int64), 0, CROSS_BINS - 1)
@@ -282,10 +195,11 @@ def _colour(rgb: NDArray[np.uint8], depth: NDArray[np.uint16], intrinsics: Camer
     z_c = (chroma - prof.chroma[slot]) / prof.chroma_sigma[slot]
     odd = ok & _departs(z_l, z_c)
     area = (px_mm ** 2)[owner]
-    bar_mm2 = np.asarray(np.bincount(owner, ok * area, k), dtype=np.float64)
-    # Beyond what chance gives there: the bar's rate of departures, and three Poisson sigmas of it.
+    looked_mm2 = np.asarray(np.bincount(owner, ok * area, k), dtype=np.float64)
+    # Beyond what chance gives there: the slot's rate of departures, and three Poisson sigmas of it.
     expected = np.bincount(owner, ok * prof.rate[slot], k)
-    return _beyond_chance(np.bincount(owner, odd, k), expected, area, owner, k), bar_mm2
+    usable = np.bincount(owner, ok, k) / np.maximum(np.bincount(owner, on_bar, k), 1)
+    return _beyond_chance(np.bincount(owner, odd, k), expected, area, owner, k), looked_mm2, usable
 
 
 def _beyond_chance(count: NDArray[np.floating] | NDArray[np.integer],
@@ -406,46 +320,23 @@ def _clear_of_crossings(used: NDArray[np.int64], b_of: NDArray[np.int64], s_alon
     return free
 
 
-def _clear_radius(axes: BarAxes, iu: NDArray[np.int64], il: NDArray[np.int64], tie: NDArray[np.float64],
-                  plane: TopLayer) -> NDArray[np.float64]:
-    """Per crossing, the plan distance (mm) from its tie point to the nearest bar line other than its
-    own two, less that bar's radius (inf when there is none). Lines, not seen extents: a bar ending
-    short of the crossing only makes the neighbourhood smaller."""
-    n = plane.normal
-    P = axes.axis_point - np.outer(axes.axis_point @ n, n)
-    D = axes.axis_direction - np.outer(axes.axis_direction @ n, n)
-    D /= np.maximum(np.linalg.norm(D, axis=1, keepdims=True), 1e-12)
-    T = tie - np.outer(tie @ n, n)
-    w = T[:, None, :] - P[None, :, :]
-    along = np.einsum("kbi,bi->kb", w, D)
-    dist = np.linalg.norm(w - along[:, :, None] * D[None, :, :], axis=2) - 0.5 * axes.diameter_mm[None, :]
-    rows = np.arange(len(iu))
-    dist[rows, iu] = np.inf
-    dist[rows, il] = np.inf
-    return np.asarray(dist.min(axis=1) if dist.shape[1] else np.full(len(iu), np.inf), dtype=np.float64)
-
-
-EVIDENCE_MM2 = 10.0
-"""Evidence (colour + DEPTH_WEIGHT x depth, mm^2 of samples, beyond chance) at which a crossing is
-called tied: confidence 0.5. Chosen on the simulator's suites for few false "tied" (docs/vision.md)."""
-DEPTH_WEIGHT = 0.25
-"""Depth evidence counts a quarter: at these cameras' noise a pigtail is a few samples, and clutter or
-a neighbouring tie's wire near the crossing gives as many."""
-TALL_MM2 = 20.0
-"""This much material higher than a pigtail stands means clutter beside the crossing: not judged."""
-MIN_SEEN = 0.5
-"""A crossing whose neighbourhood returned depth on less than this share is not judged."""
+EVIDENCE_MM2 = 5.0
+"""Evidence (mm^2 of departing samples beyond chance, samples counted once per ray they lie on) at which
+a crossing is called tied: confidence 0.5. Chosen on the simulator's suites for few false "tied"
+(docs/vision.md)."""
+MIN_USABLE = 0.3
+"""A crossing where less than this share of the samples along its diagonals showed the upper bar
+(holes, something standing on it, the frame's edge) is not judged."""
 UNJUDGED_CONFIDENCE = 0.25
 """The most confidence a crossing that was not judged gets (below 0.5: reported untied)."""
 
 
 def tie_decision(evidence: TieEvidence) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
     """(tied, tied_confidence) per crossing. The confidence is 1 - 2^(-E / EVIDENCE_MM2) of the
-    evidence E = colour + DEPTH_WEIGHT x depth (0.5 at the threshold, 0 without any), capped at
-    UNJUDGED_CONFIDENCE where clutter stands beside the crossing or too little of it was seen: a
-    missed tie reported done is the error to avoid."""
-    e = evidence.colour_mm2 + DEPTH_WEIGHT * evidence.depth_mm2
-    confidence = 1.0 - np.exp2(-e / EVIDENCE_MM2)
-    unjudged = (evidence.tall_mm2 >= TALL_MM2) | (evidence.seen < MIN_SEEN)
+    evidence E (0.5 at the threshold, 0 without any), capped at UNJUDGED_CONFIDENCE where clutter lies
+    within a tie's reach (its colours and shadows are no bar's) or too little of the crossing was seen:
+    a missed tie reported done is the error to avoid."""
+    confidence = 1.0 - np.exp2(-evidence.colour_mm2 / EVIDENCE_MM2)
+    unjudged = evidence.near_clutter | (evidence.usable < MIN_USABLE)
     confidence = np.where(unjudged, np.minimum(confidence, UNJUDGED_CONFIDENCE), confidence)
     return confidence >= 0.5, np.asarray(confidence, dtype=np.float64)
