@@ -280,7 +280,8 @@ def _detect_on_plane(frame: _Frame, plane: TopLayer) -> _Found:
         w0, w1 = fam_widths
         reach = max(w0 + 0.5 * w1, w1 + 0.5 * w0) + 0.5 * max(w0, w1) * _sin_view(intrinsics)
         below = float(np.clip(max(below, reach + 2.0 * noise_full), BAND_BELOW_MIN_MM, BAND_BELOW_MAX_MM))
-    # Per family: the profile window follows the family's width (diameters may differ 3:1).
+    # Per family: the profile window follows the family's width (the two may differ ten to one: 6 mm
+    # bars on 57 mm ones).
     parts = [refine_lines(depth, intrinsics, plane, lines.take(lines.family == k), above_mm=above_full,
                           below_mm=below) for k in (0, 1)]
     lines = BarLines.concat([p[0] for p in parts])
@@ -322,6 +323,9 @@ def _normalised_lines(coarse: list[CoarseBar], view: PlaneView, intrinsics: Came
                     family=np.array([cb.family for cb in coarse], dtype=np.int64))
 
 
+MIN_CROSSING_DEG = 40.0
+"""Bars cross at 60-120 degrees in plan (docs/vision.md); a tilted view shows that a little narrower,
+and the lines are fitted to a fraction of a degree. Shallower pairs are no crossing."""
 SHEET_TOLERANCE_MM = 8.0
 SIDE_FOOT_MM = 30.0  # clutter pixels this far above the clutter threshold are the foot of a side
 
@@ -421,7 +425,7 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
     du, dl = L.direction[iu], L.direction[il]
     det = -(du[:, 0] * dl[:, 1] - du[:, 1] * dl[:, 0])  # det of [du, -dl]
     sin_angle = np.abs(det)
-    ok = sin_angle >= np.sin(np.radians(20.0))
+    ok = sin_angle >= np.sin(np.radians(MIN_CROSSING_DEG))
     det = np.where(ok, det, 1.0)
     w = L.point[il] - L.point[iu]
     su = (w[:, 0] * -dl[:, 1] + dl[:, 0] * w[:, 1]) / det

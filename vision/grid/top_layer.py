@@ -1,6 +1,6 @@
 """Find the mat's top layer in one depth frame without a hand-set depth.
 
-Why a plane and not a depth range: with the camera tilted up to 12 degrees the top layer's depth
+Why a plane and not a depth range: with the camera tilted up to 15 degrees the top layer's depth
 varies by more than the 150 mm gap down to the bottom mat across a 70-degree view, so one range can't
 separate them. Every layer (formwork, bottom mat, top mat, the tops of boxes lying on it) is parallel,
 so one plane fit gives the normal; heights along it then separate the layers into modes.
@@ -35,6 +35,8 @@ BAND_ABOVE_MM = 12.0
 CLUTTER_ABOVE_MM = 15.0
 BAND_BELOW_MM = 55.0
 """The band's lower limit where none was measured (tests, single-bar helpers)."""
+UPPER_TO_LOWER_TOPS_MM = 60.0
+"""The upper bars' tops lie one upper diameter above the lower bars' tops: at most 57 mm (#18 bars)."""
 
 
 class TopLayerNotFound(ValueError):
@@ -161,7 +163,8 @@ def _modes(h: NDArray[np.float64], bin_mm: float = 2.0, sigma_mm: float = 3.0, w
            min_fraction: float = 0.01) -> list[float]:
     """Heights of the significant modes of h (mass within +-window_mm at least min_fraction of all
     points), nearest (largest h) first. Light smoothing keeps the upper and lower bars' tops apart
-    (they differ by the upper bar's diameter, 10 mm or more)."""
+    (they differ by the upper bar's diameter, 6 mm or more; the thinnest bars' two sheets may merge
+    into one, whose plane then lies a few millimetres under the upper tops, inside the band)."""
     lo, hi = float(h.min()), float(h.max())
     nb = max(3, int((hi - lo) / bin_mm) + 3)
     hist, edges = np.histogram(h, bins=nb, range=(lo - bin_mm, lo + (nb - 1) * bin_mm))
@@ -205,14 +208,15 @@ def find_top_layer(X: NDArray[np.float64], rc: NDArray[np.int64], grid_shape: tu
 
 
 def top_layer_hypotheses(X: NDArray[np.float64], rc: NDArray[np.int64], grid_shape: tuple[int, int],
-                         rng: np.random.Generator | None = None, window_mm: float = 45.0) -> Iterator[TopLayer]:
+                         rng: np.random.Generator | None = None,
+                         window_mm: float = UPPER_TO_LOWER_TOPS_MM) -> Iterator[TopLayer]:
     """Candidate top layers, most likely first (planes are fitted lazily, as they are asked for).
 
     The dominant plane gives the normal. The nearest height mode whose points, once compact blobs (box
     tops) are set aside, spread over a large part of the image is the first guess for the sheet of the
     upper bars' tops; a RANSAC fit to it then gives the plane. Depth alone can't always tell that sheet
     from the tops of long clutter lying on the mat (or a single upper bar from such clutter), so the
-    other elongated sheets within ``window_mm`` (the largest gap from upper to lower bar tops) of the
+    other elongated sheets within ``window_mm`` (the largest step from upper to lower bar tops) of the
     guess follow, nearest the guess first: the caller keeps the one whose bars make the best grid.
 
     Raises:
@@ -247,8 +251,8 @@ def top_layer_hypotheses(X: NDArray[np.float64], rc: NDArray[np.int64], grid_sha
         if not spreads:
             continue
         # Scattered clutter tops can spread too; they are much lighter than the bar sheet just under
-        # them (the tops of the upper bars lie within 45 mm of those of the lower bars).
-        below = [judge(m2)[0] for m2 in modes if mode - 45.0 <= m2 <= mode - 8.0 and judge(m2)[1]]
+        # them (the tops of the upper bars lie within 60 mm of those of the lower bars).
+        below = [judge(m2)[0] for m2 in modes if mode - UPPER_TO_LOWER_TOPS_MM <= m2 <= mode - 8.0 and judge(m2)[1]]
         if below and max(below) >= 3 * mass and mass < 0.03 * h.size:
             continue
         chosen = mode
