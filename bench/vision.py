@@ -30,10 +30,9 @@ import argparse  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Callable  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
-
-from dataclasses import dataclass  # noqa: E402
 
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402

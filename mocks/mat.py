@@ -121,7 +121,8 @@ class MatSpec:
         if not abs(self.skew_deg) <= 45.0:
             raise ValueError(f"skew_deg must lie in [-45, 45], got {self.skew_deg}")
         if self.clutter_height_mm is not None and not 0 < self.clutter_height_mm[0] <= self.clutter_height_mm[1]:
-            raise ValueError(f"clutter_height_mm must be (low, high) with 0 < low <= high, got {self.clutter_height_mm}")
+            raise ValueError("clutter_height_mm must be (low, high) with 0 < low <= high, "
+                             f"got {self.clutter_height_mm}")
 
 
 @dataclass(frozen=True)

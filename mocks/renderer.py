@@ -2,9 +2,10 @@
 
 ``render_mat`` casts one ray per pixel (rays from undistorting the pixel grid, see ``render_rays``)
 against the formwork plane (z = 0 of the mat frame), every bar of all four layers as a finite
-cylinder, the wire of tied crossings (``render_ties``), and the clutter boxes. It never tests every ray against every object: each bar's projection
-is rasterised as a band (the projected axis, thickened by the bar's apparent width) and only the band's
-pixels are tested; each box only on the pixels whose rays pass within its corners' bounding rectangle. The
+cylinder, the wire of tied crossings (``render_ties``), and the clutter boxes. It never tests every
+ray against every object: each bar's projection is rasterised as a band (the projected axis, thickened
+by the bar's apparent width) and only the band's pixels are tested; each box only on the pixels whose
+rays pass within its corners' bounding rectangle. The
 nearest hit fills a G-buffer (z-depth, normal, albedo, material); ``render_shading`` lights it, the
 colour camera model exposes it, and ``ToFArtefacts`` corrupts the depth as a ToF sensor would.
 
