@@ -166,9 +166,11 @@ def test_example_capture_from_another_renderer() -> None:
     cap = read_capture(EXAMPLE)
     det = detect_capture(cap)
     s = combine([score_frame(det, read_truth(EXAMPLE) or {})])
-    assert s.recall >= 0.95 and s.precision >= 0.9
-    assert s.tie_median_mm < 3.0  # a 640x480 frame with 4 px bars: coarser than our suites
+    # All 62 found, one extra at the right edge (precision 0.984): no regression from either.
+    assert s.recall == 1.0 and s.precision >= 0.98
+    assert s.tie_median_mm < 1.0 and s.tie_p95_mm < 1.5  # a 640x480 frame with 4 px bars
     assert all(isinstance(c, Crossing) for c in det.crossings)
+    assert not any(c.tied for c in det.crossings)  # no tie in that picture
 
 
 def test_simulated_scene_end_to_end(tmp_path: Path) -> None:

@@ -1,8 +1,9 @@
-"""The default detector: find the top layer, its two bar families, each bar's sub-pixel axis, and the
-parallax-correct tie point of every visible crossing.
+"""The default detector: find the top layer, its two bar families, each bar's sub-pixel axis, the
+parallax-correct tie point of every visible crossing, and whether it is tied.
 
-Coarse stages run on a subsampled frame (about 4 px per bar width) resampled into an undistorted view;
-only the per-bar profile fits read full-resolution depth. See docs/vision.md.
+Coarse stages run on a subsampled frame resampled onto the top-layer plane (a metric view: about 4 px
+across a 12 mm bar, finer for thinner bars); only the per-bar profile fits and the tie test read the
+full-resolution images. See docs/vision.md.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ from vision.types import Crossing, Detection, fold_yaw
 class GridParams:
     """Knobs of the default detector (lengths in mm unless named _px)."""
 
-    nominal_bar_mm: float = 12.0          # sets the working resolution (about 3 px per bar)
+    nominal_bar_mm: float = 12.0          # sets the working pixel (this bar PX_PER_BAR wide on the plane)
     # Crossings on clutter's footprint are always dropped; this far from it (in plan) too. By default
     # (0) vision reports every other crossing it sees: whether the gun's nose has room is the cell's
     # question, and the cell passes its clearance here (cell.detection) besides checking the depth
@@ -332,7 +333,7 @@ SIDE_FOOT_MM = 30.0  # clutter pixels this far above the clutter threshold are t
 
 def _footprint(clutter: NDArray[np.uint8], nearest: NDArray[np.float32], gx: NDArray[np.float32],
                gy: NDArray[np.float32], plane: TopLayer, view: PlaneView) -> NDArray[np.uint8]:
-    """Where the clutter stands on the mat, in the undistorted view: its pixels dropped along the normal
+    """Where the clutter stands on the mat, in the plane view: its pixels dropped along the normal
     onto the top-layer plane (its plan outline, seen from the camera). A box's top is seen displaced
     from its footprint (it is nearer the camera); the gun's clearance is measured in plan, from the
     footprint.
@@ -408,7 +409,7 @@ def _crossings(axes: BarAxes, plane: TopLayer, depth: NDArray[np.uint16], intrin
                side_v: NDArray[np.uint8], foot_v: NDArray[np.uint8], holes_v: NDArray[np.uint8],
                params: GridParams, noise_mm: float = 0.0) -> _Pairs:
     """Every upper x lower pair whose lines cross within both bars, inside the image, on visible mat
-    and away from clutter; with its parallax-correct tie point. The masks are in the undistorted view:
+    and away from clutter; with its parallax-correct tie point. The masks are in the plane view:
     top layer, clutter (with the band dropped beside its sides' feet), the foot of clutter's sides,
     clutter's footprint on the mat, no return. Clutter and no return hide the mat without showing that
     it is absent.
