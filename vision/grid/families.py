@@ -194,9 +194,14 @@ def find_bars(band: NDArray[np.uint8], unknown: NDArray[np.uint8] | None = None,
 
 
 def _family(mask: NDArray[np.uint8], known: NDArray[np.uint8], dist: NDArray[np.float32], fam: int,
-            ang: float) -> list[CoarseBar]:
+            ang: float, again: bool = True) -> list[CoarseBar]:
     """The bars of one family: peaks of the ridge's Hough accumulator around direction ``ang``, each
-    checked and refitted to the ridge pixels along it."""
+    checked and refitted to the ridge pixels along it.
+
+    The edge histogram's direction is biased towards the pixel axes by a few degrees for bars a few
+    degrees off them (a shallow edge is a staircase of axis-aligned runs): when the bars found run more
+    than a degree off ``ang`` (``again``), the family is looked for once more around their direction,
+    or its bars further off than ANGLE_SPAN_DEG would be lost."""
     ys, xs = np.nonzero(_ridge(dist, ang))
     if xs.size < 10:
         return []
@@ -242,6 +247,15 @@ def _family(mask: NDArray[np.uint8], known: NDArray[np.uint8], dist: NDArray[np.
     order = np.argsort(group, kind="stable")
     idx, group = idx[order], group[order]
     candidates = _fit_all(xs[idx], ys[idx], group, peaks.size, dist, mask, known, fam, ang)
+    found = [b for b in candidates if b is not None]
+    if again and found:
+        lengths = np.array([b.t_max - b.t_min for b in found])
+        d = np.array([b.direction for b in found])
+        d *= np.where(d @ [np.cos(ang), np.sin(ang)] < 0, -1.0, 1.0)[:, None]
+        mean = (d * lengths[:, None]).sum(axis=0)
+        seen = float(np.arctan2(mean[1], mean[0]))
+        if abs((seen - ang + np.pi / 2) % np.pi - np.pi / 2) > np.radians(1.0):
+            return _family(mask, known, dist, fam, seen, again=False)
     accepted: list[CoarseBar] = []
     for bar in candidates:  # strongest peak first
         if bar is not None and not any(_too_close(bar, other) for other in accepted):
