@@ -1,6 +1,6 @@
 """Find the mat's top layer in one depth frame without a hand-set depth.
 
-Why a plane and not a depth range: with the camera tilted up to 12 degrees the top layer's depth
+Why a plane and not a depth range: with the camera tilted up to 15 degrees the top layer's depth
 varies by more than the 150 mm gap down to the bottom mat across a 70-degree view, so one range can't
 separate them. Every layer (formwork, bottom mat, top mat, the tops of boxes lying on it) is parallel,
 so one plane fit gives the normal; heights along it then separate the layers into modes.
@@ -20,12 +20,23 @@ from numpy.typing import NDArray
 
 from vision.grid.stats import order_statistic, spread
 
-# Band kept around the top of the upper bars, mm along the normal. Below: the lower bars' silhouettes
-# reach (r_lower + 2 r_upper) below the upper tops, under 45 mm for bars up to 32/25 mm. Above: depth
-# noise; boxes lying on the mat rise 25 mm or more above it.
-BAND_BELOW_MM = 55.0
+# The band kept around the top of the upper bars, mm along the normal (docs/vision.md, "Physical
+# ranges"). Below: measured per frame (``band_below_mm``): the top mat's surfaces reach from the upper
+# bars' tops down to the lower bars' silhouettes, d_upper + r_lower (1 + sin(view angle)) below them:
+# 9 mm for 6 mm bars on 6 mm bars, 109 mm for 57 mm on 57 mm seen 53 degrees off the normal; the bottom
+# mat's tops lie at least 125 mm below them on any mat whose layers are 150 mm or more apart.
+BAND_BELOW_MAX_MM = 110.0
+BAND_BELOW_MIN_MM = 20.0
+# Above: the plane's offset error and depth noise (widened to 4 sigma where the depth is noisier).
 BAND_ABOVE_MM = 12.0
+# Clutter rises this much above the band: a tie's pigtail stands up to 25 mm above the bar it is
+# twisted on, so clutter starts above that (and lower clutter -- a glove, an offcut -- is told from bars
+# by its shape, see pipeline).
 CLUTTER_ABOVE_MM = 15.0
+BAND_BELOW_MM = 55.0
+"""The band's lower limit where none was measured (tests, single-bar helpers)."""
+UPPER_TO_LOWER_TOPS_MM = 60.0
+"""The upper bars' tops lie one upper diameter above the lower bars' tops: at most 57 mm (#18 bars)."""
 
 
 class TopLayerNotFound(ValueError):
@@ -114,11 +125,46 @@ def _refine_plane(P: NDArray[np.float64], n: NDArray[np.float64], d: float,
     return n, d
 
 
+def band_below_mm(h: NDArray[np.float32], noise_mm: float, bin_mm: float = 2.0) -> float:
+    """How far below the plane (mm) the top mat's surfaces reach, from heights ``h`` (mm, valid pixels
+    of the frame): scanning down from the plane, the last height still above the floor of flying
+    pixels and sensor noise before the histogram stays on that floor for INNER_GAP_MAX_MM; plus 2 sigma
+    of the noise and a bin. The floor is three times the lower quartile of the histogram down to 60 mm
+    under the deepest band allowed (its level in the gap towards the bottom mat), or 5 % of the top
+    sheet's peak, whichever is higher. Bounded to [BAND_BELOW_MIN_MM, BAND_BELOW_MAX_MM].
+
+    Inside the top mat the heights have a gap too: nothing is seen between an upper bar's axis and the
+    lower bars' tops, up to r_upper (29 mm for 57 mm bars) below its axis; the gap above the bottom mat is
+    100 mm or more."""
+    lo = -(BAND_BELOW_MAX_MM + 60.0)
+    sel = h[(h > lo) & (h < 10.0)]
+    if sel.size < 100:
+        return BAND_BELOW_MAX_MM
+    counts = np.bincount(((sel - lo) / bin_mm).astype(np.int64), minlength=int(np.ceil((10.0 - lo) / bin_mm)) + 1)
+    top_bin = int((0.0 - lo) / bin_mm)
+    peak = float(counts[max(top_bin - 4, 0):top_bin + 3].max())
+    floor = float(np.percentile(counts[:max(top_bin - 5, 1)], 25))
+    populated = counts > max(3.0 * floor, 0.05 * peak)
+    run = int(np.ceil(INNER_GAP_MAX_MM / bin_mm))
+    last = top_bin
+    for b in range(top_bin, -1, -1):
+        if populated[b]:
+            last = b
+        elif last - b >= run:
+            break
+    edge = (top_bin - last + 1) * bin_mm
+    return float(np.clip(edge + 2.0 * noise_mm + bin_mm, BAND_BELOW_MIN_MM, BAND_BELOW_MAX_MM))
+
+
+INNER_GAP_MAX_MM = 35.0
+
+
 def _modes(h: NDArray[np.float64], bin_mm: float = 2.0, sigma_mm: float = 3.0, window_mm: float = 6.0,
            min_fraction: float = 0.01) -> list[float]:
     """Heights of the significant modes of h (mass within +-window_mm at least min_fraction of all
     points), nearest (largest h) first. Light smoothing keeps the upper and lower bars' tops apart
-    (they differ by the upper bar's diameter, 10 mm or more)."""
+    (they differ by the upper bar's diameter, 6 mm or more; the thinnest bars' two sheets may merge
+    into one, whose plane then lies a few millimetres under the upper tops, inside the band)."""
     lo, hi = float(h.min()), float(h.max())
     nb = max(3, int((hi - lo) / bin_mm) + 3)
     hist, edges = np.histogram(h, bins=nb, range=(lo - bin_mm, lo + (nb - 1) * bin_mm))
@@ -162,14 +208,15 @@ def find_top_layer(X: NDArray[np.float64], rc: NDArray[np.int64], grid_shape: tu
 
 
 def top_layer_hypotheses(X: NDArray[np.float64], rc: NDArray[np.int64], grid_shape: tuple[int, int],
-                         rng: np.random.Generator | None = None, window_mm: float = 45.0) -> Iterator[TopLayer]:
+                         rng: np.random.Generator | None = None,
+                         window_mm: float = UPPER_TO_LOWER_TOPS_MM) -> Iterator[TopLayer]:
     """Candidate top layers, most likely first (planes are fitted lazily, as they are asked for).
 
     The dominant plane gives the normal. The nearest height mode whose points, once compact blobs (box
     tops) are set aside, spread over a large part of the image is the first guess for the sheet of the
     upper bars' tops; a RANSAC fit to it then gives the plane. Depth alone can't always tell that sheet
     from the tops of long clutter lying on the mat (or a single upper bar from such clutter), so the
-    other elongated sheets within ``window_mm`` (the largest gap from upper to lower bar tops) of the
+    other elongated sheets within ``window_mm`` (the largest step from upper to lower bar tops) of the
     guess follow, nearest the guess first: the caller keeps the one whose bars make the best grid.
 
     Raises:
@@ -204,8 +251,8 @@ def top_layer_hypotheses(X: NDArray[np.float64], rc: NDArray[np.int64], grid_sha
         if not spreads:
             continue
         # Scattered clutter tops can spread too; they are much lighter than the bar sheet just under
-        # them (the tops of the upper bars lie within 45 mm of those of the lower bars).
-        below = [judge(m2)[0] for m2 in modes if mode - 45.0 <= m2 <= mode - 8.0 and judge(m2)[1]]
+        # them (the tops of the upper bars lie within 60 mm of those of the lower bars).
+        below = [judge(m2)[0] for m2 in modes if mode - UPPER_TO_LOWER_TOPS_MM <= m2 <= mode - 8.0 and judge(m2)[1]]
         if below and max(below) >= 3 * mass and mass < 0.03 * h.size:
             continue
         chosen = mode
