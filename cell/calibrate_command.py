@@ -102,7 +102,21 @@ def run_calibrate(args: argparse.Namespace, input_fn: Callable[[str], str] | Non
 def _calibrate(args: argparse.Namespace, ui: ConsoleUI) -> int:
     config = load_config(args.config)
     initial_path = args.initial or (args.out if Path(args.out).exists() else None)
-    with wizard_cell(config, sim=args.sim, seed=args.seed, initial_path=initial_path,
+    return calibrate_cell(config, ui, sim=args.sim, seed=args.seed, out=Path(args.out), initial_path=initial_path,
+                          json_path=args.json)
+
+
+def calibrate_sim_world(config: CellConfig, out: Path, seed: int = 0) -> bool:
+    """Run the whole wizard, unattended, on the simulated world ``config`` describes; True if it saved a
+    validated calibration to ``out`` (its steps are not shown)."""
+    ui = ConsoleUI(Console(quiet=True), None, interactive=False)
+    return calibrate_cell(config, ui, sim=True, seed=seed, out=out, initial_path=None, json_path=None) == 0
+
+
+def calibrate_cell(config: CellConfig, ui: ConsoleUI, *, sim: bool, seed: int, out: Path,
+                   initial_path: Path | None, json_path: Path | None) -> int:
+    """The wizard's steps, then the save (only if every check passed) and the metrics: 0 saved, 1 not."""
+    with wizard_cell(config, sim=sim, seed=seed, initial_path=initial_path,
                      operator=TerminalOperator(ui)) as cell:
         operator: ProbeOperator = cell.operator
         if cell.simulated and ui.interactive:
@@ -120,7 +134,7 @@ def _calibrate(args: argparse.Namespace, ui: ConsoleUI) -> int:
                 # The board is cleared away: the same world's mat, as the cell will tie it.
                 ui.say("The board is taken away: validating the new calibration at the crossings of the mat.")
                 return _validate_on_mat(calibration, "the new calibration", tolerance, ui, config, sim=True,
-                                        seed=args.seed, fit_correction=True)
+                                        seed=seed, fit_correction=True)
         else:
             if config.mat is None:
                 raise RealCellRefused("the mat validation looks from the job's stations: the configuration needs [mat]")
@@ -132,7 +146,7 @@ def _calibrate(args: argparse.Namespace, ui: ConsoleUI) -> int:
                     raise WizardAborted("aborted before the mat validation")
                 return _run_mat_validator(calibration, cell.arm, cell.camera, operator, tolerance, ui, config,
                                           outline, top, cell.reachable, fit_correction=True)
-        wizard = CalibrationWizard(ports, ui, cell.initial, args.out, board=cell.board, settings=settings,
+        wizard = CalibrationWizard(ports, ui, cell.initial, out, board=cell.board, settings=settings,
                                    evaluate=cell.evaluate, validate_on_mat=on_mat)
         result = wizard.run()
     metrics: dict[str, Any] = {**result.metrics, "saved": None if result.saved is None else str(result.saved),
@@ -144,8 +158,8 @@ def _calibrate(args: argparse.Namespace, ui: ConsoleUI) -> int:
     if result.saved is None:
         failed = [c.name for c in result.checks if not c.passed]
         ui.say(f"Not saved ({'failed: ' + ', '.join(failed) if failed else 'a required check is missing'}); "
-               f"{args.out} was not changed.", style="red")
-    _write_json(args.json, metrics)
+               f"{out} was not changed.", style="red")
+    _write_json(json_path, metrics)
     return 0 if result.saved is not None else 1
 
 

@@ -9,6 +9,9 @@ and the validation drive. Everything else in ``cell/`` sees ports and plain data
 from __future__ import annotations
 
 import contextlib
+import hashlib
+import json
+import os
 import tempfile
 import time
 from collections.abc import Callable, Iterator, Mapping
@@ -22,6 +25,7 @@ from numpy.typing import NDArray
 
 from calibration.board import BoardSpec
 from calibration.calibration_file import (
+    CalibrationError,
     CalibrationFileMissing,
     CellCalibration,
     check_matches_camera,
@@ -35,6 +39,7 @@ from cell.device_kinds import arm_reach, register_real_kinds
 from cell.devices import CellDevices, JobClock, Site, TieInspector
 from cell.evaluation import EvaluationScore, TieEvaluation
 from cell.registry import BuildContext, DeviceRegistry, Role
+from cell.wizard import WizardFailed
 from drivers.errors import DeviceError, DevicesNotConnectedError
 from drivers.ports import ArmPort, CameraPort
 from mocks.cell_plugin import (
@@ -185,12 +190,15 @@ class SimEvaluation:
 
 def job_calibration(config: CellConfig, devices: CellDevices) -> CellCalibration:
     """The calibration a job runs with: the configured file, checked against the camera and for age; with
-    no file, a simulated cell's explicitly chosen one (``[sim] calibration``).
+    no file, a simulated cell's (``[sim] calibration``): by default what the calibration wizard makes of
+    this world, run unattended once and kept in the cache; or an explicitly chosen oracle. Whether it
+    passed its validation is for the job to check (``calibration.gates.check_validated``).
 
     Raises:
         CalibrationFileMissing: no file is configured and the camera is real.
         CalibrationMismatch: the file was made for another camera.
         CalibrationStale: the file is older than ``calibration.max_age_days``.
+        CalibrationError: the wizard failed on the simulated world.
     """
     path = config.calibration.path
     if path is not None:
@@ -202,10 +210,61 @@ def job_calibration(config: CellConfig, devices: CellDevices) -> CellCalibration
         raise CalibrationFileMissing(
             "a run with a real camera needs a calibration: run `rebar-cell calibrate`, then set "
             "[calibration] path in the configuration")
+    if config.sim.calibration == "wizard":
+        return sim_wizard_calibration(config)
     from mocks.sim_calibration import perturbed_calibration, true_calibration
 
     rig = config.sim.rig()  # this world's truth: the oracle knows its true tool offsets
     return perturbed_calibration(rig) if config.sim.calibration == "perturbed" else true_calibration(rig)
+
+
+def sim_wizard_calibration(config: CellConfig) -> CellCalibration:
+    """The calibration the wizard makes of the simulated world ``config`` describes, as a person would have
+    made it before the job: run once per world (and per version of the code that makes it) and kept in
+    the cache (``$REBAR_CELL_CACHE``, default ``~/.cache/rebar-cell``).
+
+    Raises:
+        CalibrationError: the wizard failed or did not pass its checks on this world.
+    """
+    from cell.calibrate_command import calibrate_sim_world
+
+    assert isinstance(config.sim, SimWorldSettings)
+    # The cell's hardware (its systematic errors) and the site's size (where the job's stations are) make a
+    # calibration; which mat lies there, its clutter or the faults a job meets do not.
+    cell = SimWorldSettings(errors=config.sim.errors, error_seed=config.sim.error_seed,
+                            mat_size_mm=config.sim.mat_size_mm, artefacts=config.sim.artefacts)
+    path = _cache_dir() / "sim-calibrations" / f"{_fingerprint(cell.model_dump(mode='json'))}.json"
+    if path.exists():
+        try:
+            return load_calibration(path)
+        except CalibrationError:
+            path.unlink()  # a damaged cache entry is made again
+    wizard_config = config.model_copy(update={"sim": cell})
+    try:
+        saved = calibrate_sim_world(wizard_config, path)
+    except (WizardFailed, DeviceError) as exc:
+        raise CalibrationError(f"the calibration wizard failed on the simulated world: {exc}") from exc
+    if not saved:
+        raise CalibrationError("the calibration wizard's checks failed on the simulated world: run `rebar-cell "
+                               "calibrate --sim` with this configuration to see which")
+    return load_calibration(path)
+
+
+def _cache_dir() -> Path:
+    return Path(os.environ.get("REBAR_CELL_CACHE") or Path.home() / ".cache" / "rebar-cell")
+
+
+def _fingerprint(world: dict[str, Any]) -> str:
+    """The world's settings and the code that calibrates in it (a change to either makes a new entry)."""
+    digest = hashlib.sha256(json.dumps(world, sort_keys=True).encode())
+    root = Path(__file__).resolve().parents[1]
+    for package in ("calibration", "mocks", "vision", "drivers", "motion"):
+        for source in sorted((root / package).rglob("*.py")):
+            digest.update(source.read_bytes())
+    for source in sorted((root / "cell").glob("*.py")):
+        if source.name.startswith(("wizard", "calibrate")):
+            digest.update(source.read_bytes())
+    return digest.hexdigest()[:24]
 
 
 # -- the calibration wizard's and the validation's cells --------------------------------------------------

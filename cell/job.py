@@ -23,6 +23,8 @@ from rich.console import Console
 
 from calibration.atomic_file import write_json_atomically
 from calibration.calibration_file import CalibrationError, CellCalibration
+from calibration.errors import CalibrationNotValidated
+from calibration.gates import check_validated
 from calibration.relocalization import RelocalizationLimits
 from cell.acceptance import AcceptanceRules
 from cell.background import Background, BackgroundRecorder
@@ -45,6 +47,7 @@ from cell.runner import MAX_TIE_ATTEMPTS, JobRunner, RunnerSettings
 from cell.runner_ports import Operator
 from cell.signals import terminate_on_signals
 from cell.summary import JobSummary, print_summary, summarise, write_summary_json
+from drivers.depth_correction import corrected_camera
 from drivers.errors import ArmFault, DeviceError, DevicesNotConnectedError, EmergencyStopError, ProtectiveStopError
 from drivers.ports import ArmPort, Tool
 from motion.envelope import EnvelopeViolation, SafetyEnvelope
@@ -86,12 +89,28 @@ def default_run_dir() -> Path:
     return Path("runs") / datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
 
 
+@dataclass(frozen=True)
+class JobOptions:
+    """How one part of a job is run, beside its configuration: ``status`` (default: the results' console)
+    gets the progress, warnings and questions; ``operator`` defaults to the terminal's user, if any;
+    ``serve`` streams the recording live; ``unlock_confirmed``: the operator confirmed a protective stop
+    may be cleared; ``accept_unvalidated``: the operator accepts a calibration that did not pass its
+    validation."""
+
+    verbose: bool = False
+    unlock_confirmed: bool = False
+    operator: Operator | None = None
+    status: Console | None = None
+    serve: ServeAddress | None = None
+    accept_unvalidated: bool = False
+
+
 def start_job(config: CellConfig, run_dir: Path, *, rrd_path: Path | None, console: Console,
               verbose: bool = False, unlock_confirmed: bool = False, operator: Operator | None = None,
-              status: Console | None = None, serve: ServeAddress | None = None) -> JobResult:
-    """A new job in a new (or empty) run folder. ``operator`` defaults to the terminal's user, if any.
-    ``console`` gets the results (the summary); ``status`` (default: ``console``) the progress, warnings
-    and questions; ``serve`` streams the recording live.
+              status: Console | None = None, serve: ServeAddress | None = None,
+              accept_unvalidated: bool = False) -> JobResult:
+    """A new job in a new (or empty) run folder; ``console`` gets the results (the summary); the other
+    keywords are ``JobOptions``.
 
     Raises:
         RunFolderError: the folder holds a run already, or is a file.
@@ -100,8 +119,8 @@ def start_job(config: CellConfig, run_dir: Path, *, rrd_path: Path | None, conso
     _create_run_folder(run_dir, config)
     try:
         journal = Journal(run_dir, create=False, job_id=_job_id(run_dir))
-        return _run(config, run_dir, journal, rrd_path or run_dir / "run.rrd", console, verbose, unlock_confirmed,
-                    operator, status, serve)
+        return _run(config, run_dir, journal, rrd_path or run_dir / "run.rrd", console,
+                    JobOptions(verbose, unlock_confirmed, operator, status, serve, accept_unvalidated))
     except _SETUP_ERRORS:
         # Nothing was tied (the job failed while setting up): leave no half-made run folder behind.
         shutil.rmtree(run_dir, ignore_errors=True)
@@ -152,7 +171,8 @@ def _job_id(run_dir: Path) -> str:
 
 def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbose: bool = False,
                unlock_confirmed: bool = False, operator: Operator | None = None, status: Console | None = None,
-               serve: ServeAddress | None = None, survey: bool = False) -> JobResult:
+               serve: ServeAddress | None = None, survey: bool = False,
+               accept_unvalidated: bool = False) -> JobResult:
     """Continue an interrupted job with the configuration it started with. With ``survey``, its journal
     is set aside first (kept, not deleted) and the job goes on from a fresh one: the mat is surveyed again,
     and the crossings vision sees tied already are recorded tied, not tied again.
@@ -183,8 +203,8 @@ def resume_job(run_dir: Path, *, rrd_path: Path | None, console: Console, verbos
         journal.close()
         raise NothingToResume(f"the job in {run_dir} is finished: nothing to do, nothing was changed")
     next_part = int(journal.get_meta("parts") or 0) + 1
-    return _run(config, run_dir, journal, rrd_path or run_dir / f"run.part{next_part}.rrd", console, verbose,
-                unlock_confirmed, operator, status, serve)
+    return _run(config, run_dir, journal, rrd_path or run_dir / f"run.part{next_part}.rrd", console,
+                JobOptions(verbose, unlock_confirmed, operator, status, serve, accept_unvalidated))
 
 
 def set_journal_aside(run_dir: Path) -> Path:
@@ -258,53 +278,19 @@ def tie_planner(config: CellConfig) -> TiePathPlanner:
 
 
 def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, console: Console,
-         verbose: bool, unlock_confirmed: bool = False, operator: Operator | None = None,
-         status: Console | None = None, serve: ServeAddress | None = None) -> JobResult:
+         options: JobOptions) -> JobResult:
     wall_start = time.perf_counter()
-    status = status or console
+    status = options.status or console
     check_new_recording(rrd_path)  # before anything of the job changes
     journal.set_meta("parts", int(journal.get_meta("parts") or 0) + 1)
     with contextlib.ExitStack() as stack:
         stack.callback(journal.close)
-        devices = open_cell(config, run_dir, stack)
-        check_arm_ready(devices.arm, unlock_confirmed)
-        calibration = job_calibration(config, devices)
-        envelope = _envelope(devices)
-        tie_reach = TieReach(calibration.T_flange_gun,
-                             flange_reachable=lambda T: devices.reachable(T) and ur10e_reachable(T),
-                             box_xy_mm=(envelope.box_min_mm[:2], envelope.box_max_mm[:2]),
-                             carried_reach_mm=_sideways_reach_of_carried_points(calibration) + 5.0)
-        plan = _plan_job(config, devices, calibration, tie_reach, envelope)
+        part = _open_part(config, run_dir, journal, rrd_path, options, status, stack)
+        runner, devices, plan = part.runner, part.devices, part.plan
         stations = plan.stations
-        recorder = open_job_record(stack, run_dir=run_dir, rrd_path=rrd_path, job_id=journal.job_id, devices=devices,
-                                   calibration=calibration, plan=plan, serve=serve, status=status)
-        background = stack.enter_context(Background())  # closed (drained) before the recorder it writes to
-        timeline = timeline_for(devices.clock)
-        arm = GuardedArm(devices.arm, envelope, flange_points_mm=calibration.T_flange_camera[:3, 3][None, :])
-        arm.select_tool(Tool.GUN, calibration.T_flange_gun)
-        for station in stations:  # refuse the whole plan up front rather than stop half-way through the mat
-            arm.check_pose(station.T_base_flange @ calibration.T_flange_gun, f"station {station.index}")
-        method = config.vision.method
-        prepare_camera(calibration.intrinsics)  # the lens tables, once, not on the first station's clock
-        progress = stack.enter_context(RunProgress(status, len(plan.placements), verbose=verbose,
-                                                   ties_before=journal.counts()[TieState.TIED.value]))
-        operator = operator or operator_for(status, progress.paused)
-        base = devices.base or (PersonMovesBase(operator) if config.base.kind == "manual" else None)
-        context = RunContext(
-            camera=devices.camera, arm=arm, gun=devices.gun, base=base, calibration=calibration, plan=plan,
-            planner=tie_planner(config), journal=journal, background=background, run_dir=run_dir, progress=progress,
-            recorder=BackgroundRecorder(recorder, background, timeline.now),
-            # Vision reports every crossing it sees; the runner's clearance check skips, with a reason, those
-            # the gun's nose has no room for.
-            detect=lambda capture: detect_capture(capture, method), settings=runner_settings(config),
-            clock=devices.clock, inspector=devices.inspector or _inspector(operator), operator=operator,
-            evaluation=devices.evaluation, mat_top_z_mm=devices.site.mat_top_z_mm, tie_reach=tie_reach,
-            height_map=HeightMap.covering(devices.site.mat_outline_base_mm), path_feasible=straight_moves_feasible)
-        runner = JobRunner(context, RelocalizationLimits(prior_uncertainty_mm=config.base.move_uncertainty_mm,
-                                                         prior_uncertainty_deg=config.base.move_uncertainty_deg))
         with terminate_on_signals():
             state = runner.run()
-        wall = time.perf_counter() - wall_start
+        wall = time.perf_counter() - wall_start - part.calibrating_s
         software = runner.stats.software_s + (wall - runner.stats.wall_s)
         totals = _accumulate(journal, software=software, detect=runner.stats.detect_s, plan=runner.stats.plan_s,
                              relocation=runner.stats.relocation_s, touch_off=runner.stats.touch_off_s,
@@ -327,7 +313,8 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
                             detect_time_s=totals["detect_s"], plan_time_s=totals["plan_s"],
                             parts=int(journal.get_meta("parts")), failed_ties=_listed(journal, TieState.FAILED),
                             off_crossing_ties=_off_crossing_ties(journal, score),
-                            skipped=_listed(journal, TieState.SKIPPED))
+                            skipped=_listed(journal, TieState.SKIPPED),
+                            calibration_note=part.calibration_note)
     fault = None if runner.fault is None else f"{type(runner.fault).__name__}: {runner.fault}"
     print_summary(console, summary)
     write_summary_json(run_dir / "summary.json", summary)
@@ -372,6 +359,81 @@ class _RefuseToGuess:
         where = ", ".join(f"{v:.0f}" for v in position_mm)
         raise UnconfirmedTieError("gun", f"a tie at ({where}) mm was started but never confirmed, and no "
                                               "operator is at the terminal to inspect it: resume from a terminal")
+
+
+@dataclass(frozen=True)
+class _Part:
+    runner: JobRunner
+    devices: CellDevices
+    plan: JobPlan
+    calibration_note: str | None
+    calibrating_s: float
+
+
+def _open_part(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, options: JobOptions,
+               status: Console, stack: contextlib.ExitStack) -> _Part:
+    """Open the cell, check the arm and the calibration, plan the job, and build its runner (all inside
+    ``stack``)."""
+    devices = open_cell(config, run_dir, stack)
+    check_arm_ready(devices.arm, options.unlock_confirmed)
+    started = time.perf_counter()
+    calibration = job_calibration(config, devices)
+    calibrating_s = time.perf_counter() - started  # a sim world's wizard, on a first run: not the job's time
+    calibration_note = _validation_gate(calibration, options.accept_unvalidated, journal, status)
+    camera = corrected_camera(devices.camera, calibration.depth_model, calibration.intrinsics)
+    envelope = _envelope(devices)
+    tie_reach = TieReach(calibration.T_flange_gun,
+                         flange_reachable=lambda T: devices.reachable(T) and ur10e_reachable(T),
+                         box_xy_mm=(envelope.box_min_mm[:2], envelope.box_max_mm[:2]),
+                         carried_reach_mm=_sideways_reach_of_carried_points(calibration) + 5.0)
+    plan = _plan_job(config, devices, calibration, tie_reach, envelope)
+    recorder = open_job_record(stack, run_dir=run_dir, rrd_path=rrd_path, job_id=journal.job_id, devices=devices,
+                               calibration=calibration, plan=plan, serve=options.serve, status=status)
+    background = stack.enter_context(Background())  # closed (drained) before the recorder it writes to
+    arm = GuardedArm(devices.arm, envelope, flange_points_mm=calibration.T_flange_camera[:3, 3][None, :])
+    arm.select_tool(Tool.GUN, calibration.T_flange_gun)
+    for station in plan.stations:  # refuse the whole plan up front rather than stop half-way through the mat
+        arm.check_pose(station.T_base_flange @ calibration.T_flange_gun, f"station {station.index}")
+    method = config.vision.method
+    prepare_camera(calibration.intrinsics)  # the lens tables, once, not on the first station's clock
+    progress = stack.enter_context(RunProgress(status, len(plan.placements), verbose=options.verbose,
+                                               ties_before=journal.counts()[TieState.TIED.value]))
+    operator = options.operator or operator_for(status, progress.paused)
+    context = RunContext(
+        camera=camera, arm=arm, gun=devices.gun, calibration=calibration, plan=plan, planner=tie_planner(config),
+        base=devices.base or (PersonMovesBase(operator) if config.base.kind == "manual" else None),
+        journal=journal, background=background, run_dir=run_dir, progress=progress,
+        recorder=BackgroundRecorder(recorder, background, timeline_for(devices.clock).now),
+        # Vision reports every crossing it sees; the runner's clearance check skips, with a reason, those
+        # the gun's nose has no room for.
+        detect=lambda capture: detect_capture(capture, method), settings=runner_settings(config),
+        clock=devices.clock, inspector=devices.inspector or _inspector(operator), operator=operator,
+        evaluation=devices.evaluation, mat_top_z_mm=devices.site.mat_top_z_mm, tie_reach=tie_reach,
+        height_map=HeightMap.covering(devices.site.mat_outline_base_mm), path_feasible=straight_moves_feasible)
+    limits = RelocalizationLimits(prior_uncertainty_mm=config.base.move_uncertainty_mm,
+                                  prior_uncertainty_deg=config.base.move_uncertainty_deg)
+    return _Part(JobRunner(context, limits), devices, plan, calibration_note, calibrating_s)
+
+
+def _validation_gate(calibration: CellCalibration, accept_unvalidated: bool, journal: Journal,
+                     status: Console) -> str | None:
+    """Refuse a calibration that has not passed its validation, unless the operator accepts it for this
+    part of the job; then say so, in the journal and in the summary. Returns that note (None: validated).
+
+    Raises:
+        CalibrationNotValidated: it has not, and the operator did not accept it.
+    """
+    try:
+        check_validated(calibration)
+    except CalibrationNotValidated as exc:
+        if not accept_unvalidated:
+            raise CalibrationNotValidated(f"{exc}; to run with it anyway, pass --accept-unvalidated-calibration",
+                                          exc.check) from None
+        note = f"run with an unvalidated calibration on the operator's word: {exc}"
+        journal.set_meta("calibration_unvalidated", note)
+        status.print(f"[yellow]warning:[/yellow] {note}", highlight=False)
+        return note
+    return None
 
 
 def _accumulate_by_state(journal: Journal, part: dict[str, float]) -> dict[str, float]:

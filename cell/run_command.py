@@ -65,8 +65,11 @@ def add_run_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--arm-host", metavar="ADDRESS",
                    help="UR controller address, e.g. 127.0.0.2 (implies --arm ur)")
     p.add_argument("--calibration", type=Path, metavar="FILE", help="override the config's calibration file")
-    p.add_argument("--sim-calibration", choices=["true", "perturbed"],
-                   help="the simulated cell's starting calibration when no file is given")
+    p.add_argument("--sim-calibration", choices=["wizard", "true", "perturbed"],
+                   help="the simulated cell's calibration when no file is given: the wizard's (the default), or "
+                        "an oracle's (unvalidated: it needs --accept-unvalidated-calibration)")
+    p.add_argument("--accept-unvalidated-calibration", action="store_true",
+                   help="run with a calibration that has not passed its validation (the summary says so)")
     p.add_argument("--unlock-protective-stop", action="store_true",
                    help="the operator confirms the cell is safe: clear the arm's protective stop before starting")
     p.add_argument("-v", "--verbose", action="store_true", help="log every transition and tie")
@@ -110,7 +113,8 @@ def _start(args: argparse.Namespace, out: Console, err: Console, serve: ServeAdd
     run_dir = args.run_dir or default_run_dir()
     err.print(f"run folder: {run_dir}", highlight=False)
     return start_job(config, run_dir, rrd_path=args.rrd, console=out, status=err, verbose=args.verbose,
-                     unlock_confirmed=args.unlock_protective_stop, serve=serve)
+                     unlock_confirmed=args.unlock_protective_stop, serve=serve,
+                     accept_unvalidated=args.accept_unvalidated_calibration)
 
 
 def _resume(args: argparse.Namespace, out: Console, err: Console, serve: ServeAddress | None) -> JobResult:
@@ -121,7 +125,8 @@ def _resume(args: argparse.Namespace, out: Console, err: Console, serve: ServeAd
         raise RunFolderError(f"--resume continues a job with its own configuration and folder; drop "
                              f"{', '.join(overrides)}")
     return resume_job(args.resume, rrd_path=args.rrd, console=out, status=err, verbose=args.verbose,
-                      unlock_confirmed=args.unlock_protective_stop, serve=serve, survey=args.survey)
+                      unlock_confirmed=args.unlock_protective_stop, serve=serve, survey=args.survey,
+                      accept_unvalidated=args.accept_unvalidated_calibration)
 
 
 def _print_where(out: Console, result: JobResult) -> None:

@@ -30,7 +30,7 @@ from motion.tie_motion import yaw_of
 from vision.camera_model import normalised_grid
 from vision.capture import CameraIntrinsics, Capture, write_capture
 from vision.clearance import check_clearance
-from vision.types import Crossing
+from vision.types import Crossing, Detection
 
 Step = tuple[Event, str]
 SAMPLES_PER_CELL_SIDE = 4
@@ -95,8 +95,7 @@ class Survey:
             return Event.FRAME_REJECTED, "localisation frame refused"
         detection = ctx.detect(capture)
         assert capture.T_base_camera is not None
-        seen = SeenCrossings.from_detection(detection, capture.T_base_camera,
-                                            (capture.intrinsics.width, capture.intrinsics.height))
+        seen = self._seen(detection, capture)
         mapped = ctx.journal.crossings()
         mapped_points = np.array([c.position_mm for c in mapped]).reshape(-1, 3)
         seen_tied = np.array([c.tied for c in detection.crossings], dtype=bool)
@@ -145,8 +144,7 @@ class Survey:
         t0 = time.perf_counter()
         detection = ctx.detect(capture)
         ctx.stats.detect_s += time.perf_counter() - t0
-        seen = SeenCrossings.from_detection(detection, capture.T_base_camera,
-                                            (capture.intrinsics.width, capture.intrinsics.height))
+        seen = self._seen(detection, capture)
         if ctx.mat_top_z_mm is not None:
             top_here = float(ctx.to_base([[0.0, 0.0, ctx.mat_top_z_mm]])[0, 2])
             problem = depth_bias_reason(seen.points_base_mm, top_here, ctx.settings.frames)
@@ -182,6 +180,14 @@ class Survey:
                   f"{len(new)} new, {obstructed} obstructed")
         event, _ = self.go_on()
         return (Event.STATION_SURVEYED if event is Event.START else Event.DETECTED), detail
+
+    def _seen(self, detection: Detection, capture: Capture) -> SeenCrossings:
+        """The detection's crossings in the base frame, where the tool must go for them (the calibration's
+        local correction applied)."""
+        assert capture.T_base_camera is not None
+        seen = SeenCrossings.from_detection(detection, capture.T_base_camera,
+                                            (capture.intrinsics.width, capture.intrinsics.height))
+        return replace(seen, points_base_mm=self.ctx.calibration.correct_tie_points(seen.points_base_mm))
 
     def _found(self, capture: Capture, crossing: Crossing, point_mat: NDArray[np.float64], yaw_mat: float,
                confidence: float, owner: int) -> FoundCrossing:

@@ -63,6 +63,8 @@ class JobSummary:
     """The ties the gun reported failed: journal id, tie point (base, mm), the journal's note."""
     skipped: tuple[dict[str, Any], ...] = ()
     """The crossings not tied on purpose, each with its reason: journal id, tie point (base, mm), note."""
+    calibration_note: str | None = None
+    """Set when the job ran with a calibration that had not passed its validation (the operator's call)."""
     off_crossing_ties: tuple[dict[str, Any], ...] = ()
     """(A simulator's evaluation only) ties whose wire caught no crossing: where the tip was (base, mm), the
     nearest crossing's distance (mm), and the journal's crossing the cell meant to tie (None if unclear)."""
@@ -89,10 +91,9 @@ def summarise(*, state: str, stations: int, placements: int, relocation_time_s: 
               motion_planned_s: float, motion_measured_s: float, time_by_state_s: dict[str, float],
               journal_counts: dict[str, int], score: EvaluationScore | None,
               clock: JobClock, job_time_s: float, software_time_s: float, software_on_clock_s: float,
-              detect_time_s: float,
-              plan_time_s: float, parts: int, failed_ties: tuple[dict[str, Any], ...] = (),
-              off_crossing_ties: tuple[dict[str, Any], ...] = (), skipped: tuple[dict[str, Any], ...] = ()
-              ) -> JobSummary:
+              detect_time_s: float, plan_time_s: float, parts: int, failed_ties: tuple[dict[str, Any], ...] = (),
+              off_crossing_ties: tuple[dict[str, Any], ...] = (), skipped: tuple[dict[str, Any], ...] = (),
+              calibration_note: str | None = None) -> JobSummary:
     ties_done = score.ties_done if score is not None else journal_counts.get("tied", 0)
     hours = job_time_s / 3600.0
     return JobSummary(
@@ -128,6 +129,7 @@ def summarise(*, state: str, stations: int, placements: int, relocation_time_s: 
         failed_ties=failed_ties,
         off_crossing_ties=off_crossing_ties,
         skipped=skipped,
+        calibration_note=calibration_note,
     )
 
 

@@ -48,7 +48,9 @@ def _list_to_tuple(value: Any) -> Any:
 
 class SimWorldSettings(Settings):
     """``[sim]``: which mat (``mat_size_mm``: its length along the mat's x and its width, the top layer's
-    extent), how the camera misbehaves, the starting calibration, the physical gun
+    extent), how the camera misbehaves, the calibration a job runs with when no file is configured
+    (``calibration``: "wizard", what the calibration wizard makes of this world, run unattended and cached;
+    or an oracle that knows the truth, "true" or "perturbed", for experiments only), the physical gun
     nose that decides which crossings can really be tied (``nose_radius_mm``, ``nose_capture_mm``),
     configured apart from the cell's clearance policy in ``[gun]`` (whose default, 60 mm, keeps a 5 mm
     margin over this nose for the depth check's own error), and the world's systematic errors:
@@ -60,7 +62,7 @@ class SimWorldSettings(Settings):
     clutter_count: Annotated[int, Field(ge=0)] = 2
     missing_bar_fraction: Annotated[float, Field(ge=0, lt=0.5)] = 0.0
     artefacts: Literal["none", "standard", "hard"] = "standard"
-    calibration: Literal["true", "perturbed"] = "true"
+    calibration: Literal["wizard", "true", "perturbed"] = "wizard"
     render_seed: int = 1
     nose_radius_mm: Positive = 55.0
     nose_capture_mm: Positive = 5.0

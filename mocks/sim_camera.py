@@ -14,7 +14,7 @@ can implement the same protocol.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from typing import Any, Protocol, Self, runtime_checkable
 
 import numpy as np
@@ -41,15 +41,19 @@ class SceneRenderer(Protocol):
 
 
 class MatScene:
-    """A rebar mat (with its clutter) seen through a ToF sensor with ``artefacts``."""
+    """A rebar mat (with its clutter) seen through a ToF sensor with ``artefacts``; ``tied`` says which of
+    its crossings carry wire when a frame is taken (the world's ties: a tie once made shows in every later
+    frame)."""
 
-    def __init__(self, mat: Mat, artefacts: ToFArtefacts | None = None) -> None:
+    def __init__(self, mat: Mat, artefacts: ToFArtefacts | None = None,
+                 tied: Callable[[], Collection[int]] | None = None) -> None:
         self.mat = mat
         self.artefacts = artefacts if artefacts is not None else ToFArtefacts.standard()
+        self.tied = tied or (lambda: ())
 
     def render(self, T_base_camera: NDArray[np.float64], intrinsics: CameraIntrinsics,
                rng: np.random.Generator) -> RenderedView:
-        return render_mat(self.mat, T_base_camera, intrinsics, self.artefacts, rng)
+        return render_mat(self.mat, T_base_camera, intrinsics, self.artefacts, rng, tied=self.tied())
 
 
 class SimCamera:

@@ -113,7 +113,7 @@ class SimCell:
         """The arm's base now truly stands at ``T_site_base`` (4x4, mm): the camera, the gun and the arm's
         touch all meet the mat where it now lies relative to the base."""
         self.world.place_base(T_site_base)
-        self.camera.set_scene(MatScene(self.world.mat, self.camera.scene_artefacts()))
+        self.camera.set_scene(MatScene(self.world.mat, self.camera.scene_artefacts(), self.world.tied_crossings))
         if self.arm is not None:
             self.arm.surface = MatSurface(self.world.mat)
 
@@ -135,7 +135,7 @@ def build_sim_cell(options: SimOptions, state_dir: Path,
     else:
         flange_pose = external_flange_pose
         steady = external_steady or (lambda: True)
-    scene = MatScene(world.mat, artefacts_named(options.artefacts))
+    scene = MatScene(world.mat, artefacts_named(options.artefacts), world.tied_crossings)
     camera = SimCamera(scene, flange_pose, rig.T_flange_camera, rig.intrinsics, rig.camera_serial, clock.now,
                        seed=options.render_seed, errors=rig.errors, advance=clock.advance)
     gun = SimGun(world, flange_pose, steady, clock)

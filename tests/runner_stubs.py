@@ -21,8 +21,8 @@ from numpy.typing import NDArray
 from calibration.calibration_file import CellCalibration, calibration_from_known
 from calibration.transforms import invert, make_transform
 from cell.guarded_arm import GuardedArm
-from cell.journal import Journal
 from cell.job_plan import JobPlan
+from cell.journal import Journal
 from cell.run_context import RunContext
 from cell.runner import JobRunner, RunnerSettings
 from cell.runner_ports import NullProgress, NullRecorder

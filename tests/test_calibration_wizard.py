@@ -289,7 +289,8 @@ def test_a_perturbed_calibration_is_caught_by_the_first_touch_off_before_any_tie
     import sys
 
     run = subprocess.run([sys.executable, "-m", "cell.cli", "run", "--run-dir", str(tmp_path / "run"),
-                          "--sim-calibration", "perturbed", "--summary-json", str(tmp_path / "s.json")],
+                          "--sim-calibration", "perturbed", "--accept-unvalidated-calibration", "--summary-json",
+                          str(tmp_path / "s.json")],
                          capture_output=True, text=True, timeout=600)
     s = json.loads((tmp_path / "s.json").read_text())
     assert s["ties_done"] == 0 and s["ties_off_crossing"] == 0  # the gun never fired
@@ -303,8 +304,8 @@ def test_without_touch_off_a_perturbed_calibration_misses_and_is_not_called_a_su
     config = tmp_path / "cell.toml"
     config.write_text("[motion]\ntouch_off = false\n")
     run = subprocess.run([sys.executable, "-m", "cell.cli", "run", "--config", str(config), "--run-dir",
-                          str(tmp_path / "run"), "--sim-calibration", "perturbed", "--summary-json",
-                          str(tmp_path / "s.json")], capture_output=True, text=True, timeout=600)
+                          str(tmp_path / "run"), "--sim-calibration", "perturbed", "--accept-unvalidated-calibration",
+                          "--summary-json", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=600)
     s = json.loads((tmp_path / "s.json").read_text())
     # Visibly wrong: most ties land beyond the nose's capture distance, or err by more than 2 mm; every tie
     # fired is scored (no cut-off), so the worst error shows.
@@ -319,3 +320,13 @@ def test_sim_run_ties_within_2_mm_with_the_wizards_file(
     assert s.state == "done"
     assert s.ties_done is not None and s.ties_done >= 20 and s.ties_off_crossing == 0
     assert s.tie_error_mm_max is not None and s.tie_error_mm_max <= 2.0
+
+
+def test_an_unvalidated_calibration_is_refused_unless_the_operator_accepts_it(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    refused = subprocess.run([sys.executable, "-m", "cell.cli", "run", "--run-dir", str(tmp_path / "run"),
+                              "--sim-calibration", "true"], capture_output=True, text=True, timeout=600)
+    assert refused.returncode == 2 and "validation" in refused.stderr
+    assert "--accept-unvalidated-calibration" in refused.stderr and not (tmp_path / "run").exists()

@@ -246,7 +246,8 @@ def test_a_perturbed_calibration_shows_every_miss_in_the_recording_and_the_repor
     run_dir = tmp_path / "run"
     config = tmp_path / "cell.toml"
     config.write_text("[motion]\ntouch_off = false\n")  # with it, the first touch-off would stop the job
-    result = _cli("run", "--config", str(config), "--run-dir", str(run_dir), "--sim-calibration", "perturbed")
+    result = _cli("run", "--config", str(config), "--run-dir", str(run_dir), "--sim-calibration", "perturbed",
+                  "--accept-unvalidated-calibration")
     assert result.returncode == 1 and "off their crossing" in result.stderr
     ties = _tie_entities(run_dir / "run.rrd")
     fired = {i: t for i, t in ties.items() if "gun_ok" in t}
