@@ -40,16 +40,18 @@ class Scenario:
 
 
 def scenarios(world: str) -> list[Scenario]:
-    big = {"base": {"kind": "manual"}, "sim": {"mat_size_mm": [3000.0, 2000.0]}}
-    bigger = {"base": {"kind": "manual"}, "sim": {"mat_size_mm": [6000.0, 2400.0]}}
-    rail = {"base": {"kind": "rail", "rail_start_mm": [0.0, -3000.0, 0.0], "rail_end_mm": [0.0, 3000.0, 0.0]},
-            "sim": {"mat_size_mm": [6000.0, 1000.0]}}
+    manual: dict[str, Any] = {"kind": "manual"}
+    rail: dict[str, Any] = {"kind": "rail", "rail_start_mm": [0.0, -3000.0, 0.0], "rail_end_mm": [0.0, 3000.0, 0.0]}
+    mats: tuple[tuple[str, dict[str, Any] | None, list[float] | None], ...] = (
+        ("default", None, None), ("3x2 m manual", manual, [3000.0, 2000.0]),
+        ("6x2.4 m manual", manual, [6000.0, 2400.0]), ("6x1 m rail", rail, [6000.0, 1000.0]))
     out = []
-    for name, config in (("default", {}), ("3x2 m manual", big), ("6x2.4 m manual", bigger),
-                         ("6x1 m rail", rail)):
+    for name, base, size in mats:
         for speed in (250.0, 500.0):
-            merged = {**config, "sim": {**config.get("sim", {}), "errors": world},
-                      "motion": {"travel_speed_mm_s": speed}}
+            merged: dict[str, Any] = {"sim": {"errors": world, **({"mat_size_mm": size} if size else {})},
+                                      "motion": {"travel_speed_mm_s": speed}}
+            if base is not None:
+                merged["base"] = base
             out.append(Scenario(f"{name} @{speed:.0f}", merged))
     return out
 

@@ -170,13 +170,13 @@ def _rgb(outcome: Outcome) -> tuple[float, float, float]:
 
 
 class _View:
-    """Base XY to the picture: the longer side across; when that is base y, base x runs down the page
-    (a rotation of the view from above, not a mirror)."""
+    """The mat frame (the first placement's base frame) to the picture: the longer side across; when that
+    is y, x runs down the page (a rotation of the view from above, not a mirror)."""
 
     def __init__(self, swap: bool) -> None:
         self.swap = swap
-        self.h_label = "base y (mm)" if swap else "base x (mm)"
-        self.v_label = "base x (mm)" if swap else "base y (mm)"
+        self.h_label = "mat y (mm)" if swap else "mat x (mm)"
+        self.v_label = "mat x (mm)" if swap else "mat y (mm)"
         self.v_inverted = swap
 
     @classmethod
