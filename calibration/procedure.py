@@ -1,12 +1,12 @@
 """The calibration procedure, step by step, for the wizard to drive: intrinsics → probe alignment →
 hand-eye → depth → gun TCP → validation → result.
 
-Pure orchestration: it talks to the cell only through ``CalibrationPorts``, a Protocol defined here
-(the wizard adapts the arm and camera ports to it; the tests adapt the sim), and, for the tool-centre
-touches, ``MarkTouchPorts``. Every step can be redone; redoing one discards the steps that depend on
-it; one touch of the probe alignment or of the gun TCP can be redone alone. Bad data raises (too few
-views found, degenerate touches, narrow pose set); a failed check is reported, and ``result`` refuses
-it unless told.
+Pure orchestration: it talks to the cell only through ``CalibrationPorts``, a Protocol of
+``calibration.procedure_ports`` (the wizard adapts the arm and camera ports to it; the tests adapt the
+sim), and, for the tool-centre touches, ``MarkTouchPorts``. Every step can be redone; redoing one
+discards the steps that depend on it; one touch of the probe alignment or of the gun TCP can be redone
+alone. Bad data raises (too few views found, degenerate touches, narrow pose set); a failed check is
+reported, and ``result`` refuses it unless told.
 
 The board's print scale is measured twice: by the probe alignment's free-scale fit (metric, because the
 arm is), and by the hand-eye refinement with the scale free (the arm's motions between views are metric
@@ -15,120 +15,46 @@ after the alignment uses the board at its measured size:
 a 0.2 % print error would otherwise put 0.2 % into every PnP distance, the hand-eye translation and
 the depth calibration's reference.
 
+This module keeps the procedure's state, the helpers its steps share and the result; the steps' work is in
+``calibration.procedure_camera_steps`` (intrinsics, hand-eye, depth), ``calibration.procedure_touch_steps``
+(probe alignment, gun TCP) and ``calibration.procedure_validation``, its report in
+``calibration.procedure_report``.
+
 Frames: base, flange, OpenCV camera, board (``calibration.board``); mm.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
-from typing import Any, Protocol
+from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
+from calibration import procedure_camera_steps, procedure_touch_steps, procedure_validation
 from calibration.board import BoardObservation, BoardSpec
 from calibration.calibration_file import CellCalibration
 from calibration.coverage import Coverage, image_coverage
-from calibration.depth_fit import BoardSurface, DepthFit, board_plane_samples, fit_depth_model
-from calibration.depth_model import DepthCalibrationError
-from calibration.depth_points import points_from_depth
-from calibration.detection import BoardNotFound, ChessboardDetector
-from calibration.frame_alignment import FrameAlignment, TouchesFlagged, align_touches
+from calibration.depth_fit import BoardSurface, DepthFit
+from calibration.detection import ChessboardDetector
+from calibration.frame_alignment import FrameAlignment
 from calibration.gates import CheckResult, GateLimits, ValidationRecord
-from calibration.hand_eye import (
-    HandEyeResult,
-    calibrate_hand_eye,
-    hand_eye_from_known_board,
-    refine_hand_eye,
-    solve_board_pose,
+from calibration.hand_eye import HandEyeResult, solve_board_pose
+from calibration.intrinsics import IntrinsicsResult
+from calibration.procedure_ports import (
+    CalibrationOutcome,
+    CalibrationPorts,
+    CalibrationView,
+    MarkTouchPorts,
+    ProcedureError,
+    ValidationFailed,
 )
-from calibration.intrinsics import IntrinsicsResult, calibrate_intrinsics
 from calibration.procedure_report import procedure_checks, procedure_metrics
-from calibration.tool_tcp import TcpFit, TcpTouchFlagged, calibrate_tcp, tcp_touch_orientations
+from calibration.tool_tcp import TcpFit
+from calibration.touch_corners import default_touch_corners, holdout_corners
 from calibration.transforms import Matrix4, apply, rotation_angle_deg
-from calibration.validation import DisplacementReport, ProbeCheck, displacement_test, probe_check
-
-
-class ProcedureError(ValueError):
-    """A step was run out of order, or its data cannot be used."""
-
-
-class ValidationFailed(ProcedureError):
-    """A check failed (the probe check exceeded its tolerance, a touch is flagged, ...); the calibration
-    should not be used. ``failed`` lists the failed checks."""
-
-    def __init__(self, message: str, failed: tuple[CheckResult, ...] = ()) -> None:
-        super().__init__(message)
-        self.failed = failed
-
-
-@dataclass(frozen=True)
-class CalibrationView:
-    """One camera frame for calibration: BGR (H, W, 3) uint8, optional registered depth (H, W) uint16 mm,
-    the camera serial, and the flange pose the ARM REPORTED when the frame was taken (4x4, mm)."""
-
-    rgb: NDArray[np.uint8]
-    T_base_flange: Matrix4
-    serial: str
-    depth: NDArray[np.uint16] | None = None
-
-
-class CalibrationPorts(Protocol):
-    """What the procedure needs of the cell. Poses are T_base_flange (4x4, mm)."""
-
-    def capture_view(self, T_base_flange: Matrix4) -> CalibrationView:
-        """Move the flange to ``T_base_flange``, let it settle, take a frame, report the actual pose."""
-        ...
-
-    def move_flange(self, T_base_flange: Matrix4) -> None:
-        """Move the flange to ``T_base_flange`` (straight line) and return once there."""
-        ...
-
-    def flange_pose(self) -> Matrix4:
-        """The flange pose the arm reports now."""
-        ...
-
-    def probe_touch(self, col: int, row: int, guess_base_mm: NDArray[np.float64] | None) -> NDArray[np.float64]:
-        """Touch inner corner (col, row) of the board with the probe (guided by ``guess_base_mm`` if
-        known) and return the probe TCP position the arm reports, base frame, mm (3,)."""
-        ...
-
-
-class MarkTouchPorts(Protocol):
-    """Touches of the fixed touch-off mark with a tool's tip, for the tool-centre calibration."""
-
-    def mark_touch(self, tool: str, R_base_tool: NDArray[np.float64], index: int, total: int) -> Matrix4:
-        """Bring ``tool``'s tip ("gun" or "probe") onto the mark with the tool at about orientation
-        ``R_base_tool`` (3x3, base frame; tool z points into the mark) and return the flange pose the arm
-        reports then (4x4, mm). ``index``/``total`` number the touch for the operator (1-based)."""
-        ...
-
-
-@dataclass(frozen=True)
-class CalibrationOutcome:
-    calibration: CellCalibration
-    metrics: dict[str, Any]
-
-
-def default_touch_corners(board: BoardSpec, n_cols: int = 5, n_rows: int = 5) -> list[tuple[int, int]]:
-    """A grid of corners spread over the whole board (outermost included), for the frame alignment."""
-    cols = sorted({round(float(c)) for c in np.linspace(0, board.cols - 1, n_cols)})
-    rows = sorted({round(float(r)) for r in np.linspace(0, board.rows - 1, n_rows)})
-    return [(c, r) for r in rows for c in cols]
-
-
-def holdout_corners(board: BoardSpec, used: Sequence[tuple[int, int]], n: int = 9) -> list[tuple[int, int]]:
-    """``n`` corners spread over the board, avoiding ``used`` ones where possible."""
-    taken = set(used)
-    free = [(c, r) for r in range(board.rows) for c in range(board.cols) if (c, r) not in taken]
-    pool = free if len(free) >= n else [(c, r) for r in range(board.rows) for c in range(board.cols)]
-    pts = np.array(pool, dtype=float)
-    chosen = [int(np.argmin(np.linalg.norm(pts - pts.mean(axis=0), axis=1)))]
-    while len(chosen) < n:  # farthest-point sampling: spread over the board
-        d = np.min(np.linalg.norm(pts[:, None, :] - pts[chosen][None, :, :], axis=2), axis=1)
-        chosen.append(int(np.argmax(d)))
-    return [pool[i] for i in chosen]
+from calibration.validation import DisplacementReport, ProbeCheck
 
 
 @dataclass
@@ -268,24 +194,7 @@ class CalibrationProcedure:
         Raises:
             IntrinsicsError: fewer than ``min_views`` usable views, or the fit failed.
         """
-        self.intrinsics = None
-        self._invalidate(hand_eye=True, depth=True)
-        self._views, self._observations, self._serial = [], [], None
-        for i, pose in enumerate(poses):
-            view = self._capture(pose)
-            try:
-                obs = self._detect(view)
-            except BoardNotFound:
-                if self.on_view:
-                    self.on_view(i, False, self.coverage())
-                continue
-            self._views.append(view)
-            self._observations.append(obs)
-            if self.on_view:
-                self.on_view(i, True, self.coverage())
-        size = (self._views[0].rgb.shape[1], self._views[0].rgb.shape[0]) if self._views else (0, 0)
-        self.intrinsics = calibrate_intrinsics(self._observations, size, min_views=min_views)
-        return self.intrinsics
+        return procedure_camera_steps.run_intrinsics(self, poses, min_views)
 
     def coverage(self) -> Coverage | None:
         """Image coverage of the intrinsic views found so far (None before the first)."""
@@ -305,39 +214,7 @@ class CalibrationProcedure:
         Raises:
             FrameAlignmentError: too few or degenerate touches.
         """
-        self.frame_alignment = None
-        self._invalidate(hand_eye=self.use_board_scale or self.hand_eye_method == "known_board", depth=True)
-        corners = list(corners) if corners is not None else default_touch_corners(self.board)
-        board_pts = self._corner_points(corners)
-        guesses: list[NDArray[np.float64] | None] = (
-            list(apply(T_base_board_guess, board_pts)) if T_base_board_guess is not None else [None] * len(corners))
-        touched = np.array([self.ports.probe_touch(c, r, g) for (c, r), g in zip(corners, guesses, strict=True)])
-        self.touched_corners = tuple(corners)
-        self._alignment_guesses = guesses
-        self._touched = touched
-        return self._fit_alignment()
-
-    def _corner_points(self, corners: Sequence[tuple[int, int]]) -> NDArray[np.float64]:
-        """(N, 3) the named inner corners as printed, at the file's scale (board frame, mm)."""
-        shape = self.board_shape()
-        return np.array([shape[self.board.corner_index(c, r)] for c, r in corners])
-
-    def _fit_alignment(self) -> FrameAlignment:
-        board_pts = self._corner_points(self.touched_corners)
-        nominal = align_touches(board_pts, self._touched, probe_sigma_mm=self.probe_sigma_mm)
-        self.board_scale_hand_eye = None
-        if self.use_board_scale:
-            self.board_scale, self.board_scale_std = nominal.scale, nominal.scale_std
-            self.board_scale_touch = nominal.scale
-            metric = align_touches(board_pts * nominal.scale, self._touched, probe_sigma_mm=self.probe_sigma_mm)
-            # Keep the nominal fit's scale diagnostic (the metric fit's scale is 1 by construction).
-            fit = replace(metric, scale=nominal.scale, scale_std=nominal.scale_std,
-                          scale_suspect=nominal.scale_suspect, message=nominal.message)
-        else:
-            self.board_scale, self.board_scale_std = 1.0, nominal.scale_std
-            fit = nominal
-        self.frame_alignment = fit
-        return fit
+        return procedure_touch_steps.run_frame_alignment(self, corners, T_base_board_guess)
 
     def redo_touch(self, index: int) -> FrameAlignment:
         """Touch alignment corner ``index`` (0-based) again, keep the others, and refit.
@@ -346,15 +223,7 @@ class CalibrationProcedure:
             ProcedureError: no alignment yet, or ``index`` out of range.
             FrameAlignmentError: the refit is degenerate.
         """
-        self._need(self.frame_alignment, "probe alignment")
-        if not 0 <= index < len(self.touched_corners):
-            raise ProcedureError(f"there is no touch {index + 1}: the alignment has {len(self.touched_corners)}")
-        self._invalidate(hand_eye=self.use_board_scale or self.hand_eye_method == "known_board", depth=True)
-        c, r = self.touched_corners[index]
-        touched = self._touched.copy()
-        touched[index] = self.ports.probe_touch(c, r, self._alignment_guesses[index])
-        self._touched = touched
-        return self._fit_alignment()
+        return procedure_touch_steps.redo_touch(self, index)
 
     def check_touches(self) -> None:
         """Refuse a probe alignment that keeps a flagged touch.
@@ -362,10 +231,7 @@ class CalibrationProcedure:
         Raises:
             TouchesFlagged: naming the touches (1-based) and their residuals.
         """
-        fa = self._need(self.frame_alignment, "probe alignment")
-        if fa.flags.any:
-            raise TouchesFlagged("probe alignment: " + fa.flags.describe(fa.loo_residuals_mm) + "; redo "
-                                 + ("that touch" if len(fa.flags.flagged) == 1 else "those touches"), fa.flags.flagged)
+        procedure_touch_steps.check_touches(self)
 
     def run_hand_eye(self, poses: Sequence[Matrix4]) -> HandEyeResult:
         """Capture a board view at each flange pose and solve T_flange_camera by ``hand_eye_method``.
@@ -374,47 +240,7 @@ class CalibrationProcedure:
             ProcedureError: intrinsics (or, for "known_board", the frame alignment) not done yet.
             HandEyeError, PoseSetTooNarrow: too few views found, or the poses rotate too little.
         """
-        intr = self._need(self.intrinsics, "intrinsics").intrinsics
-        self.hand_eye = None  # a failed redo leaves the step undone
-        self._invalidate()
-        flanges: list[Matrix4] = []
-        observations: list[BoardObservation] = []
-        depths: list[NDArray[np.uint16] | None] = []
-        for pose in poses:
-            view = self._capture(pose)
-            try:
-                observations.append(self._detect(view))
-            except BoardNotFound:
-                continue
-            flanges.append(view.T_base_flange)
-            depths.append(view.depth)
-        if self.reuse_intrinsic_views and self.hand_eye_method != "known_board":
-            flanges += [v.T_base_flange for v in self._views]
-            observations += self._observations
-            depths += [v.depth for v in self._views]
-        if self.hand_eye_method == "known_board":
-            fa = self._need(self.frame_alignment, "frame alignment")
-            T_cb = [solve_board_pose(self._metric(o), intr, d if self.use_depth else None)
-                    for o, d in zip(observations, depths, strict=True)]
-            self.hand_eye = hand_eye_from_known_board(fa.T_base_board, flanges, T_cb)
-            return self.hand_eye
-        if self.use_board_scale and self.frame_alignment is not None:
-            self.board_scale, self.board_scale_hand_eye = self.board_scale_touch, None  # a redo starts afresh
-        metric = [self._metric(o) for o in observations]
-        T_cb = [solve_board_pose(o, intr) for o in metric]
-        result = calibrate_hand_eye(flanges, T_cb)
-        if self.hand_eye_method == "refined":
-            if self.use_board_scale and self.frame_alignment is not None:
-                # The board's scale from the arm's motions, independent of the touches' estimate: the
-                # geometric mean of the two is the scale used from here on.
-                free = refine_hand_eye(result, flanges, metric, intr, free_scale=True)
-                self.board_scale_hand_eye = self.board_scale_touch * free.board_scale
-                self.board_scale = float(np.sqrt(self.board_scale_touch * self.board_scale_hand_eye))
-                metric = [self._metric(o) for o in observations]
-                result = replace(result, T_flange_camera=free.T_flange_camera, T_base_board=free.T_base_board)
-            result = refine_hand_eye(result, flanges, metric, intr)
-        self.hand_eye = result
-        return result
+        return procedure_camera_steps.run_hand_eye(self, poses)
 
     def run_depth(self, poses: Sequence[Matrix4], min_views: int = 6) -> DepthFit:
         """Capture the board at each flange pose (several heights) and fit the ToF depth correction
@@ -424,29 +250,7 @@ class CalibrationProcedure:
             ProcedureError: intrinsics not done yet (or, with ``use_board_scale``, the probe alignment).
             DepthCalibrationError: too few views with depth, or too narrow a range of depths.
         """
-        intr = self._need(self.intrinsics, "intrinsics").intrinsics
-        if self.use_board_scale:
-            self._need(self.frame_alignment, "probe alignment")
-        self.depth = None
-        self._invalidate()
-        samples = []
-        rng = np.random.default_rng(0)
-        surface = self.board_surface()
-        for pose in poses:
-            view = self._capture(pose)
-            if view.depth is None:
-                continue
-            try:
-                obs = self._detect(view)
-            except BoardNotFound:
-                continue
-            T_cb = solve_board_pose(self._metric(obs), intr)
-            try:
-                samples.append(board_plane_samples(obs, view.depth, intr, T_cb, surface=surface, rng=rng))
-            except DepthCalibrationError:
-                continue
-        self.depth = fit_depth_model(samples, min_views=min_views)
-        return self.depth
+        return procedure_camera_steps.run_depth(self, poses, min_views)
 
     def run_gun_tcp(self, ports: MarkTouchPorts, orientations: Sequence[NDArray[np.float64]] | None = None,
                     anchor_orientations: Sequence[NDArray[np.float64]] | None = None) -> TcpFit:
@@ -460,22 +264,7 @@ class CalibrationProcedure:
         Raises:
             TcpCalibrationError: too few touches, or too little rotation between them.
         """
-        self.gun_tcp = None
-        R_list = list(orientations) if orientations is not None else tcp_touch_orientations(35.0, 12)
-        anchors = (list(anchor_orientations) if anchor_orientations is not None
-                   else tcp_touch_orientations(0.0, 0, roll_steps_deg=(0.0, 120.0, -120.0)))
-        plan = [("gun", R) for R in R_list] + [("probe", R) for R in anchors]
-        touches = [(tool, R, ports.mark_touch(tool, R, i, len(plan))) for i, (tool, R) in enumerate(plan, start=1)]
-        self._mark_touches = touches
-        self._mark_ports = ports
-        return self._fit_gun_tcp()
-
-    def _fit_gun_tcp(self) -> TcpFit:
-        gun = [F for tool, _, F in self._mark_touches if tool == "gun"]
-        anchors = [apply(F @ self.T_flange_probe, np.zeros(3)) for tool, _, F in self._mark_touches if tool == "probe"]
-        self.gun_tcp = calibrate_tcp(gun, anchor_points_base_mm=np.array(anchors) if anchors else None,
-                                     touch_sigma_mm=self.probe_sigma_mm, anchor_sigma_mm=self.probe_sigma_mm)
-        return self.gun_tcp
+        return procedure_touch_steps.run_gun_tcp(self, ports, orientations, anchor_orientations)
 
     def redo_gun_touch(self, index: int) -> TcpFit:
         """Touch the mark again for gun touch ``index`` (0-based, as numbered in the fit), keep the others.
@@ -483,16 +272,7 @@ class CalibrationProcedure:
         Raises:
             ProcedureError: no gun TCP touches yet, or ``index`` out of range.
         """
-        if not self._mark_touches:
-            raise ProcedureError("run the gun TCP step first")
-        gun_idx = [i for i, (tool, _, _) in enumerate(self._mark_touches) if tool == "gun"]
-        if not 0 <= index < len(gun_idx):
-            raise ProcedureError(f"there is no gun touch {index + 1}: the step has {len(gun_idx)}")
-        k = gun_idx[index]
-        tool, R, _ = self._mark_touches[k]
-        assert self._mark_ports is not None
-        self._mark_touches[k] = (tool, R, self._mark_ports.mark_touch(tool, R, index + 1, len(self._mark_touches)))
-        return self._fit_gun_tcp()
+        return procedure_touch_steps.redo_gun_touch(self, index)
 
     def check_gun_touches(self) -> None:
         """Refuse a gun TCP fit that keeps a flagged touch.
@@ -500,11 +280,7 @@ class CalibrationProcedure:
         Raises:
             TcpTouchFlagged: naming the touches (1-based) and their residuals.
         """
-        fit = self._need(self.gun_tcp, "gun TCP")
-        if fit.flags.any:
-            raise TcpTouchFlagged("gun TCP: " + fit.flags.describe(fit.loo_residuals_mm) + "; redo "
-                                  + ("that touch" if len(fit.flags.flagged) == 1 else "those touches"),
-                                  fit.flags.flagged)
+        procedure_touch_steps.check_gun_touches(self)
 
     @property
     def T_flange_gun_measured(self) -> Matrix4:
@@ -529,53 +305,7 @@ class CalibrationProcedure:
             ProcedureError: earlier steps missing.
             ValidationError: fewer than 9 hold-outs.
         """
-        self._need(self.hand_eye, "hand-eye")
-        intr = self._need(self.intrinsics, "intrinsics").intrinsics
-        self._invalidate()
-        X = self.hand_eye.T_flange_camera  # type: ignore[union-attr]
-        base_view = self._capture(T_base_flange_view)
-        base_obs = self._detect(base_view)
-        T_base_cam0 = base_view.T_base_flange @ X
-        centre = self.board.corner_index(self.board.cols // 2, self.board.rows // 2)
-        obj = self.metric_corner_points()[centre]
-        p0 = apply(T_base_cam0 @ solve_board_pose(self._metric(base_obs), intr), obj)
-        originals, moved, commanded = [], [], []
-        for d in displacements_mm:
-            shifted = np.array(T_base_flange_view, dtype=float)
-            shifted[:3, 3] += np.asarray(d, float)
-            view = self._capture(shifted)
-            T_cb = solve_board_pose(self._metric(self._detect(view)), intr)
-            originals.append(p0)
-            moved.append(apply(T_base_cam0 @ T_cb, obj))
-            commanded.append(-(view.T_base_flange[:3, 3] - base_view.T_base_flange[:3, 3]))
-        self.displacement = displacement_test(np.array(originals), np.array(moved), np.array(commanded))
-
-        holdouts = list(holdouts) if holdouts is not None else holdout_corners(self.board, self.touched_corners)
-        vision_all = self._board_corners_base(base_view, base_obs)
-        idx = [self.board.corner_index(c, r) for c, r in holdouts]
-        vision = vision_all[idx]
-        depth_path = self._corners_through_depth(base_view, base_obs, idx)
-        probe = np.array([self.ports.probe_touch(c, r, v) for (c, r), v in zip(holdouts, vision, strict=True)])
-        self.ports.move_flange(np.asarray(T_base_flange_view, float))  # back to the view pose, clear of the board
-        self.probe = probe_check(vision, probe, tolerance_mm=self.tolerance_mm)
-        if depth_path is not None and np.all(np.isfinite(depth_path)):
-            self.probe_depth = probe_check(depth_path, probe, tolerance_mm=self.limits.board_depth_probe_max_mm)
-        return self.displacement, self.probe
-
-    def _corners_through_depth(self, view: CalibrationView, obs: BoardObservation, idx: Sequence[int]
-                               ) -> NDArray[np.float64] | None:
-        """(N, 3) the corners ``idx`` in base through the depth path, as the cell's vision would place
-        them: the corner's pixel, the depth around it corrected as the camera driver corrects it (the
-        depth model, rounded to uint16 mm), the ray through the pixel; None without a depth image."""
-        if view.depth is None:
-            return None
-        intr = self._need(self.intrinsics, "intrinsics").intrinsics
-        X = self._need(self.hand_eye, "hand-eye").T_flange_camera
-        depth = view.depth
-        if self.depth is not None:
-            depth = self.depth.model.correct_image(depth, self.depth.model.pixel_maps(intr))
-        cam = points_from_depth(obs.image_points[list(idx)], depth, intr)
-        return apply(view.T_base_flange @ X, cam)
+        return procedure_validation.run_validation(self, T_base_flange_view, displacements_mm, holdouts)
 
     # -- result ----------------------------------------------------------------------------------
     def metrics(self) -> dict[str, Any]:
