@@ -38,12 +38,14 @@ grid of points (milliseconds per path, and grid error at the corners), too slow 
 which calls this for every move. The model does not know the arm's joints: a pose the wrist cannot
 reach at speed is not slowed (the sim's joint model may add that).
 
+This module plans (the limits, the blends, the speeds at the corners); the segments' and blends'
+geometry is ``mocks.trajectory_geometry``'s, the timed pieces and ``Trajectory`` ``mocks.timed_trajectory``'s.
+
 Units: mm, rad, s; poses are 4x4 ``T_base_tcp`` in the base frame.
 """
 
 from __future__ import annotations
 
-import bisect
 import itertools
 import math
 import threading
@@ -51,17 +53,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.typing import NDArray
 from ruckig import InputParameter, Result, Ruckig
 from ruckig import Trajectory as RuckigTrajectory
 
+from mocks.timed_trajectory import Piece, Trajectory
+from mocks.trajectory_geometry import EPS_MM, EPS_RAD, Blend, Line, Matrix4
 from motion.waypoint import Waypoint
 
-Matrix4 = NDArray[np.float64]
-Vector3 = NDArray[np.float64]
-
-_EPS_MM = 1e-9  # shorter than this a segment has no length (pure rotation or no motion)
-_EPS_RAD = 1e-12
 _SLACK = 1.0 - 1e-12  # boundary speeds kept a hair inside the reachable set, for the profile solver
 _solver = threading.local()  # one ruckig solver and input per thread (the fake plans from several)
 
@@ -93,158 +91,7 @@ class OverlappingBlendsError(ValueError):
         self.after_mm = after_mm
 
 
-# ----- rotations (small and fast: this runs for every pose the fake reports) -------------------------------
-def _skew(w: Vector3) -> NDArray[np.float64]:
-    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
-
-
-def _exp(w: Vector3) -> NDArray[np.float64]:
-    """The rotation matrix of rotation vector ``w`` (rad), by Rodrigues' formula."""
-    theta = math.sqrt(float(w @ w))
-    K = _skew(w)
-    if theta < 1e-9:
-        return np.eye(3) + K
-    return np.eye(3) + (math.sin(theta) / theta) * K + ((1.0 - math.cos(theta)) / theta**2) * (K @ K)
-
-
-def _log(R: NDArray[np.float64]) -> Vector3:
-    """The rotation vector (rad) of rotation matrix ``R``."""
-    cos = min(max((float(R[0, 0] + R[1, 1] + R[2, 2]) - 1.0) / 2.0, -1.0), 1.0)
-    theta = math.acos(cos)
-    v = np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])
-    if theta < 1e-7:
-        return 0.5 * v
-    if math.pi - theta > 1e-4:
-        return v * (theta / (2.0 * math.sin(theta)))
-    # Near a half turn: the axis from the symmetric part (v is ill-conditioned there).
-    B = (R + np.eye(3)) / 2.0
-    axis = np.sqrt(np.clip(np.diag(B), 0.0, None))
-    i = int(np.argmax(axis))
-    axis = B[i] / axis[i]
-    axis /= np.linalg.norm(axis)
-    if v @ axis < 0:
-        axis = -axis
-    return axis * theta
-
-
-# ----- geometry: where the TCP is at path progress rho -------------------------------------------------------
-class _Line:
-    """One segment. Progress is arc length (mm), or the angle (rad) for a segment that only rotates."""
-
-    __slots__ = ("R0", "angle", "length", "p0", "pure_rotation", "rho_length", "u", "w")
-
-    def __init__(self, T0: Matrix4, T1: Matrix4) -> None:
-        self.p0 = T0[:3, 3]
-        delta = T1[:3, 3] - self.p0
-        self.length = math.sqrt(float(delta @ delta))
-        self.R0 = T0[:3, :3]
-        self.w = _log(self.R0.T @ T1[:3, :3])  # the turn, in the tool frame at the segment's start
-        self.angle = float(math.sqrt(float(self.w @ self.w)))
-        self.pure_rotation = self.length <= _EPS_MM
-        self.u = delta / self.length if not self.pure_rotation else np.zeros(3)
-        self.rho_length = self.angle if self.pure_rotation else self.length
-
-    def position(self, rho: float) -> Vector3:
-        return self.p0 if self.pure_rotation else self.p0 + self.u * rho
-
-    def rotation(self, rho: float) -> NDArray[np.float64]:
-        if self.rho_length <= 0.0 or self.angle <= _EPS_RAD:
-            return self.R0
-        return self.R0 @ _exp(self.w * (rho / self.rho_length))
-
-    def linear_rate(self, rho: float) -> float:
-        """|dp/drho| (mm per unit of progress)."""
-        return 0.0 if self.pure_rotation else 1.0
-
-    def angular_rate(self, rho: float) -> float:
-        """|dpsi/drho| (rad per unit of progress)."""
-        return self.angle / self.rho_length if self.rho_length > 0 else 0.0
-
-    def heading(self, rho: float) -> Vector3:
-        return self.u
-
-
-class _Blend:
-    """The parabolic blend at a waypoint; progress rho in [0, 2r] runs at the blend speed."""
-
-    __slots__ = ("R_k", "corner", "k1", "k2", "r", "rho_length", "u1", "u2")
-
-    def __init__(self, before: _Line, after: _Line, corner: Vector3, R_k: NDArray[np.float64], r: float) -> None:
-        self.corner = corner
-        self.u1, self.u2 = before.u, after.u
-        self.r = r
-        self.rho_length = 2.0 * r
-        self.R_k = R_k
-        self.k1 = before.w / before.length  # orientation change per mm on each side (chart at R_k)
-        self.k2 = after.w / after.length
-
-    def position(self, rho: float) -> Vector3:
-        return self.corner + self.u1 * (rho - self.r) + (self.u2 - self.u1) * (rho * rho / (4.0 * self.r))
-
-    def rotation(self, rho: float) -> NDArray[np.float64]:
-        psi = self.k1 * (rho - self.r) + (self.k2 - self.k1) * (rho * rho / (4.0 * self.r))
-        return self.R_k @ _exp(psi)
-
-    def _tangent(self, rho: float) -> Vector3:
-        return self.u1 + (self.u2 - self.u1) * (rho / (2.0 * self.r))
-
-    def linear_rate(self, rho: float) -> float:
-        d = self._tangent(rho)
-        return float(math.sqrt(float(d @ d)))
-
-    def angular_rate(self, rho: float) -> float:
-        d = self.k1 + (self.k2 - self.k1) * (rho / (2.0 * self.r))
-        return float(math.sqrt(float(d @ d)))
-
-    def heading(self, rho: float) -> Vector3:
-        d = self._tangent(rho)
-        n = float(math.sqrt(float(d @ d)))
-        return d / n if n > 0 else self.u2
-
-
-_Geometry = _Line | _Blend
-
-
-# ----- timing: progress along a piece against time --------------------------------------------------------------
-class _Piece:
-    """A stretch of one geometry, ``rho0 .. rho0 + span``, timed from ``t0`` for ``duration`` s.
-
-    Timed either by a ruckig profile (``profile``) or at constant acceleration from ``v0`` (``acc``).
-    ``run`` numbers the rest-to-rest run it belongs to; ``segment`` the waypoint it heads for.
-    """
-
-    __slots__ = ("acc", "angular_decel_cap", "duration", "geom", "profile", "rho0", "run", "segment", "span", "t0",
-                 "v0")
-
-    def __init__(self, geom: _Geometry, rho0: float, span: float, duration: float, run: int, segment: int, *,
-                 profile: RuckigTrajectory | None = None, v0: float = 0.0, acc: float = 0.0,
-                 angular_decel_cap: float = math.inf) -> None:
-        self.geom, self.rho0, self.span, self.duration = geom, rho0, span, duration
-        self.run, self.segment = run, segment
-        self.profile, self.v0, self.acc = profile, v0, acc
-        self.angular_decel_cap = angular_decel_cap  # progress/s² at which the tool's rotation hits its limit
-        self.t0 = 0.0
-
-    def end_pose(self) -> Matrix4:
-        T = np.eye(4)
-        rho = self.rho0 + self.span
-        T[:3, :3] = self.geom.rotation(rho)
-        T[:3, 3] = self.geom.position(rho)
-        return T
-
-    def progress(self, tau: float) -> tuple[float, float]:
-        """(rho, drho/dt) at ``tau`` s into the piece (clamped to the piece)."""
-        tau = min(max(tau, 0.0), self.duration)
-        if self.profile is not None:
-            p, v, _ = self.profile.at_time(tau)
-            return self.rho0 + min(max(p[0], 0.0), self.span), max(v[0], 0.0)
-        return (self.rho0 + min(self.v0 * tau + 0.5 * self.acc * tau * tau, self.span),
-                max(self.v0 + self.acc * tau, 0.0))
-
-    def exit_speed(self) -> float:
-        return self.progress(self.duration)[1]
-
-
+# ----- timing a straight piece ---------------------------------------------------------------------------------
 def _profile(length: float, v_in: float, v_out: float, v_max: float, a_max: float) -> RuckigTrajectory:
     """The time-optimal 1-DOF profile over ``length`` from ``v_in`` to ``v_out`` (ruckig, jerk unlimited)."""
     solver = getattr(_solver, "value", None)
@@ -267,133 +114,6 @@ def _profile(length: float, v_in: float, v_out: float, v_max: float, a_max: floa
         raise ArithmeticError(f"ruckig found no profile over {length} from {v_in} to {v_out} "
                               f"(v_max {v_max}, a_max {a_max}): {result}")
     return out
-
-
-# ----- the trajectory ---------------------------------------------------------------------------------------------
-class Trajectory:
-    """A time-parametrised TCP trajectory from ``T_start``; time 0 is its start (s).
-
-    Before 0 it is at its start, after ``duration_s`` at its end, at rest.
-    """
-
-    def __init__(self, pieces: list[_Piece], T_start: Matrix4, T_end: Matrix4) -> None:
-        t = 0.0
-        for piece in pieces:
-            piece.t0 = t
-            t += piece.duration
-        self._pieces = pieces
-        self._starts = [p.t0 for p in pieces]
-        self.duration_s = t
-        self.T_start = np.array(T_start, dtype=float)
-        self.T_end = np.array(T_end, dtype=float)
-
-    def _index(self, t: float) -> int | None:
-        if not self._pieces or t >= self.duration_s or t <= 0.0:
-            return None
-        return max(bisect.bisect_right(self._starts, t) - 1, 0)
-
-    def _locate(self, t: float) -> tuple[_Piece, float] | None:
-        i = self._index(t)
-        if i is None:
-            return None
-        piece = self._pieces[i]
-        return piece, t - piece.t0
-
-    def pose_at(self, t: float) -> Matrix4:
-        """The TCP pose (4x4, mm) at ``t`` s."""
-        found = self._locate(t)
-        if found is None:
-            return (self.T_start if t <= 0.0 else self.T_end).copy()
-        piece, tau = found
-        rho, _ = piece.progress(tau)
-        T = np.eye(4)
-        T[:3, :3] = piece.geom.rotation(rho)
-        T[:3, 3] = piece.geom.position(rho)
-        return T
-
-    def position_at(self, t: float) -> Vector3:
-        """The TCP position (mm) at ``t`` s."""
-        found = self._locate(t)
-        if found is None:
-            return (self.T_start if t <= 0.0 else self.T_end)[:3, 3].copy()
-        piece, tau = found
-        return piece.geom.position(piece.progress(tau)[0])
-
-    def speed_at(self, t: float) -> float:
-        """The TCP's linear speed (mm/s) at ``t`` s."""
-        found = self._locate(t)
-        if found is None:
-            return 0.0
-        piece, tau = found
-        rho, rho_dot = piece.progress(tau)
-        return rho_dot * piece.geom.linear_rate(rho)
-
-    def velocity_at(self, t: float) -> Vector3:
-        """The TCP's linear velocity (mm/s, base frame) at ``t`` s."""
-        found = self._locate(t)
-        if found is None:
-            return np.zeros(3)
-        piece, tau = found
-        rho, rho_dot = piece.progress(tau)
-        return piece.geom.heading(rho) * (rho_dot * piece.geom.linear_rate(rho))
-
-    def angular_speed_at(self, t: float) -> float:
-        """The tool's angular speed (rad/s) at ``t`` s."""
-        found = self._locate(t)
-        if found is None:
-            return 0.0
-        piece, tau = found
-        rho, rho_dot = piece.progress(tau)
-        return rho_dot * piece.geom.angular_rate(rho)
-
-    def segment_at(self, t: float) -> int:
-        """The index of the waypoint the TCP is heading for at ``t`` s (a blend counts for the next one)."""
-        found = self._locate(t)
-        if found is None:
-            return 0 if t <= 0.0 or not self._pieces else self._pieces[-1].segment
-        return found[0].segment
-
-    def stopped(self, t: float, decel_mm_s2: float) -> Trajectory:
-        """This trajectory brought to rest from ``t`` s along the same path (a UR ``stopl``); its time 0 is ``t``.
-
-        The deceleration is ``decel_mm_s2`` (progress units per s², rad/s² on a segment that only rotates),
-        lowered where the tool's rotation would exceed the angular limit the plan used, and raised where
-        that is needed to enter an upcoming blend no faster than the plan did or to stop by the end of
-        the current run (the next exact stop), which the arm never passes.
-        """
-        here = self.pose_at(t)
-        i = self._index(t)
-        if i is None:
-            return Trajectory([], here, here)
-        piece = self._pieces[i]
-        rho, speed = piece.progress(t - piece.t0)
-        if speed <= 0.0:
-            return Trajectory([], here, here)
-        ahead = [(piece, rho)] + [(p, p.rho0) for p in self._pieces[i + 1:] if p.run == piece.run]
-        decel = min([decel_mm_s2, *(p.angular_decel_cap for p, _ in ahead)])
-        needed = 0.0
-        distance = 0.0
-        for k, (p, start) in enumerate(ahead):
-            if k > 0 and isinstance(p.geom, _Blend):
-                cap = p.v0
-                needed = max(needed, (speed**2 - cap**2) / (2.0 * distance) if distance > 0 else math.inf)
-            distance += p.rho0 + p.span - start
-        needed = max(needed, speed**2 / (2.0 * distance) if distance > 0 else math.inf)
-        decel = max(decel, needed)
-        if not math.isfinite(decel) or decel <= 0.0:
-            return Trajectory([], here, here)
-        pieces: list[_Piece] = []
-        v = speed
-        for p, start in ahead:
-            span = p.rho0 + p.span - start
-            reach = v * v / (2.0 * decel)
-            if reach <= span:
-                pieces.append(_Piece(p.geom, start, reach, v / decel, p.run, p.segment, v0=v, acc=-decel))
-                break
-            v_exit = math.sqrt(max(v * v - 2.0 * decel * span, 0.0))
-            pieces.append(_Piece(p.geom, start, span, (v - v_exit) / decel, p.run, p.segment, v0=v, acc=-decel))
-            v = v_exit
-        return Trajectory(pieces, here, pieces[-1].end_pose() if pieces else here)
 
 
 # ----- planning -------------------------------------------------------------------------------------------------
@@ -454,7 +174,7 @@ def plan_trajectory(T_start: Matrix4, waypoints: Sequence[Waypoint], limits: Too
     if not waypoints:
         return Trajectory([], T0, T0)
     poses = [T0.copy(), *(np.array(w.T_base_tcp, dtype=float) for w in waypoints)]  # copies: kept by the pieces
-    lines = [_Line(a, b) for a, b in itertools.pairwise(poses)]
+    lines = [Line(a, b) for a, b in itertools.pairwise(poses)]
     blends = _fit(waypoints, [line.length for line in lines], blend_tolerance_mm)
     w_speed = limits.angular_speed_rad_s
     w_accel = limits.angular_accel_rad_s2
@@ -465,13 +185,13 @@ def plan_trajectory(T_start: Matrix4, waypoints: Sequence[Waypoint], limits: Too
         if line.pure_rotation:
             v_max.append(w_speed)
             a_max.append(w_accel)
-        elif line.angle > _EPS_RAD:
+        elif line.angle > EPS_RAD:
             v_max.append(min(w.speed_mm_s, w_speed * line.length / line.angle))
             a_max.append(min(w.accel_mm_s2, w_accel * line.length / line.angle))
         else:
             v_max.append(w.speed_mm_s)
             a_max.append(w.accel_mm_s2)
-    pieces: list[_Piece] = []
+    pieces: list[Piece] = []
     start = 0
     run = 0
     for k in range(len(lines)):
@@ -483,7 +203,7 @@ def plan_trajectory(T_start: Matrix4, waypoints: Sequence[Waypoint], limits: Too
     return Trajectory(pieces, T0, poses[-1])
 
 
-def _blend_constraints(before: _Line, after: _Line, r: float, accel: float,
+def _blend_constraints(before: Line, after: Line, r: float, accel: float,
                        w_accel: float) -> list[tuple[float, float]]:
     """The blend's limits as pairs (A, q): |tangential accel| + speed² · q <= A, in progress units.
 
@@ -507,9 +227,9 @@ def _blend_exit(constraints: list[tuple[float, float]], r: float, v: float) -> f
     return min(math.sqrt((4.0 * r * A + v * v) / (1.0 + 4.0 * r * q)) for A, q in constraints)
 
 
-def _plan_run(lines: list[_Line], waypoints: Sequence[Waypoint], blends: list[float], v_max: list[float],
+def _plan_run(lines: list[Line], waypoints: Sequence[Waypoint], blends: list[float], v_max: list[float],
               a_max: list[float], poses: list[Matrix4], first: int, last: int, run: int,
-              w_accel: float) -> list[_Piece]:
+              w_accel: float) -> list[Piece]:
     """The pieces of segments ``first..last``, joined by blends, from rest to rest.
 
     Speeds are fixed at each blend's entry and exit: capped by both segments' speeds and by the blend's
@@ -541,22 +261,22 @@ def _plan_run(lines: list[_Line], waypoints: Sequence[Waypoint], blends: list[fl
         leave[j] = min(leave[j], math.sqrt(speed**2 + 2.0 * a_max[first + j + 1] * straight[j + 1]) * _SLACK)
         enter[j] = min(enter[j], _blend_exit(constraints[j], r_out[j], leave[j]) * _SLACK)
         speed = enter[j]
-    pieces: list[_Piece] = []
+    pieces: list[Piece] = []
     for j in range(m):
         k = first + j
         line = lines[k]
         v_in = leave[j - 1] if j > 0 else 0.0
         v_out = enter[j] if j < m - 1 else 0.0
-        if straight[j] > _EPS_MM:
+        if straight[j] > EPS_MM:
             profile = _profile(straight[j], v_in, v_out, v_max[k], a_max[k])
-            cap = w_accel * line.length / line.angle if not line.pure_rotation and line.angle > _EPS_RAD else math.inf
-            pieces.append(_Piece(line, r_in[j], straight[j], float(profile.duration), run, k, profile=profile,
+            cap = w_accel * line.length / line.angle if not line.pure_rotation and line.angle > EPS_RAD else math.inf
+            pieces.append(Piece(line, r_in[j], straight[j], float(profile.duration), run, k, profile=profile,
                                  angular_decel_cap=cap))
         if j < m - 1:
             r = r_out[j]
             e, x = enter[j], leave[j]
-            blend = _Blend(line, lines[k + 1], poses[k + 1][:3, 3], poses[k + 1][:3, :3], r)
-            pieces.append(_Piece(blend, 0.0, 2.0 * r, 4.0 * r / (e + x), run, k + 1, v0=e,
+            blend = Blend(line, lines[k + 1], poses[k + 1][:3, 3], poses[k + 1][:3, :3], r)
+            pieces.append(Piece(blend, 0.0, 2.0 * r, 4.0 * r / (e + x), run, k + 1, v0=e,
                                  acc=(x * x - e * e) / (4.0 * r)))
     return pieces
 
