@@ -18,18 +18,12 @@ from rich.console import Console
 from calibration.calibration_file import CalibrationError
 from cell.compose import load_config, parse_config
 from cell.config import CellConfig, ConfigError
-from cell.job import (
-    JobResult,
-    NothingToResume,
-    RunFolderError,
-    default_run_dir,
-    resume_job,
-    start_job,
-)
+from cell.job import JobResult, resume_job, start_job
 from cell.journal import JournalError
 from cell.live_view import DEFAULT_PORT, LiveViewError, ServeAddress, parse_serve
 from cell.recording import RecordingExistsError
 from cell.report import REPORT_FILE
+from cell.run_folder import NothingToResume, RunFolderError, default_run_dir
 from cell.summary import write_summary_json
 from drivers.errors import ArmFault, DevicesNotConnectedError
 from motion.envelope import EnvelopeViolation

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import pytest
 
-from cell.job import check_arm_ready
+from cell.job_setup import check_arm_ready
 from drivers.errors import EmergencyStopError, ProtectiveStopError
 from mocks.rig import SimRig
 from mocks.sim_arm import SimArm
