@@ -113,7 +113,6 @@ def open_cell(config: CellConfig, run_dir: Path, stack: contextlib.ExitStack) ->
     base = None if plugin is None or config.base.kind == "fixed" else plugin.base(config.base.kind)
     return CellDevices(camera=camera, arm=context.arm, gun=gun, clock=_clock(plugin, context.arm),
                        site=_site(config, plugin), reachable=arm_reach(config.arm).contains,
-                       inspector=plugin.cell if plugin is not None else None,
                        evaluation=SimEvaluation(plugin) if plugin is not None else None, base=base)
 
 

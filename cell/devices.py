@@ -20,7 +20,8 @@ from drivers.ports import ArmPort, BasePort, CameraPort, GunPort
 
 
 class TieInspector(Protocol):
-    """Answers, for a tie left unconfirmed by a killed run, whether wire is on that crossing."""
+    """A person who answers, for a tie left unconfirmed that the camera could not settle, whether wire is
+    on that crossing."""
 
     def has_wire(self, position_mm: NDArray[np.float64]) -> bool: ...
 
@@ -54,7 +55,6 @@ class Site:
 class CellDevices:
     """The open devices of a job and what the runner needs to know about them.
 
-    ``inspector`` settles an unconfirmed tie by looking at the mat (None: the operator must).
     ``evaluation`` is a simulator's evaluation port, None on a real cell. ``base`` moves the arm's base
     between placements when something drives it (a simulator's); None when it is fixed or a person at
     the terminal moves it.
@@ -66,6 +66,5 @@ class CellDevices:
     clock: JobClock
     site: Site
     reachable: Callable[[NDArray[np.float64]], bool]
-    inspector: TieInspector | None = None
     evaluation: EvaluationPort | None = None
     base: BasePort | None = None

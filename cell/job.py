@@ -50,6 +50,8 @@ _SETUP_ERRORS = (DevicesNotConnectedError, CalibrationError, EnvelopeViolation, 
 
 
 @dataclass(frozen=True)
+
+
 class JobResult:
     summary: JobSummary
     run_dir: Path

@@ -50,6 +50,8 @@ from vision.clearance import ClearanceParams
 
 
 @dataclass(frozen=True)
+
+
 class JobOptions:
     """How one part of a job is run, beside its configuration: ``status`` (default: the results' console)
     gets the progress, warnings and questions; ``operator`` defaults to the terminal's user, if any;
@@ -81,6 +83,7 @@ def check_arm_ready(arm: ArmPort, unlock_confirmed: bool) -> None:
                                              "with --unlock-protective-stop")
         arm.unlock_protective_stop()
 
+
 def runner_settings(config: CellConfig) -> RunnerSettings:
     """The runner's policy from the configuration: nothing of it defaults behind the config's back."""
     gun, run, motion = config.gun, config.run, config.motion
@@ -93,7 +96,8 @@ def runner_settings(config: CellConfig) -> RunnerSettings:
         touch_off=TouchOff(start_above_mm=motion.touch_off_start_mm, overtravel_mm=motion.touch_off_overtravel_mm,
                            speed_mm_s=motion.touch_off_speed_mm_s, drift_limit_mm=motion.contact_drift_limit_mm)
         if motion.touch_off else None,
-        settle_s=config.camera.settle_s)
+        settle_s=config.camera.settle_s, verify_ties=run.verify_ties)
+
 
 def tie_planner(config: CellConfig) -> TiePathPlanner:
     m = config.motion
@@ -104,16 +108,19 @@ def tie_planner(config: CellConfig) -> TiePathPlanner:
                         blend_mm=m.blend_mm, hop_lift_mm=m.hop_lift_mm, hop_clearance_mm=m.hop_clearance_mm),
         m.station_speed_mm_s, m.station_accel_mm_s2)
 
+
 def _inspector(operator: object) -> TieInspector:
-    """On a real cell the inspector is the operator, if one is at the terminal; otherwise a resume with an
-    unconfirmed tie must refuse rather than guess."""
+    """Who settles what the camera could not: the operator, if one is at the terminal; otherwise a resume
+    with an unconfirmed tie must refuse rather than guess."""
     if isinstance(operator, ConsoleOperator):
         return operator
     return _RefuseToGuess()
 
+
 class UnconfirmedTieError(DeviceError):
     """A tie was started and never confirmed, and nobody can look at the mat to settle it: the job stops
     (as a device fault does) rather than guess."""
+
 
 class _RefuseToGuess:
     def has_wire(self, position_mm: np.ndarray) -> bool:
@@ -121,13 +128,17 @@ class _RefuseToGuess:
         raise UnconfirmedTieError("gun", f"a tie at ({where}) mm was started but never confirmed, and no "
                                               "operator is at the terminal to inspect it: resume from a terminal")
 
+
 @dataclass(frozen=True)
+
+
 class JobPart:
     runner: JobRunner
     devices: CellDevices
     plan: JobPlan
     calibration_note: str | None
     calibrating_s: float
+
 
 def open_part(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, options: JobOptions,
                status: Console, stack: contextlib.ExitStack) -> JobPart:
@@ -166,12 +177,13 @@ def open_part(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Pat
         # Vision reports every crossing it sees; the runner's clearance check skips, with a reason, those
         # the gun's nose has no room for.
         detect=lambda capture: detect_capture(capture, method), settings=runner_settings(config),
-        clock=devices.clock, inspector=devices.inspector or _inspector(operator), operator=operator,
+        clock=devices.clock, inspector=_inspector(operator), operator=operator,
         evaluation=devices.evaluation, mat_top_z_mm=devices.site.mat_top_z_mm, tie_reach=tie_reach,
         height_map=HeightMap.covering(devices.site.mat_outline_base_mm), path_feasible=straight_moves_feasible)
     limits = RelocalizationLimits(prior_uncertainty_mm=config.base.move_uncertainty_mm,
                                   prior_uncertainty_deg=config.base.move_uncertainty_deg)
     return JobPart(JobRunner(context, limits), devices, plan, calibration_note, calibrating_s)
+
 
 def _validation_gate(calibration: CellCalibration, accept_unvalidated: bool, journal: Journal,
                      status: Console) -> str | None:
@@ -193,6 +205,7 @@ def _validation_gate(calibration: CellCalibration, accept_unvalidated: bool, jou
         return note
     return None
 
+
 def _plan_job(config: CellConfig, devices: CellDevices, calibration: CellCalibration, tie_reach: TieReach,
               envelope: SafetyEnvelope) -> JobPlan:
     """The base's placements and their stations; the first placement is where the base stands now."""
@@ -202,11 +215,13 @@ def _plan_job(config: CellConfig, devices: CellDevices, calibration: CellCalibra
     return plan_job(devices.site.mat_outline_base_mm, devices.site.mat_top_z_mm, config.base, config.stations, fov,
                     calibration.T_flange_camera, tie_reach, devices.reachable, start)
 
+
 def _sideways_reach_of_carried_points(calibration: CellCalibration) -> float:
     """How far the camera stands out sideways from the gun's TCP (mm): at some yaw, that far beyond a tie."""
     camera_in_tcp = np.linalg.inv(calibration.T_flange_gun) @ np.append(calibration.T_flange_camera[:3, 3], 1.0)
     flange_in_tcp = np.linalg.inv(calibration.T_flange_gun)[:3, 3]
     return float(max(np.hypot(*camera_in_tcp[:2]), np.hypot(*flange_in_tcp[:2])))
+
 
 def _envelope(devices: CellDevices) -> SafetyEnvelope:
     e = devices.site.envelope

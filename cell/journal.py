@@ -320,6 +320,11 @@ class Journal:
     def finish_tie(self, crossing_id: int, ok: bool, note: str = "") -> None:
         self._move(crossing_id, TieState.STARTED, TieState.TIED if ok else TieState.FAILED, note)
 
+    def doubt(self, crossing_id: int, note: str) -> None:
+        """A tie recorded done whose wire a look back can't find (a misfire the gun did not report): tied →
+        failed, so that it is offered again (or reported) like a failed tie."""
+        self._move(crossing_id, TieState.TIED, TieState.FAILED, note)
+
     def retry(self, crossing_id: int, note: str) -> None:
         """Offer a failed tie again (the caller's policy decides how often): failed → planned."""
         self._move(crossing_id, TieState.FAILED, TieState.PLANNED, note)

@@ -75,7 +75,8 @@ class ContactDriftError(Exception):
 @dataclass(frozen=True)
 class RunnerSettings:
     """The interlock's tolerance (mm), what a station accepts, what frames are fit, the gun's room, the
-    travel profile that ranks tie orders, the touch-off, and the settling wait before a frame (s)."""
+    travel profile that ranks tie orders, the touch-off, the settling wait before a frame (s), and whether
+    the ties of a tour are looked at again before it is done."""
 
     at_pose_tolerance_mm: float = 0.5
     acceptance: AcceptanceRules = field(default_factory=AcceptanceRules)
@@ -84,6 +85,7 @@ class RunnerSettings:
     travel: MoveProfile = field(default_factory=MoveProfile)
     touch_off: TouchOff | None = None
     settle_s: float = 0.25
+    verify_ties: bool = True
 
 
 @dataclass

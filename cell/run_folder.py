@@ -21,14 +21,18 @@ from cell.runner import MAX_TIE_ATTEMPTS
 RUN_FILE = "run.json"
 """The run folder's identity: the job id and the configuration the job started with."""
 
+
 class RunFolderError(RuntimeError):
     """The run folder can't be used: it exists for a new job, or lacks what a resume needs."""
+
 
 class NothingToResume(RuntimeError):
     """The job in the run folder is finished: a resume would change nothing, so it does nothing."""
 
+
 def default_run_dir() -> Path:
     return Path("runs") / datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+
 
 def create_run_folder(run_dir: Path, config: CellConfig) -> None:
     """Make the run folder whole or not at all: its identity and its journal are written in a staging
@@ -51,6 +55,7 @@ def create_run_folder(run_dir: Path, config: CellConfig) -> None:
         shutil.rmtree(staging, ignore_errors=True)
         raise
 
+
 def read_run_file(run_dir: Path) -> dict[str, Any]:
     """Raises RunFolderError: the folder has no readable run file."""
     path = run_dir / RUN_FILE
@@ -66,8 +71,10 @@ def read_run_file(run_dir: Path) -> dict[str, Any]:
     except ValueError as exc:
         raise RunFolderError(f"{path} is damaged ({exc}); the job can't be resumed from it") from None
 
+
 def job_id_of(run_dir: Path) -> str:
     return str(read_run_file(run_dir)["job_id"])
+
 
 def set_journal_aside(run_dir: Path) -> Path:
     """Move a run folder's journal (and its head) aside and put a fresh, empty one for the same job in its
@@ -86,6 +93,7 @@ def set_journal_aside(run_dir: Path) -> Path:
             os.replace(path, kept / path.name)
     Journal(run_dir, create=True, job_id=job_id).close()
     return kept
+
 
 def job_finished(journal: Journal) -> bool:
     """Every placement done, no tie planned or unconfirmed, and no failed tie the runner would offer again."""

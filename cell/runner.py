@@ -36,6 +36,7 @@ from cell.run_context import (
     RunnerSettings,
     RunStats,
 )
+from cell.runner_frames import Frames
 from cell.runner_survey import Survey
 from cell.runner_tour import Tour
 from cell.signals import JobTerminated
@@ -60,8 +61,9 @@ class JobRunner:
         self.machine = StateMachine([self._log_transition])
         self.fault: BaseException | None = None
         self._last_transition_at = ctx.clock.now()
-        survey = Survey(ctx, self._where_to_go_on, localize_limits)
-        tour = Tour(ctx, self._where_to_go_on)
+        frames = Frames(ctx)
+        survey = Survey(ctx, frames, self._where_to_go_on, localize_limits)
+        tour = Tour(ctx, frames, self._where_to_go_on)
         self._handlers: dict[State, Callable[[], Step]] = {
             State.MOVE_BASE: survey.place_base, State.LOCALIZE: survey.localize, State.CAPTURE: survey.capture,
             State.DETECT: survey.detect, State.ORDER: tour.order, State.MOVE: tour.move, State.TIE: tour.tie,
@@ -83,8 +85,7 @@ class JobRunner:
             with ctx.device():
                 ctx.arm.select_tool(Tool.GUN, ctx.calibration.T_flange_gun)
             self._measure_again_where_the_base_may_have_moved()
-            self._resolve_unconfirmed_ties()
-            self._offer_failed_ties_again()
+            self._reopen_for_unconfirmed_and_failed_ties()
             self.machine.fire(*self._where_to_go_on())
             while not self.machine.finished:
                 self._step_or_recover()
@@ -145,8 +146,8 @@ class JobRunner:
             self._go_on()
 
     def _go_on(self) -> None:
-        """Leave PAUSED: settle any tie the interruption left unconfirmed, then carry on from the journal."""
-        self._resolve_unconfirmed_ties()
+        """Leave PAUSED and carry on from the journal (a tie the interruption left unconfirmed is settled
+        by the tour, before it ties anything else)."""
         self.ctx.at_tie = None  # where the arm stopped is not a tie pose any more: re-plan from there
         self.machine.fire(*self._where_to_go_on())
 
@@ -203,29 +204,20 @@ class JobRunner:
             if index > 0 and state == "localized":
                 journal.set_placement(index, "arrived", note="measured again on resume")
 
-    def _resolve_unconfirmed_ties(self) -> None:
+    def _reopen_for_unconfirmed_and_failed_ties(self) -> None:
+        """A resume reopens the placement of a tie left unconfirmed (the tour settles it by looking) and of
+        a failed tie with attempts left (offered again); the base goes back to it when it has moved on."""
         ctx = self.ctx
-        for crossing in ctx.journal.crossings(state=TieState.STARTED):
-            tied = ctx.inspector.has_wire(crossing.position_mm)
-            note = "unconfirmed tie: inspection found wire" if tied else "unconfirmed tie: inspection found none"
-            ctx.journal.resolve_unconfirmed(crossing.id, tied=tied, note=note)
-            ctx.warn(f"crossing {crossing.id}: {note}")
-
-    def _offer_failed_ties_again(self) -> None:
-        """A resume offers again the failed ties that still have attempts left, reopening their placement
-        (the base goes back to it when it has moved on)."""
-        ctx = self.ctx
+        for crossing in ctx.journal.crossings(state=TieState.FAILED):
+            if crossing.attempts < MAX_TIE_ATTEMPTS:
+                ctx.journal.retry(crossing.id, note="offered again on resume")
         recorded = ctx.journal.placements()
         here = max((i for i, (state, _, _) in recorded.items() if state != "pending"), default=0)
-        for crossing in ctx.journal.crossings(state=TieState.FAILED):
-            if crossing.attempts >= MAX_TIE_ATTEMPTS:
-                continue
-            ctx.journal.retry(crossing.id, note="offered again on resume")
-            index = ctx.plan.placement_of(crossing.station).index
+        open_ties = ctx.journal.crossings(state=TieState.STARTED) + ctx.journal.crossings(state=TieState.PLANNED)
+        for index in sorted({ctx.plan.placement_of(c.station).index for c in open_ties}):
             if recorded[index][0] == "done":
                 ctx.journal.set_placement(index, "arrived" if index == here else "pending",
-                                          note="reopened for a failed tie")
-                recorded = ctx.journal.placements()
+                                          note="reopened for a tie left open")
 
     # -- accounting ----------------------------------------------------------------------------------
     @contextlib.contextmanager

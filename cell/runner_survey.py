@@ -12,25 +12,24 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
 from calibration.relocalization import RelocalizationLimits, relocalize, smallest_spacing
-from cell.acceptance import KnownCrossing, SeenCrossings, accept_crossings, obstruction_reason
-from cell.frame_checks import depth_bias_reason, stale_reason, torn_reason
+from cell.acceptance import KnownCrossing, accept_crossings, obstruction_reason
+from cell.frame_checks import depth_bias_reason
 from cell.journal import FoundCrossing, TieState
-from cell.run_context import FrameMismatchError, FrameRejectedError, RunContext
+from cell.run_context import RunContext
+from cell.runner_frames import Frames
 from cell.runner_ports import DetectionRecord, NewCrossing
 from cell.state_machine import Event
 from motion.poses import inverse, tool_down_pose, transform_points
-from motion.stations import Station
 from motion.tie_motion import yaw_of
 from vision.camera_model import normalised_grid
-from vision.capture import CameraIntrinsics, Capture, write_capture
+from vision.capture import Capture
 from vision.clearance import check_clearance
-from vision.types import Crossing, Detection
+from vision.types import Crossing
 
 Step = tuple[Event, str]
 SAMPLES_PER_CELL_SIDE = 4
@@ -42,12 +41,12 @@ class Survey:
     """``place_base``, ``localize``, ``capture`` and ``detect``: the states before the tour.
     ``go_on`` is the runner's one rule for what follows (start a station or plan the tour)."""
 
-    def __init__(self, ctx: RunContext, go_on: Callable[[], Step],
+    def __init__(self, ctx: RunContext, frames: Frames, go_on: Callable[[], Step],
                  localize_limits: RelocalizationLimits | None = None) -> None:
         self.ctx = ctx
+        self.frames = frames
         self.go_on = go_on
         self.localize_limits = localize_limits or RelocalizationLimits()
-        self._named: set[Path] = set()
 
     # -- the base --------------------------------------------------------------------------------------
     def place_base(self) -> Step:
@@ -90,12 +89,12 @@ class Survey:
             return self.go_on()
         started = ctx.clock.now()
         ctx.station_pos = self._station_seeing_most_of_the_map()
-        capture = self._take_frame(ctx.station)
+        capture = self.frames.take(ctx.station)
         if capture is None:
             return Event.FRAME_REJECTED, "localisation frame refused"
         detection = ctx.detect(capture)
         assert capture.T_base_camera is not None
-        seen = self._seen(detection, capture)
+        seen = self.frames.seen(detection, capture)
         mapped = ctx.journal.crossings()
         mapped_points = np.array([c.position_mm for c in mapped]).reshape(-1, 3)
         seen_tied = np.array([c.tied for c in detection.crossings], dtype=bool)
@@ -133,7 +132,7 @@ class Survey:
     # -- the stations ----------------------------------------------------------------------------------
     def capture(self) -> Step:
         ctx = self.ctx
-        capture = self._take_frame(ctx.station)
+        capture = self.frames.take(ctx.station)
         if capture is None:
             return Event.FRAME_REJECTED, ctx.rejected[-1]
         return Event.CAPTURED, f"station {ctx.station.index}"
@@ -144,12 +143,12 @@ class Survey:
         t0 = time.perf_counter()
         detection = ctx.detect(capture)
         ctx.stats.detect_s += time.perf_counter() - t0
-        seen = self._seen(detection, capture)
+        seen = self.frames.seen(detection, capture)
         if ctx.mat_top_z_mm is not None:
             top_here = float(ctx.to_base([[0.0, 0.0, ctx.mat_top_z_mm]])[0, 2])
             problem = depth_bias_reason(seen.points_base_mm, top_here, ctx.settings.frames)
             if problem:
-                return self._reject(problem)
+                return self.frames.reject(problem)
         self._map_heights(capture)
         journal_crossings = ctx.journal.crossings()
         known = [KnownCrossing(c.id, p, c.station, c.state is TieState.PLANNED)
@@ -181,14 +180,6 @@ class Survey:
         event, _ = self.go_on()
         return (Event.STATION_SURVEYED if event is Event.START else Event.DETECTED), detail
 
-    def _seen(self, detection: Detection, capture: Capture) -> SeenCrossings:
-        """The detection's crossings in the base frame, where the tool must go for them (the calibration's
-        local correction applied)."""
-        assert capture.T_base_camera is not None
-        seen = SeenCrossings.from_detection(detection, capture.T_base_camera,
-                                            (capture.intrinsics.width, capture.intrinsics.height))
-        return replace(seen, points_base_mm=self.ctx.calibration.correct_tie_points(seen.points_base_mm))
-
     def _found(self, capture: Capture, crossing: Crossing, point_mat: NDArray[np.float64], yaw_mat: float,
                confidence: float, owner: int) -> FoundCrossing:
         """A new crossing as the journal takes it: skipped when the nose has no room, tied when vision sees
@@ -202,47 +193,6 @@ class Survey:
         sure = crossing.tied and crossing.tied_confidence >= ctx.settings.acceptance.already_tied_confidence
         tied = f"already tied: vision sees its wire (confidence {crossing.tied_confidence:.2f})" if sure else None
         return FoundCrossing(point_mat, yaw_mat, confidence, reason, owner, tied)
-
-    def _take_frame(self, station: Station) -> Capture | None:
-        """Move to a station, let the arm settle, take a frame and check it; None when it was refused."""
-        ctx = self.ctx
-        T_base_tcp = station.T_base_flange @ ctx.calibration.T_flange_gun
-        with ctx.device():
-            now = ctx.arm.tcp_pose()
-        ctx.move_arm(ctx.feasible_or_via_hub(now, lambda T: ctx.planner.station_move(T, T_base_tcp)))
-        ctx.at_tie = None
-        with ctx.device():
-            ctx.clock.wait(ctx.settings.settle_s)  # the camera's mount stops ringing before the frame
-            raw = ctx.camera.capture()
-            T_base_flange = ctx.arm.flange_pose()
-        sidecars = ctx.evaluation.capture_sidecars() if ctx.evaluation is not None else {}
-        problem = stale_reason(raw, ctx.capture) or torn_reason(raw.depth, ctx.settings.frames)
-        if problem:
-            self._reject(problem)
-            return None
-        T_base_camera = T_base_flange @ ctx.calibration.T_flange_camera
-        capture = replace(raw, intrinsics=self._calibrated_intrinsics(raw), T_base_camera=T_base_camera,
-                          T_base_flange=T_base_flange)
-        folder = self._capture_dir(station.index)
-        if ctx.background is not None:
-            ctx.background.submit(write_capture, folder, capture, sidecars)
-        else:
-            write_capture(folder, capture, sidecars)
-        ctx.capture = capture
-        shown = replace(capture, T_base_camera=ctx.T_mat_base @ T_base_camera)  # the record is in the mat frame
-        ctx.recorder.capture(station.index, shown, folder)
-        ctx.recorder.arm_pose(ctx.T_mat_base @ T_base_flange)
-        return capture
-
-    def _reject(self, reason: str) -> Step:
-        """Take the station's frame again, up to the retry budget; then the camera has failed."""
-        ctx = self.ctx
-        ctx.rejected.append(reason)
-        ctx.warn(f"station {ctx.station.index}: frame refused, {reason}")
-        if len(ctx.rejected) > ctx.settings.frames.retries:
-            raise FrameRejectedError("camera", f"station {ctx.station.index}: {len(ctx.rejected)} frames in a "
-                                               f"row refused ({'; '.join(ctx.rejected)})")
-        return Event.FRAME_REJECTED, reason
 
     def _map_heights(self, capture: Capture) -> None:
         """Fold the frame's depth into the height map (mat frame) that hops between ties are planned on."""
@@ -261,20 +211,3 @@ class Survey:
         T = ctx.T_mat_base @ capture.T_base_camera
         ctx.height_map.add_points(cam @ T[:3, :3].T + T[:3, 3])
 
-    def _calibrated_intrinsics(self, capture: Capture) -> CameraIntrinsics:
-        """The calibrated intrinsics replace the camera's own, which may be stale or uncalibrated."""
-        cal = self.ctx.calibration.intrinsics
-        if (cal.width, cal.height) != (capture.intrinsics.width, capture.intrinsics.height):
-            raise FrameMismatchError("camera", f"calibration is for {cal.width}x{cal.height} but the camera gives "
-                                               f"{capture.intrinsics.width}x{capture.intrinsics.height}")
-        return cal
-
-    def _capture_dir(self, station: int) -> Path:
-        """A new capture folder's name: not on disk, nor taken by a capture still being written."""
-        base = self.ctx.run_dir / "captures"
-        n = 0
-        while (base / f"station_{station:02d}_{n}").exists() or (base / f"station_{station:02d}_{n}") in self._named:
-            n += 1
-        folder = base / f"station_{station:02d}_{n}"
-        self._named.add(folder)
-        return folder

@@ -14,37 +14,52 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
 
 from cell.interlock import InterlockError, check_ready_to_tie
 from cell.journal import JournalCrossing, TieState
-from cell.run_context import MAX_TIE_ATTEMPTS, ContactDriftError, RunContext
+from cell.run_context import MAX_TIE_ATTEMPTS, ContactDriftError, PathUnreachableError, RunContext
+from cell.runner_frames import Frames
 from cell.runner_ports import TieRecord
 from cell.state_machine import Event
 from drivers.errors import TieOutcomeUnknownError
 from motion import order_ties
 from motion.envelope import EnvelopeViolation
-from motion.poses import inverse, transform_points
+from motion.poses import inverse, tool_down_pose, transform_points
+from motion.stations import FieldOfView, Station, plan_stations
+from motion.tie_motion import yaw_of
 from motion.tie_planner import TouchOff
 from motion.waypoint import Waypoint
+from vision.capture import Capture
 
 Step = tuple[Event, str]
+INSPECT_HEIGHT_MM = 450.0
+"""The camera looks at a tie it must settle from this high above it: about half a millimetre a pixel,
+where the wire shows plainly (from the survey's height it may be a third of a pixel)."""
+LOOK_MATCH_MM = 15.0
+"""A crossing seen within this of the one looked for is that one."""
+SURELY_UNTIED = 0.05
+"""Vision's confidence in a tie at or under which a crossing it sees plainly carries no wire."""
 
 
 class Tour:
     """``order``, ``move``, ``tie`` and ``finish``: the states of a placement's tour. ``go_on`` is the
     runner's one rule for what follows the placement."""
 
-    def __init__(self, ctx: RunContext, go_on: Callable[[], Step]) -> None:
+    def __init__(self, ctx: RunContext, frames: Frames, go_on: Callable[[], Step]) -> None:
         self.ctx = ctx
+        self.frames = frames
         self.go_on = go_on
+        self._tied_this_tour: list[int] = []  # the crossings this tour tied (the gun said ok), to look back at
 
     # -- order -----------------------------------------------------------------------------------------
     def order(self) -> Step:
         ctx = self.ctx
         mine = {s.index for s in ctx.here.stations}
+        self._settle_unconfirmed(mine)
         planned = [c for c in ctx.journal.crossings(state=TieState.PLANNED) if c.station in mine]
         planned = [c for c in planned if self._reachable_or_handed_on(c)]
         if not planned:
@@ -85,6 +100,62 @@ class Tour:
         ctx.recorder.skipped(crossing.id, reason)
         ctx.warn(f"crossing {crossing.id} not tied: {reason}")
         return False
+
+    # -- ties started and never answered -------------------------------------------------------------
+    def _settle_unconfirmed(self, stations: set[int]) -> None:
+        """A tie the gun took but never answered (the process was killed, the gun went silent) is looked
+        at before anything else is tied from here: the camera over it, the wire told from the picture; when
+        the picture can't tell, a person is asked (with nobody at the cell, the job stops rather than guess).
+        Wire found: tied; none: planned again."""
+        ctx = self.ctx
+        for crossing in ctx.journal.crossings(state=TieState.STARTED):
+            if crossing.station not in stations:
+                continue
+            seen, how = self._look_at(crossing), "a look at it"
+            if seen is None:
+                seen, how = ctx.inspector.has_wire(crossing.position_mm), "the operator"
+            note = f"unconfirmed tie: {how} found {'wire' if seen else 'none'}"
+            ctx.journal.resolve_unconfirmed(crossing.id, tied=seen, note=note)
+            ctx.warn(f"crossing {crossing.id}: {note}")
+
+    def _look_at(self, crossing: JournalCrossing) -> bool | None:
+        """Whether the picture from right above the crossing shows its wire: True, False, or None when it
+        can't tell (the crossing not found, the wire neither clearly there nor clearly absent, no way to
+        look from there)."""
+        ctx = self.ctx
+        point = ctx.to_base([crossing.position_mm])[0]
+        capture = self._frame_over(point, crossing.station, f"look at crossing {crossing.id}")
+        if capture is None:
+            return None
+        detection = ctx.detect(capture)
+        seen = self.frames.seen(detection, capture)
+        if not len(seen):
+            return None
+        gaps = np.linalg.norm(seen.points_base_mm - point, axis=1)
+        nearest = int(np.argmin(gaps))
+        if gaps[nearest] > LOOK_MATCH_MM:
+            return None
+        confidence = detection.crossings[nearest].tied_confidence
+        if confidence >= ctx.settings.acceptance.already_tied_confidence:
+            return True
+        return False if confidence <= SURELY_UNTIED else None
+
+    def _frame_over(self, point: NDArray[np.float64], station: int, label: str) -> Capture | None:
+        """A frame from ``INSPECT_HEIGHT_MM`` right above ``point`` (base frame), or None when the camera
+        can't get there (the envelope, the arm's reach) or the frame was refused."""
+        ctx = self.ctx
+        with ctx.device():
+            yaw = yaw_of(ctx.arm.tcp_pose())
+        T_base_camera = tool_down_pose(point + [0.0, 0.0, INSPECT_HEIGHT_MM], yaw)
+        T_base_flange = T_base_camera @ inverse(ctx.calibration.T_flange_camera)
+        corners = point[None, :2] + np.array([[-60.0, -60.0], [60.0, -60.0], [60.0, 60.0], [-60.0, 60.0]])
+        look = Station(station, T_base_camera, T_base_flange, point[:2], yaw, (60.0, 60.0), 0.0, corners)
+        try:
+            ctx.arm.check_pose(T_base_flange @ ctx.calibration.T_flange_gun, label)
+            return self.frames.take(look)
+        except (EnvelopeViolation, PathUnreachableError) as exc:
+            ctx.warn(f"{label}: the camera can't look from above ({exc})")
+            return None
 
     # -- move ------------------------------------------------------------------------------------------
     def move(self) -> Step:
@@ -196,7 +267,9 @@ class Tour:
         ctx.journal.finish_tie(crossing.id, ok=result.ok,
                                note="; ".join(n for n in (result.fault_code or "", contact_note) if n))
         ctx.stats.ties_fired += 1
-        if not result.ok:
+        if result.ok:
+            self._tied_this_tour.append(crossing.id)
+        else:
             self._retry_or_report(crossing.id, result.fault_code or "the gun reported a failed tie")
         # A failed tie put no wire down: the port's last tie would be the one before.
         landed = ctx.evaluation.last_tie() if ctx.evaluation is not None and result.ok else None
@@ -210,25 +283,88 @@ class Tour:
             return Event.TIED, f"{len(ctx.queue)} left from placement {ctx.here.index}"
         return Event.TOUR_DONE, f"placement {ctx.here.index}"
 
-    def _retry_or_report(self, crossing_id: int, why: str) -> None:
-        """A failed tie goes back to the end of the queue while attempts remain."""
+    def _retry_or_report(self, crossing_id: int, why: str) -> bool:
+        """A failed tie goes back to the end of the queue while attempts remain (True); else it stays
+        failed and is reported (False)."""
         ctx = self.ctx
         failed = next(c for c in ctx.journal.crossings(state=TieState.FAILED) if c.id == crossing_id)
         if failed.attempts >= MAX_TIE_ATTEMPTS:
             ctx.progress.warn(f"crossing {crossing_id} failed {failed.attempts} times ({why}); reported, not retried")
-            return
+            return False
         ctx.journal.retry(crossing_id, note=f"retried after: {why}")
         ctx.queue.append(next(c for c in ctx.journal.crossings(state=TieState.PLANNED) if c.id == crossing_id))
+        return True
 
     # -- finish ----------------------------------------------------------------------------------------
     def finish(self) -> Step:
-        """Retract off the last tie; the placement is done; then whatever follows."""
+        """Retract off the last tie; look back at the tour's ties (those without wire are tied again, once);
+        the placement is done; then whatever follows."""
         ctx = self.ctx
         if ctx.at_tie is not None:
             ctx.move_arm(ctx.planner.retract(ctx.at_tie))
             ctx.at_tie = None
+        if ctx.settings.verify_ties and self._tied_this_tour and self._look_back():
+            return Event.RETIE, f"placement {ctx.here.index}: ties without wire, tying them again"
+        self._tied_this_tour = []
         for station in ctx.here.stations:
             ctx.journal.mark_station(station.index, "done")
         ctx.journal.set_placement(ctx.here.index, "done")
         ctx.progress.placement_done()
         return self.go_on()
+
+    def _look_back(self) -> bool:
+        """Look at the tour's ties from close above, as many at a frame as it holds well inside; each one
+        whose wire the frame plainly lacks gets a look of its own, and if that confirms it, goes back to be
+        tied (while attempts remain; else it is reported failed). True when some are to be tied again."""
+        ctx = self.ctx
+        ids = set(self._tied_this_tour)
+        self._tied_this_tour = []
+        tied = [c for c in ctx.journal.crossings(state=TieState.TIED) if c.id in ids]
+        suspects = self._plainly_without_wire(tied)
+        again = False
+        for crossing in suspects:
+            if self._look_at(crossing) is not False:
+                continue  # a close look finds the wire, or can't tell: the tie stands
+            ctx.journal.doubt(crossing.id, note="a look back found no wire on it (a misfire?)")
+            again |= self._retry_or_report(crossing.id, "a look back found no wire on it")
+        return again
+
+    def _plainly_without_wire(self, tied: list[JournalCrossing]) -> list[JournalCrossing]:
+        """Of ``tied``, those that frames from close above plainly show without wire."""
+        ctx = self.ctx
+        if not tied:
+            return []
+        points = ctx.to_base([c.position_mm for c in tied])
+        lo, hi = points[:, :2].min(axis=0) - 60.0, points[:, :2].max(axis=0) + 60.0
+        region = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
+        intr = ctx.calibration.intrinsics
+        fov = FieldOfView.from_intrinsics(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
+        with ctx.device():
+            start = ctx.arm.tcp_pose()[:2, 3]
+        looks = plan_stations(region, fov, INSPECT_HEIGHT_MM, float(np.median(points[:, 2])),
+                              ctx.calibration.T_flange_camera, crossing_margin_mm=40.0, start_xy_mm=start)
+        missing: list[JournalCrossing] = []
+        unseen = set(range(len(tied)))
+        for look in looks:
+            mine = [i for i in sorted(unseen) if look.well_inside(points[i][None, :])[0]]
+            if not mine:
+                continue
+            try:
+                ctx.arm.check_pose(look.T_base_flange @ ctx.calibration.T_flange_gun, "look back")
+                capture = self.frames.take(replace(look, index=tied[mine[0]].station))
+            except (EnvelopeViolation, PathUnreachableError) as exc:
+                ctx.warn(f"placement {ctx.here.index}: a look back can't be taken from above ({exc})")
+                continue
+            if capture is None:
+                continue
+            detection = ctx.detect(capture)
+            seen = self.frames.seen(detection, capture)
+            unseen -= set(mine)
+            for i in mine:
+                if not len(seen):
+                    break
+                gaps = np.linalg.norm(seen.points_base_mm - points[i], axis=1)
+                nearest = int(np.argmin(gaps))
+                if gaps[nearest] <= LOOK_MATCH_MM and detection.crossings[nearest].tied_confidence <= SURELY_UNTIED:
+                    missing.append(tied[i])
+        return missing

@@ -54,6 +54,7 @@ class Event(str, Enum):
     TIED = "tied"                        # a tie finished and more remain from this placement
     SKIPPED = "skipped"                  # a crossing can't be reached safely; on to the next one
     TOUR_DONE = "tour_done"              # the last crossing of the placement's tour is tied
+    RETIE = "retie"                      # a look back found ties without wire: tie them again
     MAT_DONE = "mat_done"
     PAUSE = "pause"
     FAULT = "fault"
@@ -74,6 +75,7 @@ TRANSITIONS: dict[tuple[State, Event], State] = {
     **{(State.PAUSED, e): s for e, s in GO_ON.items()},
     (State.NEXT_GRID, Event.PLACE_BASE): State.MOVE_BASE,  # a finished placement's next one is never there yet
     (State.NEXT_GRID, Event.MAT_DONE): State.DONE,
+    (State.NEXT_GRID, Event.RETIE): State.ORDER,
     (State.MOVE_BASE, Event.BASE_PLACED): State.LOCALIZE,
     (State.LOCALIZE, Event.START): State.CAPTURE,
     (State.LOCALIZE, Event.RESUME_STATION): State.ORDER,

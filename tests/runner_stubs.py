@@ -219,6 +219,8 @@ class StubGun:
         self.results: list[TieResult] = []
         self.switched_off = 0
         self.during_tie: Callable[[], None] | None = None
+        self.misfires: set[int] = set()  # the n-th ties (1-based) that report ok but put no wire down
+        self.ties = 0
 
     def __enter__(self) -> Self:
         return self
@@ -228,6 +230,9 @@ class StubGun:
 
     def tie(self) -> TieResult:
         self.faults.check("gun.tie")
+        self.ties += 1
+        if self.ties in self.misfires:
+            return TieResult(ok=True, duration_s=0.8)
         self.fired_at.append((self.site.T_mat_base @ self.arm.T_base_flange @ T_FLANGE_GUN)[:3, 3].copy())
         if self.during_tie is not None:
             self.during_tie()
@@ -370,7 +375,9 @@ class RunnerRig:
     faults: Faults = field(default_factory=Faults)
     operator: ScriptedOperator = field(default_factory=ScriptedOperator)
     inspector: StubInspector = field(default_factory=StubInspector)
-    settings: RunnerSettings = field(default_factory=RunnerSettings)
+    settings: RunnerSettings = field(default_factory=lambda: RunnerSettings(verify_ties=False))
+    """The runner's policy; the look back at each tour's ties is off unless a test turns it on (it takes
+    frames of its own)."""
     envelope_box: tuple[tuple[float, float, float], tuple[float, float, float]] = (
         (-1000.0, -1000.0, -50.0), (2000.0, 1000.0, 1200.0))
     height_map: HeightMap | None = None

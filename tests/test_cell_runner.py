@@ -306,10 +306,11 @@ def test_a_job_stopped_in_its_tour_resumes_by_planning_what_is_left(tmp_path: Pa
     rig = _rig(tmp_path)
     rig.faults.raise_at("gun.tie", 4, GunJamError("gun", "jammed", code="JAM"))
     assert _run(rig) is State.ABORTED
-    rig.inspector.wire_at = []  # the jammed tie put no wire down
-    assert _run(rig) is State.DONE
+    assert _run(rig) is State.DONE  # the jammed tie put no wire down: a look at it says so
     assert any(t.startswith("idle --resume_station--> order") for t in rig.recorder.transitions)
-    assert rig.camera.frames == 2 and _states(rig)["tied"] == len(CROSSINGS)
+    assert rig.camera.frames == 3 and _states(rig)["tied"] == len(CROSSINGS)  # two stations and one look
+    assert rig.inspector.asked == 0
+    assert sum("unconfirmed tie: a look at it found none" in c.note for c in rig.journal.crossings()) == 1
 
 def test_a_resumed_job_settles_unconfirmed_ties_then_replans_the_captured_station(tmp_path: Path) -> None:
     rig = _rig(tmp_path)
@@ -317,13 +318,27 @@ def test_a_resumed_job_settles_unconfirmed_ties_then_replans_the_captured_statio
     found = [FoundCrossing(p, 0.0, 0.9) for p in CROSSINGS if p[0] <= 350.0]
     ids = rig.journal.record_station_detections(0, found)
     rig.journal.begin_tie(ids[0])
-    rig.inspector.wire_at = [found[0].position_mm]  # the killed run's tie did land
+    first = found[0].position_mm
+    rig.detector.tied[(float(first[0]), float(first[1]))] = 0.95  # the killed run's tie did land: its wire shows
     assert _run(rig) is State.DONE
-    assert rig.inspector.asked == 1
-    assert rig.journal.crossings()[0].note == "unconfirmed tie: inspection found wire"
-    assert rig.camera.frames == 1  # station 0 was not captured again
+    assert rig.inspector.asked == 0  # the camera settled it
+    assert rig.journal.crossings()[0].note == "unconfirmed tie: a look at it found wire"
+    assert rig.camera.frames == 2  # station 1, and the look at the unconfirmed tie; station 0 not again
     assert len(rig.gun.fired_at) == len(CROSSINGS) - 1
     assert "localize --start--> capture (placement 0, station 1)" in rig.recorder.transitions
+
+
+def test_an_unconfirmed_tie_the_camera_cannot_judge_is_left_to_the_operator(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.journal.plan_stations(2)
+    found = [FoundCrossing(p, 0.0, 0.9) for p in CROSSINGS if p[0] <= 350.0]
+    ids = rig.journal.record_station_detections(0, found)
+    rig.journal.begin_tie(ids[0])
+    rig.detector.tied[(float(found[0].position_mm[0]), float(found[0].position_mm[1]))] = 0.4  # can't tell
+    rig.inspector.wire_at = [found[0].position_mm]  # the operator sees the wire
+    assert _run(rig) is State.DONE
+    assert rig.inspector.asked == 1 and rig.journal.crossings()[0].note == "unconfirmed tie: the operator found wire"
+    assert len(rig.gun.fired_at) == len(CROSSINGS) - 1
 
 
 def test_an_unconfirmed_tie_without_wire_is_tied_again(tmp_path: Path) -> None:
@@ -581,6 +596,32 @@ def test_a_resume_offers_a_failed_tie_again_and_reopens_its_placement(tmp_path: 
     assert _run(rig) is State.DONE
     again = next(c for c in rig.journal.crossings() if c.id == cid)
     assert again.state is TieState.TIED and again.attempts == 2 and "offered again on resume" in again.note
+
+
+def test_a_misfire_the_gun_did_not_report_is_found_by_the_look_back_and_tied_again(tmp_path: Path) -> None:
+    rig = _rig(tmp_path, settings=RunnerSettings(verify_ties=True))
+    rig.gun.misfires = {5}  # the gun says ok, but no wire went round the bars
+    assert _run(rig) is State.DONE
+    _assert_every_crossing_tied_once(rig)
+    (retied,) = [c for c in rig.journal.crossings() if c.attempts == 2]
+    assert retied.state is TieState.TIED and "a look back found no wire on it" in retied.note
+    assert "next_grid --retie--> order" in " ".join(rig.recorder.transitions)
+
+
+def test_a_tie_the_look_back_finds_without_wire_twice_is_reported_failed(tmp_path: Path) -> None:
+    rig = _rig(tmp_path, crossings=grid([0.0, 150.0], [0.0]), settings=RunnerSettings(verify_ties=True))
+    rig.gun.misfires = {1, 3}  # the first crossing, and its second tie
+    assert _run(rig) is State.DONE
+    (failed,) = rig.journal.crossings(state=TieState.FAILED)
+    assert failed.attempts == 2 and "a look back found no wire on it" in failed.note
+    assert len(rig.journal.crossings(state=TieState.TIED)) == 1
+
+
+def test_the_look_back_leaves_good_ties_alone(tmp_path: Path) -> None:
+    rig = _rig(tmp_path, settings=RunnerSettings(verify_ties=True))
+    assert _run(rig) is State.DONE
+    _assert_every_crossing_tied_once(rig)
+    assert rig.camera.frames > 2 and all(c.attempts == 1 for c in rig.journal.crossings())
 
 
 # -- touch-off ---------------------------------------------------------------------------------------------
