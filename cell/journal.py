@@ -36,6 +36,11 @@ from cell.journal_chain import GENESIS, Head, JournalDamaged, JournalError, even
 
 SCHEMA_VERSION = 3
 JOURNAL_FILE = "journal.sqlite"
+FIRES_BEFORE = "gun_fires_before_last_tie"
+"""Meta key: the crossing last started and the gun's fire count just before it."""
+LOOK_BEFORE_TYING = "look_before_tying"
+"""Meta key: the job lost its record of what it tied (its journal was set aside), so each crossing gets a
+close look before it is tied."""
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -308,10 +313,17 @@ class Journal:
         rows = self._db.execute("SELECT x_mm, y_mm, z_mm FROM crossings ORDER BY id").fetchall()
         return np.array(rows, dtype=float).reshape(-1, 3)
 
-    def begin_tie(self, crossing_id: int) -> None:
-        """Commit ``started`` durably (with every change before it) before the gun fires. Raises JournalError
-        unless the tie was planned."""
-        self._move(crossing_id, TieState.PLANNED, TieState.STARTED, "", durable=True)
+    def begin_tie(self, crossing_id: int, gun_fires: int | None = None) -> None:
+        """Commit ``started`` durably (with every change before it, and the gun's fire count just before
+        it, when the gun counts) before the gun fires. Raises JournalError unless the tie was planned."""
+        with self._transaction(durable=True):
+            self._set_meta(FIRES_BEFORE, {"crossing": crossing_id, "fires": gun_fires})
+            self._move_now(crossing_id, TieState.PLANNED, TieState.STARTED, "")
+
+    def fires_before(self, crossing_id: int) -> int | None:
+        """The gun's fire count just before it was triggered at this crossing (None: not known)."""
+        last = self.get_meta(FIRES_BEFORE) or {}
+        return last.get("fires") if last.get("crossing") == crossing_id else None
 
     def skip(self, crossing_id: int, note: str) -> None:
         """A planned crossing that must not be tied (outside the envelope, obstructed): say why."""
@@ -319,6 +331,11 @@ class Journal:
 
     def finish_tie(self, crossing_id: int, ok: bool, note: str = "") -> None:
         self._move(crossing_id, TieState.STARTED, TieState.TIED if ok else TieState.FAILED, note)
+
+    def found_tied(self, crossing_id: int, note: str) -> None:
+        """A planned crossing a close look finds tied already (by an earlier job, or by this one before its
+        journal was set aside): planned → tied, not tied again."""
+        self._move(crossing_id, TieState.PLANNED, TieState.TIED, note)
 
     def doubt(self, crossing_id: int, note: str) -> None:
         """A tie recorded done whose wire a look back can't find (a misfire the gun did not report): tied →
@@ -350,18 +367,21 @@ class Journal:
 
     def _move(self, crossing_id: int, expected: TieState, new: TieState, note: str, durable: bool = False) -> None:
         with self._transaction(durable):
-            cur = self._db.execute(
-                # Notes accumulate, so a crossing's history (e.g. "inspection found none", then tied) stays readable.
-                "UPDATE crossings SET state = ?, note = CASE WHEN ? = '' THEN note WHEN note = '' THEN ? "
-                "ELSE note || '; ' || ? END, attempts = attempts + ?, updated_at = ? WHERE id = ? AND state = ?",
-                (new.value, note, note, note, int(new is TieState.STARTED), time.time(), crossing_id, expected.value))
-            if cur.rowcount != 1:
-                row = self._db.execute("SELECT state FROM crossings WHERE id = ?", (crossing_id,)).fetchone()
-                found = row[0] if row else "no such crossing"
-                raise JournalError(f"crossing {crossing_id}: expected state '{expected.value}' to become "
-                                   f"'{new.value}', found '{found}'")
-            note_now = self._db.execute("SELECT note FROM crossings WHERE id = ?", (crossing_id,)).fetchone()[0]
-            self._event("move", {"id": crossing_id, "from": expected.value, "to": new.value, "note": note_now})
+            self._move_now(crossing_id, expected, new, note)
+
+    def _move_now(self, crossing_id: int, expected: TieState, new: TieState, note: str) -> None:
+        cur = self._db.execute(
+            # Notes accumulate, so a crossing's history (e.g. "inspection found none", then tied) stays readable.
+            "UPDATE crossings SET state = ?, note = CASE WHEN ? = '' THEN note WHEN note = '' THEN ? "
+            "ELSE note || '; ' || ? END, attempts = attempts + ?, updated_at = ? WHERE id = ? AND state = ?",
+            (new.value, note, note, note, int(new is TieState.STARTED), time.time(), crossing_id, expected.value))
+        if cur.rowcount != 1:
+            row = self._db.execute("SELECT state FROM crossings WHERE id = ?", (crossing_id,)).fetchone()
+            found = row[0] if row else "no such crossing"
+            raise JournalError(f"crossing {crossing_id}: expected state '{expected.value}' to become "
+                               f"'{new.value}', found '{found}'")
+        note_now = self._db.execute("SELECT note FROM crossings WHERE id = ?", (crossing_id,)).fetchone()[0]
+        self._event("move", {"id": crossing_id, "from": expected.value, "to": new.value, "note": note_now})
 
     def _event(self, kind: str, payload: dict[str, Any]) -> None:
         """Append one event to the chain (inside the caller's transaction)."""

@@ -14,9 +14,9 @@ from typing import Any
 
 from calibration.atomic_file import write_json_atomically
 from cell.config import CellConfig
-from cell.journal import JOURNAL_FILE, Journal, TieState
+from cell.journal import JOURNAL_FILE, LOOK_BEFORE_TYING, Journal, TieState
 from cell.journal_chain import HEAD_FILE
-from cell.runner import MAX_TIE_ATTEMPTS
+from cell.run_context import MAX_TIE_ATTEMPTS
 
 RUN_FILE = "run.json"
 """The run folder's identity: the job id and the configuration the job started with."""
@@ -91,7 +91,8 @@ def set_journal_aside(run_dir: Path) -> Path:
     for path in run_dir.iterdir():
         if path.name.startswith(JOURNAL_FILE) or path.name == HEAD_FILE:
             os.replace(path, kept / path.name)
-    Journal(run_dir, create=True, job_id=job_id).close()
+    with Journal(run_dir, create=True, job_id=job_id) as fresh:
+        fresh.set_meta(LOOK_BEFORE_TYING, True)
     return kept
 
 

@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cell.interlock import InterlockError, check_ready_to_tie
-from cell.journal import JournalCrossing, TieState
+from cell.journal import LOOK_BEFORE_TYING, JournalCrossing, TieState
 from cell.run_context import MAX_TIE_ATTEMPTS, ContactDriftError, PathUnreachableError, RunContext
 from cell.runner_frames import Frames
 from cell.runner_ports import TieRecord
@@ -62,6 +62,8 @@ class Tour:
         self._settle_unconfirmed(mine)
         planned = [c for c in ctx.journal.crossings(state=TieState.PLANNED) if c.station in mine]
         planned = [c for c in planned if self._reachable_or_handed_on(c)]
+        if ctx.journal.get_meta(LOOK_BEFORE_TYING):
+            planned = [c for c in planned if not self._found_tied_already(c)]
         if not planned:
             ctx.queue = []
             return Event.NOTHING_TO_TIE, f"placement {ctx.here.index}: nothing left to tie"
@@ -103,9 +105,10 @@ class Tour:
 
     # -- ties started and never answered -------------------------------------------------------------
     def _settle_unconfirmed(self, stations: set[int]) -> None:
-        """A tie the gun took but never answered (the process was killed, the gun went silent) is looked
-        at before anything else is tied from here: the camera over it, the wire told from the picture; when
-        the picture can't tell, a person is asked (with nobody at the cell, the job stops rather than guess).
+        """A tie the gun took but never answered (the process was killed, the gun went silent) is settled
+        before anything else is tied from here: the camera looks at it from above, and where the picture
+        can't tell, the gun's own fire count says whether it fired (at the tie pose: the interlock passed);
+        where neither can, a person is asked (with nobody at the cell, the job stops rather than guess).
         Wire found: tied; none: planned again."""
         ctx = self.ctx
         for crossing in ctx.journal.crossings(state=TieState.STARTED):
@@ -113,10 +116,32 @@ class Tour:
                 continue
             seen, how = self._look_at(crossing), "a look at it"
             if seen is None:
+                seen, how = self._gun_fired_at(crossing), "the gun's fire count"
+            if seen is None:
                 seen, how = ctx.inspector.has_wire(crossing.position_mm), "the operator"
             note = f"unconfirmed tie: {how} found {'wire' if seen else 'none'}"
             ctx.journal.resolve_unconfirmed(crossing.id, tied=seen, note=note)
             ctx.warn(f"crossing {crossing.id}: {note}")
+
+    def _found_tied_already(self, crossing: JournalCrossing) -> bool:
+        """In a job that lost its record of what it tied: whether a close look finds this crossing tied (it
+        is then recorded so, not tied again). A crossing vision is unsure of is left to the operator."""
+        seen = self._look_at(crossing)
+        if seen is None and not crossing.note.startswith("a close look"):
+            seen = self.ctx.inspector.has_wire(crossing.position_mm)
+        if seen:
+            self.ctx.journal.found_tied(crossing.id, note="already tied: a close look found its wire")
+        return bool(seen)
+
+    def _gun_fired_at(self, crossing: JournalCrossing) -> bool | None:
+        """Whether the gun fired since the count noted before this tie (None: the gun can't count, or its
+        count can't be compared, e.g. it went backwards)."""
+        before = self.ctx.journal.fires_before(crossing.id)
+        with self.ctx.device():
+            now = self.ctx.gun.health().fires
+        if before is None or now is None or now < before:
+            return None
+        return now > before
 
     def _look_at(self, crossing: JournalCrossing) -> bool | None:
         """Whether the picture from right above the crossing shows its wire: True, False, or None when it
@@ -243,9 +268,10 @@ class Tour:
         crossing = ctx.queue.pop(0)
         assert ctx.at_tie is not None
         with ctx.device():  # the interlock is the last thing before the fire, not only after the move
+            fires = ctx.gun.health().fires
             check_ready_to_tie(ctx.arm, ctx.at_tie, ctx.settings.at_pose_tolerance_mm)
             before = ctx.arm.tcp_pose()
-        ctx.journal.begin_tie(crossing.id)
+        ctx.journal.begin_tie(crossing.id, gun_fires=fires)
         ctx.recorder.gun_fired(crossing.id)
         try:
             with ctx.device():

@@ -217,7 +217,7 @@ class McuGun:
                 status = self._ready_status(None)
             except (DeviceTimeoutError, DeviceProtocolError, DeviceNotConnectedError) as exc:
                 return GunHealth(ready=False, detail=f"{type(exc).__name__}: {exc.message}")
-            return GunHealth(ready=status.state == READY, detail=f"PONG {status.state}")
+            return GunHealth(ready=status.state == READY, detail=f"PONG {status.state}", fires=status.fires)
 
     @property
     def next_seq(self) -> int:

@@ -165,10 +165,14 @@ class TieResult:
 
 @dataclass(frozen=True)
 class GunHealth:
-    """Whether the gun is ready to tie, with a short human-readable detail."""
+    """Whether the gun is ready to tie, with a short human-readable detail; and ``fires``, the gun's own
+    count of the times it has fired, kept through resets and power cuts (an MCU's counter in non-volatile
+    memory), or None when the gun can't count (a relay). Read before a tie and again after a crash, it
+    tells whether that tie fired."""
 
     ready: bool
     detail: str = ""
+    fires: int | None = None
 
 
 @runtime_checkable

@@ -105,10 +105,6 @@ class SimCell:
         """Height of the top of the top mat (the tie points) in the base frame."""
         return float(apply(self.rig.T_base_mat, np.array([0.0, 0.0, self.world.mat.tie_height_mm]))[2])
 
-    def has_wire(self, position_mm: NDArray[np.float64]) -> bool:
-        """What an inspection of the mat at this point would find."""
-        return self.world.has_wire_near(position_mm)
-
     def move_base(self, T_site_base: NDArray[np.float64]) -> None:
         """The arm's base now truly stands at ``T_site_base`` (4x4, mm): the camera, the gun and the arm's
         touch all meet the mat where it now lies relative to the base."""

@@ -48,7 +48,7 @@ class SimGun:
 
     def health(self) -> GunHealth:
         self._require_connected()
-        return GunHealth(ready=not self._jam_next, detail="sim gun")
+        return GunHealth(ready=not self._jam_next, detail="sim gun", fires=len(self._world.ties))
 
     def tie(self) -> TieResult:
         self._require_connected()

@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Self
+from typing import Self
 
 import numpy as np
 from numpy.typing import NDArray
@@ -26,7 +26,7 @@ from cell.journal import Journal
 from cell.run_context import RunContext
 from cell.runner import JobRunner, RunnerSettings
 from cell.runner_ports import NullProgress, NullRecorder
-from drivers.ports import ArmStatus, Contact, TieResult, Tool
+from drivers.ports import ArmStatus, Contact, GunHealth, TieResult, Tool
 from motion.envelope import SafetyEnvelope
 from motion.height_map import HeightMap
 from motion.poses import tool_down_pose
@@ -241,8 +241,8 @@ class StubGun:
     def emergency_off(self) -> None:
         self.switched_off += 1
 
-    def health(self) -> Any:
-        return None
+    def health(self) -> GunHealth:
+        return GunHealth(ready=True, detail="stub gun", fires=self.ties)
 
 
 class StubClock:

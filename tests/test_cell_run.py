@@ -226,7 +226,8 @@ def test_a_tie_fired_but_never_confirmed_is_resolved_not_repeated(tmp_path: Path
 
     result = _cli("run", "--resume", str(run_dir), "--summary-json", str(tmp_path / "summary.json"))
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "inspection found wire" in result.stderr
+    # The camera over it, or where the picture can't tell, the gun's own fire count, finds the wire.
+    assert re.search(r"unconfirmed tie: (a look at it|the gun's fire count) found wire", result.stderr)
     _assert_whole_mat_tied_once(_summary(tmp_path / "summary.json"))
 
 
@@ -273,3 +274,12 @@ def test_a_resume_refuses_a_journal_it_cannot_trust_and_offers_a_survey(default_
     assert result.returncode == 2
     assert "can't be trusted" in result.stderr and f"rebar-cell run --resume {copy} --survey" in result.stderr
     assert not list(copy.glob("run.part*.rrd"))  # nothing was started
+
+    surveyed = _cli("run", "--resume", str(copy), "--survey", "--summary-json", str(tmp_path / "summary.json"))
+    summary = _summary(tmp_path / "summary.json")
+    assert summary["double_ties"] == 0 and summary["ties_lost"] == 0, surveyed.stderr  # nothing tied twice
+    assert list(copy.glob("untrusted-*/journal.sqlite"))  # the old journal is kept, not deleted
+    import sqlite3 as db
+
+    notes = [n for (n,) in db.connect(copy / "journal.sqlite").execute("SELECT note FROM crossings")]
+    assert sum("a close look found its wire" in n for n in notes) >= 30

@@ -328,6 +328,24 @@ def test_a_resumed_job_settles_unconfirmed_ties_then_replans_the_captured_statio
     assert "localize --start--> capture (placement 0, station 1)" in rig.recorder.transitions
 
 
+@pytest.mark.parametrize(("fired", "state"), [(True, TieState.TIED), (False, TieState.TIED)])
+def test_an_unconfirmed_tie_the_camera_cannot_judge_is_settled_by_the_guns_fire_count(
+        tmp_path: Path, fired: bool, state: TieState) -> None:
+    rig = _rig(tmp_path)
+    rig.journal.plan_stations(2)
+    found = [FoundCrossing(p, 0.0, 0.9) for p in CROSSINGS if p[0] <= 350.0]
+    ids = rig.journal.record_station_detections(0, found)
+    rig.journal.begin_tie(ids[0], gun_fires=7)
+    rig.gun.ties = 8 if fired else 7  # the gun's own count: it fired at that tie, or never did
+    first = found[0].position_mm
+    rig.detector.tied[(float(first[0]), float(first[1]))] = 0.4  # the picture can't tell
+    assert _run(rig) is State.DONE
+    settled = rig.journal.crossings()[0]
+    assert rig.inspector.asked == 0 and settled.state is state
+    assert settled.note.startswith(f"unconfirmed tie: the gun's fire count found {'wire' if fired else 'none'}")
+    assert len(rig.gun.fired_at) == len(CROSSINGS) - (1 if fired else 0)  # tied again only if it never fired
+
+
 def test_an_unconfirmed_tie_the_camera_cannot_judge_is_left_to_the_operator(tmp_path: Path) -> None:
     rig = _rig(tmp_path)
     rig.journal.plan_stations(2)

@@ -201,12 +201,14 @@ def test_a_hop_lifts_off_the_bar_passes_over_what_stands_between_and_comes_down(
     target = np.array([145.0, 0.0, -332.0])
     low = plan_hop(start, target, 0.0, highest_between_mm=-332.0, end_above_mm=5.0)  # only the bars between
     assert [w.purpose for w in low] == ["retract", "travel", "approach"]
-    assert low[0].T_base_tcp[2, 3] == pytest.approx(-332.0 + 25.0)  # 25 mm over the bars' tops
+    assert low[0].T_base_tcp[2, 3] == pytest.approx(-332.0 + 15.0)  # the jaws' lift is above 10 mm over the bars
+    raised = plan_hop(start, target, 0.0, highest_between_mm=-326.0, end_above_mm=5.0)  # a 6 mm wire coil
+    assert raised[0].T_base_tcp[2, 3] == pytest.approx(-326.0 + 10.0)  # 10 mm over it
     dip = plan_hop(start, target, 0.0, highest_between_mm=-360.0, end_above_mm=5.0)  # the ties stand highest
     assert dip[0].T_base_tcp[2, 3] == pytest.approx(-332.0 + 15.0)  # the jaws' lift decides
     assert np.allclose(low[-1].position_mm, target + [0.0, 0.0, 5.0])
     boxed = plan_hop(start, target, 0.0, highest_between_mm=-262.0, end_above_mm=5.0)  # a box 70 mm up
-    assert boxed[1].T_base_tcp[2, 3] == pytest.approx(-262.0 + 25.0)
+    assert boxed[1].T_base_tcp[2, 3] == pytest.approx(-262.0 + 10.0)
     for path in (low, dip, boxed):  # every blend fits inside half of each segment it joins
         points = [start[:3, 3], *(w.position_mm for w in path)]
         for k, w in enumerate(path[:-1]):
