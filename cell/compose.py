@@ -228,10 +228,11 @@ def sim_wizard_calibration(config: CellConfig) -> CellCalibration:
     from cell.calibrate_command import calibrate_sim_world
 
     assert isinstance(config.sim, SimWorldSettings)
-    # The cell's hardware (its systematic errors) and the site's size (where the job's stations are) make a
-    # calibration; which mat lies there, its clutter or the faults a job meets do not.
+    # The cell's hardware (its systematic errors) makes a calibration; which mat lies there, its size, its
+    # clutter or the faults a job meets do not. The wizard validates on the standard mat in front of the
+    # arm, as an integrator would before the first job (a mat larger than the arm reaches can't be).
     cell = SimWorldSettings(errors=config.sim.errors, error_seed=config.sim.error_seed,
-                            mat_size_mm=config.sim.mat_size_mm, artefacts=config.sim.artefacts)
+                            artefacts=config.sim.artefacts)
     path = _cache_dir() / "sim-calibrations" / f"{_fingerprint(cell.model_dump(mode='json'))}.json"
     if path.exists():
         try:
