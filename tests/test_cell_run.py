@@ -84,7 +84,9 @@ def test_run_folder_holds_journal_captures_and_recording(default_run: Path) -> N
     assert (default_run / "journal.sqlite").is_file()
     assert (default_run / "run.json").is_file() and (default_run / "journal.head").is_file()
     captures = sorted((default_run / "captures").iterdir())
-    assert len(captures) == _summary(default_run / "summary.json")["stations"]
+    # One frame per station at least (the survey's), more where the tour looked at a crossing again.
+    stations = {c.name.rsplit("_", 1)[0] for c in captures}
+    assert len(stations) == _summary(default_run / "summary.json")["stations"]
     assert all((c / "truth.json").is_file() and (c / "pose.json").is_file() for c in captures)
 
 
