@@ -5,8 +5,9 @@ registration, arm kinematics, tool offsets, board print; ``mocks.sim_errors``) i
 exactly as ``rebar-cell calibrate --sim`` does, then the default job with the file it saved, and prints
 what the calibration left (depth offset and scale, hand-eye, gun TCP, against the world's truth) and the
 job's tie error (mean / p95 / max, every tie fired scored) with its ties off their crossing. Then, on the
-first ``--ablate`` worlds, the same job without one part of the chain each: no depth correction, the gun
-TCP from its drawing instead of measured, no touch-off.
+first ``--ablate`` worlds, the same job without one part of the chain each: no depth correction (the
+touch-off then finds the bars off their predicted height and stops the job: the reason is printed), the
+gun TCP from its drawing instead of measured, no touch-off, and neither depth correction nor touch-off.
 
 Targets over 20 worlds: every tie on its crossing and within 2.0 mm, p95 <= 1.0 mm, depth left <= 0.5 mm
 and <= 0.1 %, gun TCP <= 0.5 mm.
@@ -34,6 +35,7 @@ from cell.job import start_job
 from cell.summary import JobSummary
 from cell.wizard_ui import ConsoleUI
 from mocks.cell_plugin import SimWorldSettings
+from mocks.sim_cell import WORLD_STATE_FILE
 
 
 @dataclass(frozen=True)
@@ -44,16 +46,20 @@ class JobFigures:
     p95_mm: float
     max_mm: float
     state: str
+    fault: str | None = None
+    errors_mm: tuple[float, ...] = ()
+    """Every tie's error, from the sim world's record (the bench may read the truth; the product never)."""
 
     @classmethod
-    def of(cls, s: JobSummary) -> JobFigures:
+    def of(cls, s: JobSummary, fault: str | None = None, errors_mm: tuple[float, ...] = ()) -> JobFigures:
         nan = float("nan")
         return cls(s.ties_done, s.ties_off_crossing or 0, s.tie_error_mm_mean or nan, s.tie_error_mm_p95 or nan,
-                   s.tie_error_mm_max or nan, s.state)
+                   s.tie_error_mm_max or nan, s.state, fault, errors_mm)
 
     def text(self) -> str:
+        why = f": {self.fault}" if self.fault else ""
         return (f"{self.ties:3d} tied, {self.off_crossing} off, {self.mean_mm:5.2f} / {self.p95_mm:5.2f} / "
-                f"{self.max_mm:5.2f} mm ({self.state})")
+                f"{self.max_mm:5.2f} mm ({self.state}{why})")
 
 
 def world_config(seed: int, calibration: Path | None = None, touch_off: bool = True) -> dict[str, Any]:
@@ -76,7 +82,14 @@ def calibrate(seed: int, out: Path) -> dict[str, Any]:
 def job(config: dict[str, Any], folder: Path, accept_unvalidated: bool = False) -> JobFigures:
     result = start_job(parse_config(config), folder, rrd_path=None, console=Console(quiet=True),
                        status=Console(quiet=True), accept_unvalidated=accept_unvalidated)
-    return JobFigures.of(result.summary)
+    return JobFigures.of(result.summary, result.fault, _tie_errors(folder / WORLD_STATE_FILE))
+
+
+def _tie_errors(world_state: Path) -> tuple[float, ...]:
+    if not world_state.exists():
+        return ()
+    ties = json.loads(world_state.read_text())["ties"]
+    return tuple(float(t["error_mm"]) for t in ties if t["error_mm"] is not None)
 
 
 def ablations(seed: int, calibration: Path, folder: Path) -> dict[str, JobFigures]:
@@ -91,6 +104,9 @@ def ablations(seed: int, calibration: Path, folder: Path) -> dict[str, JobFigure
         save_calibration(path, variant, keep_previous=False)
         out[name] = job(world_config(seed, path), folder / f"run-{path.stem}")
     out["no touch-off"] = job(world_config(seed, calibration, touch_off=False), folder / "run-no-touch-off")
+    # Without its depth correction the touch-off catches the error and stops the job; without both, it ties.
+    no_depth = folder / "no_depth_correction.json"
+    out["no depth, no touch-off"] = job(world_config(seed, no_depth, touch_off=False), folder / "run-no-depth-no-touch")
     return out
 
 
@@ -144,6 +160,10 @@ def _print_totals(rows: list[tuple[int, dict[str, Any], JobFigures]], ablated: d
     print(f"  tie error: worst mean {max(f.mean_mm for f in figures):.2f} mm, worst p95 "
           f"{max(f.p95_mm for f in figures):.2f} mm (target <= 1.0), worst max {max(f.max_mm for f in figures):.2f} "
           "mm (target <= 2.0)")
+    pooled = np.concatenate([np.asarray(f.errors_mm, dtype=float) for f in figures])
+    if len(pooled):
+        print(f"  tie error over all {len(pooled)} ties: mean {pooled.mean():.2f} mm, p95 "
+              f"{np.percentile(pooled, 95):.2f} mm (target <= 1.0), max {pooled.max():.2f} mm")
     if ablated:
         print("\nablation (worst over the ablated worlds): ties off / error mean / p95 / max")
         print(f"  {'full chain':26s} {_worst(figures[:len(next(iter(ablated.values())))])}")

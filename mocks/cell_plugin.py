@@ -158,7 +158,8 @@ class SimPlugin:
 
     def gun(self, settings: GunSettings) -> Any:
         gun = self._gun(settings)
-        return gun if self.dice is None else FaultyGun(gun, self.dice, self.cell.gun.land_tie)
+        return gun if self.dice is None else FaultyGun(gun, self.dice, self.cell.gun.land_tie,
+                                                      self.cell.gun.cycle_without_wire)
 
     def _gun(self, settings: GunSettings) -> Any:
         if isinstance(settings, SimMcuGunSettings):

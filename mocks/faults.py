@@ -241,8 +241,9 @@ class FaultyArm:
 class FaultyGun:
     """A GunPort (on the sim gun) that loses its ACK or DONE, jams, misfires, resets or is unplugged."""
 
-    def __init__(self, inner: GunPort, dice: FaultDice, land_tie: Callable[[], None]) -> None:
-        self._inner, self._dice, self._land = inner, dice, land_tie
+    def __init__(self, inner: GunPort, dice: FaultDice, land_tie: Callable[[], None],
+                 cycle_without_wire: Callable[[], None]) -> None:
+        self._inner, self._dice, self._land, self._misfire = inner, dice, land_tie, cycle_without_wire
         self._seq = 0
         self._unplugged = False
 
@@ -267,6 +268,7 @@ class FaultyGun:
         if kind == "gun_jam":
             raise GunJamError("gun", "the wire jammed before the tie", code="JAM")
         if kind == "gun_misfire":
+            self._misfire()
             return TieResult(ok=True, duration_s=0.8)  # the gun says done, but no wire went round the bars
         if kind == "serial_unplug":
             self._unplugged = True

@@ -48,7 +48,8 @@ class SimGun:
 
     def health(self) -> GunHealth:
         self._require_connected()
-        return GunHealth(ready=not self._jam_next, detail="sim gun", fires=len(self._world.ties))
+        fires = len(self._world.ties) + self._world.cycles_without_wire
+        return GunHealth(ready=not self._jam_next, detail="sim gun", fires=fires)
 
     def tie(self) -> TieResult:
         self._require_connected()
@@ -67,6 +68,12 @@ class SimGun:
         self._clock.advance(self._cycle_s)
         self.fired += 1
         self._world.record_tie(tip, self._clock.now(), arm_moving=not self._arm_steady())
+
+    def cycle_without_wire(self) -> None:
+        """A misfire: the gun runs its cycle (and counts it) but no wire goes round the bars."""
+        self._clock.advance(self._cycle_s)
+        self.fired += 1
+        self._world.record_cycle_without_wire()
 
     def inject_jam(self) -> None:
         self._jam_next = True

@@ -91,6 +91,8 @@ class SimWorld:
         self._tie_points_site = apply(self._site_mat.T_base_mat, points) if len(points) else points
         self._tree = cKDTree(self._tie_points_site) if len(points) else None
         self.ties: list[TieRecord] = []
+        self.cycles_without_wire = 0
+        """Gun cycles that put no wire round the bars (misfires): the gun's fire counter counts them too."""
         self.sim_time_s = 0.0
         self.mat = self._site_mat
         if self.state_path.exists():
@@ -144,6 +146,11 @@ class SimWorld:
         self._save()
         return record
 
+    def record_cycle_without_wire(self) -> None:
+        """A gun cycle that put no wire round the bars (a misfire), persisted: the gun's counter counts it."""
+        self.cycles_without_wire += 1
+        self._save()
+
     def has_wire_near(self, position_mm: NDArray[np.float64], radius_mm: float = INSPECTION_RADIUS_MM) -> bool:
         """Whether the crossing within ``radius_mm`` of a site-frame point (the cell's mat frame) carries a
         tie (what an inspection sees)."""
@@ -194,6 +201,7 @@ class SimWorld:
                                    float(t["sim_time_s"]), bool(t["arm_moving"]), bool(t["blocked"]))
                          for t in data["ties"]]
             self.sim_time_s = float(data.get("sim_time_s", 0.0))
+            self.cycles_without_wire = int(data.get("cycles_without_wire", 0))
             T = np.asarray(data["T_site_base"], dtype=float)
             if T.shape != (4, 4) or not np.all(np.isfinite(T)):
                 raise ValueError("T_site_base is not a finite 4x4 matrix")
@@ -204,5 +212,6 @@ class SimWorld:
 
     def _save(self) -> None:
         data = {"version": STATE_VERSION, "mat_seed": self.rig.mat_spec.seed, "sim_time_s": self.sim_time_s,
-                "T_site_base": self.T_site_base.tolist(), "ties": [asdict(t) for t in self.ties]}
+                "cycles_without_wire": self.cycles_without_wire, "T_site_base": self.T_site_base.tolist(),
+                "ties": [asdict(t) for t in self.ties]}
         write_json_atomically(self.state_path, data)
