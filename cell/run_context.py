@@ -72,6 +72,12 @@ class ContactDriftError(Exception):
         self.crossing_id = crossing_id
 
 
+class TiesWithoutWireError(Exception):
+    """Many of a tour's ties show no wire when looked at again: not the odd misfire but wire landing off
+    the crossings (a calibration gone wrong) or a failing gun. Tying them again would only repeat it, so
+    the job stops for the operator."""
+
+
 @dataclass(frozen=True)
 class RunnerSettings:
     """The interlock's tolerance (mm), what a station accepts, what frames are fit, the gun's room, the

@@ -35,6 +35,7 @@ from cell.run_context import (
     RunContext,
     RunnerSettings,
     RunStats,
+    TiesWithoutWireError,
 )
 from cell.runner_frames import Frames
 from cell.runner_survey import Survey
@@ -45,7 +46,8 @@ from drivers.errors import DeviceError, ProtectiveStopError
 from drivers.ports import SwitchableGun, Tool
 from motion.envelope import EnvelopeViolation
 
-JOB_FAULTS = (DeviceError, EnvelopeViolation, InterlockError, RelocalizationError, PathUnreachableError)
+JOB_FAULTS = (DeviceError, EnvelopeViolation, InterlockError, RelocalizationError, PathUnreachableError,
+              TiesWithoutWireError)
 """What stops a job for the operator to recover from; anything else is a bug."""
 Step = tuple[Event, str]
 

@@ -21,7 +21,13 @@ from numpy.typing import NDArray
 
 from cell.interlock import InterlockError, check_ready_to_tie
 from cell.journal import LOOK_BEFORE_TYING, JournalCrossing, TieState
-from cell.run_context import MAX_TIE_ATTEMPTS, ContactDriftError, PathUnreachableError, RunContext
+from cell.run_context import (
+    MAX_TIE_ATTEMPTS,
+    ContactDriftError,
+    PathUnreachableError,
+    RunContext,
+    TiesWithoutWireError,
+)
 from cell.runner_frames import Frames
 from cell.runner_ports import TieRecord
 from cell.state_machine import Event
@@ -42,6 +48,9 @@ where the wire shows plainly (from the survey's height it may be a third of a pi
 LOOK_MATCH_MM = 15.0
 """A crossing seen within this of the one looked for is that one."""
 SURELY_UNTIED = 0.05
+SYSTEMATIC_MISSES = (3, 0.25)
+"""A look back that finds at least this many of a tour's ties, and this share of them, without wire finds
+a fault of the cell, not misfires: the job stops rather than tie them again."""
 """Vision's confidence in a tie at or under which a crossing it sees plainly carries no wire."""
 
 
@@ -341,17 +350,25 @@ class Tour:
     def _look_back(self) -> bool:
         """Look at the tour's ties from close above, as many at a frame as it holds well inside; each one
         whose wire the frame plainly lacks gets a look of its own, and if that confirms it, goes back to be
-        tied (while attempts remain; else it is reported failed). True when some are to be tied again."""
+        tied (while attempts remain; else it is reported failed). True when some are to be tied again.
+
+        Raises:
+            TiesWithoutWireError: so many lack wire (``SYSTEMATIC_MISSES``) that it is no odd misfire."""
         ctx = self.ctx
         ids = set(self._tied_this_tour)
         self._tied_this_tour = []
         tied = [c for c in ctx.journal.crossings(state=TieState.TIED) if c.id in ids]
-        suspects = self._plainly_without_wire(tied)
-        again = False
-        for crossing in suspects:
-            if self._look_at(crossing) is not False:
-                continue  # a close look finds the wire, or can't tell: the tie stands
+        # A close look finds the wire, or can't tell: the tie stands.
+        bare = [c for c in self._plainly_without_wire(tied) if self._look_at(c) is False]
+        for crossing in bare:
             ctx.journal.doubt(crossing.id, note="a look back found no wire on it (a misfire?)")
+        if len(bare) >= SYSTEMATIC_MISSES[0] and len(bare) >= SYSTEMATIC_MISSES[1] * len(tied):
+            raise TiesWithoutWireError(
+                f"placement {ctx.here.index}: {len(bare)} of the {len(tied)} ties just made show no wire on a "
+                "second look: the wire lands off the crossings (check the calibration: rebar-cell validate) or "
+                "the gun misfires (check it); then --resume ties them again")
+        again = False
+        for crossing in bare:
             again |= self._retry_or_report(crossing.id, "a look back found no wire on it")
         return again
 

@@ -166,7 +166,9 @@ class SimPlugin:
             from drivers.gun_mcu import McuGun
             from mocks.gun_firmware import McuFirmwareSim
 
-            port = self._stack.enter_context(McuFirmwareSim(self.cell.gun.land_tie)).port
+            # The MCU outlives the host's process: its fire counter is the one it had when the last part ended.
+            firmware = McuFirmwareSim(self.cell.gun.land_tie, fire_counter=self.cell.gun.fire_count)
+            port = self._stack.enter_context(firmware).port
             return McuGun(port, ack_timeout_s=settings.ack_timeout_s, done_timeout_s=settings.done_timeout_s)
         if isinstance(settings, SimRelayGunSettings):
             from drivers.gun_relay import RelayGun

@@ -48,8 +48,12 @@ class SimGun:
 
     def health(self) -> GunHealth:
         self._require_connected()
-        fires = len(self._world.ties) + self._world.cycles_without_wire
-        return GunHealth(ready=not self._jam_next, detail="sim gun", fires=fires)
+        return GunHealth(ready=not self._jam_next, detail="sim gun", fires=self.fire_count)
+
+    @property
+    def fire_count(self) -> int:
+        """Every cycle this gun ever ran on this mat, wire or not: its counter in non-volatile memory."""
+        return len(self._world.ties) + self._world.cycles_without_wire
 
     def tie(self) -> TieResult:
         self._require_connected()

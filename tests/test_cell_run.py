@@ -51,7 +51,8 @@ def _assert_whole_mat_tied_once(summary: dict[str, object]) -> None:
     assert isinstance(summary["tie_error_mm_max"], float) and summary["tie_error_mm_max"] <= 2.0
 
 
-MAX_RECORDING_BYTES_PER_STATION = 1_500_000
+MAX_RECORDING_BYTES_PER_FRAME = 1_500_000
+"""Each frame the job took (a station's survey, a look at a crossing) with its detections."""
 
 
 @pytest.fixture(scope="module")
@@ -118,7 +119,9 @@ def test_recording_reads_back_with_captures_detections_plan_ties_and_transitions
 def test_recording_images_line_up_and_stay_small(default_run: Path) -> None:
     rrd = default_run / "run.rrd"
     summary = _summary(default_run / "summary.json")
-    assert rrd.stat().st_size <= MAX_RECORDING_BYTES_PER_STATION * summary["stations"]  # type: ignore[operator]
+    frames = len(list((default_run / "captures").iterdir()))
+    assert frames >= summary["stations"]  # type: ignore[operator]
+    assert rrd.stat().st_size <= MAX_RECORDING_BYTES_PER_FRAME * frames
     depth = rows(rrd, "/world/capture/image/depth")
     assert len(depth) == summary["stations"]
     assert {one(r["EncodedDepthImage:meter"]) for r in depth} == {1.0}  # one depth unit (mm) is one world unit
@@ -162,7 +165,7 @@ def test_replay_redetects_every_capture_and_explains_what_was_not_tied(default_r
     assert result.returncode == 0, result.stdout + result.stderr
     report = json.loads((tmp_path / "replay.json").read_text())
     summary = _summary(default_run / "summary.json")
-    assert len(report["captures"]) == summary["stations"]
+    assert len(report["captures"]) == len(list((default_run / "captures").iterdir()))
     assert all(row["matched"] >= row["truth"] - 1 for row in report["captures"])
     states = {j["id"]: j["state"] for row in report["captures"] for j in row["journal"]}
     assert list(states.values()).count("tied") == summary["ties_done"]
@@ -284,4 +287,4 @@ def test_a_resume_refuses_a_journal_it_cannot_trust_and_offers_a_survey(default_
     import sqlite3 as db
 
     notes = [n for (n,) in db.connect(copy / "journal.sqlite").execute("SELECT note FROM crossings")]
-    assert sum("a close look found its wire" in n for n in notes) >= 30
+    assert sum(n.startswith("already tied:") for n in notes) >= 30, notes  # found tied, so not tied again

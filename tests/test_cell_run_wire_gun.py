@@ -46,4 +46,4 @@ def test_a_late_done_stops_the_job_and_resume_neither_loses_nor_doubles_the_tie(
     assert s.ties_done == s.crossings_true
     with Journal(run_dir, create=False) as journal:
         notes = [c.note for c in journal.crossings(state=TieState.TIED)]
-    assert sum("inspection found wire" in n for n in notes) == 1
+    assert sum(n.startswith("unconfirmed tie:") and "found wire" in n for n in notes) == 1

@@ -16,6 +16,7 @@ from cell.acceptance import AcceptanceRules, KnownCrossing
 from cell.interlock import InterlockError
 from cell.job_plan import JobPlan, PlacementPlan
 from cell.journal import FoundCrossing, TieState
+from cell.run_context import TiesWithoutWireError
 from cell.runner import FrameMismatchError, FrameRejectedError, RunnerSettings
 from cell.signals import JobTerminated
 from cell.state_machine import ACTIVE_STATES, TRANSITIONS, Event, State
@@ -633,6 +634,16 @@ def test_a_tie_the_look_back_finds_without_wire_twice_is_reported_failed(tmp_pat
     (failed,) = rig.journal.crossings(state=TieState.FAILED)
     assert failed.attempts == 2 and "a look back found no wire on it" in failed.note
     assert len(rig.journal.crossings(state=TieState.TIED)) == 1
+
+
+def test_many_ties_without_wire_stop_the_job_rather_than_tie_them_again(tmp_path: Path) -> None:
+    rig = _rig(tmp_path, settings=RunnerSettings(verify_ties=True))
+    rig.gun.misfires = set(range(1, 100))  # as if every wire landed off its crossing
+    assert _run(rig) is State.ABORTED
+    fault = rig.last_runner.fault  # type: ignore[attr-defined]
+    assert isinstance(fault, TiesWithoutWireError) and "show no wire on a second look" in str(fault)
+    assert rig.gun.ties == len(rig.journal.crossings())  # none tied twice
+    assert all(c.state is TieState.FAILED and c.attempts == 1 for c in rig.journal.crossings())
 
 
 def test_the_look_back_leaves_good_ties_alone(tmp_path: Path) -> None:
