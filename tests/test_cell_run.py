@@ -123,7 +123,7 @@ def test_recording_images_line_up_and_stay_small(default_run: Path) -> None:
     assert frames >= summary["stations"]  # type: ignore[operator]
     assert rrd.stat().st_size <= MAX_RECORDING_BYTES_PER_FRAME * frames
     depth = rows(rrd, "/world/capture/image/depth")
-    assert len(depth) == summary["stations"]
+    assert len(depth) == frames
     assert {one(r["EncodedDepthImage:meter"]) for r in depth} == {1.0}  # one depth unit (mm) is one world unit
     camera = json.loads((default_run / "captures" / "station_00_0" / "camera.json").read_text())
     K = np.asarray(one(latest(rrd, "/world/capture/image")["Pinhole:image_from_camera"])).reshape(3, 3).T
