@@ -7,6 +7,13 @@ by inspection or by the operator, never silently repeated or dropped.
 Every change is also an event in a hash chain anchored outside the database (``cell.journal_chain``), so
 a journal that lost its last changes, was altered, or belongs to another job is refused on resume
 instead of being trusted.
+
+Only what must survive a power cut before the next thing happens is made durable on the spot (synced to
+disk, and its head anchored): the start of a tie, before the gun fires, and the job's setup. Every other
+change (a tie's result, a station's crossings, a skip) is committed at once but synced with the next
+durable one, which costs one disk sync per tie instead of several. A power cut in between can lose only
+such a tail, and the journal stays consistent without it: a tie whose result was lost is ``started``
+and is inspected on resume; a station whose crossings were lost is captured again.
 """
 
 from __future__ import annotations
@@ -27,11 +34,22 @@ from numpy.typing import NDArray
 
 from cell.journal_chain import GENESIS, Head, JournalDamaged, JournalError, event_hash, verify_chain
 
-SCHEMA_VERSION = 2
+SCHEMA_VERSION = 3
 JOURNAL_FILE = "journal.sqlite"
+FIRES_BEFORE = "gun_fires_before_last_tie"
+"""Meta key: the crossing last started and the gun's fire count just before it."""
+LOOK_BEFORE_TYING = "look_before_tying"
+"""Meta key: the job lost its record of what it tied (its journal was set aside), so each crossing gets a
+close look before it is tied."""
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS placements (
+    idx INTEGER PRIMARY KEY,
+    state TEXT NOT NULL CHECK (state IN ('pending', 'moving', 'arrived', 'localized', 'done')),
+    T_mat_base TEXT NOT NULL DEFAULT '',
+    note TEXT NOT NULL DEFAULT ''
+);
 CREATE TABLE IF NOT EXISTS stations (
     idx INTEGER PRIMARY KEY,
     state TEXT NOT NULL CHECK (state IN ('pending', 'captured', 'done'))
@@ -111,6 +129,8 @@ class Journal:
             raise JournalError(f"{self.path}: a journal already exists; use --resume to continue that job")
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._seq, self._last_hash = 0, GENESIS
+        self._synchronous = "FULL"
+        self._unsynced = False
         try:
             self._db = sqlite3.connect(self.path, isolation_level=None)
             self._db.execute("PRAGMA journal_mode=WAL")
@@ -143,6 +163,8 @@ class Journal:
             raise JournalDamaged(f"{self.path} can't be trusted: {exc}") from None
         if replayed.meta != {k: json.loads(v) for k, v in self._db.execute("SELECT key, value FROM meta")}:
             raise JournalDamaged(f"{self.path} can't be trusted: its meta table differs from its events")
+        if replayed.placements != {i: (s, T, n) for i, s, T, n in self._placement_rows()}:
+            raise JournalDamaged(f"{self.path} can't be trusted: its placements differ from its events")
         if replayed.stations != self.station_states():
             raise JournalDamaged(f"{self.path} can't be trusted: its stations differ from its events")
         rows = self._db.execute("SELECT id, station, x_mm, y_mm, z_mm, yaw_rad, confidence, state, note, attempts "
@@ -152,6 +174,10 @@ class Journal:
         self._seq, self._last_hash = (events[-1][0], events[-1][3]) if events else (0, GENESIS)
 
     def close(self) -> None:
+        """Sync what is not yet synced, anchor the head, and close."""
+        if self._unsynced:
+            self._db.execute("PRAGMA wal_checkpoint(FULL)")
+            self._anchor_head()
         self._db.close()
 
     def __enter__(self) -> Journal:
@@ -173,6 +199,37 @@ class Journal:
         self._db.execute("INSERT OR REPLACE INTO meta (key, value) VALUES (?, ?)", (key, json.dumps(value)))
         self._event("meta", {"key": key, "value": json.loads(json.dumps(value))})
 
+    # -- placements --------------------------------------------------------------------------------
+    def plan_placements(self, count: int) -> None:
+        """The base placements of the job (a fixed base: one), pending until the base stands at each."""
+        with self._transaction():
+            known = {row[0] for row in self._placement_rows()}
+            for i in range(count):
+                if i not in known:
+                    self._db.execute("INSERT INTO placements (idx, state) VALUES (?, 'pending')", (i,))
+                    self._event("placement", {"idx": i, "state": "pending", "T": "", "note": ""})
+
+    def placements(self) -> dict[int, tuple[str, NDArray[np.float64] | None, str]]:
+        """By placement: its state, its measured ``T_mat_base`` (4x4, mm; None until localized), its note."""
+        return {i: (state, np.array(json.loads(T)) if T else None, note)
+                for i, state, T, note in self._placement_rows()}
+
+    def set_placement(self, index: int, state: str, T_mat_base: NDArray[np.float64] | None = None,
+                      note: str = "") -> None:
+        """Move a placement on (moving, arrived, localized with its measured pose, done)."""
+        T = "" if T_mat_base is None else json.dumps(np.asarray(T_mat_base, dtype=float).tolist())
+        with self._transaction(durable=False):
+            row = self._db.execute("SELECT T_mat_base, note FROM placements WHERE idx = ?", (index,)).fetchone()
+            if row is None:
+                raise JournalError(f"placement {index} is not in the journal")
+            T, note = T or row[0], note or row[1]
+            self._db.execute("UPDATE placements SET state = ?, T_mat_base = ?, note = ? WHERE idx = ?",
+                             (state, T, note, index))
+            self._event("placement", {"idx": index, "state": state, "T": T, "note": note})
+
+    def _placement_rows(self) -> list[tuple[int, str, str, str]]:
+        return self._db.execute("SELECT idx, state, T_mat_base, note FROM placements ORDER BY idx").fetchall()
+
     # -- stations ----------------------------------------------------------------------------------
     def plan_stations(self, count: int) -> None:
         with self._transaction():
@@ -186,7 +243,7 @@ class Journal:
         return dict(self._db.execute("SELECT idx, state FROM stations ORDER BY idx").fetchall())
 
     def mark_station(self, index: int, state: str) -> None:
-        with self._transaction():
+        with self._transaction(durable=False):
             self._mark_station(index, state)
 
     def _mark_station(self, index: int, state: str) -> None:
@@ -223,7 +280,7 @@ class Journal:
                                   refined: Iterable[tuple[int, FoundCrossing]] = ()) -> list[int]:
         """Add a station's new crossings, replace the estimates of the planned crossings it ``refined``
         (crossing id, its own sighting), and mark it captured, in one transaction (all or nothing)."""
-        with self._transaction():
+        with self._transaction(durable=False):
             ids = self._insert_crossings(station, crossings)
             for crossing_id, sighting in refined:
                 x, y, z = (float(v) for v in sighting.position_mm)
@@ -256,9 +313,17 @@ class Journal:
         rows = self._db.execute("SELECT x_mm, y_mm, z_mm FROM crossings ORDER BY id").fetchall()
         return np.array(rows, dtype=float).reshape(-1, 3)
 
-    def begin_tie(self, crossing_id: int) -> None:
-        """Commit ``started`` before the gun fires. Raises JournalError unless the tie was planned."""
-        self._move(crossing_id, TieState.PLANNED, TieState.STARTED, "")
+    def begin_tie(self, crossing_id: int, gun_fires: int | None = None) -> None:
+        """Commit ``started`` durably (with every change before it, and the gun's fire count just before
+        it, when the gun counts) before the gun fires. Raises JournalError unless the tie was planned."""
+        with self._transaction(durable=True):
+            self._set_meta(FIRES_BEFORE, {"crossing": crossing_id, "fires": gun_fires})
+            self._move_now(crossing_id, TieState.PLANNED, TieState.STARTED, "")
+
+    def fires_before(self, crossing_id: int) -> int | None:
+        """The gun's fire count just before it was triggered at this crossing (None: not known)."""
+        last = self.get_meta(FIRES_BEFORE) or {}
+        return last.get("fires") if last.get("crossing") == crossing_id else None
 
     def skip(self, crossing_id: int, note: str) -> None:
         """A planned crossing that must not be tied (outside the envelope, obstructed): say why."""
@@ -266,6 +331,16 @@ class Journal:
 
     def finish_tie(self, crossing_id: int, ok: bool, note: str = "") -> None:
         self._move(crossing_id, TieState.STARTED, TieState.TIED if ok else TieState.FAILED, note)
+
+    def found_tied(self, crossing_id: int, note: str) -> None:
+        """A planned crossing a close look finds tied already (by an earlier job, or by this one before its
+        journal was set aside): planned → tied, not tied again."""
+        self._move(crossing_id, TieState.PLANNED, TieState.TIED, note)
+
+    def doubt(self, crossing_id: int, note: str) -> None:
+        """A tie recorded done whose wire a look back can't find (a misfire the gun did not report): tied →
+        failed, so that it is offered again (or reported) like a failed tie."""
+        self._move(crossing_id, TieState.TIED, TieState.FAILED, note)
 
     def retry(self, crossing_id: int, note: str) -> None:
         """Offer a failed tie again (the caller's policy decides how often): failed → planned."""
@@ -275,24 +350,38 @@ class Journal:
         """Settle a tie left ``started``: tied (wire found) or back to planned (no wire)."""
         self._move(crossing_id, TieState.STARTED, TieState.TIED if tied else TieState.PLANNED, note)
 
+    def hand_on(self, crossing_id: int, station: int, note: str) -> None:
+        """A planned crossing this station's placement can't reach goes to ``station`` (of a later one)."""
+        with self._transaction(durable=False):
+            cur = self._db.execute(
+                "UPDATE crossings SET station = ?, note = CASE WHEN note = '' THEN ? ELSE note || '; ' || ? END, "
+                "updated_at = ? WHERE id = ? AND state = 'planned'", (station, note, note, time.time(), crossing_id))
+            if cur.rowcount != 1:
+                raise JournalError(f"crossing {crossing_id}: only a planned crossing can be handed on")
+            note_now = self._db.execute("SELECT note FROM crossings WHERE id = ?", (crossing_id,)).fetchone()[0]
+            self._event("hand_on", {"id": crossing_id, "station": station, "note": note_now})
+
     def counts(self) -> dict[str, int]:
         rows = self._db.execute("SELECT state, COUNT(*) FROM crossings GROUP BY state").fetchall()
         return {state.value: 0 for state in TieState} | dict(rows)
 
-    def _move(self, crossing_id: int, expected: TieState, new: TieState, note: str) -> None:
-        with self._transaction():
-            cur = self._db.execute(
-                # Notes accumulate, so a crossing's history (e.g. "inspection found none", then tied) stays readable.
-                "UPDATE crossings SET state = ?, note = CASE WHEN ? = '' THEN note WHEN note = '' THEN ? "
-                "ELSE note || '; ' || ? END, attempts = attempts + ?, updated_at = ? WHERE id = ? AND state = ?",
-                (new.value, note, note, note, int(new is TieState.STARTED), time.time(), crossing_id, expected.value))
-            if cur.rowcount != 1:
-                row = self._db.execute("SELECT state FROM crossings WHERE id = ?", (crossing_id,)).fetchone()
-                found = row[0] if row else "no such crossing"
-                raise JournalError(f"crossing {crossing_id}: expected state '{expected.value}' to become "
-                                   f"'{new.value}', found '{found}'")
-            note_now = self._db.execute("SELECT note FROM crossings WHERE id = ?", (crossing_id,)).fetchone()[0]
-            self._event("move", {"id": crossing_id, "from": expected.value, "to": new.value, "note": note_now})
+    def _move(self, crossing_id: int, expected: TieState, new: TieState, note: str, durable: bool = False) -> None:
+        with self._transaction(durable):
+            self._move_now(crossing_id, expected, new, note)
+
+    def _move_now(self, crossing_id: int, expected: TieState, new: TieState, note: str) -> None:
+        cur = self._db.execute(
+            # Notes accumulate, so a crossing's history (e.g. "inspection found none", then tied) stays readable.
+            "UPDATE crossings SET state = ?, note = CASE WHEN ? = '' THEN note WHEN note = '' THEN ? "
+            "ELSE note || '; ' || ? END, attempts = attempts + ?, updated_at = ? WHERE id = ? AND state = ?",
+            (new.value, note, note, note, int(new is TieState.STARTED), time.time(), crossing_id, expected.value))
+        if cur.rowcount != 1:
+            row = self._db.execute("SELECT state FROM crossings WHERE id = ?", (crossing_id,)).fetchone()
+            found = row[0] if row else "no such crossing"
+            raise JournalError(f"crossing {crossing_id}: expected state '{expected.value}' to become "
+                               f"'{new.value}', found '{found}'")
+        note_now = self._db.execute("SELECT note FROM crossings WHERE id = ?", (crossing_id,)).fetchone()[0]
+        self._event("move", {"id": crossing_id, "from": expected.value, "to": new.value, "note": note_now})
 
     def _event(self, kind: str, payload: dict[str, Any]) -> None:
         """Append one event to the chain (inside the caller's transaction)."""
@@ -303,9 +392,14 @@ class Journal:
         self._seq, self._last_hash = seq, digest
 
     @contextlib.contextmanager
-    def _transaction(self) -> Iterator[None]:
-        """One atomic change; once committed, the chain's head is anchored beside the database."""
+    def _transaction(self, durable: bool = True) -> Iterator[None]:
+        """One atomic change. A ``durable`` one is synced to disk with every change before it, and then the
+        chain's head is anchored beside the database; any other is synced with the next durable one."""
         seq, last = self._seq, self._last_hash
+        wanted = "FULL" if durable else "NORMAL"
+        if self._synchronous != wanted:
+            self._db.execute(f"PRAGMA synchronous={wanted}")
+            self._synchronous = wanted
         self._db.execute("BEGIN IMMEDIATE")
         try:
             yield
@@ -314,6 +408,14 @@ class Journal:
             self._seq, self._last_hash = seq, last
             raise
         self._db.execute("COMMIT")
-        if self._seq != seq:
-            job = self._db.execute("SELECT value FROM meta WHERE key = 'job_id'").fetchone()
-            Head(json.loads(job[0]) if job else "", self._seq, self._last_hash).write(self.folder)
+        if self._seq == seq:
+            return
+        if durable:
+            self._anchor_head()
+        else:
+            self._unsynced = True
+
+    def _anchor_head(self) -> None:
+        job = self._db.execute("SELECT value FROM meta WHERE key = 'job_id'").fetchone()
+        Head(json.loads(job[0]) if job else "", self._seq, self._last_hash).write(self.folder)
+        self._unsynced = False

@@ -70,12 +70,15 @@ class Replayed:
     """The journal's tables as its events say they should be."""
 
     meta: dict[str, Any] = field(default_factory=dict)
+    placements: dict[int, tuple[str, str, str]] = field(default_factory=dict)
     stations: dict[int, str] = field(default_factory=dict)
     crossings: dict[int, tuple[int, float, float, float, float, float, str, str, int]] = field(default_factory=dict)
 
     def apply(self, kind: str, p: dict[str, Any]) -> None:
         if kind == "meta":
             self.meta[p["key"]] = p["value"]
+        elif kind == "placement":
+            self.placements[int(p["idx"])] = (str(p["state"]), str(p["T"]), str(p["note"]))
         elif kind == "station":
             self.stations[int(p["idx"])] = str(p["state"])
         elif kind == "crossing":
@@ -91,6 +94,9 @@ class Replayed:
                 raise JournalDamaged(f"event moves crossing {p['id']} from '{p['from']}' but it was '{state}'")
             attempts += p["to"] == "started"
             self.crossings[int(p["id"])] = (station, x, y, z, yaw, conf, p["to"], p["note"], attempts)
+        elif kind == "hand_on":
+            _, x, y, z, yaw, conf, state, _, attempts = self.crossings[int(p["id"])]
+            self.crossings[int(p["id"])] = (int(p["station"]), x, y, z, yaw, conf, state, p["note"], attempts)
         else:
             raise JournalDamaged(f"unknown event kind {kind!r}")
 

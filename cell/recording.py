@@ -134,6 +134,7 @@ class RunRecorder:
         self._trace: list[NDArray[np.float64]] = []
         self._last_tcp_mm: NDArray[np.float64] | None = None
         self._fired_at_s: dict[int, float] = {}
+        self._stamp_s: float | None = None
 
     def __enter__(self) -> RunRecorder:
         return self
@@ -147,9 +148,14 @@ class RunRecorder:
         if self._live is not None:
             self._live.close()
 
+    def stamp(self, now_s: float) -> None:
+        """Stamp what follows with this reading of the job's clock (taken when the runner logged it, for a
+        recorder written to in the background) instead of reading the clock."""
+        self._stamp_s = float(now_s)
+
     def _now(self) -> float:
         """Stamp what follows with the job's clock; returns its reading (s)."""
-        now = float(self._timeline.now())
+        now = float(self._timeline.now()) if self._stamp_s is None else self._stamp_s
         if self._timeline.kind == "duration":
             self._rec.set_time(self._timeline.name, duration=now)
         else:
@@ -329,6 +335,14 @@ class RunRecorder:
             labels=[f"#{crossing_id} {outcome.value}"], colors=[COLOURS[outcome]]),
             rr.AnyValues(outcome=outcome.value, reason=reason))
         self._rec.log(EVENTS_ENTITY, rr.TextLog(f"crossing {crossing_id} {outcome.value}: {reason}", level="WARN"))
+
+    def base_placed(self, placement: int, T_mat_base: NDArray[np.float64], note: str) -> None:
+        self._now()
+        T = np.asarray(T_mat_base, dtype=float)
+        self._rec.log(f"/world/bases/placement_{placement}", _transform(T), rr.TransformAxes3D(150.0))
+        self._rec.log(f"/world/bases/placement_{placement}/marker", rr.Points3D(
+            [[0.0, 0.0, 0.0]], labels=[f"base at placement {placement + 1}"], colors=[[230, 140, 40]], radii=25.0))
+        self._rec.log(EVENTS_ENTITY, rr.TextLog(f"placement {placement + 1}: {note}", level="INFO"))
 
     # -- helpers ------------------------------------------------------------------------------------------
     def _start_station(self, station: int) -> None:

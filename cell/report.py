@@ -85,6 +85,7 @@ def _draw_mat(ax: Any, data: ReportData) -> None:
         centre = loop[:-1].mean(axis=0)
         ax.text(centre[0], centre[1], f"S{index}", fontsize=16, color="#6a6aa0", alpha=0.55, ha="center",
                 va="center", zorder=1)
+    _draw_bases(ax, view, data)
     if len(data.tour_mm) > 1:
         tour = view.xy(data.tour_mm)
         ax.plot(tour[:, 0], tour[:, 1], color="#444444", lw=1.0, alpha=0.6, zorder=2)
@@ -115,7 +116,20 @@ def _draw_mat(ax: Any, data: ReportData) -> None:
     if view.v_inverted:
         ax.invert_yaxis()
     ax.grid(alpha=0.25)
-    ax.set_title("The mat from above: crossings by outcome, station footprints (S), the gun's tour", fontsize=15)
+    ax.set_title("The mat from above: crossings by outcome, station footprints (S), bases (B), the gun's tour",
+                 fontsize=15)
+
+
+def _draw_bases(ax: Any, view: _View, data: ReportData) -> None:
+    """Each placement of the arm's base: planned (hollow) and where it was measured to stand (filled)."""
+    for index, T in data.layout.bases_mm.items():
+        planned = view.xy(T[:3, 3][None, :])[0]
+        ax.plot(*planned, marker="s", ms=16, mfc="none", mec="#d08020", mew=2.0, zorder=2)
+        ax.annotate(f"B{index + 1}", tuple(planned), xytext=(10, -16), textcoords="offset points", fontsize=14,
+                    color="#d08020", zorder=2)
+        measured = data.bases_measured_mm.get(index)
+        if measured is not None:
+            ax.plot(*view.xy(measured[:3, 3][None, :])[0], marker="s", ms=10, color="#d08020", zorder=2)
 
 
 def _draw_side(ax: Any, data: ReportData) -> None:
@@ -156,13 +170,13 @@ def _rgb(outcome: Outcome) -> tuple[float, float, float]:
 
 
 class _View:
-    """Base XY to the picture: the longer side across; when that is base y, base x runs down the page
-    (a rotation of the view from above, not a mirror)."""
+    """The mat frame (the first placement's base frame) to the picture: the longer side across; when that
+    is y, x runs down the page (a rotation of the view from above, not a mirror)."""
 
     def __init__(self, swap: bool) -> None:
         self.swap = swap
-        self.h_label = "base y (mm)" if swap else "base x (mm)"
-        self.v_label = "base x (mm)" if swap else "base y (mm)"
+        self.h_label = "mat y (mm)" if swap else "mat x (mm)"
+        self.v_label = "mat x (mm)" if swap else "mat y (mm)"
         self.v_inverted = swap
 
     @classmethod

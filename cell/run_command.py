@@ -18,11 +18,12 @@ from rich.console import Console
 from calibration.calibration_file import CalibrationError
 from cell.compose import load_config, parse_config
 from cell.config import CellConfig, ConfigError
-from cell.job import JobResult, NothingToResume, RunFolderError, default_run_dir, resume_job, start_job
+from cell.job import JobResult, resume_job, start_job
 from cell.journal import JournalError
 from cell.live_view import DEFAULT_PORT, LiveViewError, ServeAddress, parse_serve
 from cell.recording import RecordingExistsError
 from cell.report import REPORT_FILE
+from cell.run_folder import NothingToResume, RunFolderError, default_run_dir
 from cell.summary import write_summary_json
 from drivers.errors import ArmFault, DevicesNotConnectedError
 from motion.envelope import EnvelopeViolation
@@ -43,6 +44,10 @@ def add_run_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--config", type=Path, metavar="FILE", help="cell configuration (TOML); default: the simulated cell")
     p.add_argument("--run-dir", type=Path, metavar="DIR", help="run folder (default runs/<UTC timestamp>)")
     p.add_argument("--resume", type=Path, metavar="RUN_DIR", help="continue the interrupted job in RUN_DIR")
+    p.add_argument("--survey", action="store_true",
+                   help="with --resume, when the journal can't be trusted: set it aside and start a fresh one for "
+                        "the same job; the mat is surveyed again and what vision sees already tied is not tied "
+                        "again")
     p.add_argument("--summary-json", type=Path, metavar="PATH", help="also write the job summary here")
     p.add_argument("--rrd", type=Path, metavar="PATH",
                    help="rerun recording path (default: run.rrd in the run folder, run.partN.rrd on a resume); "
@@ -54,8 +59,11 @@ def add_run_parser(sub: Any) -> argparse.ArgumentParser:
     p.add_argument("--arm-host", metavar="ADDRESS",
                    help="UR controller address, e.g. 127.0.0.2 (implies --arm ur)")
     p.add_argument("--calibration", type=Path, metavar="FILE", help="override the config's calibration file")
-    p.add_argument("--sim-calibration", choices=["true", "perturbed"],
-                   help="the simulated cell's starting calibration when no file is given")
+    p.add_argument("--sim-calibration", choices=["wizard", "true", "perturbed"],
+                   help="the simulated cell's calibration when no file is given: the wizard's (the default), or "
+                        "an oracle's (unvalidated: it needs --accept-unvalidated-calibration)")
+    p.add_argument("--accept-unvalidated-calibration", action="store_true",
+                   help="run with a calibration that has not passed its validation (the summary says so)")
     p.add_argument("--unlock-protective-stop", action="store_true",
                    help="the operator confirms the cell is safe: clear the arm's protective stop before starting")
     p.add_argument("-v", "--verbose", action="store_true", help="log every transition and tie")
@@ -68,6 +76,9 @@ def run_run(args: argparse.Namespace) -> int:
     reason); 1 when the job stopped or fell short; 2 on bad input or a device that failed to start."""
     out = Console(soft_wrap=True)
     err = Console(stderr=True, soft_wrap=True)
+    if args.survey and args.resume is None:
+        err.print("[red]error:[/red] --survey goes with --resume RUN_DIR (a new job surveys the mat anyway)")
+        return EXIT_USAGE
     try:
         serve = None if args.serve is None else parse_serve(args.serve)
         if args.rrd is not None and args.rrd.exists():
@@ -96,7 +107,8 @@ def _start(args: argparse.Namespace, out: Console, err: Console, serve: ServeAdd
     run_dir = args.run_dir or default_run_dir()
     err.print(f"run folder: {run_dir}", highlight=False)
     return start_job(config, run_dir, rrd_path=args.rrd, console=out, status=err, verbose=args.verbose,
-                     unlock_confirmed=args.unlock_protective_stop, serve=serve)
+                     unlock_confirmed=args.unlock_protective_stop, serve=serve,
+                     accept_unvalidated=args.accept_unvalidated_calibration)
 
 
 def _resume(args: argparse.Namespace, out: Console, err: Console, serve: ServeAddress | None) -> JobResult:
@@ -107,7 +119,8 @@ def _resume(args: argparse.Namespace, out: Console, err: Console, serve: ServeAd
         raise RunFolderError(f"--resume continues a job with its own configuration and folder; drop "
                              f"{', '.join(overrides)}")
     return resume_job(args.resume, rrd_path=args.rrd, console=out, status=err, verbose=args.verbose,
-                      unlock_confirmed=args.unlock_protective_stop, serve=serve)
+                      unlock_confirmed=args.unlock_protective_stop, serve=serve, survey=args.survey,
+                      accept_unvalidated=args.accept_unvalidated_calibration)
 
 
 def _print_where(out: Console, result: JobResult) -> None:

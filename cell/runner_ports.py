@@ -36,6 +36,12 @@ class TiePlanner(Protocol):
         """The approach ending above the predicted tie pose, where the touch-off starts; and that pose."""
         ...
 
+    def hop(self, T_base_tie_now: NDArray[np.float64], tie_point_mm: NDArray[np.float64], bar_yaw_rad: float,
+            highest_between_mm: float, touch: TouchOff | None) -> tuple[list[Waypoint], NDArray[np.float64]] | None:
+        """From one tie to the next in one blended move over what lies between (its top ``highest_between_mm``,
+        base frame), ending where the touch-off starts or at the tie pose; and that pose. None: no hop."""
+        ...
+
     def retract(self, T_base_tie: NDArray[np.float64]) -> list[Waypoint]: ...
 
     def station_move(self, T_base_tcp_now: NDArray[np.float64],
@@ -114,11 +120,15 @@ class Recorder(Protocol):
         """A planned crossing the job will not tie, and why."""
         ...
 
+    def base_placed(self, placement: int, T_mat_base: NDArray[np.float64], note: str) -> None:
+        """Where the arm's base was measured to stand at a placement (4x4, mat frame), and how well."""
+        ...
+
 
 class ProgressSink(Protocol):
     """Where the runner reports progress for the operator (``cell.progress.RunProgress``)."""
 
-    def station_started(self, index: int, done_before: int) -> None: ...
+    def placement_started(self, index: int, done_before: int) -> None: ...
 
     def ties_planned(self, count: int) -> None:
         """The current station's queue: ``count`` ties to go there."""
@@ -126,7 +136,7 @@ class ProgressSink(Protocol):
 
     def tie_done(self, text: str, ok: bool = True) -> None: ...
 
-    def station_done(self) -> None: ...
+    def placement_done(self) -> None: ...
 
     def note(self, text: str) -> None: ...
 
@@ -144,6 +154,10 @@ class Operator(Protocol):
         """The arm is in a protective stop: True once the cell is safe and the stop may be unlocked."""
         ...
 
+    def move_base(self, instruction: str) -> bool:
+        """Asked to move the arm's base as ``instruction`` says: True once it stands there."""
+        ...
+
 
 class UnattendedOperator:
     """No one at the keyboard (CI, scripts): never continue after a pause, never unlock."""
@@ -154,11 +168,14 @@ class UnattendedOperator:
     def confirm_unlock(self, reason: str) -> bool:
         return False
 
+    def move_base(self, instruction: str) -> bool:
+        return False
+
 
 class NullProgress:
     """A ProgressSink that shows nothing."""
 
-    def station_started(self, index: int, done_before: int) -> None:
+    def placement_started(self, index: int, done_before: int) -> None:
         return None
 
     def ties_planned(self, count: int) -> None:
@@ -167,7 +184,7 @@ class NullProgress:
     def tie_done(self, text: str, ok: bool = True) -> None:
         return None
 
-    def station_done(self) -> None:
+    def placement_done(self) -> None:
         return None
 
     def note(self, text: str) -> None:
@@ -208,4 +225,7 @@ class NullRecorder:
         return None
 
     def skipped(self, crossing_id: int, reason: str) -> None:
+        return None
+
+    def base_placed(self, placement: int, T_mat_base: NDArray[np.float64], note: str) -> None:
         return None

@@ -165,10 +165,14 @@ class TieResult:
 
 @dataclass(frozen=True)
 class GunHealth:
-    """Whether the gun is ready to tie, with a short human-readable detail."""
+    """Whether the gun is ready to tie, with a short human-readable detail; and ``fires``, the gun's own
+    count of the times it has fired, kept through resets and power cuts (an MCU's counter in non-volatile
+    memory), or None when the gun can't count (a relay). Read before a tie and again after a crash, it
+    tells whether that tie fired."""
 
     ready: bool
     detail: str = ""
+    fires: int | None = None
 
 
 @runtime_checkable
@@ -201,3 +205,29 @@ class GunPort(Protocol):
     def __enter__(self) -> Self: ...
 
     def __exit__(self, *exc: object) -> None: ...
+
+
+@runtime_checkable
+class BasePort(Protocol):
+    """What carries the arm's base from one placement on the mat to the next: a person moving a cart or
+    setting the base by crane, or a carriage on a rail the cell drives."""
+
+    @property
+    def kind(self) -> str:
+        """``"manual"`` (a person moves it; it lands near where asked) or ``"rail"`` (driven; repeatable)."""
+        ...
+
+    def move_to(self, T_mat_base: NDArray[np.float64], label: str) -> None:
+        """Bring the base to about ``T_mat_base`` (4x4, mm, in the mat's frame); returns once it stands
+        there. Where it really stands is for the cell to measure. ``label`` names the placement for a
+        person (e.g. "placement 2 of 4, marks P2").
+
+        Raises:
+            DeviceError: the move failed or nobody confirmed it.
+        """
+        ...
+
+    def __enter__(self) -> Self: ...
+
+    def __exit__(self, *exc: object) -> None: ...
+

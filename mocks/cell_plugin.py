@@ -48,7 +48,9 @@ def _list_to_tuple(value: Any) -> Any:
 
 class SimWorldSettings(Settings):
     """``[sim]``: which mat (``mat_size_mm``: its length along the mat's x and its width, the top layer's
-    extent), how the camera misbehaves, the starting calibration, the physical gun
+    extent), how the camera misbehaves, the calibration a job runs with when no file is configured
+    (``calibration``: "wizard", what the calibration wizard makes of this world, run unattended and cached;
+    or an oracle that knows the truth, "true" or "perturbed", for experiments only), the physical gun
     nose that decides which crossings can really be tied (``nose_radius_mm``, ``nose_capture_mm``),
     configured apart from the cell's clearance policy in ``[gun]`` (whose default, 60 mm, keeps a 5 mm
     margin over this nose for the depth check's own error), and the world's systematic errors:
@@ -60,7 +62,7 @@ class SimWorldSettings(Settings):
     clutter_count: Annotated[int, Field(ge=0)] = 2
     missing_bar_fraction: Annotated[float, Field(ge=0, lt=0.5)] = 0.0
     artefacts: Literal["none", "standard", "hard"] = "standard"
-    calibration: Literal["true", "perturbed"] = "true"
+    calibration: Literal["wizard", "true", "perturbed"] = "wizard"
     render_seed: int = 1
     nose_radius_mm: Positive = 55.0
     nose_capture_mm: Positive = 5.0
@@ -145,16 +147,28 @@ class SimPlugin:
             raise RuntimeError("the sim world was built on an external arm")
         return self.cell.arm if self.dice is None else FaultyArm(self.cell.arm, self.dice)
 
+    def base(self, kind: Literal["manual", "rail"]) -> Any:
+        """What moves the arm's base in this world: a person (manual) or a rail carriage."""
+        if self.cell.arm is None:
+            raise RuntimeError("a moving base needs the simulated arm (an external arm's controller would not "
+                               "know its base moved)")
+        from mocks.sim_base import SimBase
+
+        return SimBase(self.cell, kind, seed=self.settings.render_seed)
+
     def gun(self, settings: GunSettings) -> Any:
         gun = self._gun(settings)
-        return gun if self.dice is None else FaultyGun(gun, self.dice, self.cell.gun.land_tie)
+        return gun if self.dice is None else FaultyGun(gun, self.dice, self.cell.gun.land_tie,
+                                                      self.cell.gun.cycle_without_wire)
 
     def _gun(self, settings: GunSettings) -> Any:
         if isinstance(settings, SimMcuGunSettings):
             from drivers.gun_mcu import McuGun
             from mocks.gun_firmware import McuFirmwareSim
 
-            port = self._stack.enter_context(McuFirmwareSim(self.cell.gun.land_tie)).port
+            # The MCU outlives the host's process: its fire counter is the one it had when the last part ended.
+            firmware = McuFirmwareSim(self.cell.gun.land_tie, fire_counter=self.cell.gun.fire_count)
+            port = self._stack.enter_context(firmware).port
             return McuGun(port, ack_timeout_s=settings.ack_timeout_s, done_timeout_s=settings.done_timeout_s)
         if isinstance(settings, SimRelayGunSettings):
             from drivers.gun_relay import RelayGun

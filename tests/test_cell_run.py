@@ -51,7 +51,8 @@ def _assert_whole_mat_tied_once(summary: dict[str, object]) -> None:
     assert isinstance(summary["tie_error_mm_max"], float) and summary["tie_error_mm_max"] <= 2.0
 
 
-MAX_RECORDING_BYTES_PER_STATION = 1_500_000
+MAX_RECORDING_BYTES_PER_FRAME = 1_500_000
+"""Each frame the job took (a station's survey, a look at a crossing) with its detections."""
 
 
 @pytest.fixture(scope="module")
@@ -84,7 +85,9 @@ def test_run_folder_holds_journal_captures_and_recording(default_run: Path) -> N
     assert (default_run / "journal.sqlite").is_file()
     assert (default_run / "run.json").is_file() and (default_run / "journal.head").is_file()
     captures = sorted((default_run / "captures").iterdir())
-    assert len(captures) == _summary(default_run / "summary.json")["stations"]
+    # One frame per station at least (the survey's), more where the tour looked at a crossing again.
+    stations = {c.name.rsplit("_", 1)[0] for c in captures}
+    assert len(stations) == _summary(default_run / "summary.json")["stations"]
     assert all((c / "truth.json").is_file() and (c / "pose.json").is_file() for c in captures)
 
 
@@ -107,7 +110,7 @@ def test_recording_reads_back_with_captures_detections_plan_ties_and_transitions
     assert np.mean(errors) == pytest.approx(summary["tie_error_mm_mean"])
     assert len(rows(rrd, "/log/gun")) == 2 * summary["ties_done"]  # each fire, and each answer
     texts = " ".join(one(r["TextLog:text"]) for r in rows(rrd, "/log/transitions"))
-    assert "idle --start--> capture" in texts and "--mat_done--> done" in texts
+    assert "localize --start--> capture" in texts and "--mat_done--> done" in texts
     assert "move --arrived--> tie" in texts
     last = max(seconds(r["sim_time"]) for r in rows(rrd, "/log/transitions"))
     assert last == pytest.approx(summary["sim_time_s"], abs=1.0)  # stamped with the job's own clock
@@ -116,9 +119,11 @@ def test_recording_reads_back_with_captures_detections_plan_ties_and_transitions
 def test_recording_images_line_up_and_stay_small(default_run: Path) -> None:
     rrd = default_run / "run.rrd"
     summary = _summary(default_run / "summary.json")
-    assert rrd.stat().st_size <= MAX_RECORDING_BYTES_PER_STATION * summary["stations"]  # type: ignore[operator]
+    frames = len(list((default_run / "captures").iterdir()))
+    assert frames >= summary["stations"]  # type: ignore[operator]
+    assert rrd.stat().st_size <= MAX_RECORDING_BYTES_PER_FRAME * frames
     depth = rows(rrd, "/world/capture/image/depth")
-    assert len(depth) == summary["stations"]
+    assert len(depth) == frames
     assert {one(r["EncodedDepthImage:meter"]) for r in depth} == {1.0}  # one depth unit (mm) is one world unit
     camera = json.loads((default_run / "captures" / "station_00_0" / "camera.json").read_text())
     K = np.asarray(one(latest(rrd, "/world/capture/image")["Pinhole:image_from_camera"])).reshape(3, 3).T
@@ -160,7 +165,7 @@ def test_replay_redetects_every_capture_and_explains_what_was_not_tied(default_r
     assert result.returncode == 0, result.stdout + result.stderr
     report = json.loads((tmp_path / "replay.json").read_text())
     summary = _summary(default_run / "summary.json")
-    assert len(report["captures"]) == summary["stations"]
+    assert len(report["captures"]) == len(list((default_run / "captures").iterdir()))
     assert all(row["matched"] >= row["truth"] - 1 for row in report["captures"])
     states = {j["id"]: j["state"] for row in report["captures"] for j in row["journal"]}
     assert list(states.values()).count("tied") == summary["ties_done"]
@@ -226,7 +231,8 @@ def test_a_tie_fired_but_never_confirmed_is_resolved_not_repeated(tmp_path: Path
 
     result = _cli("run", "--resume", str(run_dir), "--summary-json", str(tmp_path / "summary.json"))
     assert result.returncode == 0, result.stdout + result.stderr
-    assert "inspection found wire" in result.stderr
+    # The camera over it, or where the picture can't tell, the gun's own fire count, finds the wire.
+    assert re.search(r"unconfirmed tie: (a look at it|the gun's fire count) found wire", result.stderr)
     _assert_whole_mat_tied_once(_summary(tmp_path / "summary.json"))
 
 
@@ -244,7 +250,10 @@ def test_world_state_survives_reload(tmp_path: Path) -> None:
 
 def test_a_perturbed_calibration_shows_every_miss_in_the_recording_and_the_report(tmp_path: Path) -> None:
     run_dir = tmp_path / "run"
-    result = _cli("run", "--run-dir", str(run_dir), "--sim-calibration", "perturbed")
+    config = tmp_path / "cell.toml"
+    config.write_text("[motion]\ntouch_off = false\n")  # with it, the first touch-off would stop the job
+    result = _cli("run", "--config", str(config), "--run-dir", str(run_dir), "--sim-calibration", "perturbed",
+                  "--accept-unvalidated-calibration")
     assert result.returncode == 1 and "off their crossing" in result.stderr
     ties = _tie_entities(run_dir / "run.rrd")
     fired = {i: t for i, t in ties.items() if "gun_ok" in t}
@@ -270,3 +279,12 @@ def test_a_resume_refuses_a_journal_it_cannot_trust_and_offers_a_survey(default_
     assert result.returncode == 2
     assert "can't be trusted" in result.stderr and f"rebar-cell run --resume {copy} --survey" in result.stderr
     assert not list(copy.glob("run.part*.rrd"))  # nothing was started
+
+    surveyed = _cli("run", "--resume", str(copy), "--survey", "--summary-json", str(tmp_path / "summary.json"))
+    summary = _summary(tmp_path / "summary.json")
+    assert summary["double_ties"] == 0 and summary["ties_lost"] == 0, surveyed.stderr  # nothing tied twice
+    assert list(copy.glob("untrusted-*/journal.sqlite"))  # the old journal is kept, not deleted
+    import sqlite3 as db
+
+    notes = [n for (n,) in db.connect(copy / "journal.sqlite").execute("SELECT note FROM crossings")]
+    assert sum(n.startswith("already tied:") for n in notes) >= 30, notes  # found tied, so not tied again

@@ -11,9 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from calibration.transforms import make_transform
 from cell.acceptance import AcceptanceRules, KnownCrossing
 from cell.interlock import InterlockError
+from cell.job_plan import JobPlan, PlacementPlan
 from cell.journal import FoundCrossing, TieState
+from cell.run_context import TiesWithoutWireError
 from cell.runner import FrameMismatchError, FrameRejectedError, RunnerSettings
 from cell.signals import JobTerminated
 from cell.state_machine import ACTIVE_STATES, TRANSITIONS, Event, State
@@ -25,13 +28,28 @@ from vision.capture import CameraIntrinsics
 
 CROSSINGS = grid([-250.0, -100.0, 50.0, 200.0, 300.0, 500.0, 650.0, 800.0], [-200.0, 0.0, 200.0])
 WALKED: set[tuple[State, Event]] = set()
-CALL_IN = {State.CAPTURE: "camera.capture", State.DETECT: "detect", State.ORDER: "arm.tcp_pose",
-           State.MOVE: "arm.move_path", State.TIE: "gun.tie", State.NEXT_GRID: "arm.move_path"}
+CALL_IN = {State.MOVE_BASE: "base.move_to", State.LOCALIZE: "detect", State.CAPTURE: "camera.capture",
+           State.DETECT: "detect", State.ORDER: "arm.tcp_pose", State.MOVE: "arm.move_path", State.TIE: "gun.tie",
+           State.NEXT_GRID: "arm.move_path"}
 """A port call each working state makes, to break it there."""
+MOVED_BY = make_transform(np.eye(3), [600.0, 0.0, 0.0])
+"""The second placement of a moving base: 600 mm along the mat's x from the first."""
 
 
 def _rig(tmp_path: Path, crossings: np.ndarray = CROSSINGS, **kwargs: object) -> RunnerRig:
     return RunnerRig(tmp_path, crossings, [station(0, 0.0), station(1, 600.0)], **kwargs)  # type: ignore[arg-type]
+
+
+def _moving_rig(tmp_path: Path, **kwargs: object) -> RunnerRig:
+    """Two placements of one station each; the second re-localises on what the first mapped."""
+    plan = JobPlan((PlacementPlan(0, np.eye(4), (station(0, 0.0),), None),
+                    PlacementPlan(1, MOVED_BY, (station(1, 0.0),), 1)))
+    return RunnerRig(tmp_path, CROSSINGS, list(plan.stations), plan=plan, **kwargs)  # type: ignore[arg-type]
+
+
+def _rig_for(state: State, tmp_path: Path) -> RunnerRig:
+    """A rig whose job passes through ``state`` with a port call there (the base's states need it to move)."""
+    return _moving_rig(tmp_path) if state in (State.MOVE_BASE, State.LOCALIZE) else _rig(tmp_path)
 
 
 def _run(rig: RunnerRig) -> State:
@@ -75,8 +93,8 @@ def test_a_crossing_seen_by_both_stations_is_merged_and_owned_by_the_first(tmp_p
     assert len(owners) == len(CROSSINGS)
 
 
-def test_a_station_with_nothing_to_tie_moves_on(tmp_path: Path) -> None:
-    rig = RunnerRig(tmp_path, grid([0.0], [0.0]), [station(0, 0.0), station(1, 1400.0)])
+def test_a_placement_with_nothing_to_tie_moves_on(tmp_path: Path) -> None:
+    rig = RunnerRig(tmp_path, np.zeros((0, 3)), [station(0, 0.0), station(1, 1400.0)])
     assert _run(rig) is State.DONE
     assert ("order --nothing_to_tie--> next_grid" in " ".join(rig.recorder.transitions))
 
@@ -90,6 +108,13 @@ def test_crossings_outside_the_envelope_are_skipped_with_the_reason(tmp_path: Pa
     assert {round(c.position_mm[0]) for c in skipped} == {800.0}
     assert all("outside the safety envelope" in c.note for c in skipped)
     assert max(w.T_base_tcp[0, 3] for move in rig.arm.moves for w in move) <= 700.0  # nothing commanded beyond
+
+
+def test_a_tour_whose_last_crossing_is_outside_the_envelope_ends_there(tmp_path: Path) -> None:
+    rig = RunnerRig(tmp_path, grid([800.0], [0.0]), [station(0, 500.0)],
+                    envelope_box=((-1000.0, -1000.0, -50.0), (700.0, 1000.0, 1200.0)))
+    assert _run(rig) is State.DONE
+    assert "move --tour_done--> next_grid" in " ".join(rig.recorder.transitions) and rig.gun.fired_at == []
 
 
 def test_a_crossing_without_room_for_the_nose_is_skipped_with_the_reason(tmp_path: Path) -> None:
@@ -148,7 +173,7 @@ def test_a_crossing_the_owners_detection_misses_is_still_tied_from_the_early_sig
 
     rig.detector.crossings = np.vstack([rig.detector.crossings, missed])
     runner = rig.runner()
-    runner.detect = station_1_misses  # type: ignore[assignment]
+    runner.ctx.detect = station_1_misses  # type: ignore[assignment]
     try:
         assert runner.run() is State.DONE
     finally:
@@ -166,20 +191,173 @@ def test_crossings_vision_sees_tied_already_are_recorded_tied_and_not_tied_again
     assert len(rig.gun.fired_at) == len(CROSSINGS) - 2
 
 
+# -- a base that moves ------------------------------------------------------------------------------------
+def test_a_moving_base_ties_the_mat_from_two_placements_measured_where_they_landed(tmp_path: Path) -> None:
+    rig = _moving_rig(tmp_path)  # the base lands 29 mm and 1.1 degrees off where it was asked to go
+    assert _run(rig) is State.DONE
+    _assert_every_crossing_tied_once(rig)  # fired within 1e-6 mm of each crossing, in the mat frame
+    assert rig.base.moves == ["placement 2 of 2"]
+    (state, T, note), = [p for i, p in rig.journal.placements().items() if i == 1]
+    assert state == "done" and np.allclose(T, MOVED_BY @ rig.base_error, atol=1e-6)
+    assert note.startswith("re-localised on 6 crossings")
+    assert rig.arm.T_base_flange[2, 3] > 0.0
+
+
+def test_a_base_too_far_off_to_be_relocalised_stops_the_job_saying_why(tmp_path: Path) -> None:
+    rig = _moving_rig(tmp_path, base_error=make_transform(np.eye(3), [80.0, 75.0, 0.0]))
+    assert _run(rig) is State.ABORTED
+    assert "RelocalizationError" in rig.recorder.transitions[-2]
+    assert all(p[0] < 350.0 for p in rig.gun.fired_at)  # nothing tied from the unmeasured placement
+
+
+def test_a_stale_frame_at_the_relocalisation_is_taken_again(tmp_path: Path) -> None:
+    rig = _moving_rig(tmp_path)
+    first = rig.camera.capture
+    frames: list[object] = []
+
+    def repeat_the_base_moves_first_frame() -> object:
+        frame = frames[-1] if rig.base.moves and len(frames) == 1 else first()
+        frames.append(frame)
+        return frame
+
+    rig.camera.capture = repeat_the_base_moves_first_frame  # type: ignore[method-assign,assignment]
+    assert _run(rig) is State.DONE
+    assert "localize --frame_rejected--> localize" in " ".join(rig.recorder.transitions)
+    _assert_every_crossing_tied_once(rig)
+
+
+def test_a_failed_base_move_is_made_again_on_resume_and_the_placement_measured(tmp_path: Path) -> None:
+    rig = _moving_rig(tmp_path)
+    rig.faults.raise_at("base.move_to", 1, DeviceTimeoutError("base", "nobody confirmed the move"))
+    assert _run(rig) is State.ABORTED
+    assert _run(rig) is State.DONE
+    assert rig.recorder.transitions.count("idle --place_base--> move_base (placement 1)") == 1
+    _assert_every_crossing_tied_once(rig)
+
+
+def test_a_placement_measured_before_a_stop_is_measured_again_on_resume(tmp_path: Path) -> None:
+    rig = _moving_rig(tmp_path)
+    rig.faults.raise_when("arm.tcp_pose", lambda: bool(rig.base.moves) and rig.in_state(State.ORDER)(),
+                          DeviceTimeoutError("arm", "no answer"))
+    assert _run(rig) is State.ABORTED
+    frames = rig.camera.frames
+    assert _run(rig) is State.DONE
+    assert rig.camera.frames == frames + 1 and len(rig.base.moves) == 1  # one frame to re-measure, no move
+    assert "localize --resume_station--> order" in " ".join(rig.recorder.transitions)
+    _assert_every_crossing_tied_once(rig)
+
+
+def test_a_crossing_out_of_reach_is_handed_on_to_the_placement_that_reaches_it(tmp_path: Path) -> None:
+    from motion.tie_reach import TieReach
+
+    rig = _moving_rig(tmp_path)
+    runner = rig.runner()
+    runner.ctx.tie_reach = TieReach(rig.calibration.T_flange_gun, flange_reachable=lambda T: T[0, 3] < 250.0)
+    try:
+        assert runner.run() is State.DONE
+    finally:
+        WALKED.update((t.source, t.event) for t in runner.machine.history)
+    _assert_every_crossing_tied_once(rig)
+    handed = [c for c in rig.journal.crossings() if "left to placement 1" in c.note]
+    assert sorted(round(c.position_mm[0]) for c in handed) == [300.0] * 3 and {c.station for c in handed} == {1}
+
+
+def test_a_path_the_arm_cannot_follow_straight_goes_through_the_hub(tmp_path: Path) -> None:
+    from cell.run_context import HUB_XY_MM
+
+    def only_through_the_hub(start: np.ndarray, waypoints: object, T_flange_tcp: np.ndarray) -> bool:
+        return any(np.allclose(w.T_base_tcp[:2, 3], HUB_XY_MM) for w in waypoints)  # type: ignore[attr-defined]
+
+    rig = _rig(tmp_path)
+    runner = rig.runner()
+    runner.ctx.path_feasible = only_through_the_hub
+    try:
+        assert runner.run() is State.DONE
+    finally:
+        WALKED.update((t.source, t.event) for t in runner.machine.history)
+    _assert_every_crossing_tied_once(rig)
+    assert sum(any(np.allclose(w.T_base_tcp[:2, 3], HUB_XY_MM) for w in move) for move in rig.arm.moves) >= 2
+
+
+def test_a_path_the_arm_cannot_follow_any_way_stops_the_job_before_moving(tmp_path: Path) -> None:
+    from cell.run_context import PathUnreachableError
+
+    rig = _rig(tmp_path)
+    runner = rig.runner()
+    runner.ctx.path_feasible = lambda start, waypoints, T: False
+    try:
+        assert runner.run() is State.ABORTED
+    finally:
+        WALKED.update((t.source, t.event) for t in runner.machine.history)
+    assert isinstance(runner.fault, PathUnreachableError) and "singularity" in str(runner.fault)
+    assert rig.arm.moves == []
+
+
 # -- resuming ---------------------------------------------------------------------------------------------
+def test_a_job_stopped_in_its_survey_resumes_with_the_stations_not_yet_captured(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.faults.raise_at("camera.capture", 2, DeviceTimeoutError("camera", "no frame"))
+    assert _run(rig) is State.ABORTED
+    assert _run(rig) is State.DONE
+    assert "idle --start--> capture (placement 0, station 1)" in rig.recorder.transitions
+    _assert_every_crossing_tied_once(rig)
+
+
+def test_a_job_stopped_in_its_tour_resumes_by_planning_what_is_left(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.faults.raise_at("gun.tie", 4, GunJamError("gun", "jammed", code="JAM"))
+    assert _run(rig) is State.ABORTED
+    assert _run(rig) is State.DONE  # the jammed tie put no wire down: a look at it says so
+    assert any(t.startswith("idle --resume_station--> order") for t in rig.recorder.transitions)
+    assert rig.camera.frames == 3 and _states(rig)["tied"] == len(CROSSINGS)  # two stations and one look
+    assert rig.inspector.asked == 0
+    assert sum("unconfirmed tie: a look at it found none" in c.note for c in rig.journal.crossings()) == 1
+
 def test_a_resumed_job_settles_unconfirmed_ties_then_replans_the_captured_station(tmp_path: Path) -> None:
     rig = _rig(tmp_path)
     rig.journal.plan_stations(2)
     found = [FoundCrossing(p, 0.0, 0.9) for p in CROSSINGS if p[0] <= 350.0]
     ids = rig.journal.record_station_detections(0, found)
     rig.journal.begin_tie(ids[0])
-    rig.inspector.wire_at = [found[0].position_mm]  # the killed run's tie did land
+    first = found[0].position_mm
+    rig.detector.tied[(float(first[0]), float(first[1]))] = 0.95  # the killed run's tie did land: its wire shows
     assert _run(rig) is State.DONE
-    assert rig.inspector.asked == 1
-    assert rig.journal.crossings()[0].note == "unconfirmed tie: inspection found wire"
-    assert rig.camera.frames == 1  # station 0 was not captured again
+    assert rig.inspector.asked == 0  # the camera settled it
+    assert rig.journal.crossings()[0].note == "unconfirmed tie: a look at it found wire"
+    assert rig.camera.frames == 2  # station 1, and the look at the unconfirmed tie; station 0 not again
     assert len(rig.gun.fired_at) == len(CROSSINGS) - 1
-    assert "idle --resume_station--> order" in rig.recorder.transitions[0]
+    assert "localize --start--> capture (placement 0, station 1)" in rig.recorder.transitions
+
+
+@pytest.mark.parametrize(("fired", "state"), [(True, TieState.TIED), (False, TieState.TIED)])
+def test_an_unconfirmed_tie_the_camera_cannot_judge_is_settled_by_the_guns_fire_count(
+        tmp_path: Path, fired: bool, state: TieState) -> None:
+    rig = _rig(tmp_path)
+    rig.journal.plan_stations(2)
+    found = [FoundCrossing(p, 0.0, 0.9) for p in CROSSINGS if p[0] <= 350.0]
+    ids = rig.journal.record_station_detections(0, found)
+    rig.journal.begin_tie(ids[0], gun_fires=7)
+    rig.gun.ties = 8 if fired else 7  # the gun's own count: it fired at that tie, or never did
+    first = found[0].position_mm
+    rig.detector.tied[(float(first[0]), float(first[1]))] = 0.4  # the picture can't tell
+    assert _run(rig) is State.DONE
+    settled = rig.journal.crossings()[0]
+    assert rig.inspector.asked == 0 and settled.state is state
+    assert settled.note.startswith(f"unconfirmed tie: the gun's fire count found {'wire' if fired else 'none'}")
+    assert len(rig.gun.fired_at) == len(CROSSINGS) - (1 if fired else 0)  # tied again only if it never fired
+
+
+def test_an_unconfirmed_tie_the_camera_cannot_judge_is_left_to_the_operator(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.journal.plan_stations(2)
+    found = [FoundCrossing(p, 0.0, 0.9) for p in CROSSINGS if p[0] <= 350.0]
+    ids = rig.journal.record_station_detections(0, found)
+    rig.journal.begin_tie(ids[0])
+    rig.detector.tied[(float(found[0].position_mm[0]), float(found[0].position_mm[1]))] = 0.4  # can't tell
+    rig.inspector.wire_at = [found[0].position_mm]  # the operator sees the wire
+    assert _run(rig) is State.DONE
+    assert rig.inspector.asked == 1 and rig.journal.crossings()[0].note == "unconfirmed tie: the operator found wire"
+    assert len(rig.gun.fired_at) == len(CROSSINGS) - 1
 
 
 def test_an_unconfirmed_tie_without_wire_is_tied_again(tmp_path: Path) -> None:
@@ -193,9 +371,8 @@ def test_an_unconfirmed_tie_without_wire_is_tied_again(tmp_path: Path) -> None:
 
 def test_a_finished_job_has_nothing_to_do(tmp_path: Path) -> None:
     rig = _rig(tmp_path)
-    rig.journal.plan_stations(2)
-    rig.journal.mark_station(0, "done")
-    rig.journal.mark_station(1, "done")
+    rig.journal.plan_placements(1)
+    rig.journal.set_placement(0, "done", np.eye(4))
     assert _run(rig) is State.DONE
     assert rig.arm.moves == [] and rig.gun.fired_at == []
 
@@ -212,7 +389,7 @@ def test_the_next_station_already_captured_is_replanned_not_recaptured(tmp_path:
 # -- pauses -----------------------------------------------------------------------------------------------
 @pytest.mark.parametrize("state", ACTIVE_STATES)
 def test_ctrl_c_pauses_and_the_operator_continues_to_the_end(tmp_path: Path, state: State) -> None:
-    rig = _rig(tmp_path)
+    rig = _rig_for(state, tmp_path)
     rig.operator.continue_answers = [True]
     rig.faults.raise_when(CALL_IN[state], rig.in_state(state), KeyboardInterrupt())
     assert _run(rig) is State.DONE
@@ -229,7 +406,7 @@ def test_ctrl_c_while_finishing_the_last_station_ends_the_job(tmp_path: Path) ->
             raise KeyboardInterrupt
 
     runner = rig.runner()
-    runner.progress.station_done = interrupt_after_last_station  # type: ignore[method-assign]
+    runner.ctx.progress.placement_done = interrupt_after_last_station  # type: ignore[method-assign]
     try:
         assert runner.run() is State.DONE
     finally:
@@ -246,7 +423,7 @@ def test_ctrl_c_and_the_operator_aborts(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("state", ACTIVE_STATES)
 def test_a_second_ctrl_c_while_stopping_aborts_from_any_working_state(tmp_path: Path, state: State) -> None:
-    rig = _rig(tmp_path)
+    rig = _rig_for(state, tmp_path)
     rig.faults.raise_when(CALL_IN[state], rig.in_state(state), KeyboardInterrupt())
     rig.faults.raise_at("arm.stop", 1, KeyboardInterrupt())
     assert _run(rig) is State.ABORTED
@@ -307,7 +484,7 @@ def test_a_fault_while_continuing_a_pause_aborts(tmp_path: Path) -> None:
 
 @pytest.mark.parametrize("state", ACTIVE_STATES)
 def test_a_device_fault_stops_the_job_in_any_working_state(tmp_path: Path, state: State) -> None:
-    rig = _rig(tmp_path)
+    rig = _rig_for(state, tmp_path)
     rig.faults.raise_when(CALL_IN[state], rig.in_state(state), DeviceTimeoutError("camera", "no answer"))
     assert _run(rig) is State.ABORTED
     history = rig.last_runner.machine.history  # type: ignore[attr-defined]
@@ -361,8 +538,8 @@ def test_a_bug_stops_the_arm_and_propagates_with_its_traceback(tmp_path: Path, b
     with pytest.raises(type(bug)):
         runner.run()
     assert rig.arm.stops == 1 and runner.machine.state is State.DETECT
-    # The journal holds what every committed step made it: station 0 tied, station 1 not yet detected.
-    assert rig.journal.station_states() == {0: "done", 1: "pending"}
+    # The journal holds what every committed step made it: station 0 surveyed, station 1 not yet detected.
+    assert rig.journal.station_states() == {0: "captured", 1: "pending"} and rig.gun.fired_at == []
     assert rig.journal.crossings(state=TieState.STARTED) == []
 
 
@@ -429,16 +606,51 @@ def test_a_tie_that_fails_twice_is_reported_not_tied_a_third_time(tmp_path: Path
     assert (crossing.state, crossing.attempts) == (TieState.FAILED, 2) and len(rig.gun.fired_at) == 2
 
 
-def test_a_resume_offers_a_failed_tie_again_and_reopens_its_station(tmp_path: Path) -> None:
+def test_a_resume_offers_a_failed_tie_again_and_reopens_its_placement(tmp_path: Path) -> None:
     rig = _rig(tmp_path)
-    rig.journal.plan_stations(2)
-    (cid,) = rig.journal.record_station_detections(0, [FoundCrossing(CROSSINGS[0], 0.0, 0.9)])
+    assert _run(rig) is State.DONE
+    (cid,) = rig.journal.add_crossings(0, [FoundCrossing(np.array([-400.0, 0.0, 0.0]), 0.0, 0.9)])
     rig.journal.begin_tie(cid)
-    rig.journal.finish_tie(cid, ok=False, note="JAM")
-    rig.journal.mark_station(0, "done")
+    rig.journal.finish_tie(cid, ok=False, note="JAM")  # as if a run had failed it (its placement is done)
     assert _run(rig) is State.DONE
     again = next(c for c in rig.journal.crossings() if c.id == cid)
     assert again.state is TieState.TIED and again.attempts == 2 and "offered again on resume" in again.note
+
+
+def test_a_misfire_the_gun_did_not_report_is_found_by_the_look_back_and_tied_again(tmp_path: Path) -> None:
+    rig = _rig(tmp_path, settings=RunnerSettings(verify_ties=True))
+    rig.gun.misfires = {5}  # the gun says ok, but no wire went round the bars
+    assert _run(rig) is State.DONE
+    _assert_every_crossing_tied_once(rig)
+    (retied,) = [c for c in rig.journal.crossings() if c.attempts == 2]
+    assert retied.state is TieState.TIED and "a look back found no wire on it" in retied.note
+    assert "next_grid --retie--> order" in " ".join(rig.recorder.transitions)
+
+
+def test_a_tie_the_look_back_finds_without_wire_twice_is_reported_failed(tmp_path: Path) -> None:
+    rig = _rig(tmp_path, crossings=grid([0.0, 150.0], [0.0]), settings=RunnerSettings(verify_ties=True))
+    rig.gun.misfires = {1, 3}  # the first crossing, and its second tie
+    assert _run(rig) is State.DONE
+    (failed,) = rig.journal.crossings(state=TieState.FAILED)
+    assert failed.attempts == 2 and "a look back found no wire on it" in failed.note
+    assert len(rig.journal.crossings(state=TieState.TIED)) == 1
+
+
+def test_many_ties_without_wire_stop_the_job_rather_than_tie_them_again(tmp_path: Path) -> None:
+    rig = _rig(tmp_path, settings=RunnerSettings(verify_ties=True))
+    rig.gun.misfires = set(range(1, 100))  # as if every wire landed off its crossing
+    assert _run(rig) is State.ABORTED
+    fault = rig.last_runner.fault  # type: ignore[attr-defined]
+    assert isinstance(fault, TiesWithoutWireError) and "show no wire on a second look" in str(fault)
+    assert rig.gun.ties == len(rig.journal.crossings())  # none tied twice
+    assert all(c.state is TieState.FAILED and c.attempts == 1 for c in rig.journal.crossings())
+
+
+def test_the_look_back_leaves_good_ties_alone(tmp_path: Path) -> None:
+    rig = _rig(tmp_path, settings=RunnerSettings(verify_ties=True))
+    assert _run(rig) is State.DONE
+    _assert_every_crossing_tied_once(rig)
+    assert rig.camera.frames > 2 and all(c.attempts == 1 for c in rig.journal.crossings())
 
 
 # -- touch-off ---------------------------------------------------------------------------------------------
@@ -530,7 +742,7 @@ def test_a_depth_bias_burst_is_refused_not_tied_from(tmp_path: Path) -> None:
     rig.detector.__call__ = biased_once  # type: ignore[method-assign]
     rig.current = None
     runner = rig.runner()
-    runner.detect = biased_once  # type: ignore[assignment]
+    runner.ctx.detect = biased_once  # type: ignore[assignment]
     try:
         assert runner.run() is State.DONE
     finally:
