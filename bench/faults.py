@@ -98,6 +98,7 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
     run_dir = folder / "job"
     outcome = RunOutcome(index, kinds, 0, "", 0, 0, 0)
     result = _cli("run", "--config", str(config), "--run-dir", str(run_dir))
+    _log_part(folder, result)
     outcome.parts, refused = 1, False
     outcome.tracebacks += "Traceback" in result.stderr
     if "journal_damage" in kinds and result.returncode != 0 and (run_dir / "journal.sqlite").exists():
@@ -111,6 +112,7 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
             result = _cli("run", "--resume", str(run_dir), "--survey", "--unlock-protective-stop")
         else:
             result = _cli("run", "--resume", str(run_dir), "--unlock-protective-stop")
+        _log_part(folder, result)
         outcome.parts += 1
         outcome.tracebacks += "Traceback" in result.stderr
         if result.returncode == 2 and "can't be trusted" not in result.stderr and "--survey" not in " ".join(
@@ -125,6 +127,12 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
         outcome.fired = _fired(run_dir)
     outcome.seconds = time.perf_counter() - started
     return outcome
+
+
+def _log_part(folder: Path, result: subprocess.CompletedProcess[str]) -> None:
+    """Each part's command, exit code and stderr, for the post-mortem of a run that went wrong."""
+    with (folder / "parts.log").open("a") as log:
+        log.write(f"$ {' '.join(str(a) for a in result.args[2:])}\nexit {result.returncode}\n{result.stderr}\n")
 
 
 def _foreign_journal(work: Path, index: int) -> Path:

@@ -227,6 +227,9 @@ class FaultyArm:
             short = last.T_base_tcp.copy()
             short[:3, 3] -= self._dice.plan.stop_short_mm * way / max(float(np.linalg.norm(way)), 1e-9)
             waypoints = [*waypoints[:-1], replace(last, T_base_tcp=short)]
+            if len(waypoints) > 1:  # the arm ends early; the blend before the end is not what goes wrong
+                room = 0.45 * float(np.linalg.norm(short[:3, 3] - before[:3, 3]))
+                waypoints[-2] = replace(waypoints[-2], blend_mm=min(waypoints[-2].blend_mm, room))
         self._inner.move_path(waypoints)
 
     def stop(self) -> None:

@@ -102,6 +102,18 @@ def test_a_move_stopped_short_ends_before_its_target(cell: SimCell, tmp_path: Pa
     assert gap == pytest.approx(3.0, abs=0.5)
 
 
+def test_a_blended_path_stopped_short_still_runs(cell: SimCell, tmp_path: Path) -> None:
+    from motion.waypoint import Waypoint
+
+    assert cell.arm is not None
+    arm = FaultyArm(cell.arm, _dice(tmp_path, arm_stop_short=[1]))
+    start = arm.tcp_pose()[:3, 3]
+    path = [Waypoint(tool_down_pose(start + [120.0, 0.0, 0.0], 0.0), 200.0, 1000.0, blend_mm=4.9),
+            Waypoint(tool_down_pose(start + [120.0, 0.0, -10.0], 0.0), 50.0, 500.0)]  # a short last leg
+    arm.move_path(path)
+    assert np.linalg.norm(arm.tcp_pose()[:3, 3] - path[-1].T_base_tcp[:3, 3]) == pytest.approx(3.0, abs=0.5)
+
+
 def test_a_lost_rtde_link_fails_every_call_after_it(cell: SimCell, tmp_path: Path) -> None:
     assert cell.arm is not None
     arm = FaultyArm(cell.arm, _dice(tmp_path, rtde_drop=[1]))
