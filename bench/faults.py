@@ -12,6 +12,8 @@ simulator's wire state (the bench may read it; the product never does) and the j
 - ``double_ties``: crossings with more than one wire;
 - ``lost_ties``: crossings the gun's nose could tie that carry no wire and that the job never reported
   (skipped or failed, with a reason; or the whole job refused with its reason);
+- ``never_detected``: of the lost ties, those the job's journal never held (no crossing within 25 mm): a
+  miss of vision that the same world shows without faults, not a tie a fault made the job lose;
 - ``tracebacks``: parts that printed a Python traceback instead of a one-line error;
 - ``kinds``: how often each fault fired.
 """
@@ -53,6 +55,7 @@ class RunOutcome:
     double_ties: int
     lost_ties: int
     tracebacks: int
+    never_detected: int = 0
     fired: dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
     notes: list[str] = field(default_factory=list)
@@ -123,7 +126,8 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
     if not run_dir.exists():
         outcome.final = "not started"
     else:
-        outcome.double_ties, outcome.lost_ties = _score(run_dir, refused=outcome.final == "refused")
+        outcome.double_ties, outcome.lost_ties, outcome.never_detected = _score(
+            run_dir, refused=outcome.final == "refused")
         outcome.fired = _fired(run_dir)
     outcome.seconds = time.perf_counter() - started
     return outcome
@@ -157,9 +161,10 @@ def _fired(run_dir: Path) -> dict[str, int]:
     return out
 
 
-def _score(run_dir: Path, refused: bool) -> tuple[int, int]:
-    """(double ties, lost ties) from the sim's wire state and the journal's reports. A job whose resume
-    was refused told the operator why, for every crossing it had not tied: none of them is lost."""
+def _score(run_dir: Path, refused: bool) -> tuple[int, int, int]:
+    """(double ties, lost ties, of those the ones never detected) from the sim's wire state and the journal's
+    reports. A job whose resume was refused told the operator why, for every crossing it had not tied: none of
+    them is lost."""
     from mocks.cell_plugin import SimWorldSettings
     from mocks.sim_cell import make_rig
     from mocks.sim_world import SimWorld
@@ -173,23 +178,35 @@ def _score(run_dir: Path, refused: bool) -> tuple[int, int]:
         world = SimWorld(make_rig(settings.options()), copy, settings.options().nose)
     score = world.score()
     if refused:
-        return score.double_ties, 0
-    reported = _reported_positions(run_dir)
+        return score.double_ties, 0, 0
+    reported, known = _reported_positions(run_dir), _journal_positions(run_dir)
     untied = [c for c in world.nose.reachable(world.mat) if c.index not in world.tied_crossings()]
     tree = cKDTree(reported) if len(reported) else None
-    lost = 0
+    known_tree = cKDTree(known) if len(known) else None
+    lost = unseen = 0
     for crossing in untied:
         point = (world.mat.T_base_mat @ np.array([*crossing.tie_point_mm, 1.0]))[:3]
-        lost += tree is None or tree.query(point)[0] > 25.0
-    return score.double_ties, lost
+        if tree is None or tree.query(point)[0] > 25.0:
+            lost += 1
+            unseen += known_tree is None or known_tree.query(point)[0] > 25.0
+    return score.double_ties, lost, unseen
 
 
 def _reported_positions(run_dir: Path) -> np.ndarray:
     """Crossings the journal reports as not tied, with a reason (skipped or failed)."""
+    return _journal_query(run_dir, "SELECT x_mm, y_mm, z_mm FROM crossings WHERE state IN ('skipped', 'failed') "
+                                   "AND note != ''")
+
+
+def _journal_positions(run_dir: Path) -> np.ndarray:
+    """Every crossing the journal holds, whatever its state."""
+    return _journal_query(run_dir, "SELECT x_mm, y_mm, z_mm FROM crossings")
+
+
+def _journal_query(run_dir: Path, sql: str) -> np.ndarray:
     try:
         db = sqlite3.connect(f"file:{run_dir / 'journal.sqlite'}?mode=ro", uri=True)
-        rows = db.execute("SELECT x_mm, y_mm, z_mm FROM crossings WHERE state IN ('skipped', 'failed') "
-                          "AND note != ''").fetchall()
+        rows = db.execute(sql).fetchall()
         db.close()
     except sqlite3.DatabaseError:
         return np.zeros((0, 3))
@@ -215,7 +232,8 @@ def main(argv: list[str] | None = None) -> int:
             outcomes.append(outcome)
             flag = "" if not (outcome.double_ties or outcome.lost_ties or outcome.tracebacks) else "  <-- PROBLEM"
             print(f"run {outcome.index:4d}: {outcome.final:9s} parts {outcome.parts:2d} double {outcome.double_ties} "
-                  f"lost {outcome.lost_ties} tracebacks {outcome.tracebacks} faults {outcome.fired} "
+                  f"lost {outcome.lost_ties} (never detected {outcome.never_detected}) "
+                  f"tracebacks {outcome.tracebacks} faults {outcome.fired} "
                   f"({outcome.seconds:.0f} s){flag}", flush=True)
     kinds: dict[str, int] = {kind: 0 for kind in ALL_KINDS}
     for outcome in outcomes:
@@ -226,6 +244,7 @@ def main(argv: list[str] | None = None) -> int:
     figures = {
         "runs": len(outcomes), "seed": args.seed,
         "double_ties": sum(o.double_ties for o in outcomes), "lost_ties": sum(o.lost_ties for o in outcomes),
+        "never_detected": sum(o.never_detected for o in outcomes),
         "tracebacks": sum(o.tracebacks for o in outcomes), "kinds": kinds,
         "finals": {f: sum(1 for o in outcomes if o.final == f) for f in sorted({o.final for o in outcomes})},
         "parts": sum(o.parts for o in outcomes), "seconds": round(time.perf_counter() - started, 1),
