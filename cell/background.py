@@ -101,8 +101,8 @@ class BackgroundRecorder:
     def event(self, text: str, level: str = "INFO") -> None:
         self._later(self._inner.event, text, level)
 
-    def capture(self, station: int, capture: Capture, folder: Path) -> None:
-        self._later(self._inner.capture, station, capture, folder)
+    def capture(self, station: int, capture: Capture, folder: Path, depth: bool = True) -> None:
+        self._later(self._inner.capture, station, capture, folder, depth)
 
     def detections(self, record: DetectionRecord) -> None:
         self._later(self._inner.detections, record)

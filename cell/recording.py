@@ -198,7 +198,7 @@ class RunRecorder:
         self._now()
         self._rec.log(EVENTS_ENTITY, rr.TextLog(text, level=level))
 
-    def capture(self, station: int, capture: Capture, folder: Path) -> None:
+    def capture(self, station: int, capture: Capture, folder: Path, depth: bool = True) -> None:
         assert capture.T_base_camera is not None, "the runner records captures it has placed"
         self._now()
         self._capture, self._capture_folder = capture, Path(folder).name
@@ -209,8 +209,11 @@ class RunRecorder:
         self._rec.log(IMAGE_ENTITY, rr.Pinhole(image_from_camera=K.K, width=K.width, height=K.height,
                                                image_plane_distance=150.0),
                       rr.EncodedImage(contents=frame.jpeg, media_type="image/jpeg"))
-        self._rec.log(f"{IMAGE_ENTITY}/depth", rr.EncodedDepthImage(frame.depth_png, media_type="image/png",
-                                                                     meter=1.0))
+        if depth:
+            self._rec.log(f"{IMAGE_ENTITY}/depth", rr.EncodedDepthImage(frame.depth_png, media_type="image/png",
+                                                                         meter=1.0))
+        else:
+            self._rec.log(f"{IMAGE_ENTITY}/depth", rr.Clear(recursive=False))
         self._rec.log(f"{IMAGE_ENTITY}/crossings", rr.Clear(recursive=False))
         self._rec.log(f"{IMAGE_ENTITY}/tie_points", rr.Clear(recursive=False))
         self._rec.log(EVENTS_ENTITY, rr.TextLog(f"station {station}: captured {K.width}x{K.height} from camera "

@@ -28,8 +28,9 @@ class Frames:
         self.ctx = ctx
         self._named: set[Path] = set()
 
-    def take(self, station: Station) -> Capture | None:
-        """Move to a station, let the arm settle, take a frame and check it; None when it was refused."""
+    def take(self, station: Station, look: bool = False) -> Capture | None:
+        """Move to a station, let the arm settle, take a frame and check it; None when it was refused. A
+        ``look`` (at ties, from close above) is recorded without its depth image (1.5 MB a station)."""
         ctx = self.ctx
         T_base_tcp = station.T_base_flange @ ctx.calibration.T_flange_gun
         with ctx.device():
@@ -55,7 +56,7 @@ class Frames:
             write_capture(folder, capture, sidecars)
         ctx.capture = capture
         shown = replace(capture, T_base_camera=ctx.T_mat_base @ T_base_camera)  # the record is in the mat frame
-        ctx.recorder.capture(station.index, shown, folder)
+        ctx.recorder.capture(station.index, shown, folder, depth=not look)
         ctx.recorder.arm_pose(ctx.T_mat_base @ T_base_flange)
         return capture
 

@@ -92,8 +92,10 @@ class Recorder(Protocol):
 
     def event(self, text: str, level: str = "INFO") -> None: ...
 
-    def capture(self, station: int, capture: Capture, folder: Path) -> None:
-        """A station's capture (calibrated intrinsics, ``T_base_camera`` set), written to ``folder``."""
+    def capture(self, station: int, capture: Capture, folder: Path, depth: bool = True) -> None:
+        """A station's capture (calibrated intrinsics, ``T_base_camera`` set), written to ``folder``;
+        ``depth`` False keeps its depth image out of the record (a close look's frame: its colour is what
+        it was taken for, and the capture folder keeps the whole frame)."""
         ...
 
     def detections(self, record: DetectionRecord) -> None: ...
@@ -203,7 +205,7 @@ class NullRecorder:
     def event(self, text: str, level: str = "INFO") -> None:
         return None
 
-    def capture(self, station: int, capture: Capture, folder: Path) -> None:
+    def capture(self, station: int, capture: Capture, folder: Path, depth: bool = True) -> None:
         return None
 
     def detections(self, record: DetectionRecord) -> None:

@@ -186,7 +186,7 @@ class Tour:
         look = Station(station, T_base_camera, T_base_flange, point[:2], yaw, (60.0, 60.0), 0.0, corners)
         try:
             ctx.arm.check_pose(T_base_flange @ ctx.calibration.T_flange_gun, label)
-            return self.frames.take(look)
+            return self.frames.take(look, look=True)
         except (EnvelopeViolation, PathUnreachableError) as exc:
             ctx.warn(f"{label}: the camera can't look from above ({exc})")
             return None
@@ -394,7 +394,7 @@ class Tour:
                 continue
             try:
                 ctx.arm.check_pose(look.T_base_flange @ ctx.calibration.T_flange_gun, "look back")
-                capture = self.frames.take(replace(look, index=tied[mine[0]].station))
+                capture = self.frames.take(replace(look, index=tied[mine[0]].station), look=True)
             except (EnvelopeViolation, PathUnreachableError) as exc:
                 ctx.warn(f"placement {ctx.here.index}: a look back can't be taken from above ({exc})")
                 continue

@@ -51,8 +51,7 @@ def _assert_whole_mat_tied_once(summary: dict[str, object]) -> None:
     assert isinstance(summary["tie_error_mm_max"], float) and summary["tie_error_mm_max"] <= 2.0
 
 
-MAX_RECORDING_BYTES_PER_FRAME = 1_500_000
-"""Each frame the job took (a station's survey, a look at a crossing) with its detections."""
+MAX_RECORDING_BYTES_PER_STATION = 1_500_000
 
 
 @pytest.fixture(scope="module")
@@ -120,10 +119,10 @@ def test_recording_images_line_up_and_stay_small(default_run: Path) -> None:
     rrd = default_run / "run.rrd"
     summary = _summary(default_run / "summary.json")
     frames = len(list((default_run / "captures").iterdir()))
-    assert frames >= summary["stations"]  # type: ignore[operator]
-    assert rrd.stat().st_size <= MAX_RECORDING_BYTES_PER_FRAME * frames
-    depth = rows(rrd, "/world/capture/image/depth")
-    assert len(depth) == frames
+    assert frames > summary["stations"]  # type: ignore[operator]  # the survey's, and the looks at ties
+    assert rrd.stat().st_size <= MAX_RECORDING_BYTES_PER_STATION * summary["stations"]  # type: ignore[operator]
+    depth = [r for r in rows(rrd, "/world/capture/image/depth") if "EncodedDepthImage:blob" in r]
+    assert len(depth) == summary["stations"]  # a look is recorded in colour only (its folder keeps the depth)
     assert {one(r["EncodedDepthImage:meter"]) for r in depth} == {1.0}  # one depth unit (mm) is one world unit
     camera = json.loads((default_run / "captures" / "station_00_0" / "camera.json").read_text())
     K = np.asarray(one(latest(rrd, "/world/capture/image")["Pinhole:image_from_camera"])).reshape(3, 3).T
