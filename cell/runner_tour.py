@@ -62,7 +62,9 @@ class Tour:
         self.ctx = ctx
         self.frames = frames
         self.go_on = go_on
-        self._tied_this_tour: list[int] = []  # the crossings this tour tied (the gun said ok), to look back at
+        # The ties a look back has seen in this part of the job. A tie made in an earlier part (whose look back
+        # a stop cut short) is looked at again before its placement is done.
+        self._looked_back_at: set[int] = set()
 
     # -- order -----------------------------------------------------------------------------------------
     def order(self) -> Step:
@@ -303,7 +305,7 @@ class Tour:
                                note="; ".join(n for n in (result.fault_code or "", contact_note) if n))
         ctx.stats.ties_fired += 1
         if result.ok:
-            self._tied_this_tour.append(crossing.id)
+            self._looked_back_at.discard(crossing.id)  # tied again: its new wire is to be looked at
         else:
             self._retry_or_report(crossing.id, result.fault_code or "the gun reported a failed tie")
         # A failed tie put no wire down: the port's last tie would be the one before.
@@ -338,9 +340,8 @@ class Tour:
         if ctx.at_tie is not None:
             ctx.move_arm(ctx.planner.retract(ctx.at_tie))
             ctx.at_tie = None
-        if ctx.settings.verify_ties and self._tied_this_tour and self._look_back():
+        if ctx.settings.verify_ties and self._look_back():
             return Event.RETIE, f"placement {ctx.here.index}: ties without wire, tying them again"
-        self._tied_this_tour = []
         for station in ctx.here.stations:
             ctx.journal.mark_station(station.index, "done")
         ctx.journal.set_placement(ctx.here.index, "done")
@@ -355,9 +356,12 @@ class Tour:
         Raises:
             TiesWithoutWireError: so many lack wire (``SYSTEMATIC_MISSES``) that it is no odd misfire."""
         ctx = self.ctx
-        ids = set(self._tied_this_tour)
-        self._tied_this_tour = []
-        tied = [c for c in ctx.journal.crossings(state=TieState.TIED) if c.id in ids]
+        stations = {s.index for s in ctx.here.stations}
+        tied = [c for c in ctx.journal.crossings(state=TieState.TIED)
+                if c.station in stations and c.id not in self._looked_back_at]
+        if not tied:
+            return False
+        self._looked_back_at |= {c.id for c in tied}
         # A close look finds the wire, or can't tell: the tie stands.
         bare = [c for c in self._plainly_without_wire(tied) if self._look_at(c) is False]
         for crossing in bare:

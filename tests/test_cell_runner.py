@@ -313,6 +313,16 @@ def test_a_job_stopped_in_its_tour_resumes_by_planning_what_is_left(tmp_path: Pa
     assert rig.inspector.asked == 0
     assert sum("unconfirmed tie: a look at it found none" in c.note for c in rig.journal.crossings()) == 1
 
+def test_a_misfire_before_a_stop_is_found_by_the_look_back_of_the_resumed_job(tmp_path: Path) -> None:
+    rig = _rig(tmp_path, settings=RunnerSettings(verify_ties=True))
+    rig.gun.misfires = {2}  # the gun says ok, no wire; then the job stops before its tour is looked back at
+    rig.faults.raise_at("gun.tie", 5, GunJamError("gun", "jammed", code="JAM"))
+    assert _run(rig) is State.ABORTED
+    assert _run(rig) is State.DONE
+    _assert_every_crossing_tied_once(rig)
+    assert sum("a look back found no wire on it" in c.note for c in rig.journal.crossings()) == 1
+
+
 def test_a_resumed_job_settles_unconfirmed_ties_then_replans_the_captured_station(tmp_path: Path) -> None:
     rig = _rig(tmp_path)
     rig.journal.plan_stations(2)
