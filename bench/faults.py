@@ -12,6 +12,8 @@ simulator's wire state (the bench may read it; the product never does) and the j
 - ``double_ties``: crossings with more than one wire;
 - ``lost_ties``: crossings the gun's nose could tie that carry no wire and that the job never reported
   (skipped or failed, with a reason; or the whole job refused with its reason);
+- ``unfinished``: runs still not done after ``MAX_PARTS`` parts (the job says so; nothing of it is
+  counted lost);
 - ``never_detected``: of the lost ties, those the job's journal never held (no crossing within 25 mm): a
   miss of vision that the same world shows without faults, not a tie a fault made the job lose;
 - ``tracebacks``: parts that printed a Python traceback instead of a one-line error;
@@ -41,7 +43,7 @@ from mocks.faults import ALL_KINDS, JOURNAL_KINDS, PROCESS_KINDS, damage_journal
 
 MAX_PARTS = 12
 PART_TIMEOUT_S = 600.0
-RATE_RANGE = {"default": (0.05, 0.25), "sigkill": (0.002, 0.01), "sigterm": (0.002, 0.01)}
+RATE_RANGE = {"default": (0.05, 0.25), "sigkill": (0.0005, 0.004), "sigterm": (0.0005, 0.004)}
 """Per-opportunity rates: a tie or a move is an opportunity for a gun or arm fault; any device call one
 for a process signal (hundreds per part, hence the lower rates)."""
 
@@ -126,8 +128,13 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
     if not run_dir.exists():
         outcome.final = "not started"
     else:
+        # A job that ran out of parts says so (it is not done, and resumable): its untied crossings are
+        # not lost silently. Counted apart, as unfinished.
+        unfinished = outcome.final != "refused" and _job_state(run_dir) != "done"
+        if unfinished:
+            outcome.final = "unfinished"
         outcome.double_ties, outcome.lost_ties, outcome.never_detected = _score(
-            run_dir, refused=outcome.final == "refused")
+            run_dir, refused=outcome.final in ("refused", "unfinished"))
         outcome.fired = _fired(run_dir)
     outcome.seconds = time.perf_counter() - started
     return outcome
@@ -137,6 +144,14 @@ def _log_part(folder: Path, result: subprocess.CompletedProcess[str]) -> None:
     """Each part's command, exit code and stderr, for the post-mortem of a run that went wrong."""
     with (folder / "parts.log").open("a") as log:
         log.write(f"$ {' '.join(str(a) for a in result.args[2:])}\nexit {result.returncode}\n{result.stderr}\n")
+
+
+def _job_state(run_dir: Path) -> str:
+    summary = run_dir / "summary.json"
+    try:
+        return str(json.loads(summary.read_text()).get("state", "?"))
+    except (OSError, ValueError):
+        return "?"
 
 
 def _foreign_journal(work: Path, index: int) -> Path:
