@@ -102,11 +102,12 @@ class CellCalibration:
                 and json_or_none(self.local_correction) == json_or_none(other.local_correction)
                 and abs((self.created_utc - other.created_utc).total_seconds()) < 1.0)
 
-    def correct_tie_points(self, points_base_mm: ArrayLike) -> NDArray[np.float64]:
+    def correct_tie_points(self, points_base_mm: ArrayLike, camera_yaw_rad: float | None = None
+                           ) -> NDArray[np.float64]:
         """The vision's tie points (N, 3) or (3,), base mm, with the local correction applied (if any): where
-        the tool must go for them."""
+        the tool must go for them. ``camera_yaw_rad``: the yaw about base z of the camera that saw them."""
         p = np.asarray(points_base_mm, dtype=float)
-        return p.copy() if self.local_correction is None else self.local_correction.apply(p)
+        return p.copy() if self.local_correction is None else self.local_correction.apply(p, camera_yaw_rad)
 
     def age(self, now: datetime | None = None) -> timedelta:
         return (now or datetime.now(UTC)) - self.created_utc

@@ -39,6 +39,10 @@ class LocalCorrection:
     touches: int = 0
     loo_rms_mm: float = float("nan")
     loo_max_mm: float = float("nan")
+    camera_yaw_rad: float | None = None
+    """The camera's yaw about base z in the frames the correction was fitted on. What it removes turns with
+    the camera (a hand-eye or depth residual is fixed to the camera, not to the base), so a frame taken at
+    another yaw gets the correction turned by as much. None: applied as it is, whatever the camera's yaw."""
 
     def __post_init__(self) -> None:
         values = [*self.offset_mm, *np.ravel(self.gradient), *self.origin_xy_mm]
@@ -55,18 +59,25 @@ class LocalCorrection:
     def magnitude_mm(self) -> float:
         return float(np.linalg.norm(self.offset_mm))
 
-    def apply(self, points_base_mm: ArrayLike) -> NDArray[np.float64]:
-        """(N, 3) or (3,) vision points in base, corrected."""
+    def apply(self, points_base_mm: ArrayLike, camera_yaw_rad: float | None = None) -> NDArray[np.float64]:
+        """(N, 3) or (3,) vision points in base, corrected; ``camera_yaw_rad``: the yaw of the camera that
+        saw them (turns the correction when it was fitted at another one)."""
         p = np.asarray(points_base_mm, dtype=float)
         flat = p.reshape(-1, 3)
         dxy = flat[:, :2] - np.asarray(self.origin_xy_mm)
-        out = flat + np.asarray(self.offset_mm) + dxy @ np.asarray(self.gradient).T
-        return out.reshape(p.shape)
+        delta = np.asarray(self.offset_mm) + dxy @ np.asarray(self.gradient).T
+        if self.camera_yaw_rad is not None and camera_yaw_rad is not None:
+            turn = camera_yaw_rad - self.camera_yaw_rad
+            c, s = np.cos(turn), np.sin(turn)
+            delta = np.column_stack([c * delta[:, 0] - s * delta[:, 1], s * delta[:, 0] + c * delta[:, 1],
+                                     delta[:, 2]])
+        return np.asarray(flat + delta).reshape(p.shape)
 
     def to_json(self) -> dict[str, Any]:
         return {"offset_mm": list(self.offset_mm), "gradient": [list(r) for r in self.gradient],
                 "origin_xy_mm": list(self.origin_xy_mm), "touches": self.touches,
-                "loo_rms_mm": self.loo_rms_mm, "loo_max_mm": self.loo_max_mm}
+                "loo_rms_mm": self.loo_rms_mm, "loo_max_mm": self.loo_max_mm,
+                **({} if self.camera_yaw_rad is None else {"camera_yaw_rad": self.camera_yaw_rad})}
 
     @classmethod
     def from_json(cls, data: Any, source: str = "local correction") -> LocalCorrection:
@@ -74,8 +85,9 @@ class LocalCorrection:
         if not isinstance(data, dict):
             raise LocalCorrectionError(f"{source}: expected an object")
         keys = {"offset_mm", "gradient", "origin_xy_mm", "touches", "loo_rms_mm", "loo_max_mm"}
-        if set(data) != keys:
-            raise LocalCorrectionError(f"{source}: expected the fields {', '.join(sorted(keys))}")
+        if not keys <= set(data) <= keys | {"camera_yaw_rad"}:
+            raise LocalCorrectionError(f"{source}: expected the fields {', '.join(sorted(keys))} "
+                                       "(and optionally camera_yaw_rad)")
         try:
             offset = tuple(float(_number(v)) for v in data["offset_mm"])
             gradient = tuple(tuple(float(_number(v)) for v in row) for row in data["gradient"])
@@ -83,8 +95,10 @@ class LocalCorrection:
             touches = data["touches"]
             if not isinstance(touches, int) or isinstance(touches, bool):
                 raise TypeError("touches")
+            yaw = data.get("camera_yaw_rad")
             return cls(offset, gradient, origin, touches,  # type: ignore[arg-type]
-                       float(_number(data["loo_rms_mm"])), float(_number(data["loo_max_mm"])))
+                       float(_number(data["loo_rms_mm"])), float(_number(data["loo_max_mm"])),
+                       None if yaw is None else float(_number(yaw)))
         except (TypeError, ValueError) as exc:
             raise LocalCorrectionError(f"{source}: malformed ({exc})") from None
 
@@ -130,12 +144,12 @@ def _loo(A: NDArray[np.float64], y: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def fit_local_correction(vision_base_mm: ArrayLike, probe_base_mm: ArrayLike, *, min_touches: int = 6,
                          affine_min_touches: int = 12, affine_gain: float = 0.15,
-                         min_spread_mm: float = 150.0) -> CorrectionFit:
+                         min_spread_mm: float = 150.0, camera_yaw_rad: float | None = None) -> CorrectionFit:
     """The correction that takes the vision's points onto the probe's, from N touches of crossings.
 
     A constant offset always; with ≥ ``affine_min_touches`` touches spread ≥ ``min_spread_mm`` in x and y,
     also an affine one, kept when its leave-one-out RMS is ``affine_gain`` (a fraction) below the
-    constant's.
+    constant's. ``camera_yaw_rad``: the yaw of the camera whose frames gave the vision's points.
 
     Raises:
         LocalCorrectionError: fewer than ``min_touches`` touches, mismatched arrays, or NaN.
@@ -168,7 +182,7 @@ def fit_local_correction(vision_base_mm: ArrayLike, probe_base_mm: ArrayLike, *,
     gradient = tuple(tuple(float(g) for g in coef[1:, k]) for k in range(3)) if chosen_affine else ((0.0, 0.0),) * 3
     d = np.linalg.norm(loo, axis=1)  # corrected vision − probe, held out: −(y − ŷ) has the same norm
     correction = LocalCorrection(offset, gradient, (float(origin[0]), float(origin[1])), len(v),  # type: ignore[arg-type]
-                                 float(np.sqrt(np.mean(d**2))), float(d.max()))
+                                 float(np.sqrt(np.mean(d**2))), float(d.max()), camera_yaw_rad)
     return CorrectionFit(correction, raw, -loo, rms0, rms1)
 
 

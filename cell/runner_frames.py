@@ -15,6 +15,7 @@ from cell.frame_checks import stale_reason, torn_reason
 from cell.run_context import FrameMismatchError, FrameRejectedError, RunContext
 from cell.state_machine import Event
 from motion.stations import Station
+from motion.tie_motion import yaw_of
 from vision import Detection
 from vision.capture import CameraIntrinsics, Capture, write_capture
 
@@ -76,7 +77,8 @@ class Frames:
         assert capture.T_base_camera is not None
         seen = SeenCrossings.from_detection(detection, capture.T_base_camera,
                                             (capture.intrinsics.width, capture.intrinsics.height))
-        return replace(seen, points_base_mm=self.ctx.calibration.correct_tie_points(seen.points_base_mm))
+        corrected = self.ctx.calibration.correct_tie_points(seen.points_base_mm, yaw_of(capture.T_base_camera))
+        return replace(seen, points_base_mm=corrected)
 
     def _calibrated_intrinsics(self, capture: Capture) -> CameraIntrinsics:
         """The calibrated intrinsics replace the camera's own, which may be stale or uncalibrated."""

@@ -34,6 +34,7 @@ from calibration.transforms import Matrix4, apply
 from calibration.validation import DisplacementReport, ProbeCheck, displacement_test, probe_check
 from cell.wizard_ports import ArmCameraPorts, TouchRequest
 from motion.stations import Station
+from motion.tie_motion import yaw_of
 from vision import detect_capture
 from vision.capture import Capture
 from vision.clearance import ClearanceParams, check_clearance
@@ -169,7 +170,9 @@ class MatValidator:
         """The view's tie points in base as the job would aim at them (the calibration's correction applied
         unless one is being fitted)."""
         raw = apply(view.T_base_flange @ self.calibration.T_flange_camera, view.xyz_camera_mm)
-        return raw if self.fit_correction else self.calibration.correct_tie_points(raw)
+        if self.fit_correction:
+            return raw
+        return self.calibration.correct_tie_points(raw, yaw_of(view.T_base_flange @ self.calibration.T_flange_camera))
 
     def run(self) -> MatValidation:
         """The checks from the view poses (or from where the arm is now); the arm ends at the first view.
@@ -216,7 +219,7 @@ class MatValidator:
             raise MatValidationError(f"only {total} crossings well inside the views; the probe check needs "
                                      f"{self.probe_points}")
         self.ports.start_series(total)
-        vision, probe, uvs = [], [], []
+        vision, probe, uvs, yaws = [], [], [], []
         k = 0
         for pose, view, picks in plan:
             self.ports.move_flange(pose)
@@ -230,13 +233,15 @@ class MatValidator:
                     index=k, total=total)))
                 vision.append(base[i])
                 uvs.append(view.uv[i])
+                yaws.append(yaw_of(view.T_base_flange @ self.calibration.T_flange_camera))
             self.ports.move_flange(pose)
         self.ports.move_flange(T0)
         vision_a, probe_a = np.array(vision), np.array(probe)
         check = probe_check(vision_a, probe_a, tolerance_mm=self.tolerance_mm)
         fit = corrected = None
         if self.fit_correction:
-            fit = fit_local_correction(vision_a, probe_a)
+            mean_yaw = float(np.arctan2(np.mean(np.sin(yaws)), np.mean(np.cos(yaws))))
+            fit = fit_local_correction(vision_a, probe_a, camera_yaw_rad=mean_yaw)
             corrected = probe_check(probe_a + fit.loo_errors_mm, probe_a, tolerance_mm=self.tolerance_mm)
         return MatValidation(displacement, check, self.shift_mm, disp_uv, np.array(uvs), fit, corrected, len(views))
 

@@ -137,6 +137,21 @@ def test_a_constant_correction_is_found_and_judged_by_leave_one_out() -> None:
     assert LocalCorrection.from_json(c.to_json()).apply(vision) == pytest.approx(c.apply(vision))
 
 
+def test_a_correction_fitted_at_one_camera_yaw_turns_with_the_camera() -> None:
+    """A residual fixed to the camera (hand-eye, depth) turns with it: the frame of a camera turned by 90°
+    carries its bias turned by 90° too, and gets the correction turned so."""
+    bias_at_fit = np.array([0.8, 0.7, -0.3])  # vision - truth, base frame, camera at yaw -90°
+    vision, probe = _mat_touches(np.random.default_rng(11), 18, -bias_at_fit)
+    fit = fit_local_correction(vision, probe, camera_yaw_rad=-np.pi / 2)
+    c = LocalCorrection.from_json(fit.correction.to_json())
+    assert c.camera_yaw_rad == pytest.approx(-np.pi / 2)
+    turned_bias = np.array([-0.7, 0.8, -0.3])  # the same camera-fixed bias, the camera now at yaw 0
+    seen = probe + turned_bias
+    assert np.linalg.norm(c.apply(seen, camera_yaw_rad=0.0) - probe, axis=1).max() < 0.3
+    assert np.linalg.norm(c.apply(seen) - probe, axis=1).min() > 1.2  # unturned, it adds to the error
+    assert c.apply(vision, camera_yaw_rad=-np.pi / 2) == pytest.approx(c.apply(vision))
+
+
 def test_a_gradient_over_the_mat_is_kept_only_when_it_pays() -> None:
     g = np.array([[0.002, 0.0], [0.0, -0.002], [0.001, 0.001]])
     vision, probe = _mat_touches(np.random.default_rng(9), 24, np.array([0.5, 0.5, 0.0]), g)
