@@ -206,7 +206,8 @@ class RunContext:
     def feasible_or_via_hub(self, T_now: NDArray[np.float64], plan: Callable[[NDArray[np.float64]], list[Waypoint]]
                             ) -> list[Waypoint]:
         """The path ``plan(T_now)`` if the arm can follow its straight moves; else the way through the hub
-        (in front of the base, at the height the arm is at): ``plan`` from there.
+        (in front of the base, at the height the arm is at, turned as it is or as it ends; or at the end's
+        height): ``plan`` from there.
 
         Raises:
             PathUnreachableError: neither way is open.
@@ -216,10 +217,12 @@ class RunContext:
         if self.path_feasible is None or self.path_feasible(T_now, direct, T_flange_tcp):
             return direct
         end = np.asarray(direct[-1].T_base_tcp, dtype=float)
-        hub = tool_down_pose([*HUB_XY_MM, T_now[2, 3]], yaw_of(T_now))  # in at the height it is at, then on
-        via = [*self.planner.station_move(T_now, hub), *plan(hub)]
-        if self.path_feasible(T_now, via, T_flange_tcp):
-            return via
+        # In at the height it is at, then on; else turned to where it ends first; else at the end's height.
+        for z, yaw in ((T_now[2, 3], yaw_of(T_now)), (T_now[2, 3], yaw_of(end)), (end[2, 3], yaw_of(end))):
+            hub = tool_down_pose([*HUB_XY_MM, z], yaw)
+            via = [*self.planner.station_move(T_now, hub), *plan(hub)]
+            if self.path_feasible(T_now, via, T_flange_tcp):
+                return via
         raise PathUnreachableError(f"the arm can't go straight from {np.round(T_now[:3, 3]).tolist()} to "
                                    f"{np.round(end[:3, 3]).tolist()} mm, nor through the hub at "
                                    f"{list(HUB_XY_MM)} mm: out of reach or through a singularity")
