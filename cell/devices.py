@@ -23,7 +23,7 @@ class TieInspector(Protocol):
     """A person who answers, for a tie left unconfirmed that the camera could not settle, whether wire is
     on that crossing."""
 
-    def has_wire(self, position_mm: NDArray[np.float64]) -> bool: ...
+    def has_wire(self, position_mm: NDArray[np.float64], why: str) -> bool: ...
 
 
 @dataclass(frozen=True)

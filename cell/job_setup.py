@@ -123,10 +123,10 @@ class UnconfirmedTieError(DeviceError):
 
 
 class _RefuseToGuess:
-    def has_wire(self, position_mm: np.ndarray) -> bool:
+    def has_wire(self, position_mm: np.ndarray, why: str) -> bool:
         where = ", ".join(f"{v:.0f}" for v in position_mm)
-        raise UnconfirmedTieError("gun", f"a tie at ({where}) mm was started but never confirmed, and no "
-                                              "operator is at the terminal to inspect it: resume from a terminal")
+        raise UnconfirmedTieError("gun", f"the crossing at ({where}) mm: {why}, and no operator is at the "
+                                         "terminal to look at it: resume from a terminal")
 
 
 @dataclass(frozen=True)

@@ -46,11 +46,11 @@ class ConsoleOperator:
             return bool(Confirm.ask("Is the base there, braked, and the cell clear?", console=self._console,
                                     default=False))
 
-    def has_wire(self, position_mm: NDArray[np.float64]) -> bool:
+    def has_wire(self, position_mm: NDArray[np.float64], why: str) -> bool:
         where = ", ".join(f"{v:.0f}" for v in np.asarray(position_mm, dtype=float))
         with self._pause():
-            return bool(Confirm.ask(f"A tie at ({where}) mm was started but never confirmed. Is there wire on "
-                                    "it?", console=self._console))
+            return bool(Confirm.ask(f"The crossing at ({where}) mm: {why}. Is there wire on it?",
+                                    console=self._console))
 
 
 def operator_for(console: Console, pause: Pause | None = None) -> ConsoleOperator | UnattendedOperator:

@@ -129,7 +129,9 @@ class Tour:
             if seen is None:
                 seen, how = self._gun_fired_at(crossing), "the gun's fire count"
             if seen is None:
-                seen, how = ctx.inspector.has_wire(crossing.position_mm), "the operator"
+                seen = ctx.inspector.has_wire(crossing.position_mm, "a tie was started there and never confirmed, "
+                                              "and neither a look nor the gun's count can tell")
+                how = "the operator"
             note = f"unconfirmed tie: {how} found {'wire' if seen else 'none'}"
             ctx.journal.resolve_unconfirmed(crossing.id, tied=seen, note=note)
             ctx.warn(f"crossing {crossing.id}: {note}")
@@ -139,7 +141,8 @@ class Tour:
         is then recorded so, not tied again). A crossing vision is unsure of is left to the operator."""
         seen = self._look_at(crossing)
         if seen is None and not crossing.note.startswith("a close look"):
-            seen = self.ctx.inspector.has_wire(crossing.position_mm)
+            seen = self.ctx.inspector.has_wire(crossing.position_mm, "the job's record of what it tied was set "
+                                               "aside, and a close look can't tell whether it is tied")
         if seen:
             self.ctx.journal.found_tied(crossing.id, note="already tied: a close look found its wire")
         return bool(seen)

@@ -311,7 +311,7 @@ class StubInspector:
     wire_at: list[NDArray[np.float64]] = field(default_factory=list)
     asked: int = 0
 
-    def has_wire(self, position_mm: NDArray[np.float64]) -> bool:
+    def has_wire(self, position_mm: NDArray[np.float64], why: str) -> bool:
         self.asked += 1
         fired = [*self.wire_at, *(self.gun.fired_at if self.gun is not None else [])]
         return any(float(np.linalg.norm(np.asarray(p) - position_mm)) <= 15.0 for p in fired)
