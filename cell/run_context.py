@@ -45,8 +45,10 @@ MAX_TIE_ATTEMPTS = 2
 """How many times the gun may be fired at one crossing before it is reported failed."""
 
 
-PathCheck = Callable[[NDArray[np.float64], Sequence[Waypoint], NDArray[np.float64]], bool]
-"""(start TCP pose, waypoints, T_flange_tcp) -> whether the arm can follow the path's straight moves."""
+PathCheck = Callable[[NDArray[np.float64], Sequence[Waypoint], NDArray[np.float64], NDArray[np.float64] | None],
+                    bool]
+"""(start TCP pose, waypoints, T_flange_tcp, the arm's joints if it reports them) -> whether the arm can
+follow the path's straight moves."""
 HUB_XY_MM = (650.0, 0.0)
 """A point in front of the arm's base (base frame, mm) that every working pose can be reached from."""
 
@@ -214,18 +216,29 @@ class RunContext:
         """
         T_flange_tcp = self.calibration.T_flange_gun
         direct = plan(T_now)
-        if self.path_feasible is None or self.path_feasible(T_now, direct, T_flange_tcp):
+        if self.path_feasible is None:
+            return direct
+        joints = self._arm_joints()
+        if self.path_feasible(T_now, direct, T_flange_tcp, joints):
             return direct
         end = np.asarray(direct[-1].T_base_tcp, dtype=float)
         # In at the height it is at, then on; else turned to where it ends first; else at the end's height.
         for z, yaw in ((T_now[2, 3], yaw_of(T_now)), (T_now[2, 3], yaw_of(end)), (end[2, 3], yaw_of(end))):
             hub = tool_down_pose([*HUB_XY_MM, z], yaw)
             via = [*self.planner.station_move(T_now, hub), *plan(hub)]
-            if self.path_feasible(T_now, via, T_flange_tcp):
+            if self.path_feasible(T_now, via, T_flange_tcp, joints):
                 return via
         raise PathUnreachableError(f"the arm can't go straight from {np.round(T_now[:3, 3]).tolist()} to "
                                    f"{np.round(end[:3, 3]).tolist()} mm, nor through the hub at "
                                    f"{list(HUB_XY_MM)} mm: out of reach or through a singularity")
+
+    def _arm_joints(self) -> NDArray[np.float64] | None:
+        """The arm's measured joints, where its driver reports them (the sim arm; the UR driver does not yet)."""
+        joints = getattr(self.arm.raw, "joints", None)
+        if not callable(joints):
+            return None
+        with self.device():
+            return np.asarray(joints(), dtype=float)
 
     def move_arm(self, waypoints: list[Waypoint]) -> None:
         """Send one path (checked by the GuardedArm), recorded, timed against the planner's estimate."""

@@ -28,12 +28,14 @@ MAX_JOINT_STEP_RAD = 0.4
 
 
 def straight_moves_feasible(T_base_tcp_start: ArrayLike, waypoints: Sequence[Waypoint],
-                            T_flange_tcp: ArrayLike) -> bool:
+                            T_flange_tcp: ArrayLike, joints_now_rad: ArrayLike | None = None) -> bool:
     """Whether every straight move of the path, from ``T_base_tcp_start``, keeps within reach and clear of
-    singularities (blends only shorten the way near corners: the corners' lines are checked)."""
+    singularities (blends only shorten the way near corners: the corners' lines are checked). From the
+    arm's own joints ``joints_now_rad`` when it reports them (the branch it is really on), else from the
+    cell's working configuration."""
     T_tcp_flange = inverse(np.asarray(T_flange_tcp, dtype=float))
     here = np.asarray(T_base_tcp_start, dtype=float) @ T_tcp_flange
-    q = nominal_ik_closest(here, CELL_REFERENCE_JOINTS_RAD)
+    q = nominal_ik_closest(here, CELL_REFERENCE_JOINTS_RAD if joints_now_rad is None else joints_now_rad)
     if q is None:
         return False
     for w in waypoints:

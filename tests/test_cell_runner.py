@@ -265,7 +265,8 @@ def test_a_crossing_out_of_reach_is_handed_on_to_the_placement_that_reaches_it(t
 def test_a_path_the_arm_cannot_follow_straight_goes_through_the_hub(tmp_path: Path) -> None:
     from cell.run_context import HUB_XY_MM
 
-    def only_through_the_hub(start: np.ndarray, waypoints: object, T_flange_tcp: np.ndarray) -> bool:
+    def only_through_the_hub(start: np.ndarray, waypoints: object, T_flange_tcp: np.ndarray,
+                             joints: np.ndarray | None) -> bool:
         return any(np.allclose(w.T_base_tcp[:2, 3], HUB_XY_MM) for w in waypoints)  # type: ignore[attr-defined]
 
     rig = _rig(tmp_path)
@@ -284,7 +285,7 @@ def test_a_path_the_arm_cannot_follow_any_way_stops_the_job_before_moving(tmp_pa
 
     rig = _rig(tmp_path)
     runner = rig.runner()
-    runner.ctx.path_feasible = lambda start, waypoints, T: False
+    runner.ctx.path_feasible = lambda start, waypoints, T, joints: False
     try:
         assert runner.run() is State.ABORTED
     finally:
