@@ -41,9 +41,9 @@ from scipy.spatial import cKDTree
 
 from mocks.faults import ALL_KINDS, JOURNAL_KINDS, PROCESS_KINDS, damage_journal, read_fault_log
 
-MAX_PARTS = 12
+MAX_PARTS = 20
 PART_TIMEOUT_S = 600.0
-RATE_RANGE = {"default": (0.05, 0.25), "sigkill": (0.0005, 0.004), "sigterm": (0.0005, 0.004)}
+RATE_RANGE = {"default": (0.01, 0.08), "sigkill": (0.0005, 0.004), "sigterm": (0.0005, 0.004)}
 """Per-opportunity rates: a tie or a move is an opportunity for a gun or arm fault; any device call one
 for a process signal (hundreds per part, hence the lower rates)."""
 
