@@ -234,11 +234,12 @@ class RunContext:
 
     def _arm_joints(self) -> NDArray[np.float64] | None:
         """The arm's measured joints, where its driver reports them (the sim arm; the UR driver does not yet)."""
-        joints = getattr(self.arm.raw, "joints", None)
-        if not callable(joints):
-            return None
         with self.device():
-            return np.asarray(joints(), dtype=float)
+            joints = getattr(self.arm.raw, "joints", None)  # the sim arm's measured joints (a property)
+        if joints is None:
+            return None
+        q = np.asarray(joints, dtype=float)
+        return q if q.shape == (6,) else None
 
     def move_arm(self, waypoints: list[Waypoint]) -> None:
         """Send one path (checked by the GuardedArm), recorded, timed against the planner's estimate."""

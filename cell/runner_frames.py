@@ -10,12 +10,17 @@ from __future__ import annotations
 from dataclasses import replace
 from pathlib import Path
 
+import numpy as np
+from numpy.typing import NDArray
+
 from cell.acceptance import SeenCrossings
 from cell.frame_checks import stale_reason, torn_reason
-from cell.run_context import FrameMismatchError, FrameRejectedError, RunContext
+from cell.run_context import FrameMismatchError, FrameRejectedError, PathUnreachableError, RunContext
 from cell.state_machine import Event
+from motion.poses import inverse
 from motion.stations import Station
 from motion.tie_motion import yaw_of
+from motion.waypoint import Waypoint
 from vision import Detection
 from vision.capture import CameraIntrinsics, Capture, write_capture
 
@@ -33,10 +38,9 @@ class Frames:
         """Move to a station, let the arm settle, take a frame and check it; None when it was refused. A
         ``look`` (at ties, from close above) is recorded without its depth image (1.5 MB a station)."""
         ctx = self.ctx
-        T_base_tcp = station.T_base_flange @ ctx.calibration.T_flange_gun
         with ctx.device():
             now = ctx.arm.tcp_pose()
-        ctx.move_arm(ctx.feasible_or_via_hub(now, lambda T: ctx.planner.station_move(T, T_base_tcp)))
+        ctx.move_arm(self._way_to(station, now))
         ctx.at_tie = None
         with ctx.device():
             ctx.clock.wait(ctx.settings.settle_s)  # the camera's mount stops ringing before the frame
@@ -79,6 +83,28 @@ class Frames:
                                             (capture.intrinsics.width, capture.intrinsics.height))
         corrected = self.ctx.calibration.correct_tie_points(seen.points_base_mm, yaw_of(capture.T_base_camera))
         return replace(seen, points_base_mm=corrected)
+
+    def _way_to(self, station: Station, now: NDArray[np.float64]) -> list[Waypoint]:
+        """The path to the station's pose; where the wrist can't turn that way (wound near its limit), to
+        the same view with the camera turned half round its axis (a frame is as good either way up).
+
+        Raises:
+            PathUnreachableError: neither way is open.
+        """
+        ctx = self.ctx
+        T_camera_tcp = inverse(ctx.calibration.T_flange_camera) @ ctx.calibration.T_flange_gun
+        half_turn = np.diag([-1.0, -1.0, 1.0, 1.0])  # about the camera's optical axis
+        refused: list[PathUnreachableError] = []
+        for T_base_camera in (station.T_base_camera, station.T_base_camera @ half_turn):
+            end = T_base_camera @ T_camera_tcp
+
+            def plan(T: NDArray[np.float64], end: NDArray[np.float64] = end) -> list[Waypoint]:
+                return ctx.planner.station_move(T, end)
+            try:
+                return ctx.feasible_or_via_hub(now, plan)
+            except PathUnreachableError as exc:
+                refused.append(exc)
+        raise refused[0]
 
     def _calibrated_intrinsics(self, capture: Capture) -> CameraIntrinsics:
         """The calibrated intrinsics replace the camera's own, which may be stale or uncalibrated."""
