@@ -91,7 +91,7 @@ def _lookup(depth: NDArray[np.uint16], uv: NDArray[np.float64]) -> NDArray[np.fl
 def refine_lines(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane: TopLayer, bars: BarLines,
                  step_px: float = 5.0, min_profiles: int = 6,
                  above_mm: float = BAND_ABOVE_MM, step_widths: float = 0.25,
-                 below_mm: float = BAND_BELOW_MM) -> tuple[BarLines, NDArray[np.float64]]:
+                 below_mm: float = BAND_BELOW_MM, width_slack_px: float = 0.0) -> tuple[BarLines, NDArray[np.float64]]:
     """Fit every bar's centre line to full-resolution depth profiles around its coarse line.
 
     ``above_mm`` and ``below_mm`` bound the band around the plane (raised for noisy depth, lowered for
@@ -103,6 +103,14 @@ def refine_lines(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane:
     bar's centres get a least-squares line, twice trimmed of outliers. Across a profile the distortion
     is linear to well under 0.05 px, so only its two ends are distorted.
 
+    ``width_slack_px``: how far (px) the coarse widths may be off. A coarse width is read off a mask a
+    few pixels across, and a bar 2 or 3 of those pixels wide, by where it falls on their grid, is
+    measured at half or at the whole of its width: judged against that, every profile of the bar would
+    be "too wide" and the bar, with all its crossings, lost. So the width a profile is judged against
+    is the bar's own: the median run of its profiles that show both edges, when that lies within the
+    coarse width's bounds widened by the slack (else the coarse width, as with no such profile); and
+    the window is wide enough for the widest bar the slack allows.
+
     Returns (refined bars with measured widths, standard error of each line's position in px: the RMS
     of the centres about it over the square root of their number); bars with fewer than
     ``min_profiles`` good profiles are dropped.
@@ -111,7 +119,8 @@ def refine_lines(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane:
     n_bars = len(bars)
     if n_bars == 0:
         return bars, np.zeros(0)
-    half = int(np.ceil(0.8 * float(bars.width_px.max()) + 4))
+    w_max = float(bars.width_px.max())
+    half = int(np.ceil(max(0.8 * w_max, 0.5 * (w_max + width_slack_px)) + 4))
     offs = np.arange(-half, half + 1, dtype=np.float64)
     step = np.maximum(step_px, step_widths * bars.width_px)
     counts = np.maximum(2, ((bars.s_max - bars.s_min) * f / step).astype(np.int64))
@@ -151,7 +160,6 @@ def refine_lines(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane:
     left = np.where(out_left.any(axis=1), jc - out_left.argmax(axis=1), -1)
     right = np.where(out_right.any(axis=1), jc + out_right.argmax(axis=1), J)
     width = (right - left - 1).astype(np.float64)
-    w_exp = bars.width_px[bar_of]
     rows = np.arange(k)
     # An edge is only seen where the run ended inside the image (the border cuts, it is no edge: the
     # centre would be biased).
@@ -159,7 +167,9 @@ def refine_lines(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane:
     edge_r = (right <= J - 1) & inside[rows, np.clip(right, 0, J - 1)]
     cut_l = (left >= 0) & ~inside[rows, np.clip(left, 0, J - 1)]
     cut_r = (right <= J - 1) & ~inside[rows, np.clip(right, 0, J - 1)]
-    ok = inband[:, jc] & edge_l & edge_r & (width >= 0.5 * w_exp) & (width <= 1.5 * w_exp + 2)
+    whole = inband[:, jc] & edge_l & edge_r
+    w_exp = _expected_width(bars.width_px, bar_of, width, whole, min_profiles, width_slack_px)[bar_of]
+    ok = whole & (width >= 0.5 * w_exp) & (width <= 1.5 * w_exp + 2)
     centre = 0.5 * (left + right) - jc  # px from the coarse line
     # A bar running along the border, partly outside the image, shows one edge only: its centre lies
     # half the family's width inside that edge. Such profiles are used only for bars that have too
@@ -208,6 +218,21 @@ def refine_lines(depth: NDArray[np.uint16], intrinsics: CameraIntrinsics, plane:
     t1 = np.einsum("ij,ij->i", p1 - new_point, new_dir)
     refined = BarLines(new_point, new_dir, np.minimum(t0, t1), np.maximum(t0, t1), wsum, bars.family)
     return refined.take(keep), (rms / np.sqrt(np.maximum(sw, 1)))[keep]
+
+
+def _expected_width(coarse_px: NDArray[np.float64], bar_of: NDArray[np.int64], width: NDArray[np.float64],
+                    whole: NDArray[np.bool_], min_profiles: int, slack_px: float) -> NDArray[np.float64]:
+    """Per bar, the width (px) its profiles are judged against: the median width of its ``whole``
+    profiles (both edges seen; crossings and holes run on past the window and aren't among them, and
+    the profiles they widen are fewer than half of a bar's), when there are ``min_profiles`` of them
+    and it lies within [0.5 w - slack, 1.5 w + 2 + slack] of the coarse width w; else w."""
+    n_bars = coarse_px.size
+    count = np.bincount(bar_of[whole], minlength=n_bars)
+    measured = grouped_median(bar_of[whole], width[whole], n_bars)
+    plausible = (count >= min_profiles) & np.isfinite(measured)
+    measured = np.where(plausible, measured, coarse_px)
+    plausible &= (measured >= 0.5 * coarse_px - slack_px) & (measured <= 1.5 * coarse_px + 2.0 + slack_px)
+    return np.where(plausible, measured, coarse_px)
 
 
 HOLE_BRIDGE_SAMPLES = 3

@@ -218,9 +218,10 @@ def _detect_on_plane(frame: WorkingFrame, plane: TopLayer) -> _Found:
         reach = max(w0 + 0.5 * w1, w1 + 0.5 * w0) + 0.5 * max(w0, w1) * _sin_view(intrinsics)
         below = float(np.clip(max(below, reach + 2.0 * noise_full), BAND_BELOW_MIN_MM, BAND_BELOW_MAX_MM))
     # Per family: the profile window follows the family's width (the two may differ ten to one: 6 mm
-    # bars on 57 mm ones).
+    # bars on 57 mm ones). Each bar's coarse width is only good to a couple of view pixels.
+    slack = COARSE_WIDTH_SLACK_VIEW_PX * view.mm_per_px * intrinsics.fx / plane.depth_mm
     parts = [refine_lines(depth, intrinsics, plane, lines.take(lines.family == k), above_mm=above_full,
-                          below_mm=below) for k in (0, 1)]
+                          below_mm=below, width_slack_px=slack) for k in (0, 1)]
     lines = BarLines.concat([p[0] for p in parts])
     line_error = np.concatenate([p[1] for p in parts])
     axes = fit_axes(depth, intrinsics, plane, lines, line_error, above_mm=above_full, below_mm=below)
@@ -260,6 +261,12 @@ def _normalised_lines(coarse: list[CoarseBar], view: PlaneView, intrinsics: Came
                     family=np.array([cb.family for cb in coarse], dtype=np.int64))
 
 
+COARSE_WIDTH_SLACK_VIEW_PX = 2.0
+"""How far (view px) a bar's coarse width may be off: the block means lose up to a block at each flank
+(mixed with the floor, out of the band), the nearest-pixel remap to the view gains or loses a pixel,
+and the distance transform reads a strip 2 px wide as 1.5. A 12 mm bar, 4 view px, has been measured at
+1.4 (its crossings were lost: ``vision.grid.bar_axis.refine_lines`` judged every profile too wide)."""
+
 SHEET_TOLERANCE_MM = 8.0
 SIDE_FOOT_MM = 30.0  # clutter pixels this far above the clutter threshold are the foot of a side
 
@@ -293,5 +300,6 @@ def _footprint(clutter: NDArray[np.uint8], nearest: NDArray[np.float32], gx: NDA
     return np.asarray(cv2.morphologyEx(closed, cv2.MORPH_OPEN, kernel), dtype=np.uint8)
 
 
-__all__ = ["MAX_HYPOTHESES", "MIN_CROSSING_DEG", "MIN_FAMILY_PX", "NO_PAIRS", "PX_PER_BAR", "SHEET_TOLERANCE_MM",
-           "SIDE_FOOT_MM", "THINNEST_BAR_MM", "GridParams", "depth_noise_mm", "detect_grid", "sparse_step"]
+__all__ = ["COARSE_WIDTH_SLACK_VIEW_PX", "MAX_HYPOTHESES", "MIN_CROSSING_DEG", "MIN_FAMILY_PX", "NO_PAIRS",
+           "PX_PER_BAR", "SHEET_TOLERANCE_MM", "SIDE_FOOT_MM", "THINNEST_BAR_MM", "GridParams", "depth_noise_mm",
+           "detect_grid", "sparse_step"]
