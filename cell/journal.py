@@ -41,6 +41,8 @@ FIRES_BEFORE = "gun_fires_before_last_tie"
 LOOK_BEFORE_TYING = "look_before_tying"
 """Meta key: the job lost its record of what it tied (its journal was set aside), so each crossing gets a
 close look before it is tied."""
+SEEN_TIED = "the survey saw wire"
+"""The note of a crossing the survey saw tied, in a job that keeps its own record: a close look decides."""
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -94,6 +96,8 @@ class FoundCrossing:
     owner: int | None = None
     already_tied: str | None = None
     """Why the crossing counts as tied before this job tied it (vision saw its wire), or None."""
+    note: str = ""
+    """What the job should know of a crossing it is to tie (e.g. that the survey saw wire on it)."""
 
 
 @dataclass(frozen=True)
@@ -269,11 +273,11 @@ class Journal:
                 "INSERT INTO crossings (station, x_mm, y_mm, z_mm, yaw_rad, confidence, state, note, updated_at)"
                 " VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?)",
                 (owner, x, y, z, float(c.yaw_rad), float(c.confidence), state.value,
-                 c.already_tied or c.skip_reason or "", now))
+                 c.already_tied or c.skip_reason or c.note, now))
             ids.append(int(cur.lastrowid or 0))
             self._event("crossing", {"id": ids[-1], "station": owner, "x": x, "y": y, "z": z,
                                      "yaw": float(c.yaw_rad), "confidence": float(c.confidence),
-                                     "state": state.value, "note": c.already_tied or c.skip_reason or ""})
+                                     "state": state.value, "note": c.already_tied or c.skip_reason or c.note})
         return ids
 
     def record_station_detections(self, station: int, crossings: Iterable[FoundCrossing],

@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 from calibration.relocalization import RelocalizationLimits, relocalize, smallest_spacing
 from cell.acceptance import KnownCrossing, accept_crossings, obstruction_reason
 from cell.frame_checks import depth_bias_reason
-from cell.journal import FoundCrossing, TieState
+from cell.journal import LOOK_BEFORE_TYING, SEEN_TIED, FoundCrossing, TieState
 from cell.run_context import RunContext
 from cell.runner_frames import Frames
 from cell.runner_ports import DetectionRecord, NewCrossing
@@ -191,6 +191,11 @@ class Survey:
             ctx.progress.warn(f"station {ctx.station.index}: crossing at {np.round(point_mat).tolist()} skipped, "
                               f"{reason}")
         sure = crossing.tied and crossing.tied_confidence >= ctx.settings.acceptance.already_tied_confidence
+        if sure and not ctx.journal.get_meta(LOOK_BEFORE_TYING):
+            # The job knows what it tied: a wire it did not make is rare, and a survey's call from afar is
+            # checked by a close look before the crossing is passed over.
+            return FoundCrossing(point_mat, yaw_mat, confidence, reason, owner,
+                                 note=f"{SEEN_TIED} (confidence {crossing.tied_confidence:.2f})")
         tied = f"already tied: vision sees its wire (confidence {crossing.tied_confidence:.2f})" if sure else None
         return FoundCrossing(point_mat, yaw_mat, confidence, reason, owner, tied)
 

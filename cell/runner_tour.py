@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cell.interlock import InterlockError, check_ready_to_tie
-from cell.journal import LOOK_BEFORE_TYING, JournalCrossing, TieState
+from cell.journal import LOOK_BEFORE_TYING, SEEN_TIED, JournalCrossing, TieState
 from cell.run_context import (
     MAX_TIE_ATTEMPTS,
     ContactDriftError,
@@ -75,6 +75,8 @@ class Tour:
         planned = [c for c in planned if self._reachable_or_handed_on(c)]
         if ctx.journal.get_meta(LOOK_BEFORE_TYING):
             planned = [c for c in planned if not self._found_tied_already(c)]
+        else:
+            planned = [c for c in planned if not (c.note.startswith(SEEN_TIED) and self._close_look_finds_wire(c))]
         if not planned:
             ctx.queue = []
             return Event.NOTHING_TO_TIE, f"placement {ctx.here.index}: nothing left to tie"
@@ -135,6 +137,15 @@ class Tour:
             note = f"unconfirmed tie: {how} found {'wire' if seen else 'none'}"
             ctx.journal.resolve_unconfirmed(crossing.id, tied=seen, note=note)
             ctx.warn(f"crossing {crossing.id}: {note}")
+
+    def _close_look_finds_wire(self, crossing: JournalCrossing) -> bool:
+        """A crossing the survey saw tied, in a job that knows what it tied itself: recorded tied only when a
+        close look plainly finds its wire. When the look can't tell, it is tied: a tie made twice costs a
+        length of wire, one never made leaves the mat short of it."""
+        if self._look_at(crossing) is not True:
+            return False
+        self.ctx.journal.found_tied(crossing.id, note="already tied: the survey and a close look found its wire")
+        return True
 
     def _found_tied_already(self, crossing: JournalCrossing) -> bool:
         """In a job that lost its record of what it tied: whether a close look finds this crossing tied (it

@@ -340,6 +340,7 @@ class ProjectingDetector:
         self.site = site or StubSite()
         self.tied: dict[tuple[float, float], float] = {}  # (x, y) of crossings seen tied -> confidence
         self.wire_at: list[NDArray[np.float64]] = []  # where ties were made (mat frame): seen tied, for sure
+        self.close_look_tied: float | None = None  # what a close look sees of ``tied`` (None: the same)
 
     def __call__(self, capture: Capture) -> Detection:
         self.faults.check("detect")
@@ -352,6 +353,8 @@ class ProjectingDetector:
             u, v = K.fx * x / z + K.cx, K.fy * y / z + K.cy
             if 0 <= u < K.width and 0 <= v < K.height:
                 tied = self.tied.get((float(p[0]), float(p[1])))
+                if tied is not None and self.close_look_tied is not None and z < CAMERA_HEIGHT_MM - 100.0:
+                    tied = self.close_look_tied
                 if any(float(np.linalg.norm(p - w)) < 5.0 for w in self.wire_at):
                     tied = 0.95
                 found.append(Crossing(float(u), float(v), 0.9, np.array([x, y, z]), 0.0,

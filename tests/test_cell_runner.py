@@ -186,9 +186,18 @@ def test_crossings_vision_sees_tied_already_are_recorded_tied_and_not_tied_again
     rig = _rig(tmp_path)
     rig.detector.tied = {(-250.0, 0.0): 0.97, (500.0, 200.0): 0.92, (50.0, 0.0): 0.6}  # the last: not sure enough
     assert _run(rig) is State.DONE
-    tied_before = [c for c in rig.journal.crossings(state=TieState.TIED) if c.note.startswith("already tied")]
+    tied_before = [c for c in rig.journal.crossings(state=TieState.TIED) if "already tied" in c.note]
     assert sorted(tuple(np.round(c.position_mm[:2])) for c in tied_before) == [(-250.0, 0.0), (500.0, 200.0)]
     assert len(rig.gun.fired_at) == len(CROSSINGS) - 2
+
+
+def test_a_crossing_the_survey_saw_tied_is_tied_when_a_close_look_cannot_confirm_it(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.detector.tied = {(-250.0, 0.0): 0.97}
+    rig.detector.close_look_tied = 0.3  # from close above it is no longer plain
+    assert _run(rig) is State.DONE
+    _assert_every_crossing_tied_once(rig)  # a tie made twice costs wire; one never made fails the mat
+    assert rig.inspector.asked == 0
 
 
 # -- a base that moves ------------------------------------------------------------------------------------
