@@ -48,13 +48,19 @@ class ScriptConnection:
         """Send a packet every cycle; while the client does not read, drop new ones (never block, never
         send half a packet and then another)."""
         pending = b""
+        last_stamp = float("-inf")
         next_send = time.monotonic()
         while not self._closed.wait(max(0.0, next_send - time.monotonic())):
             next_send += self._period_s
             if next_send < time.monotonic() - self._period_s:
                 next_send = time.monotonic() + self._period_s  # fell behind: do not burst
             if not pending:
-                pending = pack_packet(self._controller.model.snapshot(), self._major)
+                snapshot = self._controller.model.snapshot()
+                stamp = float(snapshot.get("timestamp", 0.0))
+                if stamp <= last_stamp:
+                    continue  # the controller has not run a cycle since: a real one streams each cycle once
+                last_stamp = stamp
+                pending = pack_packet(snapshot, self._major)
             try:
                 sent = self._sock.send(pending, socket.MSG_DONTWAIT)
             except BlockingIOError:
