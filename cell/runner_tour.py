@@ -20,7 +20,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cell.interlock import InterlockError, check_ready_to_tie
-from cell.journal import LOOK_BEFORE_TYING, JournalCrossing, TieState
+from cell.journal import LOOK_BEFORE_TYING, SEEN_TIED, JournalCrossing, TieState
 from cell.run_context import (
     MAX_TIE_ATTEMPTS,
     ContactDriftError,
@@ -62,7 +62,9 @@ class Tour:
         self.ctx = ctx
         self.frames = frames
         self.go_on = go_on
-        self._tied_this_tour: list[int] = []  # the crossings this tour tied (the gun said ok), to look back at
+        # The ties a look back has seen in this part of the job. A tie made in an earlier part (whose look back
+        # a stop cut short) is looked at again before its placement is done.
+        self._looked_back_at: set[int] = set()
 
     # -- order -----------------------------------------------------------------------------------------
     def order(self) -> Step:
@@ -73,6 +75,8 @@ class Tour:
         planned = [c for c in planned if self._reachable_or_handed_on(c)]
         if ctx.journal.get_meta(LOOK_BEFORE_TYING):
             planned = [c for c in planned if not self._found_tied_already(c)]
+        else:
+            planned = [c for c in planned if not (c.note.startswith(SEEN_TIED) and self._close_look_finds_wire(c))]
         if not planned:
             ctx.queue = []
             return Event.NOTHING_TO_TIE, f"placement {ctx.here.index}: nothing left to tie"
@@ -127,17 +131,29 @@ class Tour:
             if seen is None:
                 seen, how = self._gun_fired_at(crossing), "the gun's fire count"
             if seen is None:
-                seen, how = ctx.inspector.has_wire(crossing.position_mm), "the operator"
+                seen = ctx.inspector.has_wire(crossing.position_mm, "a tie was started there and never confirmed, "
+                                              "and neither a look nor the gun's count can tell")
+                how = "the operator"
             note = f"unconfirmed tie: {how} found {'wire' if seen else 'none'}"
             ctx.journal.resolve_unconfirmed(crossing.id, tied=seen, note=note)
             ctx.warn(f"crossing {crossing.id}: {note}")
+
+    def _close_look_finds_wire(self, crossing: JournalCrossing) -> bool:
+        """A crossing the survey saw tied, in a job that knows what it tied itself: recorded tied only when a
+        close look plainly finds its wire. When the look can't tell, it is tied: a tie made twice costs a
+        length of wire, one never made leaves the mat short of it."""
+        if self._look_at(crossing) is not True:
+            return False
+        self.ctx.journal.found_tied(crossing.id, note="already tied: the survey and a close look found its wire")
+        return True
 
     def _found_tied_already(self, crossing: JournalCrossing) -> bool:
         """In a job that lost its record of what it tied: whether a close look finds this crossing tied (it
         is then recorded so, not tied again). A crossing vision is unsure of is left to the operator."""
         seen = self._look_at(crossing)
         if seen is None and not crossing.note.startswith("a close look"):
-            seen = self.ctx.inspector.has_wire(crossing.position_mm)
+            seen = self.ctx.inspector.has_wire(crossing.position_mm, "the job's record of what it tied was set "
+                                               "aside, and a close look can't tell whether it is tied")
         if seen:
             self.ctx.journal.found_tied(crossing.id, note="already tied: a close look found its wire")
         return bool(seen)
@@ -186,7 +202,7 @@ class Tour:
         look = Station(station, T_base_camera, T_base_flange, point[:2], yaw, (60.0, 60.0), 0.0, corners)
         try:
             ctx.arm.check_pose(T_base_flange @ ctx.calibration.T_flange_gun, label)
-            return self.frames.take(look)
+            return self.frames.take(look, look=True)
         except (EnvelopeViolation, PathUnreachableError) as exc:
             ctx.warn(f"{label}: the camera can't look from above ({exc})")
             return None
@@ -303,7 +319,7 @@ class Tour:
                                note="; ".join(n for n in (result.fault_code or "", contact_note) if n))
         ctx.stats.ties_fired += 1
         if result.ok:
-            self._tied_this_tour.append(crossing.id)
+            self._looked_back_at.discard(crossing.id)  # tied again: its new wire is to be looked at
         else:
             self._retry_or_report(crossing.id, result.fault_code or "the gun reported a failed tie")
         # A failed tie put no wire down: the port's last tie would be the one before.
@@ -338,9 +354,8 @@ class Tour:
         if ctx.at_tie is not None:
             ctx.move_arm(ctx.planner.retract(ctx.at_tie))
             ctx.at_tie = None
-        if ctx.settings.verify_ties and self._tied_this_tour and self._look_back():
+        if ctx.settings.verify_ties and self._look_back():
             return Event.RETIE, f"placement {ctx.here.index}: ties without wire, tying them again"
-        self._tied_this_tour = []
         for station in ctx.here.stations:
             ctx.journal.mark_station(station.index, "done")
         ctx.journal.set_placement(ctx.here.index, "done")
@@ -355,9 +370,12 @@ class Tour:
         Raises:
             TiesWithoutWireError: so many lack wire (``SYSTEMATIC_MISSES``) that it is no odd misfire."""
         ctx = self.ctx
-        ids = set(self._tied_this_tour)
-        self._tied_this_tour = []
-        tied = [c for c in ctx.journal.crossings(state=TieState.TIED) if c.id in ids]
+        stations = {s.index for s in ctx.here.stations}
+        tied = [c for c in ctx.journal.crossings(state=TieState.TIED)
+                if c.station in stations and c.id not in self._looked_back_at]
+        if not tied:
+            return False
+        self._looked_back_at |= {c.id for c in tied}
         # A close look finds the wire, or can't tell: the tie stands.
         bare = [c for c in self._plainly_without_wire(tied) if self._look_at(c) is False]
         for crossing in bare:
@@ -394,7 +412,7 @@ class Tour:
                 continue
             try:
                 ctx.arm.check_pose(look.T_base_flange @ ctx.calibration.T_flange_gun, "look back")
-                capture = self.frames.take(replace(look, index=tied[mine[0]].station))
+                capture = self.frames.take(replace(look, index=tied[mine[0]].station), look=True)
             except (EnvelopeViolation, PathUnreachableError) as exc:
                 ctx.warn(f"placement {ctx.here.index}: a look back can't be taken from above ({exc})")
                 continue

@@ -186,9 +186,18 @@ def test_crossings_vision_sees_tied_already_are_recorded_tied_and_not_tied_again
     rig = _rig(tmp_path)
     rig.detector.tied = {(-250.0, 0.0): 0.97, (500.0, 200.0): 0.92, (50.0, 0.0): 0.6}  # the last: not sure enough
     assert _run(rig) is State.DONE
-    tied_before = [c for c in rig.journal.crossings(state=TieState.TIED) if c.note.startswith("already tied")]
+    tied_before = [c for c in rig.journal.crossings(state=TieState.TIED) if "already tied" in c.note]
     assert sorted(tuple(np.round(c.position_mm[:2])) for c in tied_before) == [(-250.0, 0.0), (500.0, 200.0)]
     assert len(rig.gun.fired_at) == len(CROSSINGS) - 2
+
+
+def test_a_crossing_the_survey_saw_tied_is_tied_when_a_close_look_cannot_confirm_it(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    rig.detector.tied = {(-250.0, 0.0): 0.97}
+    rig.detector.close_look_tied = 0.3  # from close above it is no longer plain
+    assert _run(rig) is State.DONE
+    _assert_every_crossing_tied_once(rig)  # a tie made twice costs wire; one never made fails the mat
+    assert rig.inspector.asked == 0
 
 
 # -- a base that moves ------------------------------------------------------------------------------------
@@ -265,7 +274,8 @@ def test_a_crossing_out_of_reach_is_handed_on_to_the_placement_that_reaches_it(t
 def test_a_path_the_arm_cannot_follow_straight_goes_through_the_hub(tmp_path: Path) -> None:
     from cell.run_context import HUB_XY_MM
 
-    def only_through_the_hub(start: np.ndarray, waypoints: object, T_flange_tcp: np.ndarray) -> bool:
+    def only_through_the_hub(start: np.ndarray, waypoints: object, T_flange_tcp: np.ndarray,
+                             joints: np.ndarray | None) -> bool:
         return any(np.allclose(w.T_base_tcp[:2, 3], HUB_XY_MM) for w in waypoints)  # type: ignore[attr-defined]
 
     rig = _rig(tmp_path)
@@ -284,7 +294,7 @@ def test_a_path_the_arm_cannot_follow_any_way_stops_the_job_before_moving(tmp_pa
 
     rig = _rig(tmp_path)
     runner = rig.runner()
-    runner.ctx.path_feasible = lambda start, waypoints, T: False
+    runner.ctx.path_feasible = lambda start, waypoints, T, joints: False
     try:
         assert runner.run() is State.ABORTED
     finally:
@@ -312,6 +322,16 @@ def test_a_job_stopped_in_its_tour_resumes_by_planning_what_is_left(tmp_path: Pa
     assert rig.camera.frames == 3 and _states(rig)["tied"] == len(CROSSINGS)  # two stations and one look
     assert rig.inspector.asked == 0
     assert sum("unconfirmed tie: a look at it found none" in c.note for c in rig.journal.crossings()) == 1
+
+def test_a_misfire_before_a_stop_is_found_by_the_look_back_of_the_resumed_job(tmp_path: Path) -> None:
+    rig = _rig(tmp_path, settings=RunnerSettings(verify_ties=True))
+    rig.gun.misfires = {2}  # the gun says ok, no wire; then the job stops before its tour is looked back at
+    rig.faults.raise_at("gun.tie", 5, GunJamError("gun", "jammed", code="JAM"))
+    assert _run(rig) is State.ABORTED
+    assert _run(rig) is State.DONE
+    _assert_every_crossing_tied_once(rig)
+    assert sum("a look back found no wire on it" in c.note for c in rig.journal.crossings()) == 1
+
 
 def test_a_resumed_job_settles_unconfirmed_ties_then_replans_the_captured_station(tmp_path: Path) -> None:
     rig = _rig(tmp_path)
