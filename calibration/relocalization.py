@@ -32,6 +32,9 @@ from calibration.transforms import apply, invert, make_transform
 MAX_CONTENDERS = 5
 """At most this many registrations, each a period of the grid from the others, are fitted and compared."""
 RESIDUAL_CLEARLY_BETTER = 0.6
+PRIOR_SLACK = 1.5
+"""A fit whose pose lies beyond this many times the move's stated uncertainty from the prior is set aside
+when a nearer one exists."""
 """The best fit's residual must be under this fraction of the next one's to be believed."""
 
 
@@ -91,7 +94,10 @@ def relocalize(mapped_mat_mm: ArrayLike, seen_base_mm: ArrayLike, T_mat_base_pri
     radius = limits.match_fraction * spacing_mm
     contenders = _contenders(tree, mapped_tied, seen, seen_tied, prior, spacing_mm, radius, limits)
     fits = [_refine(tree, mapped, seen, T, radius, limits) for T in contenders]
-    fit = _best_fit(fits, limits, spacing_mm)
+    # A fit can slide a spacing away from where it started; one farther from the prior than the move can
+    # land is not where the base stands (when some fit is nearer).
+    plausible = [f for f in fits if _shift_mm(prior, f.T) <= PRIOR_SLACK * limits.prior_uncertainty_mm]
+    fit = _best_fit(plausible or fits, limits, spacing_mm)
     if fit.matched < limits.min_matches:
         raise RelocalizationError(f"only {fit.matched} of {len(seen)} crossings seen match the mapped ones (need "
                                   f"{limits.min_matches}); the placement may be more than half a bar spacing "
@@ -138,6 +144,10 @@ def _refine(tree: cKDTree, mapped: NDArray[np.float64], seen: NDArray[np.float64
     residual = np.linalg.norm(apply(T, seen[pairs[0]]) - mapped[pairs[1]], axis=1)
     return _Fit(T, len(pairs[0]), _minor_spread(mapped[pairs[1]]), float(np.sqrt(np.mean(residual**2))),
                 float(residual.max()))
+
+
+def _shift_mm(prior: NDArray[np.float64], T: NDArray[np.float64]) -> float:
+    return float(np.linalg.norm((invert(prior) @ T)[:2, 3]))
 
 
 def _best_fit(fits: list[_Fit], limits: RelocalizationLimits, spacing_mm: float) -> _Fit:

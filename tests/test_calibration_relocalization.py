@@ -96,3 +96,16 @@ def test_crossings_that_do_not_fit_the_map_are_refused() -> None:
     seen = _seen_from(T_MAT_BASE_TRUE, (1100.0, 2400.0), noise=4.0)
     with pytest.raises(RelocalizationError, match="residual"):
         relocalize(mapped, seen, _prior(10.0, 10.0, 0.2), 130.0)
+
+
+def test_a_fit_a_spacing_beyond_where_the_move_can_land_is_set_aside() -> None:
+    """A perfect grid seen from a base that landed 20 mm off along the bars (the move's stated uncertainty
+    is 70 mm): fits a whole spacing over (110 or 150 mm from where it was asked to go) fit as well, but no
+    move of this base lands there."""
+    from calibration.relocalization import RelocalizationLimits
+
+    prior = _prior(-20.0, 0.0, 0.0)
+    seen = apply(invert(T_MAT_BASE_TRUE), PERFECT[(PERFECT[:, 0] >= 1100.0) & (PERFECT[:, 0] < 2400.0)])
+    result = relocalize(PERFECT[PERFECT[:, 0] < 1500.0], seen, prior, 130.0,
+                        RelocalizationLimits(prior_uncertainty_mm=70.0))
+    assert np.linalg.norm(result.T_mat_base[:3, 3] - T_MAT_BASE_TRUE[:3, 3]) < 0.5
