@@ -216,27 +216,18 @@ class Tour:
         yaw = crossing.yaw_rad - ctx.base_yaw_in_mat_rad
         with ctx.device():
             now = ctx.arm.tcp_pose()
-        planned = self._hop(now, point, yaw, touch) if ctx.at_tie is not None else None
-        if planned is None:
-            if touch is None:
-                waypoints = ctx.feasible_or_via_hub(now, lambda T: ctx.planner.approach(T, point, yaw))
-                T_tie = np.asarray(waypoints[-1].T_base_tcp)
-            else:
-                waypoints = ctx.feasible_or_via_hub(
-                    now, lambda T: ctx.planner.approach_for_touch(T, point, yaw, touch)[0])
-                T_tie = ctx.planner.approach_for_touch(now, point, yaw, touch)[1]
-        else:
-            waypoints, T_tie = planned
         try:
+            waypoints, T_tie = self._way_to_tie(now, point, yaw, touch)
             ctx.arm.check_path(waypoints)
-        except EnvelopeViolation as exc:
-            reason = f"outside the safety envelope: {exc}"
+        except (EnvelopeViolation, PathUnreachableError) as exc:
+            reason = (f"outside the safety envelope: {exc}" if isinstance(exc, EnvelopeViolation)
+                      else f"the arm can't get there from this placement: {exc}")
             ctx.journal.skip(crossing.id, note=reason)
             ctx.recorder.skipped(crossing.id, reason)
             ctx.warn(f"crossing {crossing.id} not tied: {exc}")
             ctx.queue.pop(0)
             if ctx.queue:
-                return Event.SKIPPED, f"crossing {crossing.id} outside the envelope"
+                return Event.SKIPPED, f"crossing {crossing.id}: {reason}"
             return Event.TOUR_DONE, f"placement {ctx.here.index}"
         ctx.move_arm(waypoints)
         ctx.at_tie = T_tie
@@ -248,6 +239,23 @@ class Tour:
                 ctx.stats.touch_off_s += ctx.clock.now() - started
             check_ready_to_tie(ctx.arm, T_tie, ctx.settings.at_pose_tolerance_mm)
         return Event.ARRIVED, f"crossing {crossing.id}"
+
+    def _way_to_tie(self, now: NDArray[np.float64], point: NDArray[np.float64], yaw: float,
+                    touch: TouchOff | None) -> tuple[list[Waypoint], NDArray[np.float64]]:
+        """The path to the tie pose (a hop from the last tie, else an approach) and the tie pose.
+
+        Raises:
+            PathUnreachableError: no way the arm can follow leads there.
+        """
+        ctx = self.ctx
+        planned = self._hop(now, point, yaw, touch) if ctx.at_tie is not None else None
+        if planned is not None:
+            return planned
+        if touch is None:
+            waypoints = ctx.feasible_or_via_hub(now, lambda T: ctx.planner.approach(T, point, yaw))
+            return waypoints, np.asarray(waypoints[-1].T_base_tcp)
+        waypoints = ctx.feasible_or_via_hub(now, lambda T: ctx.planner.approach_for_touch(T, point, yaw, touch)[0])
+        return waypoints, ctx.planner.approach_for_touch(now, point, yaw, touch)[1]
 
     def _hop(self, now: NDArray[np.float64], point: NDArray[np.float64], yaw: float,
              touch: TouchOff | None) -> tuple[list[Waypoint], NDArray[np.float64]] | None:

@@ -289,6 +289,23 @@ def test_a_path_the_arm_cannot_follow_straight_goes_through_the_hub(tmp_path: Pa
     assert sum(any(np.allclose(w.T_base_tcp[:2, 3], HUB_XY_MM) for w in move) for move in rig.arm.moves) >= 2
 
 
+def test_a_tie_the_arm_cannot_get_to_is_skipped_with_its_reason_and_the_job_goes_on(tmp_path: Path) -> None:
+    first = _rig(tmp_path / "first")
+    assert _run(first) is State.DONE
+    unreachable = first.gun.fired_at[0][:2]  # the tour's first tie: an approach, not a hop
+    rig = _rig(tmp_path / "second")
+    runner = rig.runner()
+    runner.ctx.path_feasible = lambda start, waypoints, T, joints: not np.allclose(  # type: ignore[misc]
+        waypoints[-1].T_base_tcp[:2, 3], unreachable, atol=1.0)
+    try:
+        assert runner.run() is State.DONE
+    finally:
+        WALKED.update((t.source, t.event) for t in runner.machine.history)
+    (skipped,) = rig.journal.crossings(state=TieState.SKIPPED)
+    assert "the arm can't get there" in skipped.note
+    assert len(rig.gun.fired_at) == len(CROSSINGS) - 1
+
+
 def test_a_path_the_arm_cannot_follow_any_way_stops_the_job_before_moving(tmp_path: Path) -> None:
     from cell.run_context import PathUnreachableError
 
