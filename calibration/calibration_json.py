@@ -24,8 +24,8 @@ Transforms are 4x4 row-major, mm. Unknown top-level keys are rejected (a typo mu
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
-from typing import Any
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,9 +33,11 @@ from numpy.typing import NDArray
 from calibration.cell_calibration import TRANSFORMS, CellCalibration, check_rigid, json_or_none
 from calibration.depth_model import DepthCalibrationError, DepthModel
 from calibration.errors import CalibrationFileError, CalibrationVersionError
-from calibration.gates import ValidationRecord
+from calibration.gates import ValidationRecord, parse_utc
 from calibration.local_correction import LocalCorrection, LocalCorrectionError
 from vision.capture import CameraIntrinsics, CaptureError
+
+Part = TypeVar("Part")
 
 SCHEMA_VERSION = 2
 READABLE_VERSIONS = (1, 2)
@@ -60,16 +62,15 @@ def to_json_dict(cal: CellCalibration) -> dict[str, Any]:
     }
 
 
-def _parse_time(value: Any, source: str) -> datetime:
-    if not isinstance(value, str):
-        raise CalibrationFileError(f"{source}: created_utc must be an ISO 8601 string, got {value!r}")
+def _optional_part(data: dict[str, Any], key: str, source: str, parse: Callable[[Any, str], Part],
+                   error: type[Exception]) -> Part | None:
+    """An optional section of the file, parsed; its own error becomes the file's (naming the section)."""
+    if data.get(key) is None:
+        return None
     try:
-        t = datetime.fromisoformat(value.replace("Z", "+00:00"))
-    except ValueError:
-        raise CalibrationFileError(f"{source}: created_utc {value!r} is not ISO 8601") from None
-    if t.tzinfo is None:
-        raise CalibrationFileError(f"{source}: created_utc {value!r} has no timezone (must be UTC)")
-    return t.astimezone(UTC)
+        return parse(data[key], f"{source}: {key}")
+    except error as exc:
+        raise CalibrationFileError(str(exc)) from None
 
 
 def _parse_camera(data: Any, source: str) -> tuple[str, CameraIntrinsics]:
@@ -130,24 +131,14 @@ def from_json_dict(data: Any, source: str = "calibration") -> CellCalibration:
     metrics = data.get("metrics", {})
     if not isinstance(metrics, dict):
         raise CalibrationFileError(f"{source}: metrics must be an object")
-    depth_model = None
-    if data.get("depth_model") is not None:
-        try:
-            depth_model = DepthModel.from_json(data["depth_model"], f"{source}: depth_model")
-        except DepthCalibrationError as exc:
-            raise CalibrationFileError(str(exc)) from None
+    depth_model = _optional_part(data, "depth_model", source, DepthModel.from_json, DepthCalibrationError)
     validation = None
     if data.get("validation") is not None:
         validation = ValidationRecord.from_json(data["validation"], source)
-    local = None
-    if data.get("local_correction") is not None:
-        try:
-            local = LocalCorrection.from_json(data["local_correction"], f"{source}: local_correction")
-        except LocalCorrectionError as exc:
-            raise CalibrationFileError(str(exc)) from None
+    local = _optional_part(data, "local_correction", source, LocalCorrection.from_json, LocalCorrectionError)
     return CellCalibration(serial, intr, transforms["T_flange_camera"], transforms["T_flange_probe"],
                            transforms["T_flange_gun"], T_base_board, metrics,
-                           _parse_time(data["created_utc"], source), depth_model, validation, local)
+                           parse_utc(data["created_utc"], f"{source}: created_utc"), depth_model, validation, local)
 
 
 def _matrix(value: Any, name: str) -> NDArray[np.float64]:

@@ -161,16 +161,24 @@ class ValidationRecord:
                 if not isinstance(value, int | float) or isinstance(value, bool):
                     raise CalibrationFileError(f"{where}: {key} must be a number")
             checks.append(CheckResult(c["name"], float(figure), float(c["limit"]), c["unit"]))
-        stamp = data.get("validated_utc")
-        if not isinstance(stamp, str):
-            raise CalibrationFileError(f"{source}: validation.validated_utc must be an ISO 8601 string")
-        try:
-            when = datetime.fromisoformat(stamp.replace("Z", "+00:00"))
-        except ValueError:
-            raise CalibrationFileError(f"{source}: validation.validated_utc {stamp!r} is not ISO 8601") from None
-        if when.tzinfo is None:
-            raise CalibrationFileError(f"{source}: validation.validated_utc {stamp!r} has no timezone (must be UTC)")
-        return cls(tuple(checks), when.astimezone(UTC))
+        return cls(tuple(checks), parse_utc(data.get("validated_utc"), f"{source}: validation.validated_utc"))
+
+
+def parse_utc(value: Any, where: str) -> datetime:
+    """A calibration file's time stamp: an ISO 8601 string with its timezone, as UTC.
+
+    Raises:
+        CalibrationFileError: not a string, not ISO 8601, or without a timezone (``where`` names the field).
+    """
+    if not isinstance(value, str):
+        raise CalibrationFileError(f"{where} must be an ISO 8601 string, got {value!r}")
+    try:
+        t = datetime.fromisoformat(value.replace("Z", "+00:00"))
+    except ValueError:
+        raise CalibrationFileError(f"{where} {value!r} is not ISO 8601") from None
+    if t.tzinfo is None:
+        raise CalibrationFileError(f"{where} {value!r} has no timezone (must be UTC)")
+    return t.astimezone(UTC)
 
 
 def check_validated(calibration: CellCalibration, required: Sequence[str] = REQUIRED_CHECKS) -> None:
@@ -197,4 +205,4 @@ def check_validated(calibration: CellCalibration, required: Sequence[str] = REQU
 
 
 __all__ = ["REQUIRED_CHECKS", "CalibrationNotValidated", "CheckResult", "GateLimits", "ValidationRecord",
-           "check_validated"]
+           "check_validated", "parse_utc"]
