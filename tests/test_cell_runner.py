@@ -350,12 +350,19 @@ def test_a_misfire_before_a_stop_is_found_by_the_look_back_of_the_resumed_job(tm
     assert sum("a look back found no wire on it" in c.note for c in rig.journal.crossings()) == 1
 
 
-def test_a_resumed_job_settles_unconfirmed_ties_then_replans_the_captured_station(tmp_path: Path) -> None:
-    rig = _rig(tmp_path)
+def _first_tie_started_after_station_0(rig: RunnerRig, gun_fires: int | None = None) -> list[FoundCrossing]:
+    """A killed run's journal: station 0 surveyed (its crossings up to x = 350 mm), its first tie started
+    (with the gun's count noted, if given) and never answered."""
     rig.journal.plan_stations(2)
     found = [FoundCrossing(p, 0.0, 0.9) for p in CROSSINGS if p[0] <= 350.0]
     ids = rig.journal.record_station_detections(0, found)
-    rig.journal.begin_tie(ids[0])
+    rig.journal.begin_tie(ids[0], gun_fires=gun_fires)
+    return found
+
+
+def test_a_resumed_job_settles_unconfirmed_ties_then_replans_the_captured_station(tmp_path: Path) -> None:
+    rig = _rig(tmp_path)
+    found = _first_tie_started_after_station_0(rig)
     first = found[0].position_mm
     rig.detector.tied[(float(first[0]), float(first[1]))] = 0.95  # the killed run's tie did land: its wire shows
     assert _run(rig) is State.DONE
@@ -370,10 +377,7 @@ def test_a_resumed_job_settles_unconfirmed_ties_then_replans_the_captured_statio
 def test_an_unconfirmed_tie_the_camera_cannot_judge_is_settled_by_the_guns_fire_count(
         tmp_path: Path, fired: bool, state: TieState) -> None:
     rig = _rig(tmp_path)
-    rig.journal.plan_stations(2)
-    found = [FoundCrossing(p, 0.0, 0.9) for p in CROSSINGS if p[0] <= 350.0]
-    ids = rig.journal.record_station_detections(0, found)
-    rig.journal.begin_tie(ids[0], gun_fires=7)
+    found = _first_tie_started_after_station_0(rig, gun_fires=7)
     rig.gun.ties = 8 if fired else 7  # the gun's own count: it fired at that tie, or never did
     first = found[0].position_mm
     rig.detector.tied[(float(first[0]), float(first[1]))] = 0.4  # the picture can't tell
@@ -386,10 +390,7 @@ def test_an_unconfirmed_tie_the_camera_cannot_judge_is_settled_by_the_guns_fire_
 
 def test_an_unconfirmed_tie_the_camera_cannot_judge_is_left_to_the_operator(tmp_path: Path) -> None:
     rig = _rig(tmp_path)
-    rig.journal.plan_stations(2)
-    found = [FoundCrossing(p, 0.0, 0.9) for p in CROSSINGS if p[0] <= 350.0]
-    ids = rig.journal.record_station_detections(0, found)
-    rig.journal.begin_tie(ids[0])
+    found = _first_tie_started_after_station_0(rig)
     rig.detector.tied[(float(found[0].position_mm[0]), float(found[0].position_mm[1]))] = 0.4  # can't tell
     rig.inspector.wire_at = [found[0].position_mm]  # the operator sees the wire
     assert _run(rig) is State.DONE
@@ -399,9 +400,7 @@ def test_an_unconfirmed_tie_the_camera_cannot_judge_is_left_to_the_operator(tmp_
 
 def test_an_unconfirmed_tie_without_wire_is_tied_again(tmp_path: Path) -> None:
     rig = _rig(tmp_path)
-    rig.journal.plan_stations(2)
-    ids = rig.journal.record_station_detections(0, [FoundCrossing(p, 0.0, 0.9) for p in CROSSINGS if p[0] <= 350])
-    rig.journal.begin_tie(ids[0])  # the killed run never fired it: the inspection finds no wire
+    _first_tie_started_after_station_0(rig)  # the killed run never fired it: the inspection finds no wire
     assert _run(rig) is State.DONE
     _assert_every_crossing_tied_once(rig)
 
