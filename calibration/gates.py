@@ -34,6 +34,7 @@ REQUIRED_CHECKS: tuple[str, ...] = (
     "gun_tcp.flagged_touches",
     "gun_tcp.std_max_mm",
     "board.probe_max_mm",
+    "board.depth_probe_rms_mm",
     "board.depth_probe_max_mm",
     "mat.probe_rms_mm",
     "mat.probe_xy_max_mm",
@@ -54,8 +55,13 @@ class GateLimits:
     ``depth_view_bias_max_mm``: the largest mean residual of one board view after the correction (a gross
     check: a tilted view carries a registration effect of its own, and the range's ends are looser).
     ``gun_tcp_std_max_mm``: the gun TCP's largest 1σ component from its fit.
-    ``board_probe_max_mm``, ``board_depth_probe_max_mm``: the largest vision-vs-probe error at the board's
-    hold-out corners, through PnP and through the corrected depth. At the mat's crossings, through the
+    ``board_probe_max_mm``: the largest vision-vs-probe error at the board's hold-out corners through PnP.
+    Through the corrected depth, ``board_depth_probe_rms_mm`` (a depth error is systematic and shows in
+    the RMS) and ``board_depth_probe_max_mm`` (a gross limit at any one corner). These run before the
+    local correction, so they carry the arm's kinematic error at the board (up to about 1 mm by UR's
+    figures, and the view pose's orientation error levered over the camera's range) on top of the probe's
+    ~0.5 mm and the depth's own residual: a one-corner 2 mm limit there would refuse cells whose corrected
+    chain at the mat is well inside its limits. At the mat's crossings, through the
     cell's vision (the checks that matter most): ``mat_probe_rms_mm`` (a calibration error is systematic
     and shows in the RMS over all touches; the probe's own noise gives ~0.5 mm), ``mat_probe_xy_max_mm``
     (the lateral part at any crossing: what no touch-off can fix) and ``mat_probe_max_mm`` (a gross limit
@@ -72,7 +78,8 @@ class GateLimits:
     depth_view_bias_max_mm: float = 1.5
     gun_tcp_std_max_mm: float = 0.25
     board_probe_max_mm: float = 2.0
-    board_depth_probe_max_mm: float = 2.0
+    board_depth_probe_rms_mm: float = 1.5
+    board_depth_probe_max_mm: float = 3.0
     mat_probe_rms_mm: float = 1.0
     mat_probe_xy_max_mm: float = 2.0
     mat_probe_max_mm: float = 3.0

@@ -82,6 +82,8 @@ def procedure_checks(self: CalibrationProcedure) -> tuple[CheckResult, ...]:
     if self.probe is not None:
         out.append(CheckResult("board.probe_max_mm", self.probe.max_mm, self.probe.tolerance_mm, "mm"))
     if self.probe_depth is not None:
+        out.append(CheckResult("board.depth_probe_rms_mm", self.probe_depth.rms_mm, lim.board_depth_probe_rms_mm,
+                               "mm"))
         out.append(CheckResult("board.depth_probe_max_mm", self.probe_depth.max_mm, self.probe_depth.tolerance_mm,
                                "mm"))
     return tuple(out)

@@ -151,3 +151,32 @@ def test_a_known_calibration_is_not_validated() -> None:
     with pytest.raises(CalibrationNotValidated):
         check_validated(cal)
     assert np.allclose(cal.correct_tie_points([1.0, 2.0, 3.0]), [1.0, 2.0, 3.0])
+
+
+def _board_depth_checks(errors_z_mm: list[float]) -> dict[str, bool]:
+    from types import SimpleNamespace
+
+    from calibration.gates import GateLimits
+    from calibration.procedure_report import procedure_checks
+    from calibration.validation import probe_check
+
+    limits = GateLimits()
+    probe = np.array([[10.0 * i, 5.0 * i, 0.0] for i in range(len(errors_z_mm))])
+    vision = probe + np.array([[0.0, 0.0, z] for z in errors_z_mm])
+    depth = probe_check(vision, probe, tolerance_mm=limits.board_depth_probe_max_mm)
+    procedure = SimpleNamespace(limits=limits, intrinsics=None, frame_alignment=None, hand_eye=None, depth=None,
+                                gun_tcp=None, probe=None, probe_depth=depth)
+    return {c.name: c.passed for c in procedure_checks(procedure)}  # type: ignore[arg-type]
+
+
+def test_the_board_depth_path_is_judged_by_its_rms_with_a_gross_limit_per_corner() -> None:
+    # One corner 2.2 mm off among small errors: the arm's kinematic error can do that before the local
+    # correction, so only the gross limit applies, and it passes.
+    one_corner = _board_depth_checks([0.3, -0.4, 0.5, 0.2, -0.3, 0.4, 0.1, -0.2, 2.2])
+    assert one_corner == {"board.depth_probe_rms_mm": True, "board.depth_probe_max_mm": True}
+    # A systematic 1.8 mm depth error at every corner is a bad calibration: the RMS refuses it.
+    systematic = _board_depth_checks([1.8, 1.7, 1.9, 1.8, 1.6, 1.9, 1.8, 1.7, 1.8])
+    assert systematic == {"board.depth_probe_rms_mm": False, "board.depth_probe_max_mm": True}
+    # One corner 3.5 mm off is gross: refused whatever the rest.
+    gross = _board_depth_checks([0.1, 0.2, -0.1, 0.0, 0.1, -0.2, 0.1, 0.0, 3.5])
+    assert gross["board.depth_probe_max_mm"] is False
