@@ -139,8 +139,8 @@ class CalibrationConfig(Settings):
 
 class RunConfig(Settings):
     """``verify_ties``: after each placement's tour, the camera looks at the ties it made from close above
-    (``cell.runner_tour``); a tie whose wire it plainly can't see (a misfire the gun did not report) is
-    tied once more, then reported."""
+    (``cell.runner_inspection``); a tie vision calls untied (a misfire the gun did not report), and that a
+    close look does not find tied, is tied once more, then reported."""
 
     merge_radius_mm: Positive = 25.0
     min_confidence: Annotated[float, Field(ge=0, le=1)] = 0.3

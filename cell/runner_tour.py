@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -22,38 +21,22 @@ from numpy.typing import NDArray
 from cell.interlock import InterlockError, check_ready_to_tie
 from cell.journal import LOOK_BEFORE_TYING, SEEN_TIED, JournalCrossing, TieState
 from cell.run_context import (
-    MAX_TIE_ATTEMPTS,
     ContactDriftError,
     PathUnreachableError,
     RunContext,
-    TiesWithoutWireError,
 )
 from cell.runner_frames import Frames
+from cell.runner_inspection import TieChecks, retry_or_report
 from cell.runner_ports import TieRecord
 from cell.state_machine import Event
 from drivers.errors import TieOutcomeUnknownError
 from motion import order_ties
 from motion.envelope import EnvelopeViolation
-from motion.poses import inverse, tool_down_pose, transform_points
-from motion.stations import FieldOfView, Station, plan_stations
-from motion.tie_motion import yaw_of
+from motion.poses import inverse, transform_points
 from motion.tie_planner import TouchOff
 from motion.waypoint import Waypoint
-from vision.capture import Capture
 
 Step = tuple[Event, str]
-INSPECT_HEIGHT_MM = 450.0
-"""The camera looks at a tie it must settle from this high above it: about half a millimetre a pixel,
-where the wire shows plainly (from the survey's height it may be a third of a pixel)."""
-LOOK_MATCH_MM = 15.0
-"""A crossing seen within this of the one looked for is that one."""
-SURELY_UNTIED = 0.05
-SYSTEMATIC_MISSES = (3, 0.25)
-"""A look back that finds at least this many of a tour's ties, and this share of them, without wire finds
-a fault of the cell, not misfires: the job stops rather than tie them again."""
-"""Vision's confidence in a tie at or under which a crossing it sees plainly carries no wire."""
-
-
 class Tour:
     """``order``, ``move``, ``tie`` and ``finish``: the states of a placement's tour. ``go_on`` is the
     runner's one rule for what follows the placement."""
@@ -62,21 +45,20 @@ class Tour:
         self.ctx = ctx
         self.frames = frames
         self.go_on = go_on
-        # The ties a look back has seen in this part of the job. A tie made in an earlier part (whose look back
-        # a stop cut short) is looked at again before its placement is done.
-        self._looked_back_at: set[int] = set()
+        self.checks = TieChecks(ctx, frames)
 
     # -- order -----------------------------------------------------------------------------------------
     def order(self) -> Step:
         ctx = self.ctx
         mine = {s.index for s in ctx.here.stations}
-        self._settle_unconfirmed(mine)
+        self.checks.settle_unconfirmed(mine)
         planned = [c for c in ctx.journal.crossings(state=TieState.PLANNED) if c.station in mine]
         planned = [c for c in planned if self._reachable_or_handed_on(c)]
+        checks = self.checks
         if ctx.journal.get_meta(LOOK_BEFORE_TYING):
-            planned = [c for c in planned if not self._found_tied_already(c)]
+            planned = [c for c in planned if not checks.found_tied_already(c)]
         else:
-            planned = [c for c in planned if not (c.note.startswith(SEEN_TIED) and self._close_look_finds_wire(c))]
+            planned = [c for c in planned if not (c.note.startswith(SEEN_TIED) and checks.close_look_finds_wire(c))]
         if not planned:
             ctx.queue = []
             return Event.NOTHING_TO_TIE, f"placement {ctx.here.index}: nothing left to tie"
@@ -115,97 +97,6 @@ class Tour:
         ctx.recorder.skipped(crossing.id, reason)
         ctx.warn(f"crossing {crossing.id} not tied: {reason}")
         return False
-
-    # -- ties started and never answered -------------------------------------------------------------
-    def _settle_unconfirmed(self, stations: set[int]) -> None:
-        """A tie the gun took but never answered (the process was killed, the gun went silent) is settled
-        before anything else is tied from here: the camera looks at it from above, and where the picture
-        can't tell, the gun's own fire count says whether it fired (at the tie pose: the interlock passed);
-        where neither can, a person is asked (with nobody at the cell, the job stops rather than guess).
-        Wire found: tied; none: planned again."""
-        ctx = self.ctx
-        for crossing in ctx.journal.crossings(state=TieState.STARTED):
-            if crossing.station not in stations:
-                continue
-            seen, how = self._look_at(crossing), "a look at it"
-            if seen is None:
-                seen, how = self._gun_fired_at(crossing), "the gun's fire count"
-            if seen is None:
-                seen = ctx.inspector.has_wire(crossing.position_mm, "a tie was started there and never confirmed, "
-                                              "and neither a look nor the gun's count can tell")
-                how = "the operator"
-            note = f"unconfirmed tie: {how} found {'wire' if seen else 'none'}"
-            ctx.journal.resolve_unconfirmed(crossing.id, tied=seen, note=note)
-            ctx.warn(f"crossing {crossing.id}: {note}")
-
-    def _close_look_finds_wire(self, crossing: JournalCrossing) -> bool:
-        """A crossing the survey saw tied, in a job that knows what it tied itself: recorded tied only when a
-        close look plainly finds its wire. When the look can't tell, it is tied: a tie made twice costs a
-        length of wire, one never made leaves the mat short of it."""
-        if self._look_at(crossing) is not True:
-            return False
-        self.ctx.journal.found_tied(crossing.id, note="already tied: the survey and a close look found its wire")
-        return True
-
-    def _found_tied_already(self, crossing: JournalCrossing) -> bool:
-        """In a job that lost its record of what it tied: whether a close look finds this crossing tied (it
-        is then recorded so, not tied again). A crossing vision is unsure of is left to the operator."""
-        seen = self._look_at(crossing)
-        if seen is None and not crossing.note.startswith("a close look"):
-            seen = self.ctx.inspector.has_wire(crossing.position_mm, "the job's record of what it tied was set "
-                                               "aside, and a close look can't tell whether it is tied")
-        if seen:
-            self.ctx.journal.found_tied(crossing.id, note="already tied: a close look found its wire")
-        return bool(seen)
-
-    def _gun_fired_at(self, crossing: JournalCrossing) -> bool | None:
-        """Whether the gun fired since the count noted before this tie (None: the gun can't count, or its
-        count can't be compared, e.g. it went backwards)."""
-        before = self.ctx.journal.fires_before(crossing.id)
-        with self.ctx.device():
-            now = self.ctx.gun.health().fires
-        if before is None or now is None or now < before:
-            return None
-        return now > before
-
-    def _look_at(self, crossing: JournalCrossing) -> bool | None:
-        """Whether the picture from right above the crossing shows its wire: True, False, or None when it
-        can't tell (the crossing not found, the wire neither clearly there nor clearly absent, no way to
-        look from there)."""
-        ctx = self.ctx
-        point = ctx.to_base([crossing.position_mm])[0]
-        capture = self._frame_over(point, crossing.station, f"look at crossing {crossing.id}")
-        if capture is None:
-            return None
-        detection = ctx.detect(capture)
-        seen = self.frames.seen(detection, capture)
-        if not len(seen):
-            return None
-        gaps = np.linalg.norm(seen.points_base_mm - point, axis=1)
-        nearest = int(np.argmin(gaps))
-        if gaps[nearest] > LOOK_MATCH_MM:
-            return None
-        confidence = detection.crossings[nearest].tied_confidence
-        if confidence >= ctx.settings.acceptance.already_tied_confidence:
-            return True
-        return False if confidence <= SURELY_UNTIED else None
-
-    def _frame_over(self, point: NDArray[np.float64], station: int, label: str) -> Capture | None:
-        """A frame from ``INSPECT_HEIGHT_MM`` right above ``point`` (base frame), or None when the camera
-        can't get there (the envelope, the arm's reach) or the frame was refused."""
-        ctx = self.ctx
-        with ctx.device():
-            yaw = yaw_of(ctx.arm.tcp_pose())
-        T_base_camera = tool_down_pose(point + [0.0, 0.0, INSPECT_HEIGHT_MM], yaw)
-        T_base_flange = T_base_camera @ inverse(ctx.calibration.T_flange_camera)
-        corners = point[None, :2] + np.array([[-60.0, -60.0], [60.0, -60.0], [60.0, 60.0], [-60.0, 60.0]])
-        look = Station(station, T_base_camera, T_base_flange, point[:2], yaw, (60.0, 60.0), 0.0, corners)
-        try:
-            ctx.arm.check_pose(T_base_flange @ ctx.calibration.T_flange_gun, label)
-            return self.frames.take(look, look=True)
-        except (EnvelopeViolation, PathUnreachableError) as exc:
-            ctx.warn(f"{label}: the camera can't look from above ({exc})")
-            return None
 
     # -- move ------------------------------------------------------------------------------------------
     def move(self) -> Step:
@@ -327,9 +218,9 @@ class Tour:
                                note="; ".join(n for n in (result.fault_code or "", contact_note) if n))
         ctx.stats.ties_fired += 1
         if result.ok:
-            self._looked_back_at.discard(crossing.id)  # tied again: its new wire is to be looked at
+            self.checks.tied_again(crossing.id)
         else:
-            self._retry_or_report(crossing.id, result.fault_code or "the gun reported a failed tie")
+            retry_or_report(ctx, crossing.id, result.fault_code or "the gun reported a failed tie")
         # A failed tie put no wire down: the port's last tie would be the one before.
         landed = ctx.evaluation.last_tie() if ctx.evaluation is not None and result.ok else None
         ctx.recorder.tie(TieRecord(crossing.id, crossing.station, ctx.T_mat_base @ ctx.at_tie, ctx.T_mat_base @ before,
@@ -342,18 +233,6 @@ class Tour:
             return Event.TIED, f"{len(ctx.queue)} left from placement {ctx.here.index}"
         return Event.TOUR_DONE, f"placement {ctx.here.index}"
 
-    def _retry_or_report(self, crossing_id: int, why: str) -> bool:
-        """A failed tie goes back to the end of the queue while attempts remain (True); else it stays
-        failed and is reported (False)."""
-        ctx = self.ctx
-        failed = next(c for c in ctx.journal.crossings(state=TieState.FAILED) if c.id == crossing_id)
-        if failed.attempts >= MAX_TIE_ATTEMPTS:
-            ctx.progress.warn(f"crossing {crossing_id} failed {failed.attempts} times ({why}); reported, not retried")
-            return False
-        ctx.journal.retry(crossing_id, note=f"retried after: {why}")
-        ctx.queue.append(next(c for c in ctx.journal.crossings(state=TieState.PLANNED) if c.id == crossing_id))
-        return True
-
     # -- finish ----------------------------------------------------------------------------------------
     def finish(self) -> Step:
         """Retract off the last tie; look back at the tour's ties (those without wire are tied again, once);
@@ -362,78 +241,10 @@ class Tour:
         if ctx.at_tie is not None:
             ctx.move_arm(ctx.planner.retract(ctx.at_tie))
             ctx.at_tie = None
-        if ctx.settings.verify_ties and self._look_back():
+        if ctx.settings.verify_ties and self.checks.look_back():
             return Event.RETIE, f"placement {ctx.here.index}: ties without wire, tying them again"
         for station in ctx.here.stations:
             ctx.journal.mark_station(station.index, "done")
         ctx.journal.set_placement(ctx.here.index, "done")
         ctx.progress.placement_done()
         return self.go_on()
-
-    def _look_back(self) -> bool:
-        """Look at the tour's ties from close above, as many at a frame as it holds well inside; each one
-        whose wire the frame plainly lacks gets a look of its own, and if that confirms it, goes back to be
-        tied (while attempts remain; else it is reported failed). True when some are to be tied again.
-
-        Raises:
-            TiesWithoutWireError: so many lack wire (``SYSTEMATIC_MISSES``) that it is no odd misfire."""
-        ctx = self.ctx
-        stations = {s.index for s in ctx.here.stations}
-        tied = [c for c in ctx.journal.crossings(state=TieState.TIED)
-                if c.station in stations and c.id not in self._looked_back_at]
-        if not tied:
-            return False
-        self._looked_back_at |= {c.id for c in tied}
-        # A close look finds the wire, or can't tell: the tie stands.
-        bare = [c for c in self._plainly_without_wire(tied) if self._look_at(c) is False]
-        for crossing in bare:
-            ctx.journal.doubt(crossing.id, note="a look back found no wire on it (a misfire?)")
-        if len(bare) >= SYSTEMATIC_MISSES[0] and len(bare) >= SYSTEMATIC_MISSES[1] * len(tied):
-            raise TiesWithoutWireError(
-                f"placement {ctx.here.index}: {len(bare)} of the {len(tied)} ties just made show no wire on a "
-                "second look: the wire lands off the crossings (check the calibration: rebar-cell validate) or "
-                "the gun misfires (check it); then --resume ties them again")
-        again = False
-        for crossing in bare:
-            again |= self._retry_or_report(crossing.id, "a look back found no wire on it")
-        return again
-
-    def _plainly_without_wire(self, tied: list[JournalCrossing]) -> list[JournalCrossing]:
-        """Of ``tied``, those that frames from close above plainly show without wire."""
-        ctx = self.ctx
-        if not tied:
-            return []
-        points = ctx.to_base([c.position_mm for c in tied])
-        lo, hi = points[:, :2].min(axis=0) - 60.0, points[:, :2].max(axis=0) + 60.0
-        region = np.array([[lo[0], lo[1]], [hi[0], lo[1]], [hi[0], hi[1]], [lo[0], hi[1]]])
-        intr = ctx.calibration.intrinsics
-        fov = FieldOfView.from_intrinsics(intr.width, intr.height, intr.fx, intr.fy, intr.cx, intr.cy)
-        with ctx.device():
-            start = ctx.arm.tcp_pose()[:2, 3]
-        looks = plan_stations(region, fov, INSPECT_HEIGHT_MM, float(np.median(points[:, 2])),
-                              ctx.calibration.T_flange_camera, crossing_margin_mm=40.0, start_xy_mm=start)
-        missing: list[JournalCrossing] = []
-        unseen = set(range(len(tied)))
-        for look in looks:
-            mine = [i for i in sorted(unseen) if look.well_inside(points[i][None, :])[0]]
-            if not mine:
-                continue
-            try:
-                ctx.arm.check_pose(look.T_base_flange @ ctx.calibration.T_flange_gun, "look back")
-                capture = self.frames.take(replace(look, index=tied[mine[0]].station), look=True)
-            except (EnvelopeViolation, PathUnreachableError) as exc:
-                ctx.warn(f"placement {ctx.here.index}: a look back can't be taken from above ({exc})")
-                continue
-            if capture is None:
-                continue
-            detection = ctx.detect(capture)
-            seen = self.frames.seen(detection, capture)
-            unseen -= set(mine)
-            for i in mine:
-                if not len(seen):
-                    break
-                gaps = np.linalg.norm(seen.points_base_mm - points[i], axis=1)
-                nearest = int(np.argmin(gaps))
-                if gaps[nearest] <= LOOK_MATCH_MM and detection.crossings[nearest].tied_confidence <= SURELY_UNTIED:
-                    missing.append(tied[i])
-        return missing

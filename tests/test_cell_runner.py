@@ -663,6 +663,16 @@ def test_a_misfire_the_gun_did_not_report_is_found_by_the_look_back_and_tied_aga
     assert "next_grid --retie--> order" in " ".join(rig.recorder.transitions)
 
 
+def test_a_misfire_the_look_back_is_unsure_of_gets_a_close_look_and_is_tied_again(tmp_path: Path) -> None:
+    rig = _rig(tmp_path, settings=RunnerSettings(verify_ties=True))
+    rig.detector.tied = {(float(x), float(y)): 0.2 for x, y, _ in CROSSINGS}  # bare bars that look a little tied
+    rig.gun.misfires = {5}
+    assert _run(rig) is State.DONE
+    _assert_every_crossing_tied_once(rig)
+    (retied,) = [c for c in rig.journal.crossings() if c.attempts == 2]
+    assert retied.state is TieState.TIED and "a look back found no wire on it" in retied.note
+
+
 def test_a_tie_the_look_back_finds_without_wire_twice_is_reported_failed(tmp_path: Path) -> None:
     rig = _rig(tmp_path, crossings=grid([0.0, 150.0], [0.0]), settings=RunnerSettings(verify_ties=True))
     rig.gun.misfires = {1, 3}  # the first crossing, and its second tie
