@@ -84,19 +84,30 @@ class Tour:
         point = ctx.to_base([crossing.position_mm])[0]
         if ctx.tie_reach.reaches(point, crossing.yaw_rad - ctx.base_yaw_in_mat_rad):
             return True
+        if not self._handed_on(crossing, f"out of reach from placement {ctx.here.index}"):
+            self._skip(crossing, f"out of the arm's reach from placement {ctx.here.index} and from every later one")
+        return False
+
+    def _handed_on(self, crossing: JournalCrossing, why: str) -> bool:
+        """Leave ``crossing`` to the first later placement that reaches it (its station nearest the crossing);
+        False when none does."""
+        ctx = self.ctx
+        if ctx.tie_reach is None:
+            return False
         for later in ctx.plan.placements[ctx.here.index + 1:]:
             there = transform_points(inverse(later.T_mat_base), crossing.position_mm[None, :])[0]
             turn = float(np.arctan2(later.T_mat_base[1, 0], later.T_mat_base[0, 0]))
             if later.stations and ctx.tie_reach.reaches(there, crossing.yaw_rad - turn):
                 nearest = min(later.stations, key=lambda s: float(np.linalg.norm(s.centre_mm - there[:2])))
-                ctx.journal.hand_on(crossing.id, nearest.index,
-                                    f"out of reach from placement {ctx.here.index}: left to placement {later.index}")
-                return False
-        reason = f"out of the arm's reach from placement {ctx.here.index} and from every later one"
+                ctx.journal.hand_on(crossing.id, nearest.index, f"{why}: left to placement {later.index}")
+                return True
+        return False
+
+    def _skip(self, crossing: JournalCrossing, reason: str) -> None:
+        ctx = self.ctx
         ctx.journal.skip(crossing.id, note=reason)
         ctx.recorder.skipped(crossing.id, reason)
         ctx.warn(f"crossing {crossing.id} not tied: {reason}")
-        return False
 
     # -- move ------------------------------------------------------------------------------------------
     def move(self) -> Step:
@@ -111,11 +122,10 @@ class Tour:
             waypoints, T_tie = self._way_to_tie(now, point, yaw, touch)
             ctx.arm.check_path(waypoints)
         except (EnvelopeViolation, PathUnreachableError) as exc:
-            reason = (f"outside the safety envelope: {exc}" if isinstance(exc, EnvelopeViolation)
-                      else f"the arm can't get there from this placement: {exc}")
-            ctx.journal.skip(crossing.id, note=reason)
-            ctx.recorder.skipped(crossing.id, reason)
-            ctx.warn(f"crossing {crossing.id} not tied: {exc}")
+            where = "outside the safety envelope" if isinstance(exc, EnvelopeViolation) else "no path there"
+            reason = f"{where} from placement {ctx.here.index}"
+            if not self._handed_on(crossing, reason):
+                self._skip(crossing, f"{reason} nor from any later one: {exc}")
             ctx.queue.pop(0)
             if ctx.queue:
                 return Event.SKIPPED, f"crossing {crossing.id}: {reason}"

@@ -302,8 +302,29 @@ def test_a_tie_the_arm_cannot_get_to_is_skipped_with_its_reason_and_the_job_goes
     finally:
         WALKED.update((t.source, t.event) for t in runner.machine.history)
     (skipped,) = rig.journal.crossings(state=TieState.SKIPPED)
-    assert "the arm can't get there" in skipped.note
+    assert "no path there from placement 0 nor from any later one" in skipped.note
     assert len(rig.gun.fired_at) == len(CROSSINGS) - 1
+
+
+def test_a_tie_the_arm_cannot_get_to_from_here_is_handed_on_to_a_later_placement_that_reaches_it(
+        tmp_path: Path) -> None:
+    from motion.tie_reach import TieReach
+
+    first = _moving_rig(tmp_path / "first")
+    assert _run(first) is State.DONE
+    unreachable = first.gun.fired_at[0][:2]  # placement 0's first tie (its base frame is the mat's)
+    rig = _moving_rig(tmp_path / "second")
+    runner = rig.runner()
+    runner.ctx.tie_reach = TieReach(rig.calibration.T_flange_gun, flange_reachable=lambda T: True)
+    runner.ctx.path_feasible = lambda start, waypoints, T, joints: not np.allclose(  # type: ignore[misc]
+        waypoints[-1].T_base_tcp[:2, 3], unreachable, atol=1.0)
+    try:
+        assert runner.run() is State.DONE
+    finally:
+        WALKED.update((t.source, t.event) for t in runner.machine.history)
+    _assert_every_crossing_tied_once(rig)
+    (handed,) = [c for c in rig.journal.crossings() if "no path there from placement 0: left to placement 1" in c.note]
+    assert np.allclose(handed.position_mm[:2], unreachable, atol=5.0) and handed.state is TieState.TIED
 
 
 def test_a_path_the_arm_cannot_follow_any_way_stops_the_job_before_moving(tmp_path: Path) -> None:
