@@ -50,7 +50,8 @@ class HeightMap:
         return cls(lo, float(cell_mm), (max(ny, 1), max(nx, 1)))
 
     def add_points(self, points_base_mm: ArrayLike) -> None:
-        """Fold (N, 3) base-frame points into the map (points outside it are ignored)."""
+        """Fold (N, 3) base-frame points into the map (points outside it are ignored). Only the cells the
+        points fall in are touched: a frame costs the same on a 6 m mat as on a 1 m one."""
         pts = np.asarray(points_base_mm, dtype=float).reshape(-1, 3)
         pts = pts[np.all(np.isfinite(pts), axis=1)]
         ij = np.floor((pts[:, :2] - self.origin_xy_mm) / self.cell_mm).astype(int)
@@ -65,11 +66,12 @@ class HeightMap:
         first = np.r_[True, flat[1:] != flat[:-1]]
         rank = np.arange(len(flat)) - np.maximum.accumulate(np.where(first, np.arange(len(flat)), 0))
         keep = rank < KEEP_POINTS
-        cells = self.tops.reshape(-1, KEEP_POINTS)
-        candidates = np.full((len(cells), KEEP_POINTS), -np.inf)
-        candidates[flat[keep], rank[keep]] = z[keep]
-        merged = np.sort(np.concatenate([cells, candidates], axis=1), axis=1)[:, ::-1][:, :KEEP_POINTS]
-        self.tops = merged.reshape(self.tops.shape)
+        touched = flat[first]  # sorted, one per cell
+        candidates = np.full((len(touched), KEEP_POINTS), -np.inf)
+        candidates[np.searchsorted(touched, flat[keep]), rank[keep]] = z[keep]
+        rows, cols = np.divmod(touched, nx)
+        merged = np.sort(np.concatenate([self.tops[rows, cols], candidates], axis=1), axis=1)[:, ::-1]
+        self.tops[rows, cols] = merged[:, :KEEP_POINTS]
         self._filled = None
 
     def top_mm(self) -> NDArray[np.float64]:
@@ -80,16 +82,24 @@ class HeightMap:
     def top_with_small_holes_filled_mm(self) -> NDArray[np.float64]:
         """``top_mm`` with each small hole (an unknown cell most of whose neighbourhood is known) at the
         highest top of that neighbourhood; NaN where too much around is unknown too."""
-        if self._filled is not None:
-            return self._filled
-        top = self.tops[..., KEEP_POINTS - 1]
-        known = np.isfinite(top)
-        size = 2 * HOLE_REACH_CELLS + 1
-        around_known = ndimage.uniform_filter(known.astype(float), size=size, mode="constant")
-        around_top = ndimage.maximum_filter(np.where(known, top, -np.inf), size=size, mode="constant", cval=-np.inf)
-        fillable = ~known & (around_known > 0.6)
-        self._filled = np.where(known, top, np.where(fillable, around_top, np.nan))
+        if self._filled is None:
+            self._filled = self._filled_window(0, self.shape[0], 0, self.shape[1])
         return self._filled
+
+    def _filled_window(self, j0: int, j1: int, i0: int, i1: int) -> NDArray[np.float64]:
+        """Rows ``j0:j1``, columns ``i0:i1`` of ``top_with_small_holes_filled_mm``, computed from that window
+        and the cells within ``HOLE_REACH_CELLS`` of it only (so a query costs what its window does)."""
+        reach = HOLE_REACH_CELLS
+        a0, b0 = max(0, j0 - reach), max(0, i0 - reach)
+        top = self.tops[a0:j1 + reach, b0:i1 + reach, KEEP_POINTS - 1]
+        known = np.isfinite(top)
+        size = 2 * reach + 1
+        # Counted exactly (a running mean's rounding would make "most" differ from window to window).
+        around_known = ndimage.correlate(known.astype(np.int32), np.ones((size, size), np.int32), mode="constant")
+        around_top = ndimage.maximum_filter(np.where(known, top, -np.inf), size=size, mode="constant", cval=-np.inf)
+        fillable = ~known & (around_known * 5 > 3 * size * size)  # more than 60 % of the neighbourhood known
+        filled = np.where(known, top, np.where(fillable, around_top, np.nan))
+        return filled[j0 - a0:j1 - a0, i0 - b0:i1 - b0]
 
     def highest_along(self, a_xy_mm: ArrayLike, b_xy_mm: ArrayLike, radius_mm: float) -> float:
         """The highest known surface within ``radius_mm`` of the plan segment a-b (base z, mm); +inf if any
@@ -105,7 +115,7 @@ class HeightMap:
         ii, jj = np.meshgrid(np.arange(i0, i1 + 1), np.arange(j0, j1 + 1))
         centres = self.origin_xy_mm + (np.stack([ii, jj], axis=-1) + 0.5) * self.cell_mm
         near = _distance_to_segment(centres.reshape(-1, 2), a, b) <= radius_mm + self.cell_mm * 0.7072
-        tops = self.top_with_small_holes_filled_mm()[jj, ii].reshape(-1)[near]
+        tops = self._filled_window(j0, j1 + 1, i0, i1 + 1).reshape(-1)[near]
         if not len(tops) or np.any(np.isnan(tops)):
             return float("inf")
         return float(np.max(tops))

@@ -62,3 +62,31 @@ def test_a_dropped_out_cell_amid_seen_ones_takes_the_highest_around_but_a_large_
     assert hm.highest_along([100.0, 155.0], [200.0, 155.0], 2.0) == pytest.approx(40.0)
     patch = [(i, j) for i in range(10, 20) for j in range(10, 20)]  # 100 mm square: it could hide a box
     assert _flat_map_seen_except(patch).highest_along([100.0, 155.0], [200.0, 155.0], 2.0) == float("inf")
+
+
+def test_a_hop_is_judged_on_its_own_window_exactly_as_on_the_whole_map() -> None:
+    """``highest_along`` fills small holes from its window alone: the answer must be the whole map's."""
+    rng = np.random.default_rng(7)
+    hm = HeightMap.covering([[0.0, 0.0], [1500.0, 1000.0]], cell_mm=10.0, margin_mm=50.0)
+    for _ in range(3):  # frames seen ever more densely along x: unknown ground, small holes, full cover
+        n = 60_000
+        points = np.column_stack([rng.uniform(-50, 1550, n), rng.uniform(-50, 1050, n), rng.normal(0, 20, n)])
+        hm.add_points(points[rng.uniform(0, 1500, n) < points[:, 0]])
+    filled = hm.top_with_small_holes_filled_mm()
+    answers = {"finite": 0, "unknown": 0}
+    for _ in range(200):
+        a = rng.uniform([0.0, 0.0], [1500.0, 1000.0])
+        b = np.clip(a + rng.normal(0, 60, 2), [0.0, 0.0], [1500.0, 1000.0])  # the window stays on the map
+        radius = float(rng.uniform(5, 40))
+        lo, hi = np.minimum(a, b) - radius, np.maximum(a, b) + radius
+        i0, j0 = np.floor((lo - hm.origin_xy_mm) / hm.cell_mm).astype(int)
+        i1, j1 = np.floor((hi - hm.origin_xy_mm) / hm.cell_mm).astype(int)
+        jj, ii = np.mgrid[j0:j1 + 1, i0:i1 + 1]
+        centres = hm.origin_xy_mm + (np.stack([ii, jj], axis=-1) + 0.5) * hm.cell_mm
+        t = np.clip(((centres - a) @ (b - a)) / max(float((b - a) @ (b - a)), 1e-12), 0.0, 1.0)
+        near = np.linalg.norm(centres - (a + t[..., None] * (b - a)), axis=-1) <= radius + hm.cell_mm * 0.7072
+        tops = filled[jj, ii][near]
+        expected = float("inf") if np.any(np.isnan(tops)) else float(np.max(tops))
+        assert hm.highest_along(a, b, radius) == expected
+        answers["unknown" if expected == float("inf") else "finite"] += 1
+    assert min(answers.values()) > 20  # both kinds of answer were put to the test
