@@ -11,6 +11,11 @@ and as a fraction of the job (target 3 % or less).
 
     python -m bench.cycle              # every scenario
     python -m bench.cycle --only default
+    python -m bench.cycle --speed 250  # the three manual mats and the rail at the default limits
+
+The last table sets the scenarios side by side: ties per hour with and without the base's moves and
+re-localisation, the relocation time, and the software's time on the clock per tie as a ratio to the
+first scenario's, measured in the same process (the target: software per tie does not grow with the mat).
 """
 
 from __future__ import annotations
@@ -83,16 +88,39 @@ def report(name: str, s: JobSummary) -> None:
           f"job (all software, overlapped or not: {s.software_time_s:.1f} s)")
 
 
+def compare(results: list[tuple[str, JobSummary]]) -> None:
+    """The scenarios side by side; software per tie against the first one run."""
+    if len(results) < 2:
+        return
+    print(f"\n{'scenario':24s} {'ties':>5s} {'ties/h':>7s} {'w/o base':>8s} {'relocation':>10s} "
+          f"{'software':>9s} {'ratio':>6s}")
+    base_ms = None
+    for name, s in results:
+        ties = max(s.ties_done, 1)
+        sim = s.sim_time_s or 0.0
+        working = sim - s.relocation_time_s
+        ms = 1000.0 * s.software_on_clock_s / ties
+        base_ms = base_ms or ms
+        print(f"{name:24s} {s.ties_done:5d} {s.ties_per_hour or 0:7.0f} {3600.0 * s.ties_done / working:8.0f} "
+              f"{s.relocation_time_s:9.1f}s {ms:6.1f} ms {ms / base_ms:6.2f}")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0] if __doc__ else None)
     parser.add_argument("--only", help="run the scenarios whose name starts with this (e.g. 'default')")
     parser.add_argument("--world", choices=("realistic", "ideal"), default="realistic",
                         help="the sim world's systematic errors (default: realistic)")
+    parser.add_argument("--speed", type=float, choices=(250.0, 500.0), help="only the scenarios at this travel speed")
     args = parser.parse_args(argv)
-    chosen = [s for s in scenarios(args.world) if args.only is None or s.name.startswith(args.only)]
+    chosen = [s for s in scenarios(args.world) if (args.only is None or s.name.startswith(args.only))
+              and (args.speed is None or s.name.endswith(f"@{args.speed:.0f}"))]
+    results = []
     with tempfile.TemporaryDirectory(prefix="rebar-bench-cycle-") as tmp:
         for i, scenario in enumerate(chosen):
-            report(scenario.name, run(scenario, Path(tmp) / f"run{i}"))
+            summary = run(scenario, Path(tmp) / f"run{i}")
+            report(scenario.name, summary)
+            results.append((scenario.name, summary))
+    compare(results)
 
 
 if __name__ == "__main__":
