@@ -28,7 +28,7 @@ from cell.job_plan import JobPlan, PlacementPlan
 from cell.journal import Journal, JournalCrossing
 from cell.runner_ports import Operator, ProgressSink, Recorder, TiePlanner
 from drivers.errors import DeviceError
-from drivers.ports import BasePort, CameraPort, GunPort
+from drivers.ports import BasePort, CameraPort, GunPort, JointReadingArm
 from motion.height_map import HeightMap
 from motion.move_cost import MoveProfile, waypoints_time_s
 from motion.poses import tool_down_pose
@@ -233,13 +233,13 @@ class RunContext:
                                    f"{list(HUB_XY_MM)} mm: out of reach or through a singularity")
 
     def _arm_joints(self) -> NDArray[np.float64] | None:
-        """The arm's measured joints, where its driver reports them (the sim arm; the UR driver does not yet)."""
-        with self.device():
-            joints = getattr(self.arm.raw, "joints", None)  # the sim arm's measured joints (a property)
-        if joints is None:
+        """The arm's measured joints, where its driver reports them (``JointReadingArm``)."""
+        arm = self.arm.raw
+        if not isinstance(arm, JointReadingArm):
             return None
-        q = np.asarray(joints, dtype=float)
-        return q if q.shape == (6,) else None
+        with self.device():
+            q = np.asarray(arm.joints, dtype=float)
+        return q if q.shape == (6,) and np.all(np.isfinite(q)) else None
 
     def move_arm(self, waypoints: list[Waypoint]) -> None:
         """Send one path (checked by the GuardedArm), recorded, timed against the planner's estimate."""

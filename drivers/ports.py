@@ -154,6 +154,18 @@ class ContactSensingArm(Protocol):
         ...
 
 
+@runtime_checkable
+class JointReadingArm(Protocol):
+    """An arm that reports its measured joints, so that a path is judged from the configuration the arm is
+    in (its elbow and wrist), not from one its Cartesian pose merely allows. The sim arm does; the UR
+    driver does not yet (RTDE ``actual_q`` would serve, once the fake controller's joints are a UR's)."""
+
+    @property
+    def joints(self) -> NDArray[np.float64]:
+        """The measured joint angles (6,), rad."""
+        ...
+
+
 @dataclass(frozen=True)
 class TieResult:
     """The outcome of one tie: ``ok``, the gun's cycle time in seconds, and its fault code if any."""

@@ -327,6 +327,35 @@ def test_a_tie_the_arm_cannot_get_to_from_here_is_handed_on_to_a_later_placement
     assert np.allclose(handed.position_mm[:2], unreachable, atol=5.0) and handed.state is TieState.TIED
 
 
+def test_paths_are_judged_from_the_joints_the_arm_reports_where_it_reports_them(tmp_path: Path) -> None:
+    from tests.runner_stubs import StubArm
+
+    class JointArm(StubArm):
+        @property
+        def joints(self) -> np.ndarray:
+            return np.array([3.0, -1.5, 1.5, -1.5, -1.5, 0.1])
+
+    seen: list[np.ndarray | None] = []
+
+    def recording(start: np.ndarray, waypoints: object, T: np.ndarray, joints: np.ndarray | None) -> bool:
+        seen.append(joints)
+        return True
+
+    for arm_kind, name in ((None, "plain"), (JointArm, "joints")):
+        rig = _rig(tmp_path / name)
+        if arm_kind is not None:
+            rig.arm = arm_kind(rig.faults, rig.arm.T_base_flange)
+            rig.gun.arm = rig.arm
+        runner = rig.runner()
+        runner.ctx.path_feasible = recording
+        seen.clear()
+        assert runner.run() is State.DONE and seen
+        if arm_kind is None:
+            assert all(q is None for q in seen)
+        else:
+            assert all(q is not None and np.allclose(q, [3.0, -1.5, 1.5, -1.5, -1.5, 0.1]) for q in seen)
+
+
 def test_a_path_the_arm_cannot_follow_any_way_stops_the_job_before_moving(tmp_path: Path) -> None:
     from cell.run_context import PathUnreachableError
 
