@@ -20,11 +20,7 @@ from numpy.typing import NDArray
 
 from cell.interlock import InterlockError, check_ready_to_tie
 from cell.journal import LOOK_BEFORE_TYING, SEEN_TIED, JournalCrossing, TieState
-from cell.run_context import (
-    ContactDriftError,
-    PathUnreachableError,
-    RunContext,
-)
+from cell.run_context import ContactDriftError, PathUnreachableError, RunContext
 from cell.runner_frames import Frames
 from cell.runner_inspection import TieChecks, retry_or_report
 from cell.runner_ports import TieRecord
@@ -37,6 +33,8 @@ from motion.tie_planner import TouchOff
 from motion.waypoint import Waypoint
 
 Step = tuple[Event, str]
+
+
 class Tour:
     """``order``, ``move``, ``tie`` and ``finish``: the states of a placement's tour. ``go_on`` is the
     runner's one rule for what follows the placement."""
