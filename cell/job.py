@@ -24,7 +24,8 @@ from cell.config import CellConfig
 from cell.evaluation import EvaluationScore
 from cell.job_record import finish_job_record
 from cell.job_setup import JobOptions, open_part
-from cell.journal import Journal, JournalDamaged, TieState
+from cell.journal import Journal, JournalDamaged
+from cell.journal_records import TieState
 from cell.live_view import ServeAddress
 from cell.recording import check_new_recording
 from cell.run_folder import (

@@ -24,7 +24,8 @@ from cell.devices import CellDevices, TieInspector
 from cell.guarded_arm import GuardedArm
 from cell.job_plan import JobPlan, plan_job
 from cell.job_record import open_job_record
-from cell.journal import Journal, TieState
+from cell.journal import Journal
+from cell.journal_records import TieState
 from cell.live_view import ServeAddress
 from cell.operator import ConsoleOperator, operator_for
 from cell.person_base import PersonMovesBase

@@ -24,8 +24,6 @@ import sqlite3
 import time
 import uuid
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
-from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cell.journal_chain import GENESIS, Head, JournalDamaged, JournalError, event_hash, verify_chain
+from cell.journal_records import FoundCrossing, JournalCrossing, TieState
 
 SCHEMA_VERSION = 3
 JOURNAL_FILE = "journal.sqlite"
@@ -41,8 +40,6 @@ FIRES_BEFORE = "gun_fires_before_last_tie"
 LOOK_BEFORE_TYING = "look_before_tying"
 """Meta key: the job lost its record of what it tied (its journal was set aside), so each crossing gets a
 close look before it is tied."""
-SEEN_TIED = "the survey saw wire"
-"""The note of a crossing the survey saw tied, in a job that keeps its own record: a close look decides."""
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
@@ -74,45 +71,6 @@ CREATE TABLE IF NOT EXISTS events (
     hash TEXT NOT NULL
 );
 """
-
-
-class TieState(str, Enum):
-    PLANNED = "planned"
-    STARTED = "started"
-    TIED = "tied"
-    FAILED = "failed"
-    SKIPPED = "skipped"
-
-
-@dataclass(frozen=True)
-class FoundCrossing:
-    """A crossing as a station found it: tie point (base, mm), bar yaw (rad), confidence, why it must not
-    be tied (None if it should be), and the station that ties it (None: the one that found it)."""
-
-    position_mm: NDArray[np.float64]
-    yaw_rad: float
-    confidence: float
-    skip_reason: str | None = None
-    owner: int | None = None
-    already_tied: str | None = None
-    """Why the crossing counts as tied before this job tied it (vision saw its wire), or None."""
-    note: str = ""
-    """What the job should know of a crossing it is to tie (e.g. that the survey saw wire on it)."""
-
-
-@dataclass(frozen=True)
-class JournalCrossing:
-    """A crossing the job knows about: tie point (base frame, mm), gun yaw (rad), its tie state, and how
-    many times the gun was fired at it (``attempts``)."""
-
-    id: int
-    station: int
-    position_mm: NDArray[np.float64]
-    yaw_rad: float
-    confidence: float
-    state: TieState
-    note: str
-    attempts: int = 0
 
 
 class Journal:

@@ -25,7 +25,8 @@ from cell.evaluation import EvaluationPort
 from cell.frame_checks import FrameLimits
 from cell.guarded_arm import GuardedArm
 from cell.job_plan import JobPlan, PlacementPlan
-from cell.journal import Journal, JournalCrossing
+from cell.journal import Journal
+from cell.journal_records import JournalCrossing
 from cell.runner_ports import Operator, ProgressSink, Recorder, TiePlanner
 from drivers.errors import DeviceError
 from drivers.ports import BasePort, CameraPort, GunPort, JointReadingArm

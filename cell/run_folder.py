@@ -14,8 +14,9 @@ from typing import Any
 
 from calibration.atomic_file import write_json_atomically
 from cell.config import CellConfig
-from cell.journal import JOURNAL_FILE, LOOK_BEFORE_TYING, Journal, TieState
+from cell.journal import JOURNAL_FILE, LOOK_BEFORE_TYING, Journal
 from cell.journal_chain import HEAD_FILE
+from cell.journal_records import TieState
 from cell.run_context import MAX_TIE_ATTEMPTS
 
 RUN_FILE = "run.json"

@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterator, Mapping
 
 from calibration.relocalization import RelocalizationError, RelocalizationLimits
 from cell.interlock import InterlockError
-from cell.journal import TieState
+from cell.journal_records import TieState
 from cell.run_context import (
     MAX_TIE_ATTEMPTS,
     ContactDriftError,

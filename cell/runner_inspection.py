@@ -18,7 +18,7 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from cell.journal import JournalCrossing, TieState
+from cell.journal_records import JournalCrossing, TieState
 from cell.run_context import MAX_TIE_ATTEMPTS, PathUnreachableError, RunContext, TiesWithoutWireError
 from cell.runner_frames import Frames
 from motion.envelope import EnvelopeViolation

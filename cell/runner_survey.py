@@ -19,7 +19,8 @@ from numpy.typing import NDArray
 from calibration.relocalization import RelocalizationLimits, relocalize, smallest_spacing
 from cell.acceptance import KnownCrossing, accept_crossings, obstruction_reason
 from cell.frame_checks import depth_bias_reason
-from cell.journal import LOOK_BEFORE_TYING, SEEN_TIED, FoundCrossing, TieState
+from cell.journal import LOOK_BEFORE_TYING
+from cell.journal_records import SEEN_TIED, FoundCrossing, TieState
 from cell.run_context import RunContext
 from cell.runner_frames import Frames
 from cell.runner_ports import DetectionRecord, NewCrossing

@@ -19,7 +19,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from cell.interlock import InterlockError, check_ready_to_tie
-from cell.journal import LOOK_BEFORE_TYING, SEEN_TIED, JournalCrossing, TieState
+from cell.journal import LOOK_BEFORE_TYING
+from cell.journal_records import SEEN_TIED, JournalCrossing, TieState
 from cell.run_context import ContactDriftError, PathUnreachableError, RunContext
 from cell.runner_frames import Frames
 from cell.runner_inspection import TieChecks, retry_or_report

@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cell.journal import FoundCrossing, Journal, JournalError, TieState
+from cell.journal import Journal, JournalError
 from cell.journal_chain import JournalDamaged
+from cell.journal_records import FoundCrossing, TieState
 
 
 def _journal(tmp_path: Path) -> Journal:

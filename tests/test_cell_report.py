@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from cell.evaluation import TieEvaluation
-from cell.journal import FoundCrossing, Journal
+from cell.journal import Journal
+from cell.journal_records import FoundCrossing
 from cell.outcomes import COLOURS, Outcome
 from cell.report import render_report
 from cell.report_data import load_report_data

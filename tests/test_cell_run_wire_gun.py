@@ -9,7 +9,8 @@ from rich.console import Console
 
 from cell.compose import parse_config
 from cell.job import resume_job, start_job
-from cell.journal import Journal, TieState
+from cell.journal import Journal
+from cell.journal_records import TieState
 from mocks.gun_firmware import McuFirmwareSim
 
 pytestmark = pytest.mark.slow

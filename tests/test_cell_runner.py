@@ -15,7 +15,7 @@ from calibration.transforms import make_transform
 from cell.acceptance import AcceptanceRules, KnownCrossing
 from cell.interlock import InterlockError
 from cell.job_plan import JobPlan, PlacementPlan
-from cell.journal import FoundCrossing, TieState
+from cell.journal_records import FoundCrossing, TieState
 from cell.run_context import TiesWithoutWireError
 from cell.runner import FrameMismatchError, FrameRejectedError, RunnerSettings
 from cell.signals import JobTerminated
