@@ -32,10 +32,10 @@ from calibration.transforms import apply, invert, make_transform
 MAX_CONTENDERS = 5
 """At most this many registrations, each a period of the grid from the others, are fitted and compared."""
 RESIDUAL_CLEARLY_BETTER = 0.6
+"""The best fit's residual must be under this fraction of the next one's to be believed."""
 PRIOR_SLACK = 1.5
 """A fit whose pose lies beyond this many times the move's stated uncertainty from the prior is set aside
 when a nearer one exists."""
-"""The best fit's residual must be under this fraction of the next one's to be believed."""
 
 
 class RelocalizationError(RuntimeError):
