@@ -46,7 +46,7 @@ class Scenario:
 
 def scenarios(world: str) -> list[Scenario]:
     manual: dict[str, Any] = {"kind": "manual"}
-    rail: dict[str, Any] = {"kind": "rail", "rail_start_mm": [0.0, -3000.0, 0.0], "rail_end_mm": [0.0, 3000.0, 0.0]}
+    rail: dict[str, Any] = {"kind": "rail", "rail_start_mm": [0.0, -3500.0, 0.0], "rail_end_mm": [0.0, 3500.0, 0.0]}
     mats: tuple[tuple[str, dict[str, Any] | None, list[float] | None], ...] = (
         ("default", None, None), ("3x2 m manual", manual, [3000.0, 2000.0]),
         ("6x2.4 m manual", manual, [6000.0, 2400.0]), ("6x1 m rail", rail, [6000.0, 1000.0]))
@@ -61,8 +61,13 @@ def scenarios(world: str) -> list[Scenario]:
     return out
 
 
-def run(scenario: Scenario, folder: Path) -> JobSummary:
-    result = start_job(parse_config(scenario.config), folder, rrd_path=None, console=Console(quiet=True))
+def run(scenario: Scenario, folder: Path) -> JobSummary | None:
+    """The scenario's job; None (and why, printed) when it could not start."""
+    try:
+        result = start_job(parse_config(scenario.config), folder, rrd_path=None, console=Console(quiet=True))
+    except Exception as exc:  # a bench goes on to the next scenario, saying why this one could not run
+        print(f"\n{scenario.name}: could not start: {type(exc).__name__}: {exc}")
+        return None
     if result.fault:
         print(f"{scenario.name}: the job stopped: {result.fault}")
     return result.summary
@@ -118,8 +123,9 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory(prefix="rebar-bench-cycle-") as tmp:
         for i, scenario in enumerate(chosen):
             summary = run(scenario, Path(tmp) / f"run{i}")
-            report(scenario.name, summary)
-            results.append((scenario.name, summary))
+            if summary is not None:
+                report(scenario.name, summary)
+                results.append((scenario.name, summary))
     compare(results)
 
 
