@@ -4,9 +4,10 @@ and settling a tie that was started and never answered.
 Vision's tied/untied call (``tied_confidence``, tied at 0.5 and over) is what the gun can't tell: a
 misfire reports ok and leaves no wire. The look back frames the tour's ties from close above, several
 at a frame; a tie the frames doubt (the call says untied, or no frame saw it) gets a close look of its
-own. The two looks decide together: no wire by their evidence and the tie goes again (once, then it is
-reported failed); wire, and it stands. A tie no look could see at all stands, with a warning: tying it
-again could tie it twice.
+own, which decides (or, where it can't see the crossing, the look back's call does). Plainly no wire
+(``SURELY_UNTIED``) and the tie goes again (once, then it is reported failed). A call in between stands,
+with a warning: on a 3 m x 2 m mat four real ties scored under 0.5 twice, and tying them again tied
+them twice. A tie no look could see at all stands too.
 
 Frames: journal crossings in the mat frame; the arm in the base frame of this placement.
 """
@@ -203,8 +204,10 @@ class TieChecks:
         return again
 
     def _without_wire(self, crossing: JournalCrossing, first: float | None) -> bool:
-        """Whether the tie lacks wire, given the look back's confidence (None: not seen): a tie called tied
-        stands; any other gets a close look, which decides where it sees the crossing."""
+        """Whether the tie plainly lacks wire, given the look back's confidence (None: not seen). A tie vision
+        calls tied stands; any other gets a close look, whose call decides where it sees the crossing (else
+        the look back's does). Only a plain "no wire" ties it again: a real tie vision is unsure of (wire
+        half hidden, at a frame's edge) must not be tied twice, so an unsure call stands, with a warning."""
         if first is not None and first >= TIED_CALL:
             return False
         close = self._tied_confidence_at(crossing)
@@ -212,7 +215,11 @@ class TieChecks:
         if evidence is None:
             self.ctx.warn(f"crossing {crossing.id}: no look could see it; its tie stands unchecked")
             return False
-        return evidence < TIED_CALL
+        if evidence > SURELY_UNTIED:
+            self.ctx.warn(f"crossing {crossing.id}: a look back can't tell whether its wire is there "
+                          f"(confidence {evidence:.2f}); its tie stands")
+            return False
+        return True
 
     def _look_back_confidences(self, tied: list[JournalCrossing]) -> list[float | None]:
         """Each tie's tied confidence in the look-back frames (None: no frame showed it)."""

@@ -713,9 +713,21 @@ def test_a_misfire_the_gun_did_not_report_is_found_by_the_look_back_and_tied_aga
     assert "next_grid --retie--> order" in " ".join(rig.recorder.transitions)
 
 
-def test_a_misfire_the_look_back_is_unsure_of_gets_a_close_look_and_is_tied_again(tmp_path: Path) -> None:
+def test_a_tie_the_look_back_is_unsure_of_stands_rather_than_be_tied_twice(tmp_path: Path) -> None:
     rig = _rig(tmp_path, settings=RunnerSettings(verify_ties=True))
-    rig.detector.tied = {(float(x), float(y)): 0.2 for x, y, _ in CROSSINGS}  # bare bars that look a little tied
+    rig.detector.tied = {(float(x), float(y)): 0.2 for x, y, _ in CROSSINGS}
+    rig.detector.wire_at = []  # blind to the gun's wire: every call is unsure, tied or not
+    assert _run(rig) is State.DONE
+    assert all(c.attempts == 1 for c in rig.journal.crossings())  # nothing tied twice on an unsure call
+    assert any("can't tell whether its wire is there" in e for e in rig.recorder.events)
+
+
+def test_a_plain_misfire_the_close_look_cannot_see_is_tied_again_on_the_look_back_call(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from cell.runner_inspection import TieChecks
+
+    monkeypatch.setattr(TieChecks, "_tied_confidence_at", lambda self, crossing: None)  # no close frame
+    rig = _rig(tmp_path, settings=RunnerSettings(verify_ties=True))
     rig.gun.misfires = {5}
     assert _run(rig) is State.DONE
     _assert_every_crossing_tied_once(rig)
