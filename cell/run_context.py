@@ -229,7 +229,8 @@ class RunContext:
             via = [*self.planner.station_move(T_now, hub), *plan(hub)]
             if self.path_feasible(T_now, via, T_flange_tcp, joints):
                 return via
-        raise PathUnreachableError(f"the arm can't go straight from {np.round(T_now[:3, 3]).tolist()} to "
+        at = "" if joints is None else f" (joints {np.round(np.degrees(joints), 1).tolist()} deg)"
+        raise PathUnreachableError(f"the arm can't go straight from {np.round(T_now[:3, 3]).tolist()}{at} to "
                                    f"{np.round(end[:3, 3]).tolist()} mm, nor through the hub at "
                                    f"{list(HUB_XY_MM)} mm: out of reach or through a singularity")
 
