@@ -215,11 +215,12 @@ class TieChecks:
         if evidence is None:
             self.ctx.warn(f"crossing {crossing.id}: no look could see it; its tie stands unchecked")
             return False
-        if evidence > SURELY_UNTIED:
+        if evidence <= SURELY_UNTIED:
+            return True
+        if evidence < TIED_CALL:
             self.ctx.warn(f"crossing {crossing.id}: a look back can't tell whether its wire is there "
                           f"(confidence {evidence:.2f}); its tie stands")
-            return False
-        return True
+        return False
 
     def _look_back_confidences(self, tied: list[JournalCrossing]) -> list[float | None]:
         """Each tie's tied confidence in the look-back frames (None: no frame showed it)."""

@@ -719,7 +719,27 @@ def test_a_tie_the_look_back_is_unsure_of_stands_rather_than_be_tied_twice(tmp_p
     rig.detector.wire_at = []  # blind to the gun's wire: every call is unsure, tied or not
     assert _run(rig) is State.DONE
     assert all(c.attempts == 1 for c in rig.journal.crossings())  # nothing tied twice on an unsure call
-    assert any("can't tell whether its wire is there" in e for e in rig.recorder.events)
+    unsure = [e for e in rig.recorder.events if "can't tell whether its wire is there" in e]
+    assert len(unsure) == len(CROSSINGS)  # each said once
+
+
+def test_a_tie_a_close_look_finds_tied_stands_without_a_word(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    from cell.runner_inspection import TieChecks
+
+    looked: list[int] = []
+
+    def close_look(self: TieChecks, crossing: object) -> float:
+        looked.append(crossing.id)  # type: ignore[attr-defined]
+        return 0.7  # each crossing's own close look finds it tied
+
+    monkeypatch.setattr(TieChecks, "_tied_confidence_at", close_look)
+    rig = _rig(tmp_path, settings=RunnerSettings(verify_ties=True))
+    rig.detector.tied = {(float(x), float(y)): 0.2 for x, y, _ in CROSSINGS}
+    rig.detector.wire_at = []  # the look back's frames are unsure of every tie
+    assert _run(rig) is State.DONE
+    assert len(looked) == len(CROSSINGS)
+    assert all(c.attempts == 1 for c in rig.journal.crossings())
+    assert not [e for e in rig.recorder.events if "can't tell" in e or "no look could see it" in e]
 
 
 def test_a_plain_misfire_the_close_look_cannot_see_is_tied_again_on_the_look_back_call(
