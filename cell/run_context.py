@@ -210,7 +210,8 @@ class RunContext:
                             ) -> list[Waypoint]:
         """The path ``plan(T_now)`` if the arm can follow its straight moves; else the way through the hub
         (in front of the base, at the height the arm is at, turned as it is or as it ends; or at the end's
-        height): ``plan`` from there.
+        height): ``plan`` from there; else, for an arm that reports its joints, ``plan`` after a full turn
+        of the tool in place (either way), which unwinds a last wrist joint wound near its limit.
 
         Raises:
             PathUnreachableError: neither way is open.
@@ -227,6 +228,10 @@ class RunContext:
         for z, yaw in ((T_now[2, 3], yaw_of(T_now)), (T_now[2, 3], yaw_of(end)), (end[2, 3], yaw_of(end))):
             hub = tool_down_pose([*HUB_XY_MM, z], yaw)
             via = [*self.planner.station_move(T_now, hub), *plan(hub)]
+            if self.path_feasible(T_now, via, T_flange_tcp, joints):
+                return via
+        for turn in ((-2.0 * np.pi, 2.0 * np.pi) if joints is not None else ()):
+            via = [*self.planner.turn_in_place(T_now, turn), *direct]
             if self.path_feasible(T_now, via, T_flange_tcp, joints):
                 return via
         at = "" if joints is None else f" (joints {np.round(np.degrees(joints), 1).tolist()} deg)"

@@ -47,6 +47,8 @@ class TiePlanner(Protocol):
     def station_move(self, T_base_tcp_now: NDArray[np.float64],
                      T_base_tcp_station: NDArray[np.float64]) -> list[Waypoint]: ...
 
+    def turn_in_place(self, T_base_tcp_now: NDArray[np.float64], turn_rad: float) -> list[Waypoint]: ...
+
 
 @dataclass(frozen=True)
 class NewCrossing:

@@ -84,6 +84,20 @@ class TiePathPlanner:
         above[2, 3] += self.params.travel_height_mm
         return [Waypoint(above, self.params.retract_speed_mm_s, self.params.retract_accel_mm_s2, 0.0, "retract")]
 
+    def turn_in_place(self, T_base_tcp_now: NDArray[np.float64], turn_rad: float) -> list[Waypoint]:
+        """Turn the tool about its own axis by ``turn_rad`` where it is, in pieces of at most 120° (a
+        straight move turns the short way, so a full turn needs three): a full turn ends on the same pose
+        with the last wrist joint a whole turn further, which unwinds a wrist near its limit."""
+        pieces = max(1, int(np.ceil(abs(turn_rad) / np.radians(120.0) - 1e-9)))
+        out = []
+        for k in range(1, pieces + 1):
+            spin = np.eye(4)
+            c, s = np.cos(turn_rad * k / pieces), np.sin(turn_rad * k / pieces)
+            spin[:2, :2] = [[c, -s], [s, c]]
+            out.append(Waypoint(np.asarray(T_base_tcp_now, dtype=float) @ spin, self._station_speed,
+                                self._station_accel, 0.0))
+        return out
+
     def station_move(self, T_base_tcp_now: NDArray[np.float64],
                      T_base_tcp_station: NDArray[np.float64]) -> list[Waypoint]:
         """Rise vertically to the station's height if below it, then go straight to the station pose."""

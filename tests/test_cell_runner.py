@@ -356,6 +356,24 @@ def test_paths_are_judged_from_the_joints_the_arm_reports_where_it_reports_them(
             assert all(q is not None and np.allclose(q, [3.0, -1.5, 1.5, -1.5, -1.5, 0.1]) for q in seen)
 
 
+def test_an_arm_whose_wrist_is_wound_turns_the_tool_round_in_place_before_it_goes(tmp_path: Path) -> None:
+    from tests.runner_stubs import StubArm
+
+    class JointArm(StubArm):
+        joints = np.zeros(6)  # reported, so the cell can judge a path from them
+
+    def only_after_a_turn(start: np.ndarray, waypoints: list, T: np.ndarray, joints: np.ndarray | None) -> bool:
+        return len(waypoints) > 3 and all(np.allclose(w.T_base_tcp[:3, 3], start[:3, 3]) for w in waypoints[:3])
+
+    rig = _rig(tmp_path)
+    rig.arm = JointArm(rig.faults, rig.arm.T_base_flange)
+    rig.gun.arm = rig.arm
+    runner = rig.runner()
+    runner.ctx.path_feasible = only_after_a_turn
+    assert runner.run() is State.DONE
+    _assert_every_crossing_tied_once(rig)
+
+
 def test_a_path_the_arm_cannot_follow_any_way_stops_the_job_before_moving(tmp_path: Path) -> None:
     from cell.run_context import PathUnreachableError
 
