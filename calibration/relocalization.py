@@ -33,6 +33,11 @@ MAX_CONTENDERS = 5
 """At most this many registrations, each a period of the grid from the others, are fitted and compared."""
 RESIDUAL_CLEARLY_BETTER = 0.6
 """The best fit's residual must be under this fraction of the next one's to be believed."""
+OUTLIER_FACTOR = 3.0
+OUTLIER_FLOOR_MM = 1.5
+MAX_OUTLIER_SHARE = 0.25
+"""A matched pair whose residual is over ``OUTLIER_FACTOR`` times the median (and ``OUTLIER_FLOOR_MM``) is
+left out of the fit, up to this share of the pairs (``_without_outliers``)."""
 PRIOR_SLACK = 1.5
 """A fit whose pose lies beyond this many times the move's stated uncertainty from the prior is set aside
 when a nearer one exists."""
@@ -107,8 +112,9 @@ def relocalize(mapped_mat_mm: ArrayLike, seen_base_mm: ArrayLike, T_mat_base_pri
                                   f"across, need {limits.min_spread_mm:.0f} mm): the placement's turn can't be "
                                   "measured")
     if fit.rms_mm > limits.max_rms_mm:
-        raise RelocalizationError(f"the registration's residual is {fit.rms_mm:.2f} mm RMS (limit "
-                                  f"{limits.max_rms_mm:.1f} mm): the crossings seen don't fit the map")
+        raise RelocalizationError(f"the registration's residual is {fit.rms_mm:.2f} mm RMS over {fit.matched} "
+                                  f"crossings (max {fit.max_mm:.1f} mm; limit {limits.max_rms_mm:.1f} mm RMS): the "
+                                  "crossings seen don't fit the map")
     delta = invert(prior) @ fit.T
     return Relocalization(fit.T, fit.matched, fit.rms_mm, fit.max_mm, float(np.linalg.norm(delta[:3, 3])),
                           float(np.degrees(Rotation.from_matrix(delta[:3, :3]).magnitude())))
@@ -141,9 +147,29 @@ def _refine(tree: cKDTree, mapped: NDArray[np.float64], seen: NDArray[np.float64
         radius = max(3.0 * limits.max_rms_mm, 0.5 * radius)  # tighten once the first fit has pulled it in
     if not len(pairs[0]):
         return _Fit(T, 0, 0.0, float("inf"), float("inf"))
+    T, pairs = _without_outliers(T, seen, mapped, pairs, limits)
     residual = np.linalg.norm(apply(T, seen[pairs[0]]) - mapped[pairs[1]], axis=1)
     return _Fit(T, len(pairs[0]), _minor_spread(mapped[pairs[1]]), float(np.sqrt(np.mean(residual**2))),
                 float(residual.max()))
+
+
+def _without_outliers(T: NDArray[np.float64], seen: NDArray[np.float64], mapped: NDArray[np.float64],
+                      pairs: tuple[NDArray[np.intp], NDArray[np.intp]], limits: RelocalizationLimits
+                      ) -> tuple[NDArray[np.float64], tuple[NDArray[np.intp], NDArray[np.intp]]]:
+    """The fit again without the pairs far off the rest (over ``OUTLIER_FACTOR`` times the median residual,
+    and over ``OUTLIER_FLOOR_MM``), judged anew after each refit (outliers pull the first fit towards
+    them): a crossing the map holds a few millimetres off, or one vision placed badly in this frame, must
+    not spoil the placement. At most ``MAX_OUTLIER_SHARE`` of the pairs go; a fit that would lose more keeps
+    them all (and its residual says what it is)."""
+    fitted, keep = T, np.ones(len(pairs[0]), dtype=bool)
+    for _ in range(4):
+        residual = np.linalg.norm(apply(fitted, seen[pairs[0]]) - mapped[pairs[1]], axis=1)
+        inliers = residual <= max(OUTLIER_FACTOR * float(np.median(residual[keep])), OUTLIER_FLOOR_MM)
+        if np.array_equal(inliers, keep) or inliers.sum() < max(limits.min_matches,
+                                                                 (1.0 - MAX_OUTLIER_SHARE) * len(inliers)):
+            break
+        keep, fitted = inliers, _rigid_fit(seen[pairs[0][inliers]], mapped[pairs[1][inliers]])
+    return fitted, (pairs[0][keep], pairs[1][keep])
 
 
 def _shift_mm(prior: NDArray[np.float64], T: NDArray[np.float64]) -> float:

@@ -109,3 +109,21 @@ def test_a_fit_a_spacing_beyond_where_the_move_can_land_is_set_aside() -> None:
     result = relocalize(PERFECT[PERFECT[:, 0] < 1500.0], seen, prior, 130.0,
                         RelocalizationLimits(prior_uncertainty_mm=70.0))
     assert np.linalg.norm(result.T_mat_base[:3, 3] - T_MAT_BASE_TRUE[:3, 3]) < 0.5
+
+
+def test_a_few_crossings_the_map_holds_millimetres_off_do_not_spoil_the_fit() -> None:
+    mapped = MAT[MAT[:, 0] < 1500.0].copy()
+    seen = _seen_from(T_MAT_BASE_TRUE, (1100.0, 2400.0))
+    overlap = np.flatnonzero(mapped[:, 0] >= 1100.0)
+    mapped[overlap[::5], :2] += [4.0, -3.0]  # a fifth of the overlap mapped 5 mm off (a frame's edge, say)
+    result = relocalize(mapped, seen, _prior(40.0, -35.0, 1.8), smallest_spacing(mapped))
+    assert result.rms_mm < 1.0
+    assert _error_at_crossings(result.T_mat_base, (1100.0, 1500.0)) < 0.6
+    assert result.matches < len(overlap)  # the ones off were left out
+
+
+def test_a_view_that_disagrees_with_the_map_everywhere_is_still_refused() -> None:
+    mapped = MAT[MAT[:, 0] < 1500.0]
+    seen = _seen_from(T_MAT_BASE_TRUE, (1100.0, 2400.0), noise=2.5)  # millimetres off at every crossing
+    with pytest.raises(RelocalizationError, match="residual"):
+        relocalize(mapped, seen, _prior(40.0, -35.0, 1.8), smallest_spacing(mapped))
