@@ -6,6 +6,7 @@ at least one of the scenarios here, so a new row without a runner test fails the
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -289,18 +290,30 @@ def test_a_path_the_arm_cannot_follow_straight_goes_through_the_hub(tmp_path: Pa
     assert sum(any(np.allclose(w.T_base_tcp[:2, 3], HUB_XY_MM) for w in move) for move in rig.arm.moves) >= 2
 
 
-def test_a_tie_the_arm_cannot_get_to_is_skipped_with_its_reason_and_the_job_goes_on(tmp_path: Path) -> None:
-    first = _rig(tmp_path / "first")
+def _run_with_no_path_to_the_first_tie(make_rig: Callable[[Path], RunnerRig], tmp_path: Path,
+                                       all_reachable: bool = False) -> tuple[RunnerRig, np.ndarray]:
+    """A job on which no path leads to where the first tie of a first job was (an approach, not a hop;
+    placement 0's base frame is the mat's); that point (mat XY)."""
+    from motion.tie_reach import TieReach
+
+    first = make_rig(tmp_path / "first")
     assert _run(first) is State.DONE
-    unreachable = first.gun.fired_at[0][:2]  # the tour's first tie: an approach, not a hop
-    rig = _rig(tmp_path / "second")
+    unreachable = first.gun.fired_at[0][:2]
+    rig = make_rig(tmp_path / "second")
     runner = rig.runner()
+    if all_reachable:
+        runner.ctx.tie_reach = TieReach(rig.calibration.T_flange_gun, flange_reachable=lambda T: True)
     runner.ctx.path_feasible = lambda start, waypoints, T, joints: not np.allclose(  # type: ignore[misc]
         waypoints[-1].T_base_tcp[:2, 3], unreachable, atol=1.0)
     try:
         assert runner.run() is State.DONE
     finally:
         WALKED.update((t.source, t.event) for t in runner.machine.history)
+    return rig, unreachable
+
+
+def test_a_tie_the_arm_cannot_get_to_is_skipped_with_its_reason_and_the_job_goes_on(tmp_path: Path) -> None:
+    rig, _ = _run_with_no_path_to_the_first_tie(_rig, tmp_path)
     (skipped,) = rig.journal.crossings(state=TieState.SKIPPED)
     assert "no path there from placement 0 nor from any later one" in skipped.note
     assert len(rig.gun.fired_at) == len(CROSSINGS) - 1
@@ -308,20 +321,7 @@ def test_a_tie_the_arm_cannot_get_to_is_skipped_with_its_reason_and_the_job_goes
 
 def test_a_tie_the_arm_cannot_get_to_from_here_is_handed_on_to_a_later_placement_that_reaches_it(
         tmp_path: Path) -> None:
-    from motion.tie_reach import TieReach
-
-    first = _moving_rig(tmp_path / "first")
-    assert _run(first) is State.DONE
-    unreachable = first.gun.fired_at[0][:2]  # placement 0's first tie (its base frame is the mat's)
-    rig = _moving_rig(tmp_path / "second")
-    runner = rig.runner()
-    runner.ctx.tie_reach = TieReach(rig.calibration.T_flange_gun, flange_reachable=lambda T: True)
-    runner.ctx.path_feasible = lambda start, waypoints, T, joints: not np.allclose(  # type: ignore[misc]
-        waypoints[-1].T_base_tcp[:2, 3], unreachable, atol=1.0)
-    try:
-        assert runner.run() is State.DONE
-    finally:
-        WALKED.update((t.source, t.event) for t in runner.machine.history)
+    rig, unreachable = _run_with_no_path_to_the_first_tie(_moving_rig, tmp_path, all_reachable=True)
     _assert_every_crossing_tied_once(rig)
     (handed,) = [c for c in rig.journal.crossings() if "no path there from placement 0: left to placement 1" in c.note]
     assert np.allclose(handed.position_mm[:2], unreachable, atol=5.0) and handed.state is TieState.TIED
