@@ -239,6 +239,12 @@ class RunContext:
                                    f"{np.round(end[:3, 3]).tolist()} mm, nor through the hub at "
                                    f"{list(HUB_XY_MM)} mm: out of reach or through a singularity")
 
+    def path_is_feasible(self, T_now: NDArray[np.float64], waypoints: Sequence[Waypoint]) -> bool:
+        """Whether the arm can follow ``waypoints``' straight moves from ``T_now`` (True without a check)."""
+        if self.path_feasible is None:
+            return True
+        return self.path_feasible(T_now, waypoints, self.calibration.T_flange_gun, self._arm_joints())
+
     def _arm_joints(self) -> NDArray[np.float64] | None:
         """The arm's measured joints, where its driver reports them (``JointReadingArm``)."""
         arm = self.arm.raw

@@ -21,12 +21,13 @@ from cell.acceptance import KnownCrossing, accept_crossings, obstruction_reason
 from cell.frame_checks import depth_bias_reason
 from cell.journal import LOOK_BEFORE_TYING
 from cell.journal_records import SEEN_TIED, FoundCrossing, TieState
-from cell.run_context import RunContext
+from cell.run_context import HUB_XY_MM, PathUnreachableError, RunContext
 from cell.runner_frames import Frames
 from cell.runner_ports import DetectionRecord, NewCrossing
 from cell.state_machine import Event
 from motion.poses import inverse, tool_down_pose, transform_points
 from motion.tie_motion import yaw_of
+from motion.waypoint import Waypoint
 from vision.camera_model import normalised_grid
 from vision.capture import Capture
 from vision.clearance import check_clearance
@@ -57,11 +58,9 @@ class Survey:
             raise RuntimeError("a plan with several placements needs a base that moves")
         with ctx.device():
             T_now = ctx.arm.tcp_pose()
-            if ctx.at_tie is not None or T_now[2, 3] < self._transport_z():
-                up = tool_down_pose([T_now[0, 3], T_now[1, 3], self._transport_z()], yaw_of(T_now))
-                path = ctx.planner.station_move(T_now, up)
-                ctx.move_arm(path)
-            ctx.at_tie = None
+        if ctx.at_tie is not None or T_now[2, 3] < self._transport_z():
+            ctx.move_arm(self._fold_up(T_now))
+        ctx.at_tie = None
         label = f"placement {placement.index + 1} of {len(ctx.plan.placements)}"
         for index, (state, _, _) in ctx.journal.placements().items():  # the base leaves wherever it stood
             if index != placement.index and state in ("moving", "arrived", "localized"):
@@ -125,6 +124,27 @@ class Survey:
         there = transform_points(inverse(placement.T_mat_base), mapped) if len(mapped) else mapped
         counts = [int(s.in_footprint(there).sum()) if len(there) else 0 for s in placement.stations]
         return int(np.argmax(counts))
+
+    def _fold_up(self, T_now: NDArray[np.float64]) -> list[Waypoint]:
+        """The way up to the transport height for the base's move: straight up; where that would leave the
+        arm's reach (a tie at its edge: the reach shrinks with height), up to the travel height the tour
+        moves at, in over the hub at that height, then up.
+
+        Raises:
+            PathUnreachableError: neither way is open.
+        """
+        ctx, z, yaw = self.ctx, self._transport_z(), yaw_of(T_now)
+        straight = ctx.planner.station_move(T_now, tool_down_pose([T_now[0, 3], T_now[1, 3], z], yaw))
+        if ctx.path_is_feasible(T_now, straight):
+            return straight
+        rise = ctx.planner.retract(T_now) if ctx.at_tie is not None else []
+        low = np.asarray(rise[-1].T_base_tcp, dtype=float) if rise else T_now
+        hub_low, hub_up = (tool_down_pose([*HUB_XY_MM, height], yaw) for height in (low[2, 3], z))
+        via = [*rise, *ctx.planner.station_move(low, hub_low), *ctx.planner.station_move(hub_low, hub_up)[-1:]]
+        if ctx.path_is_feasible(T_now, via):
+            return via
+        raise PathUnreachableError(f"the arm can't fold up for the base's move from {np.round(T_now[:3, 3]).tolist()} "
+                                   f"mm, straight up or through the hub at {list(HUB_XY_MM)} mm")
 
     def _transport_z(self) -> float:
         top = self.ctx.mat_top_z_mm if self.ctx.mat_top_z_mm is not None else 0.0

@@ -374,6 +374,30 @@ def test_an_arm_whose_wrist_is_wound_turns_the_tool_round_in_place_before_it_goe
     _assert_every_crossing_tied_once(rig)
 
 
+def test_a_tie_at_the_edge_of_reach_folds_up_for_the_base_move_through_the_hub(tmp_path: Path) -> None:
+    """Reach shrinks with height: straight up from a tie at its edge leaves it, so the arm rises to the
+    travel height, goes in over the hub, and only then up to the transport height."""
+    from cell.run_context import HUB_XY_MM
+
+    def no_tall_straight_lift(start: np.ndarray, waypoints: list, T: np.ndarray, joints: np.ndarray | None) -> bool:
+        first = waypoints[0].T_base_tcp
+        return not (np.allclose(first[:2, 3], start[:2, 3], atol=1.0) and first[2, 3] - start[2, 3] > 200.0)
+
+    rig = _moving_rig(tmp_path)
+    runner = rig.runner()
+    runner.ctx.path_feasible = no_tall_straight_lift
+    try:
+        assert runner.run() is State.DONE
+    finally:
+        WALKED.update((t.source, t.event) for t in runner.machine.history)
+    _assert_every_crossing_tied_once(rig)
+    moves = rig.arm.moves
+    assert any(np.allclose(w.T_base_tcp[:2, 3], HUB_XY_MM) for move in moves for w in move)
+    sent_from = [previous[-1].T_base_tcp for previous in moves[:-1]]  # each move starts where the last ended
+    assert all(no_tall_straight_lift(start, move, np.eye(4), None) for start, move in zip(sent_from, moves[1:],
+                                                                                        strict=True))
+
+
 def test_a_path_the_arm_cannot_follow_any_way_stops_the_job_before_moving(tmp_path: Path) -> None:
     from cell.run_context import PathUnreachableError
 
