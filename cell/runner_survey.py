@@ -165,9 +165,9 @@ class Survey:
         detection = ctx.detect(capture)
         ctx.stats.detect_s += time.perf_counter() - t0
         seen = self.frames.seen(detection, capture)
-        if ctx.mat_top_z_mm is not None:
-            top_here = float(ctx.to_base([[0.0, 0.0, ctx.mat_top_z_mm]])[0, 2])
-            problem = depth_bias_reason(seen.points_base_mm, top_here, ctx.settings.frames)
+        if ctx.mat_top_z_mm is not None:  # judged in the mat frame, where the crossings are: a base that stands
+            # a fraction of a degree tilted would shift the mat's top by millimetres a few metres away
+            problem = depth_bias_reason(ctx.to_mat(seen.points_base_mm), ctx.mat_top_z_mm, ctx.settings.frames)
             if problem:
                 return self.frames.reject(problem)
         self._map_heights(capture)

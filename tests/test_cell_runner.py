@@ -220,6 +220,19 @@ def test_a_base_too_far_off_to_be_relocalised_stops_the_job_saying_why(tmp_path:
     assert all(p[0] < 350.0 for p in rig.gun.fired_at)  # nothing tied from the unmeasured placement
 
 
+def test_a_base_that_stands_tilted_far_from_the_mat_origin_is_not_taken_for_a_depth_bias(tmp_path: Path) -> None:
+    """A crane-set base on uneven ground stands a degree or two tilted: the mat's top lies millimetres higher
+    or lower across its view than at the mat's origin 600 mm away. The frames' depth check judges the
+    crossings where they are, in the mat frame."""
+    tilt = np.radians(2.0)
+    error = make_transform(np.array([[np.cos(tilt), 0.0, np.sin(tilt)], [0.0, 1.0, 0.0],
+                                     [-np.sin(tilt), 0.0, np.cos(tilt)]]), [20.0, -15.0, 0.0])
+    rig = _moving_rig(tmp_path, base_error=error)
+    assert _run(rig) is State.DONE
+    assert not [e for e in rig.recorder.events if "depth bias" in e]
+    _assert_every_crossing_tied_once(rig)
+
+
 def test_a_stale_frame_at_the_relocalisation_is_taken_again(tmp_path: Path) -> None:
     rig = _moving_rig(tmp_path)
     first = rig.camera.capture
