@@ -59,10 +59,11 @@ def torn_reason(depth: NDArray[np.uint16], limits: FrameLimits) -> str | None:
     return None
 
 
-def depth_bias_reason(tie_points_base_mm: NDArray[np.float64], mat_top_z_mm: float,
+def depth_bias_reason(tie_points_mm: NDArray[np.float64], mat_top_z_mm: float,
                       limits: FrameLimits) -> str | None:
-    """Crossings found, in median, well above or below the mat's top mean the frame's depth is biased."""
-    points = np.asarray(tie_points_base_mm, dtype=float).reshape(-1, 3)
+    """Crossings found, in median, well above or below the mat's top mean the frame's depth is biased.
+    The points and the top are in one frame (the mat's, where its top is level)."""
+    points = np.asarray(tie_points_mm, dtype=float).reshape(-1, 3)
     if len(points) == 0:
         return None
     offset = float(np.median(points[:, 2]) - mat_top_z_mm)
