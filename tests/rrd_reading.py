@@ -53,3 +53,9 @@ def one(value: Any) -> Any:
     """A component batch of one element (rerun stores every component as a list)."""
     assert isinstance(value, list) and len(value) == 1, value
     return value[0]
+
+
+def tie_entities(path: Path) -> dict[int, dict[str, Any]]:
+    """The latest components of each tie a job logged (``/world/ties/<id>``), by crossing id."""
+    return {int(p.rsplit("/", 1)[1]): latest(path, p) for p in entities(path)
+            if p.startswith("/world/ties/") and p.count("/") == 3}

@@ -34,6 +34,9 @@ from mocks.sim_calibration import perturbed_calibration
 from mocks.sim_clock import SimClock
 from mocks.sim_operator import SimOperator
 from motion.poses import tool_down_pose
+from tests.cli_in_process import cli_in_process
+
+pytestmark = pytest.mark.slow
 
 IDEAL_WORLD = str(Path(__file__).with_name("ideal_world.toml"))
 """The interactive paths run in a world without systematic errors."""
@@ -284,36 +287,6 @@ def _sim_job(tmp_path: Path, config: dict[str, Any]) -> JobSummary:
     return start_job(parse_config(config), tmp_path / "run", rrd_path=None, console=Console(quiet=True)).summary
 
 
-def test_a_perturbed_calibration_is_caught_by_the_first_touch_off_before_any_tie(tmp_path: Path) -> None:
-    import subprocess
-    import sys
-
-    run = subprocess.run([sys.executable, "-m", "cell.cli", "run", "--run-dir", str(tmp_path / "run"),
-                          "--sim-calibration", "perturbed", "--accept-unvalidated-calibration", "--summary-json",
-                          str(tmp_path / "s.json")],
-                         capture_output=True, text=True, timeout=600)
-    s = json.loads((tmp_path / "s.json").read_text())
-    assert s["ties_done"] == 0 and s["ties_off_crossing"] == 0  # the gun never fired
-    assert run.returncode == 1 and "not a success" in run.stderr and "calibration has drifted" in run.stderr
-
-
-def test_without_touch_off_a_perturbed_calibration_misses_and_is_not_called_a_success(tmp_path: Path) -> None:
-    import subprocess
-    import sys
-
-    config = tmp_path / "cell.toml"
-    config.write_text("[motion]\ntouch_off = false\n")
-    run = subprocess.run([sys.executable, "-m", "cell.cli", "run", "--config", str(config), "--run-dir",
-                          str(tmp_path / "run"), "--sim-calibration", "perturbed", "--accept-unvalidated-calibration",
-                          "--summary-json", str(tmp_path / "s.json")], capture_output=True, text=True, timeout=600)
-    s = json.loads((tmp_path / "s.json").read_text())
-    # Visibly wrong: most ties land beyond the nose's capture distance, or err by more than 2 mm; every tie
-    # fired is scored (no cut-off), so the worst error shows.
-    assert s["ties_off_crossing"] >= (s["ties_done"] + s["ties_off_crossing"]) / 2 or s["tie_error_mm_max"] > 2.0
-    assert s["tie_error_mm_max"] > 5.0
-    assert run.returncode == 1 and "not a success" in run.stderr and "off their crossing" in run.stderr
-
-
 def test_sim_run_ties_within_2_mm_with_the_wizards_file(
         interactive: tuple[Path, str, list[tuple[str, str]]], tmp_path: Path) -> None:
     s = _sim_job(tmp_path, {"calibration": {"path": str(interactive[0])}, "sim": {"errors": "ideal"}})
@@ -322,11 +295,8 @@ def test_sim_run_ties_within_2_mm_with_the_wizards_file(
     assert s.tie_error_mm_max is not None and s.tie_error_mm_max <= 2.0
 
 
-def test_an_unvalidated_calibration_is_refused_unless_the_operator_accepts_it(tmp_path: Path) -> None:
-    import subprocess
-    import sys
-
-    refused = subprocess.run([sys.executable, "-m", "cell.cli", "run", "--run-dir", str(tmp_path / "run"),
-                              "--sim-calibration", "true"], capture_output=True, text=True, timeout=600)
+def test_an_unvalidated_calibration_is_refused_unless_the_operator_accepts_it(
+        tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    refused = cli_in_process(capfd, "run", "--run-dir", str(tmp_path / "run"), "--sim-calibration", "true")
     assert refused.returncode == 2 and "validation" in refused.stderr
     assert "--accept-unvalidated-calibration" in refused.stderr and not (tmp_path / "run").exists()

@@ -31,10 +31,12 @@ def test_all_failed_devices_are_listed_and_the_run_folder_is_not_left_behind(
 
 
 def test_a_station_outside_the_envelope_stops_the_job_before_any_motion(
-        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], ideal_world_calibrated: Path) -> None:
     config = tmp_path / "cell.toml"
-    # The stations fly higher than this box.
-    config.write_text("[envelope]\nbox_min_mm = [150.0, -800.0, -420.0]\nbox_max_mm = [1250.0, 800.0, 300.0]\n")
+    # The stations fly higher than this box. The world is the ideal one, whose wizard calibration the suite
+    # makes once (the fixture) for every job in it, rather than the default world's just for this check.
+    config.write_text(ideal_world_calibrated.read_text()
+                      + "[envelope]\nbox_min_mm = [150.0, -800.0, -420.0]\nbox_max_mm = [1250.0, 800.0, 300.0]\n")
     run_dir = tmp_path / "run"
     assert main(["run", "--config", str(config), "--run-dir", str(run_dir)]) == 2
     out = capsys.readouterr().err

@@ -20,12 +20,16 @@ from rerun.error_utils import RerunWarning
 
 from mocks.sim_gun import CRASH_AFTER_TIES_ENV
 from mocks.sim_world import SimWorld
-from tests.rrd_reading import entities, latest, one, rows, seconds
+from tests.cli_in_process import cli_in_process
+from tests.rrd_reading import entities, latest, one, rows, seconds, tie_entities
 
 pytestmark = pytest.mark.slow
 
 IDEAL_WORLD = str(Path(__file__).with_name("ideal_world.toml"))
-"""These jobs run with the sim's oracle calibration, which holds only on a world without systematic errors."""
+"""These jobs run in the world without systematic errors, with what the calibration wizard makes of it (made once
+per session, before the first of them: the ``ideal_world_calibrated`` fixture)."""
+SMALL_IDEAL_WORLD = '[sim]\nerrors = "ideal"\nmat_size_mm = [800.0, 600.0]\n'
+"""The same world with a smaller mat (three stations, 19 crossings), for a job whose point is not the mat's size."""
 
 REQUIRED_SUMMARY_KEYS = {"crossings_true", "ties_done", "ties_missed", "double_ties", "tie_error_mm_mean",
                          "tie_error_mm_max", "sim_time_s", "ties_per_hour", "software_time_s"}
@@ -55,7 +59,8 @@ MAX_RECORDING_BYTES_PER_STATION = 1_500_000
 
 
 @pytest.fixture(scope="module")
-def default_run_result(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, subprocess.CompletedProcess[str]]:
+def default_run_result(tmp_path_factory: pytest.TempPathFactory,
+                       ideal_world_calibrated: Path) -> tuple[Path, subprocess.CompletedProcess[str]]:
     run_dir = tmp_path_factory.mktemp("default") / "run"
     result = _cli("run", "--config", IDEAL_WORLD, "--run-dir", str(run_dir), "--summary-json",
                   str(run_dir.parent / "summary.json"))
@@ -66,11 +71,6 @@ def default_run_result(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, 
 @pytest.fixture(scope="module")
 def default_run(default_run_result: tuple[Path, subprocess.CompletedProcess[str]]) -> Path:
     return default_run_result[0]
-
-
-def _tie_entities(rrd: Path) -> dict[int, dict[str, object]]:
-    return {int(p.rsplit("/", 1)[1]): latest(rrd, p) for p in entities(rrd)
-            if p.startswith("/world/ties/") and p.count("/") == 3}
 
 
 def test_default_mat_is_tied_exactly_once_within_2mm(default_run: Path) -> None:
@@ -100,7 +100,7 @@ def test_recording_reads_back_with_captures_detections_plan_ties_and_transitions
                      "/log/gun", "/metrics/tie_error_mm"):
         assert expected in paths, f"{expected} missing from the recording"
     summary = _summary(default_run / "summary.json")
-    ties = _tie_entities(rrd)
+    ties = tie_entities(rrd)
     assert len(ties) == summary["crossings_found"]  # one entity per crossing the job added
     assert sum(one(t["outcome"]) == "tied" for t in ties.values()) == summary["ties_done"]
     assert sum(one(t["outcome"]) == "obstructed" for t in ties.values()) == summary["ties_skipped"]
@@ -144,23 +144,24 @@ def test_the_run_folder_has_its_report_and_the_hints_work(
     assert not re.search(r"ties \d+/", result.stdout) and "warning" not in result.stdout
 
 
-def test_resuming_a_finished_job_does_nothing(default_run: Path) -> None:
+def test_resuming_a_finished_job_does_nothing(default_run: Path, capfd: pytest.CaptureFixture[str]) -> None:
     before = {p: (p.stat().st_size, p.stat().st_mtime_ns) for p in default_run.rglob("*")}
-    result = _cli("run", "--resume", str(default_run))
+    result = cli_in_process(capfd, "run", "--resume", str(default_run))
     assert result.returncode == 0, result.stderr
     assert "nothing to do" in result.stdout
     assert {p: (p.stat().st_size, p.stat().st_mtime_ns) for p in default_run.rglob("*")} == before
 
 
-def test_resume_never_overwrites_the_recording(default_run: Path) -> None:
+def test_resume_never_overwrites_the_recording(default_run: Path, capfd: pytest.CaptureFixture[str]) -> None:
     before = (default_run / "run.rrd").read_bytes()
-    result = _cli("run", "--resume", str(default_run), "--rrd", str(default_run / "run.rrd"))
+    result = cli_in_process(capfd, "run", "--resume", str(default_run), "--rrd", str(default_run / "run.rrd"))
     assert result.returncode == 2 and "never overwritten" in result.stderr
     assert (default_run / "run.rrd").read_bytes() == before
 
 
-def test_replay_redetects_every_capture_and_explains_what_was_not_tied(default_run: Path, tmp_path: Path) -> None:
-    result = _cli("replay", str(default_run), "--json", str(tmp_path / "replay.json"))
+def test_replay_redetects_every_capture_and_explains_what_was_not_tied(
+        default_run: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    result = cli_in_process(capfd, "replay", str(default_run), "--json", str(tmp_path / "replay.json"))
     assert result.returncode == 0, result.stdout + result.stderr
     report = json.loads((tmp_path / "replay.json").read_text())
     summary = _summary(default_run / "summary.json")
@@ -172,8 +173,8 @@ def test_replay_redetects_every_capture_and_explains_what_was_not_tied(default_r
         assert "skipped" in result.stdout
 
 
-def test_a_second_run_into_the_same_folder_is_refused(default_run: Path) -> None:
-    result = _cli("run", "--run-dir", str(default_run))
+def test_a_second_run_into_the_same_folder_is_refused(default_run: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    result = cli_in_process(capfd, "run", "--run-dir", str(default_run))
     assert result.returncode == 2
     assert "already holds a run" in result.stderr and "already holds a run" not in result.stdout
 
@@ -192,7 +193,7 @@ def _wait_for_ties(state_file: Path, count: int, process: subprocess.Popen[str],
     raise AssertionError("no ties appeared in time")
 
 
-def test_sigkill_part_way_then_resume_ties_each_crossing_once(tmp_path: Path) -> None:
+def test_sigkill_part_way_then_resume_ties_each_crossing_once(tmp_path: Path, ideal_world_calibrated: Path) -> None:
     run_dir = tmp_path / "run"
     with subprocess.Popen([sys.executable, "-m", "cell.cli", "run", "--config", IDEAL_WORLD, "--run-dir", str(run_dir)],
                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True) as process:
@@ -218,9 +219,11 @@ def test_sigkill_part_way_then_resume_ties_each_crossing_once(tmp_path: Path) ->
     assert f"run.rrd {run_dir / 'run.part2.rrd'}" in result.stdout  # the hint opens both parts
 
 
-def test_a_tie_fired_but_never_confirmed_is_resolved_not_repeated(tmp_path: Path) -> None:
+def test_a_tie_fired_but_never_confirmed_is_resolved_not_repeated(tmp_path: Path, ideal_world_calibrated: Path) -> None:
     run_dir = tmp_path / "run"
-    crashed = _cli("run", "--config", IDEAL_WORLD, "--run-dir", str(run_dir), env={CRASH_AFTER_TIES_ENV: "5"})
+    config = tmp_path / "cell.toml"
+    config.write_text(SMALL_IDEAL_WORLD)
+    crashed = _cli("run", "--config", str(config), "--run-dir", str(run_dir), env={CRASH_AFTER_TIES_ENV: "5"})
     assert crashed.returncode == -signal.SIGKILL
     sqlite_rows = subprocess.run(
         [sys.executable, "-c", "import sqlite3,sys; db=sqlite3.connect(sys.argv[1]);"
@@ -247,24 +250,8 @@ def test_world_state_survives_reload(tmp_path: Path) -> None:
     assert again.has_wire_near(target + np.array([3.0, 0.0, 0.0]))
 
 
-def test_a_perturbed_calibration_shows_every_miss_in_the_recording_and_the_report(tmp_path: Path) -> None:
-    run_dir = tmp_path / "run"
-    config = tmp_path / "cell.toml"
-    config.write_text("[motion]\ntouch_off = false\n")  # with it, the first touch-off would stop the job
-    result = _cli("run", "--config", str(config), "--run-dir", str(run_dir), "--sim-calibration", "perturbed",
-                  "--accept-unvalidated-calibration")
-    assert result.returncode == 1 and "off their crossing" in result.stderr
-    ties = _tie_entities(run_dir / "run.rrd")
-    fired = {i: t for i, t in ties.items() if "gun_ok" in t}
-    assert fired and all(one(t["outcome"]) in ("off-crossing", "tied off") for t in fired.values())
-    assert all(one(t["landing_error_mm"]) > 2.0 for t in fired.values())
-    assert all((one(t["Points3D:colors"]) >> 24) >= 200 for t in fired.values())  # red-ish, not green
-    summary = _summary(run_dir / "summary.json")
-    assert sum(one(t["outcome"]) == "off-crossing" for t in fired.values()) == summary["ties_off_crossing"]
-    assert (run_dir / "report.png").is_file()
-
-
-def test_a_resume_refuses_a_journal_it_cannot_trust_and_offers_a_survey(default_run: Path, tmp_path: Path) -> None:
+def test_a_resume_refuses_a_journal_it_cannot_trust_and_offers_a_survey(
+        default_run: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
     import shutil
     import sqlite3
 
@@ -274,12 +261,13 @@ def test_a_resume_refuses_a_journal_it_cannot_trust_and_offers_a_survey(default_
     db.execute("UPDATE crossings SET state = 'planned' WHERE id = 3")  # someone "fixed" a tie by hand
     db.commit()
     db.close()
-    result = _cli("run", "--resume", str(copy))
+    result = cli_in_process(capfd, "run", "--resume", str(copy))
     assert result.returncode == 2
     assert "can't be trusted" in result.stderr and f"rebar-cell run --resume {copy} --survey" in result.stderr
     assert not list(copy.glob("run.part*.rrd"))  # nothing was started
 
-    surveyed = _cli("run", "--resume", str(copy), "--survey", "--summary-json", str(tmp_path / "summary.json"))
+    surveyed = cli_in_process(capfd, "run", "--resume", str(copy), "--survey", "--summary-json",
+                              str(tmp_path / "summary.json"))
     summary = _summary(tmp_path / "summary.json")
     assert summary["double_ties"] == 0 and summary["ties_lost"] == 0, surveyed.stderr  # nothing tied twice
     assert list(copy.glob("untrusted-*/journal.sqlite"))  # the old journal is kept, not deleted

@@ -14,11 +14,13 @@ from mocks.gun_firmware import McuFirmwareSim
 
 pytestmark = pytest.mark.slow
 
-CONFIG = {"gun": {"kind": "sim-mcu", "done_timeout_s": 0.4}, "sim": {"errors": "ideal"}}
+CONFIG = {"gun": {"kind": "sim-mcu", "done_timeout_s": 0.4}, "sim": {"errors": "ideal", "mat_size_mm": [800.0, 600.0]}}
+"""The ideal world (its wizard calibration made once per session: the fixture), on a mat of three stations: the
+point is the gun's wire protocol, not the mat."""
 
 
 def test_a_late_done_stops_the_job_and_resume_neither_loses_nor_doubles_the_tie(
-        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, ideal_world_calibrated: Path) -> None:
     original = McuFirmwareSim._on_tie
     seen = {"ties": 0}
 
