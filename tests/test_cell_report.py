@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
 from pathlib import Path
 
 import cv2
@@ -20,6 +18,7 @@ from cell.run_sidecars import TieLog, write_evaluation, write_layout
 from cell.runner_ports import TieRecord
 from drivers.ports import TieResult
 from motion.poses import tool_down_pose
+from tests.cli_in_process import cli_in_process
 from tests.runner_stubs import station
 
 POINTS = {  # crossing position (base mm) by what becomes of it
@@ -92,17 +91,14 @@ def test_a_real_cell_run_folder_has_no_sim_outcomes(tmp_path: Path) -> None:
     assert render_report(tmp_path, tmp_path / "report.png").is_file()
 
 
-def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "cell.cli", *args], capture_output=True, text=True, timeout=300)
-
-
-def test_report_command_writes_where_asked_and_says_only_that(run_folder: Path, tmp_path: Path) -> None:
-    result = _cli("report", str(run_folder), "--out", str(tmp_path / "old.png"))
+def test_report_command_writes_where_asked_and_says_only_that(
+        run_folder: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    result = cli_in_process(capfd, "report", str(run_folder), "--out", str(tmp_path / "old.png"))
     assert result.returncode == 0, result.stderr
     assert result.stdout.strip() == str(tmp_path / "old.png") and (tmp_path / "old.png").is_file()
 
 
-def test_report_command_on_a_folder_that_is_no_run(tmp_path: Path) -> None:
-    result = _cli("report", str(tmp_path))
+def test_report_command_on_a_folder_that_is_no_run(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    result = cli_in_process(capfd, "report", str(tmp_path))
     assert result.returncode == 2 and result.stdout == ""
     assert len(result.stderr.strip().splitlines()) == 1 and "no journal" in result.stderr

@@ -18,9 +18,12 @@ from cell import operator as operator_module
 from cell.cli import build_parser, package_version
 from cell.operator import ConsoleOperator
 from cell.progress import RunProgress
+from tests.cli_in_process import cli_in_process
 
 
 def _cli(*args: str, cwd: Path | None = None) -> subprocess.CompletedProcess[str]:
+    """A real ``python -m cell.cli`` process: for the entry point itself (``--version``, argparse's exit); the
+    other conventions are checked on ``cell.cli.main`` in this process, the same streams without the start-up."""
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])}
     return subprocess.run([sys.executable, "-m", "cell.cli", *args], capture_output=True, text=True, timeout=300,
                           cwd=cwd, env=env)
@@ -47,8 +50,9 @@ def test_every_subcommand_has_a_description_and_every_argument_a_help_text() -> 
                 assert action.help, f"{name} {action.option_strings or action.dest} has no help text"
 
 
-def test_a_bad_config_path_is_one_line_on_stderr_alone(tmp_path: Path) -> None:
-    result = _cli("run", "--config", str(tmp_path / "missing.toml"), "--run-dir", str(tmp_path / "run"))
+def test_a_bad_config_path_is_one_line_on_stderr_alone(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    result = cli_in_process(capfd, "run", "--config", str(tmp_path / "missing.toml"), "--run-dir",
+                            str(tmp_path / "run"))
     assert result.returncode == 2 and result.stdout == ""
     assert len(result.stderr.strip().splitlines()) == 1 and "missing.toml" in result.stderr
     assert not (tmp_path / "run").exists()
@@ -61,17 +65,17 @@ def test_a_usage_error_is_one_line_on_stderr() -> None:
     assert "unrecognized arguments: --no-such-flag" in result.stderr and "--help" in result.stderr
 
 
-def test_an_existing_rrd_is_never_overwritten(tmp_path: Path) -> None:
+def test_an_existing_rrd_is_never_overwritten(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
     rrd = tmp_path / "keep.rrd"
     rrd.write_bytes(b"a recording someone needs")
-    result = _cli("run", "--run-dir", str(tmp_path / "run"), "--rrd", str(rrd))
+    result = cli_in_process(capfd, "run", "--run-dir", str(tmp_path / "run"), "--rrd", str(rrd))
     assert result.returncode == 2 and result.stdout == ""
     assert "never overwritten" in result.stderr and len(result.stderr.strip().splitlines()) == 1
     assert rrd.read_bytes() == b"a recording someone needs" and not (tmp_path / "run").exists()
 
 
-def test_replay_errors_go_to_stderr(tmp_path: Path) -> None:
-    result = _cli("replay", str(tmp_path / "nothing"))
+def test_replay_errors_go_to_stderr(tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    result = cli_in_process(capfd, "replay", str(tmp_path / "nothing"))
     assert result.returncode == 2 and result.stdout == "" and "error" in result.stderr
 
 
