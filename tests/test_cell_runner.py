@@ -293,14 +293,19 @@ def test_a_path_the_arm_cannot_follow_straight_goes_through_the_hub(tmp_path: Pa
         return any(np.allclose(w.T_base_tcp[:2, 3], HUB_XY_MM) for w in waypoints)  # type: ignore[attr-defined]
 
     rig = _rig(tmp_path)
+    _run_with_path_check(rig, only_through_the_hub)
+    _assert_every_crossing_tied_once(rig)
+    assert sum(any(np.allclose(w.T_base_tcp[:2, 3], HUB_XY_MM) for w in move) for move in rig.arm.moves) >= 2
+
+
+def _run_with_path_check(rig: RunnerRig, check: Callable[..., bool]) -> None:
+    """Run the rig's job to done with ``check`` as the arm's path check."""
     runner = rig.runner()
-    runner.ctx.path_feasible = only_through_the_hub
+    runner.ctx.path_feasible = check
     try:
         assert runner.run() is State.DONE
     finally:
         WALKED.update((t.source, t.event) for t in runner.machine.history)
-    _assert_every_crossing_tied_once(rig)
-    assert sum(any(np.allclose(w.T_base_tcp[:2, 3], HUB_XY_MM) for w in move) for move in rig.arm.moves) >= 2
 
 
 def _run_with_no_path_to_the_first_tie(make_rig: Callable[[Path], RunnerRig], tmp_path: Path,
@@ -381,9 +386,7 @@ def test_an_arm_whose_wrist_is_wound_turns_the_tool_round_in_place_before_it_goe
     rig = _rig(tmp_path)
     rig.arm = JointArm(rig.faults, rig.arm.T_base_flange)
     rig.gun.arm = rig.arm
-    runner = rig.runner()
-    runner.ctx.path_feasible = only_after_a_turn
-    assert runner.run() is State.DONE
+    _run_with_path_check(rig, only_after_a_turn)
     _assert_every_crossing_tied_once(rig)
 
 
@@ -397,12 +400,7 @@ def test_a_tie_at_the_edge_of_reach_folds_up_for_the_base_move_through_the_hub(t
         return not (np.allclose(first[:2, 3], start[:2, 3], atol=1.0) and first[2, 3] - start[2, 3] > 200.0)
 
     rig = _moving_rig(tmp_path)
-    runner = rig.runner()
-    runner.ctx.path_feasible = no_tall_straight_lift
-    try:
-        assert runner.run() is State.DONE
-    finally:
-        WALKED.update((t.source, t.event) for t in runner.machine.history)
+    _run_with_path_check(rig, no_tall_straight_lift)
     _assert_every_crossing_tied_once(rig)
     moves = rig.arm.moves
     assert any(np.allclose(w.T_base_tcp[:2, 3], HUB_XY_MM) for move in moves for w in move)
