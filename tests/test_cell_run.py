@@ -20,7 +20,7 @@ from rerun.error_utils import RerunWarning
 
 from mocks.sim_gun import CRASH_AFTER_TIES_ENV
 from mocks.sim_world import SimWorld
-from tests.cli_in_process import cli_in_process
+from tests.cli_in_process import cli_captured, cli_in_process
 from tests.rrd_reading import entities, latest, one, rows, seconds, tie_entities
 
 pytestmark = pytest.mark.slow
@@ -62,8 +62,8 @@ MAX_RECORDING_BYTES_PER_STATION = 1_500_000
 def default_run_result(tmp_path_factory: pytest.TempPathFactory,
                        ideal_world_calibrated: Path) -> tuple[Path, subprocess.CompletedProcess[str]]:
     run_dir = tmp_path_factory.mktemp("default") / "run"
-    result = _cli("run", "--config", IDEAL_WORLD, "--run-dir", str(run_dir), "--summary-json",
-                  str(run_dir.parent / "summary.json"))
+    result = cli_captured("run", "--config", IDEAL_WORLD, "--run-dir", str(run_dir), "--summary-json",
+                          str(run_dir.parent / "summary.json"))
     assert result.returncode == 0, result.stdout + result.stderr
     return run_dir, result
 
@@ -193,7 +193,8 @@ def _wait_for_ties(state_file: Path, count: int, process: subprocess.Popen[str],
     raise AssertionError("no ties appeared in time")
 
 
-def test_sigkill_part_way_then_resume_ties_each_crossing_once(tmp_path: Path, ideal_world_calibrated: Path) -> None:
+def test_sigkill_part_way_then_resume_ties_each_crossing_once(
+        tmp_path: Path, ideal_world_calibrated: Path, capfd: pytest.CaptureFixture[str]) -> None:
     run_dir = tmp_path / "run"
     with subprocess.Popen([sys.executable, "-m", "cell.cli", "run", "--config", IDEAL_WORLD, "--run-dir", str(run_dir)],
                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, text=True) as process:
@@ -203,7 +204,7 @@ def test_sigkill_part_way_then_resume_ties_each_crossing_once(tmp_path: Path, id
     ties_before = len(json.loads((run_dir / "sim_world.json").read_text())["ties"])
     assert ties_before >= 12
 
-    result = _cli("run", "--resume", str(run_dir), "--summary-json", str(tmp_path / "summary.json"))
+    result = cli_in_process(capfd, "run", "--resume", str(run_dir), "--summary-json", str(tmp_path / "summary.json"))
     assert result.returncode == 0, result.stdout + result.stderr
     summary = _summary(tmp_path / "summary.json")
     _assert_whole_mat_tied_once(summary)
@@ -219,7 +220,8 @@ def test_sigkill_part_way_then_resume_ties_each_crossing_once(tmp_path: Path, id
     assert f"run.rrd {run_dir / 'run.part2.rrd'}" in result.stdout  # the hint opens both parts
 
 
-def test_a_tie_fired_but_never_confirmed_is_resolved_not_repeated(tmp_path: Path, ideal_world_calibrated: Path) -> None:
+def test_a_tie_fired_but_never_confirmed_is_resolved_not_repeated(
+        tmp_path: Path, ideal_world_calibrated: Path, capfd: pytest.CaptureFixture[str]) -> None:
     run_dir = tmp_path / "run"
     config = tmp_path / "cell.toml"
     config.write_text(SMALL_IDEAL_WORLD)
@@ -231,7 +233,7 @@ def test_a_tie_fired_but_never_confirmed_is_resolved_not_repeated(tmp_path: Path
          str(run_dir / "journal.sqlite")], capture_output=True, text=True, check=True)
     assert sqlite_rows.stdout.strip() == "1"  # the fifth tie: fired, wire on the mat, never confirmed
 
-    result = _cli("run", "--resume", str(run_dir), "--summary-json", str(tmp_path / "summary.json"))
+    result = cli_in_process(capfd, "run", "--resume", str(run_dir), "--summary-json", str(tmp_path / "summary.json"))
     assert result.returncode == 0, result.stdout + result.stderr
     # The camera over it, or where the picture can't tell, the gun's own fire count, finds the wire.
     assert re.search(r"unconfirmed tie: (a look at it|the gun's fire count) found wire", result.stderr)

@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import json
 import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
 
-from tests.cli_in_process import cli_in_process
+from tests.cli_in_process import cli_captured, cli_in_process
 from tests.rrd_reading import one, tie_entities
 
 pytestmark = pytest.mark.slow
@@ -26,11 +25,7 @@ pytestmark = pytest.mark.slow
 SMALL_MAT = "[sim]\nmat_size_mm = [600.0, 500.0]\n"
 PERTURBED = ("--sim-calibration", "perturbed", "--accept-unvalidated-calibration")
 
-Run = tuple[Path, subprocess.CompletedProcess[str]]  # the run folder (its summary.json beside it too), the process
-
-
-def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "cell.cli", *args], capture_output=True, text=True, timeout=600)
+Run = tuple[Path, subprocess.CompletedProcess[str]]  # the run folder (its summary.json beside it too), the command
 
 
 def _summary(path: Path) -> dict[str, Any]:
@@ -46,8 +41,8 @@ def without_touch_off(tmp_path_factory: pytest.TempPathFactory) -> Run:
     config = d / "cell.toml"
     config.write_text(SMALL_MAT + "[motion]\ntouch_off = false\n")
     run_dir = d / "run"
-    result = _cli("run", "--config", str(config), "--run-dir", str(run_dir), *PERTURBED,
-                  "--summary-json", str(d / "s.json"))
+    result = cli_captured("run", "--config", str(config), "--run-dir", str(run_dir), *PERTURBED,
+                          "--summary-json", str(d / "s.json"))
     return run_dir, result
 
 
