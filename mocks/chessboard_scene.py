@@ -23,6 +23,7 @@ camera pose is ``T_base_camera`` (OpenCV camera frame). All mm.
 from __future__ import annotations
 
 from collections import OrderedDict
+from functools import lru_cache
 from typing import Any
 
 import cv2
@@ -35,6 +36,8 @@ from vision.capture import CameraIntrinsics
 
 _RAY_CACHE: OrderedDict[CameraIntrinsics, NDArray[np.float64]] = OrderedDict()
 _RAY_CACHE_SIZE = 4
+WINDOW_STRIDE_PX = 8
+"""The grid on which the sheet's image window is found (see ``ChessboardScene._sheet_window``)."""
 
 
 def pixel_rays(intrinsics: CameraIntrinsics) -> NDArray[np.float64]:
@@ -66,11 +69,12 @@ def _ramp(signed_dist: NDArray[np.float64], width: NDArray[np.float64]) -> NDArr
 
 def _soft_square_wave(coord: NDArray[np.float64], period: float, width: NDArray[np.float64]) -> NDArray[np.float64]:
     """Box-filtered square wave, +1 on even cells (floor(coord/period) even), -1 on odd ones."""
-    cell = np.floor(coord / period)
-    parity = np.where(cell % 2 == 0, 1.0, -1.0)
-    frac = coord / period - cell  # 0..1 within the cell
-    dist_to_edge = np.minimum(frac, 1.0 - frac) * period  # >= 0, mm
-    return parity * np.clip(2.0 * dist_to_edge / width, 0.0, 1.0)
+    cells = coord / period
+    cell = np.floor(cells)
+    parity = 1 - 2 * (cell % 2)  # +1 or -1, in the coordinates' own float type
+    frac = cells - cell  # 0..1 within the cell
+    dist_to_edge = np.minimum(frac, 1 - frac) * period  # >= 0, mm
+    return parity * np.clip(2 * dist_to_edge / width, 0, 1)
 
 
 class ChessboardScene:
@@ -131,13 +135,14 @@ class ChessboardScene:
         rows, cols = self._jitter.shape[:2]
         gx = np.clip((fx + s) / s, 0.0, cols - 1.0)
         gy = np.clip((fy + s) / s, 0.0, rows - 1.0)
-        ix, iy = np.minimum(np.floor(gx).astype(int), cols - 2), np.minimum(np.floor(gy).astype(int), rows - 2)
+        ix, iy = np.minimum(gx.astype(np.intp), cols - 2), np.minimum(gy.astype(np.intp), rows - 2)  # gx, gy >= 0
         tx, ty = gx - ix, gy - iy
-        j = self._jitter
+        at = iy * cols + ix  # flat index of each point's lower-left lattice corner: four flat gathers per axis
         out = []
         for k in range(2):
-            out.append((1 - ty) * ((1 - tx) * j[iy, ix, k] + tx * j[iy, ix + 1, k])
-                       + ty * ((1 - tx) * j[iy + 1, ix, k] + tx * j[iy + 1, ix + 1, k]))
+            j = self._jitter[..., k].ravel()
+            out.append((1 - ty) * ((1 - tx) * j.take(at) + tx * j.take(at + 1))
+                       + ty * ((1 - tx) * j.take(at + cols) + tx * j.take(at + cols + 1)))
         return out[0], out[1]
 
     def _bow_at(self, X: NDArray[np.float64], Y: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -169,6 +174,66 @@ class ChessboardScene:
                                   intrinsics.K, intrinsics.dist_coeffs)
         return np.asarray(px, dtype=np.float64).reshape(-1, 2)
 
+    def _board_xy(self, rays: NDArray[np.float64], lam: NDArray[np.float64], R: NDArray[np.float64],
+                  o: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Board-frame (X, Y) (mm) where camera rays ``rays`` (..., 2) meet the board at camera depth ``lam``."""
+        X = o[0] + lam * (R[0, 0] * rays[..., 0] + R[0, 1] * rays[..., 1] + R[0, 2])
+        Y = o[1] + lam * (R[1, 0] * rays[..., 0] + R[1, 1] * rays[..., 1] + R[1, 2])
+        return X, Y
+
+    def _sheet_window(self, rays: NDArray[np.float64], lam: NDArray[np.float64], hit: NDArray[np.bool_],
+                      R: NDArray[np.float64], o: NDArray[np.float64]) -> tuple[slice, slice] | None:
+        """The image rectangle holding every pixel within two squares of the sheet, or None if none is.
+
+        Found on a grid of every ``WINDOW_STRIDE_PX``-th pixel and grown by two strides, so it holds the
+        whole padded sheet (its image is smooth and far wider than a stride), at a 1/64 of the cost."""
+        k = WINDOW_STRIDE_PX
+        X, Y = self._board_xy(rays[::k, ::k], lam[::k, ::k], R, o)
+        sx_lo, sx_hi, sy_lo, sy_hi = self.board.extent_mm()
+        pad = 2.0 * self.board.square_mm
+        half_x, half_y = (sx_hi - sx_lo) / 2 + pad, (sy_hi - sy_lo) / 2 + pad
+        near = hit[::k, ::k] & (np.abs(X - (sx_lo + sx_hi) / 2) < half_x) & (np.abs(Y - (sy_lo + sy_hi) / 2) < half_y)
+        rows, cols = np.flatnonzero(near.any(axis=1)), np.flatnonzero(near.any(axis=0))
+        if rows.size == 0:
+            return None
+        h, w = lam.shape
+        r0, r1 = max(0, (rows[0] - 2) * k), min(h, (rows[-1] + 2) * k + 1)
+        c0, c1 = max(0, (cols[0] - 2) * k), min(w, (cols[-1] + 2) * k + 1)
+        if r1 - r0 < 2 or c1 - c0 < 2:
+            return None
+        return slice(r0, r1), slice(c0, c1)
+
+    def _shade_window(self, rays: NDArray[np.float64], lam: NDArray[np.float64], dz: NDArray[np.float64],
+                      R: NDArray[np.float64], o: NDArray[np.float64]) -> tuple[NDArray[np.float64],
+                                                                              NDArray[np.float64]]:
+        """(depth, grey) over one window of rays: the bowed sheet's depth and the antialiased print."""
+        X, Y = self._board_xy(rays, lam, R, o)
+        if self.bow_mm != 0.0:  # the ray meets the bowed sheet this much nearer (one step is exact to µm)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                lam = np.where(lam > 0, lam + self._bow_at(X, Y) / dz, 0.0)
+            X, Y = self._board_xy(rays, lam, R, o)
+        b, s = self.board, self.board.square_mm
+        sx_lo, sx_hi, sy_lo, sy_hi = b.extent_mm()
+        if self.print_scale != 0.0 or np.any(self._jitter):
+            # Back to the file's coordinates: where on the file this bit of ink was meant to be.
+            fx, fy = X / (1 + self.print_scale), Y / (1 + self.print_scale)
+            jx, jy = self._jitter_at(fx, fy)
+            X, Y = fx - jx / (1 + self.print_scale), fy - jy / (1 + self.print_scale)
+        # Shading needs far less than float64 (grey levels to 1e-3; mm on the board to 1e-4): float32 halves
+        # the memory traffic of the passes below, which are the render's cost.
+        X, Y = X.astype(np.float32), Y.astype(np.float32)
+        # Pixel footprint on the board (mm): how far X and Y move across one pixel.
+        dXv, dXu = np.gradient(X)
+        dYv, dYu = np.gradient(Y)
+        wx = np.clip(np.abs(dXu) + np.abs(dXv), 1e-3, 1e3)
+        wy = np.clip(np.abs(dYu) + np.abs(dYv), 1e-3, 1e3)
+        checker = _soft_square_wave(X + s, s, wx) * _soft_square_wave(Y + s, s, wy)  # +1 on black
+        x_lo, x_hi, y_lo, y_hi = -s, b.cols * s, -s, b.rows * s
+        in_squares = (_ramp(X - x_lo, wx) * _ramp(x_hi - X, wx)) * (_ramp(Y - y_lo, wy) * _ramp(y_hi - Y, wy))
+        on_sheet = (_ramp(X - sx_lo, wx) * _ramp(sx_hi - X, wx)) * (_ramp(Y - sy_lo, wy) * _ramp(sy_hi - Y, wy))
+        board_grey = self.white - (self.white - self.black) * in_squares * (1.0 + checker) / 2.0
+        return lam, on_sheet * board_grey + (1.0 - on_sheet) * self.background
+
     def render_arrays(
         self, T_base_camera: NDArray[np.float64], intrinsics: CameraIntrinsics, rng: np.random.Generator
     ) -> tuple[NDArray[np.uint8], NDArray[np.uint16], dict[str, Any]]:
@@ -182,41 +247,12 @@ class ChessboardScene:
             lam = -o[2] / dz  # camera-frame z of the hit, since the camera ray has z = 1
         hit = np.isfinite(lam) & (lam > 0) & (lam < self.max_range_mm)
         lam = np.where(hit, lam, 0.0)
-        X = o[0] + lam * (R[0, 0] * rays[..., 0] + R[0, 1] * rays[..., 1] + R[0, 2])
-        Y = o[1] + lam * (R[1, 0] * rays[..., 0] + R[1, 1] * rays[..., 1] + R[1, 2])
-        if self.bow_mm != 0.0:  # the ray meets the bowed sheet this much nearer (one step is exact to µm)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                lam = np.where(hit, lam + self._bow_at(X, Y) / dz, 0.0)
-            X = o[0] + lam * (R[0, 0] * rays[..., 0] + R[0, 1] * rays[..., 1] + R[0, 2])
-            Y = o[1] + lam * (R[1, 0] * rays[..., 0] + R[1, 1] * rays[..., 1] + R[1, 2])
-
-        b, s = self.board, self.board.square_mm
-        sx_lo, sx_hi, sy_lo, sy_hi = b.extent_mm()
         grey = np.where(hit, self.background, self.background * 0.5)
         # Shade only the pixels around the sheet (the expensive part); the rest is plain table.
-        pad = 2.0 * s
-        half_x, half_y = (sx_hi - sx_lo) / 2 + pad, (sy_hi - sy_lo) / 2 + pad
-        near = hit & (np.abs(X - (sx_lo + sx_hi) / 2) < half_x) & (np.abs(Y - (sy_lo + sy_hi) / 2) < half_y)
-        rows, cols = np.flatnonzero(near.any(axis=1)), np.flatnonzero(near.any(axis=0))
-        if rows.size >= 2 and cols.size >= 2:
-            win = (slice(rows[0], rows[-1] + 1), slice(cols[0], cols[-1] + 1))
-            Xw, Yw = X[win], Y[win]
-            if self.print_scale != 0.0 or np.any(self._jitter):
-                # Back to the file's coordinates: where on the file this bit of ink was meant to be.
-                fx, fy = Xw / (1 + self.print_scale), Yw / (1 + self.print_scale)
-                jx, jy = self._jitter_at(fx, fy)
-                Xw, Yw = fx - jx / (1 + self.print_scale), fy - jy / (1 + self.print_scale)
-            # Pixel footprint on the board (mm): how far X and Y move across one pixel.
-            dXv, dXu = np.gradient(Xw)
-            dYv, dYu = np.gradient(Yw)
-            wx = np.clip(np.abs(dXu) + np.abs(dXv), 1e-3, 1e3)
-            wy = np.clip(np.abs(dYu) + np.abs(dYv), 1e-3, 1e3)
-            checker = _soft_square_wave(Xw + s, s, wx) * _soft_square_wave(Yw + s, s, wy)  # +1 on black
-            x_lo, x_hi, y_lo, y_hi = -s, b.cols * s, -s, b.rows * s
-            in_squares = (_ramp(Xw - x_lo, wx) * _ramp(x_hi - Xw, wx)) * (_ramp(Yw - y_lo, wy) * _ramp(y_hi - Yw, wy))
-            on_sheet = (_ramp(Xw - sx_lo, wx) * _ramp(sx_hi - Xw, wx)) * (_ramp(Yw - sy_lo, wy) * _ramp(sy_hi - Yw, wy))
-            board_grey = self.white - (self.white - self.black) * in_squares * (1.0 + checker) / 2.0
-            shaded = on_sheet * board_grey + (1.0 - on_sheet) * self.background
+        win = self._sheet_window(rays, lam, hit, R, o)
+        if win is not None:
+            lam_w, shaded = self._shade_window(rays[win], lam[win], dz[win], R, o)
+            lam[win] = np.where(hit[win], lam_w, lam[win])
             grey[win] = np.where(hit[win], shaded, grey[win])
         grey = grey.astype(np.float32)
         tint = np.array([1.0, 0.98, 0.95], dtype=np.float32)  # a warm light: the channels differ slightly
@@ -234,6 +270,7 @@ class ChessboardScene:
             depth_mm = lam + self.depth_noise_mm * rng.standard_normal(lam.shape, dtype=np.float32)
         depth = np.where(hit, np.clip(np.rint(depth_mm), 0, 65535), 0).astype(np.uint16)
 
+        b = self.board
         corners_px = self.project_corners(T_base_camera, intrinsics)
         inside = bool(np.all((corners_px >= 0) & (corners_px <= [intrinsics.width - 1, intrinsics.height - 1])))
         truth: dict[str, Any] = {
@@ -264,26 +301,36 @@ REAL_SHOT_NOISE_AT_WHITE = 5.0
 """Sensor noise (grey levels): a read-noise floor, and shot noise growing with the square root of the signal."""
 
 
+@lru_cache(maxsize=4)
+def _image_fields(h: int, w: int) -> tuple[NDArray[np.float32], ...]:
+    """Per-pixel fields of an (h, w) image that every frame of a real colour camera uses: the pixel's
+    position from the centre as a fraction of the image (u, v, as (1, w) and (h, 1) rows), the vignetting,
+    and the weight of the corners' blur (both from the squared radius: 0 at the centre, 2 in the corners)."""
+    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
+    r2 = ((u - w / 2) / (w / 2)) ** 2 + ((v - h / 2) / (h / 2)) ** 2
+    fields = (u[:1] / w - 0.5, v[:, :1] / h - 0.5, 1.0 - 0.08 * r2, np.clip(r2 / 2.0, 0.0, 1.0))
+    for f in fields:
+        f.setflags(write=False)
+    return fields
+
+
 def _real_colour_camera(grey: NDArray[np.float32], tint: NDArray[np.float32],
                         rng: np.random.Generator) -> NDArray[np.uint8]:
     """Grey radiance (H, W) through a real colour camera: blur growing off-axis, uneven light, a Bayer
     mosaic with shot and read noise, demosaiced by OpenCV's bilinear demosaic. Returns BGR uint8."""
     h, w = grey.shape
-    v, u = np.mgrid[0:h, 0:w].astype(np.float32)
-    r2 = ((u - w / 2) / (w / 2)) ** 2 + ((v - h / 2) / (h / 2)) ** 2  # 0 at the centre, 2 in the corners
+    u_rel, v_rel, vignette, weight = _image_fields(h, w)
     angle = rng.uniform(0.0, 2 * np.pi)
-    gradient = 1.0 - REAL_LIGHT_GRADIENT * 0.5 * (1.0 + (np.cos(angle) * (u / w - 0.5) + np.sin(angle) * (v / h - 0.5)))
-    light = (gradient * (1.0 - 0.08 * r2)).astype(np.float32)
+    gradient = 1.0 - REAL_LIGHT_GRADIENT * 0.5 * (1.0 + (np.cos(angle) * u_rel + np.sin(angle) * v_rel))
+    light = (gradient * vignette).astype(np.float32)
     sharp = cv2.GaussianBlur(grey, (0, 0), REAL_BLUR_SIGMA_PX[0])
     soft = cv2.GaussianBlur(grey, (0, 0), REAL_BLUR_SIGMA_PX[1])
-    weight = np.clip(r2 / 2.0, 0.0, 1.0)
     radiance = (sharp * (1 - weight) + soft * weight) * light
-    bgr = radiance[..., None] * tint
     mosaic = np.empty((h, w), np.float32)  # BGGR: B at (even, even), G at (even, odd) and (odd, even), R at (odd, odd)
-    mosaic[0::2, 0::2] = bgr[0::2, 0::2, 0]
-    mosaic[0::2, 1::2] = bgr[0::2, 1::2, 1]
-    mosaic[1::2, 0::2] = bgr[1::2, 0::2, 1]
-    mosaic[1::2, 1::2] = bgr[1::2, 1::2, 2]
+    mosaic[0::2, 0::2] = radiance[0::2, 0::2] * tint[0]
+    mosaic[0::2, 1::2] = radiance[0::2, 1::2] * tint[1]
+    mosaic[1::2, 0::2] = radiance[1::2, 0::2] * tint[1]
+    mosaic[1::2, 1::2] = radiance[1::2, 1::2] * tint[2]
     sigma = np.sqrt(REAL_READ_NOISE**2 + REAL_SHOT_NOISE_AT_WHITE**2 * np.maximum(mosaic, 0.0) / 215.0)
     noisy = mosaic + sigma * rng.standard_normal(mosaic.shape, dtype=np.float32)
     raw = np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
