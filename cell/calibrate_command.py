@@ -49,8 +49,7 @@ from vision.clearance import ClearanceParams
 
 
 def add_calibrate_parser(sub: Any) -> argparse.ArgumentParser:
-    p: argparse.ArgumentParser = sub.add_parser(
-        "calibrate", help="calibration wizard: intrinsics, probe alignment, hand-eye, validation, save")
+    p: argparse.ArgumentParser = sub.add_parser("calibrate")
     p.add_argument("--sim", action="store_true",
                    help="run the whole wizard against the simulated cell (non-interactive unless --interactive)")
     p.add_argument("--interactive", action="store_true", help="with --sim: ask at every step as on a real cell")
@@ -66,8 +65,7 @@ def add_calibrate_parser(sub: Any) -> argparse.ArgumentParser:
 
 
 def add_validate_parser(sub: Any) -> argparse.ArgumentParser:
-    p: argparse.ArgumentParser = sub.add_parser(
-        "validate", help="check a calibration on the mat: displacement test and probe-touch check")
+    p: argparse.ArgumentParser = sub.add_parser("validate")
     p.add_argument("--sim", action="store_true", help="validate on the simulated cell (non-interactive)")
     p.add_argument("--calibration", type=Path,
                    help="calibration file (sim default: the deliberately perturbed calibration)")

@@ -12,8 +12,10 @@ from __future__ import annotations
 import argparse
 import sys
 from collections.abc import Sequence
+from dataclasses import dataclass
+from importlib import import_module
 from importlib.metadata import PackageNotFoundError, version
-from typing import NoReturn
+from typing import Any, NoReturn
 
 EXIT_USAGE = 2
 EXIT_INTERRUPTED = 130
@@ -33,47 +35,71 @@ def package_version() -> str:
         return "unknown"
 
 
-def build_parser() -> argparse.ArgumentParser:
+@dataclass(frozen=True)
+class Command:
+    """One subcommand: the module that defines it, its function that adds its parser, and its help line."""
+
+    module: str
+    add_parser: str
+    help: str
+
+
+COMMANDS: dict[str, Command] = {
+    "run": Command("cell.run_command", "add_run_parser", "run a tying job (the simulated cell by default)"),
+    "report": Command("cell.report_command", "add_report_parser", "draw a run folder's report.png"),
+    "detect": Command("cell.detect_command", "add_detect_parser", "detect rebar crossings in capture folders"),
+    "record": Command("cell.record_command", "add_record_parser", "save camera frames as capture folders"),
+    "replay": Command("cell.replay_command", "add_replay_parser", "re-detect a run's captures offline (post-mortem)"),
+    "calibrate": Command("cell.calibrate_command", "add_calibrate_parser",
+                         "calibration wizard: intrinsics, probe alignment, hand-eye, validation, save"),
+    "validate": Command("cell.calibrate_command", "add_validate_parser",
+                        "check a calibration on the mat: displacement test and probe-touch check"),
+}
+"""Every subcommand, in the order ``--help`` lists them. A command's module (and what it imports: the
+simulator, OpenCV, rerun) is imported only when that command is parsed, so ``--help`` and ``--version``
+answer at once."""
+
+
+class _HelpFromTable:
+    """The subparsers action, handing each command's help line from ``COMMANDS`` to ``add_parser``."""
+
+    def __init__(self, sub: Any) -> None:
+        self._sub = sub
+
+    def add_parser(self, name: str, **kwargs: Any) -> argparse.ArgumentParser:
+        parser: argparse.ArgumentParser = self._sub.add_parser(name, help=COMMANDS[name].help, **kwargs)
+        return parser
+
+
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The whole command line; with ``only``, that command's parser in full and every other one as its
+    name and help line (enough to list it, and to parse a command line that names ``only``)."""
     parser = _Parser(prog="rebar-cell", description="Find, order and tie the crossings of a rebar mat.")
     parser.add_argument("--version", action="version", version=f"%(prog)s {package_version()}",
                         help="print the version and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-
-    from cell.run_command import add_run_parser
-
-    add_run_parser(sub)
-
-    from cell.report_command import add_report_parser
-
-    add_report_parser(sub)
-
-    from cell.detect_command import add_detect_parser
-
-    add_detect_parser(sub)
-
-    from cell.record_command import add_record_parser
-
-    add_record_parser(sub)
-
-    from cell.replay_command import add_replay_parser
-
-    add_replay_parser(sub)
-
-    from cell.calibrate_command import add_calibrate_parser, add_validate_parser
-
-    add_calibrate_parser(sub)
-    add_validate_parser(sub)
-
+    for name, command in COMMANDS.items():
+        if only is None or name == only:
+            getattr(import_module(command.module), command.add_parser)(_HelpFromTable(sub))
+        else:
+            sub.add_parser(name, help=command.help)
     for command in sub.choices.values():  # a subcommand that gives no description of its own shows its help line
         if not command.description:
-            command.description = next((a.help for a in sub._choices_actions if a.dest == command.prog.split()[-1]),
-                                       None)
+            command.description = COMMANDS[command.prog.split()[-1]].help
     return parser
 
 
+def _command_named(argv: Sequence[str]) -> str | None:
+    """The subcommand a command line names: its first word that is not an option (the top level has no
+    option that takes a value)."""
+    return next((word for word in argv if not word.startswith("-")), None)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    words = sys.argv[1:] if argv is None else list(argv)
+    named = _command_named(words)
+    parser = build_parser(only=named if named in COMMANDS else "")
+    args = parser.parse_args(words)
     handler = getattr(args, "handler", None) or args.func
     try:
         code: int = handler(args)

@@ -32,7 +32,7 @@ from vision.types import Detection
 
 def add_detect_parser(subparsers: Any) -> argparse.ArgumentParser:
     """Register the ``detect`` sub-command on an argparse subparsers object."""
-    p = subparsers.add_parser("detect", help="detect rebar crossings in capture folders",
+    p = subparsers.add_parser("detect",
                               description="Detect the top layer's crossings in RGB-D capture folders.")
     p.add_argument("captures", nargs="+", metavar="CAPTURE_DIR", help="capture folder(s)")
     p.add_argument("--json", required=True, type=Path, metavar="OUT", help="where to write the results")

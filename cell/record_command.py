@@ -27,7 +27,7 @@ NAME_DIGITS = 4
 def add_record_parser(subparsers: Any) -> None:
     """Register ``record`` on the CLI's subparsers; it runs ``run_record``."""
     parser = subparsers.add_parser(
-        "record", help="save camera frames as capture folders",
+        "record",
         description="Save frames from a camera as numbered capture folders (rgb.png, depth.png, "
                     "camera.json, pose.json) that the replay camera and the benchmarks read.")
     parser.add_argument("out_dir", metavar="OUT_DIR", type=Path, help="folder to write capture folders into")

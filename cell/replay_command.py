@@ -38,7 +38,7 @@ _FOLDER = re.compile(r"station_(\d+)_(\d+)$")
 
 def add_replay_parser(sub: Any) -> argparse.ArgumentParser:
     p: argparse.ArgumentParser = sub.add_parser(
-        "replay", help="re-detect a run's captures offline (post-mortem)",
+        "replay",
         description="Re-detect every capture of a run folder and set it beside the journal (and, for a "
                     "simulated run, the truth): per capture, its station and folder, what was found, the "
                     "detection error and the tie error.")

@@ -19,7 +19,7 @@ EXIT_OK, EXIT_USAGE = 0, 2
 
 def add_report_parser(sub: Any) -> argparse.ArgumentParser:
     p: argparse.ArgumentParser = sub.add_parser(
-        "report", help="draw a run folder's report.png",
+        "report",
         description="Draw the picture of a job from its run folder: the mat from above with the station "
                     "footprints, every crossing coloured by outcome, the tour and the summary figures.")
     p.add_argument("run_dir", type=Path, metavar="RUN_DIR", help="the job's run folder")

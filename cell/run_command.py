@@ -36,7 +36,7 @@ _SETUP_ERRORS = (ConfigError, RunFolderError, JournalError, CalibrationError, De
 
 def add_run_parser(sub: Any) -> argparse.ArgumentParser:
     p: argparse.ArgumentParser = sub.add_parser(
-        "run", help="run a tying job (the simulated cell by default)",
+        "run",
         description="Tie every crossing of a mat once, station by station, or resume an interrupted job. "
                     "Exit 0 when the job is done and every crossing found was tied once or reported skipped "
                     "with its reason; 1 when it stopped or fell short; 2 for bad input or a device that did "

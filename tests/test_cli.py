@@ -40,6 +40,21 @@ def test_version_answers_on_stdout() -> None:
     assert result.stdout.strip() == f"rebar-cell {package_version()}" and package_version() != "unknown"
 
 
+def test_help_and_version_import_no_command() -> None:
+    """`--help` and `--version` answer without importing any command's module (the simulator, OpenCV, rerun:
+    seconds of start-up); a command line imports only the command it names."""
+    probe = ("import contextlib, sys\n"
+             "from cell.cli import COMMANDS, main\n"
+             "for argv in (['--version'], ['--help'], ['report', '--help']):\n"
+             "    with contextlib.suppress(SystemExit), contextlib.redirect_stdout(None):\n"
+             "        main(argv)\n"
+             "    print(' '.join(sorted({c.module for c in COMMANDS.values()} & set(sys.modules))) or '-')\n")
+    result = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=60,
+                            cwd=Path(__file__).parents[1])
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split("\n")[:3] == ["-", "-", "cell.report_command"]
+
+
 def test_every_subcommand_has_a_description_and_every_argument_a_help_text() -> None:
     commands = _subparsers(build_parser())
     assert {"run", "report", "detect", "record", "replay", "calibrate", "validate"} <= set(commands)
