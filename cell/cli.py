@@ -83,9 +83,9 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
             getattr(import_module(command.module), command.add_parser)(_HelpFromTable(sub))
         else:
             sub.add_parser(name, help=command.help)
-    for command in sub.choices.values():  # a subcommand that gives no description of its own shows its help line
-        if not command.description:
-            command.description = COMMANDS[command.prog.split()[-1]].help
+    for name, command_parser in sub.choices.items():  # no description of its own: its help line
+        if not command_parser.description:
+            command_parser.description = COMMANDS[name].help
     return parser
 
 
