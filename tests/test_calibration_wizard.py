@@ -2,15 +2,13 @@
 the sim arm and sim camera (chessboard or mat scene), and the sim operator hand-guiding the probe and the
 gun in teach mode. The cell starts from factory intrinsics and the drawings; results are scored vs truth.
 
-One realistic world (``[sim] error_seed = 1``: ToF depth errors, arm kinematic error, tools off their
-drawings, a real print) carries the issue's targets; the ideal world carries the interactive paths."""
+Here the ideal world carries the interactive paths and the refusals; the realistic world, which carries
+the issue's targets, is in ``test_calibration_wizard_realistic.py``."""
 
 from __future__ import annotations
 
-import argparse
 import io
 import json
-from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
@@ -18,10 +16,9 @@ import numpy as np
 import pytest
 from rich.console import Console
 
-from calibration.calibration_file import check_matches_camera, load_calibration, previous_versions, save_calibration
-from calibration.gates import REQUIRED_CHECKS, GateLimits, check_validated
+from calibration.calibration_file import load_calibration, previous_versions, save_calibration
+from calibration.gates import GateLimits, check_validated
 from calibration.transforms import make_transform
-from cell.calibrate_command import add_calibrate_parser, add_validate_parser
 from cell.summary import JobSummary
 from cell.wizard import WizardSettings
 from cell.wizard_ports import ArmCameraPorts, TouchRequest, WizardAborted
@@ -35,37 +32,13 @@ from mocks.sim_clock import SimClock
 from mocks.sim_operator import SimOperator
 from motion.poses import tool_down_pose
 from tests.cli_in_process import cli_in_process
+from tests.wizard_cli import parse, run_command
 
 pytestmark = pytest.mark.slow
 
 IDEAL_WORLD = str(Path(__file__).with_name("ideal_world.toml"))
 """The interactive paths run in a world without systematic errors."""
 SIM = ("--sim", "--config", IDEAL_WORLD)
-
-Calibrated = tuple[Path, dict[str, Any], str, bytes]  # the saved file, its --json metrics, the text, the old file
-
-
-def _parse(*argv: str) -> argparse.Namespace:
-    parser = argparse.ArgumentParser(prog="rebar-cell")
-    sub = parser.add_subparsers(dest="command", required=True)
-    add_calibrate_parser(sub)
-    add_validate_parser(sub)
-    return parser.parse_args(list(argv))
-
-
-def _run(*argv: str, answers: list[str] | None = None) -> tuple[int, str, list[str]]:
-    """Run a command; returns (exit code, printed text, the answers left unused)."""
-    out = io.StringIO()
-    args = _parse(*argv)
-    remaining = list(answers or [])
-
-    def answer(prompt: str) -> str:
-        if not remaining:
-            raise EOFError
-        return remaining.pop(0)
-
-    code = args.handler(args, input_fn=answer, console=Console(file=out, width=200))
-    return code, out.getvalue(), remaining
 
 
 def _run_answering(*argv: str, replies: list[tuple[str, str]]) -> tuple[int, str, list[tuple[str, str]]]:
@@ -84,67 +57,9 @@ def _run_answering(*argv: str, replies: list[tuple[str, str]]) -> tuple[int, str
             return ""
         raise EOFError(f"no answer for {shown!r}")
 
-    args = _parse(*argv)
+    args = parse(*argv)
     code = args.handler(args, input_fn=answer, console=Console(file=out, width=200))
     return code, out.getvalue(), pending
-
-
-@pytest.fixture(scope="module")
-def realistic(tmp_path_factory: pytest.TempPathFactory) -> Calibrated:
-    """`rebar-cell calibrate --sim --config C --out F --json M` in a realistic world, over an older file."""
-    d = tmp_path_factory.mktemp("calibrate")
-    config = d / "world.toml"
-    config.write_text("[sim]\nerrors = 'realistic'\nerror_seed = 1\n")
-    out = d / "cal.json"
-    save_calibration(out, perturbed_calibration(SimRig()))
-    old = out.read_bytes()
-    code, text, _ = _run("calibrate", "--sim", "--config", str(config), "--out", str(out), "--json",
-                         str(d / "metrics.json"))
-    assert code == 0, text
-    return out, json.loads((d / "metrics.json").read_text()), text, old
-
-
-def test_realistic_world_calibration_meets_the_targets(realistic: Calibrated) -> None:
-    path, m, text, _ = realistic
-    assert abs(m["depth"]["offset_error_mm"]) <= 0.5 and abs(m["depth"]["scale_error_pct"]) <= 0.1
-    assert m["gun_tcp"]["error_mm"] <= 0.5 and m["gun_tcp"]["measured"] is True
-    assert m["intrinsics"]["rms_px"] <= 0.3 and abs(m["intrinsics"]["fx_error_pct"]) < 0.1
-    mat = m["validation"]
-    assert mat["views"] == 6 and mat["probe"]["points"] >= 9 and mat["probe_corrected"]["max_mm"] <= 2.0
-    assert len(mat["displacement"]["rows"]) == 8 and mat["passed"] is True
-    assert m["validation_board"]["probe_depth"]["max_mm"] <= 2.0  # the depth path at the board's hold-outs
-    assert m["saved"] == str(path) and m["passed"] is True
-    assert {c["name"] for c in m["checks"]} >= set(REQUIRED_CHECKS) and all(c["passed"] for c in m["checks"])
-    # The live figures were shown: coverage, per-touch residuals, the depth model, the gun, the mat.
-    for shown in ("coverage", "leave-one-out residual per touch", "depth model", "gun TCP", "local correction",
-                  "cannot see", "All checks passed"):
-        assert shown in text
-
-
-def test_the_saved_file_records_what_was_validated_and_keeps_the_old_one(realistic: Calibrated) -> None:
-    path, _, _, old = realistic
-    cal = load_calibration(path)
-    check_matches_camera(cal, SimRig().camera_serial)
-    check_validated(cal)
-    assert cal.depth_model is not None and cal.local_correction is not None and cal.validation is not None
-    assert datetime.now(UTC) - cal.validation.validated_utc < timedelta(hours=1)
-    assert {c.name for c in cal.validation.checks} >= set(REQUIRED_CHECKS)
-    assert all(c.figure <= c.limit for c in cal.validation.checks)
-    assert "translation_error_mm" not in cal.metrics["hand_eye"] and "error_mm" not in cal.metrics["gun_tcp"]
-    assert [p.read_bytes() for p in previous_versions(path)] == [old]  # the file it replaced, kept
-    assert not np.allclose(cal.T_flange_gun, SimRig().T_flange_gun_drawing)  # the gun was measured
-
-
-def test_validate_applies_the_files_corrections(realistic: Calibrated, tmp_path: Path) -> None:
-    config = realistic[0].parent / "world.toml"
-    code, text, _ = _run("validate", "--sim", "--config", str(config), "--calibration", str(realistic[0]),
-                         "--json", str(tmp_path / "after.json"))
-    after = json.loads((tmp_path / "after.json").read_text())
-    assert code == 0 and after["passed"], text
-    assert after["views"] == 6 and after["probe"]["max_mm"] <= 2.0 and "probe_corrected" not in after
-    code, text, _ = _run("validate", "--sim", "--config", str(config), "--json", str(tmp_path / "before.json"))
-    before = json.loads((tmp_path / "before.json").read_text())
-    assert code == 1 and not before["passed"] and before["probe"]["max_mm"] > 2.0 and "FAIL" in text
 
 
 def test_a_failed_check_saves_nothing_and_exits_1(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -155,7 +70,7 @@ def test_a_failed_check_saves_nothing_and_exits_1(tmp_path: Path, monkeypatch: p
     out = tmp_path / "cal.json"
     save_calibration(out, perturbed_calibration(SimRig()))
     before = out.read_bytes()
-    code, text, _ = _run("calibrate", *SIM, "--out", str(out), "--json", str(tmp_path / "m.json"))
+    code, text, _ = run_command("calibrate", *SIM, "--out", str(out), "--json", str(tmp_path / "m.json"))
     m = json.loads((tmp_path / "m.json").read_text())
     assert code == 1 and m["passed"] is False and m["saved"] is None
     assert "failed: mat.probe_max_mm" in text and "was not changed" in text
@@ -209,21 +124,21 @@ def test_abort_leaves_the_old_file_untouched(tmp_path: Path) -> None:
     save_calibration(out, perturbed_calibration(SimRig()))
     before = out.read_bytes()
     # Intrinsics run, Enter, then 'q' at the first probe touch.
-    code, text, _ = _run("calibrate", *SIM, "--interactive", "--out", str(out), answers=["", "q"])
+    code, text, _ = run_command("calibrate", *SIM, "--interactive", "--out", str(out), answers=["", "q"])
     assert code == 1 and "was not changed" in text
     assert out.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cal.json"]
 
 
 def test_real_mode_refuses_a_sim_arm(tmp_path: Path) -> None:
-    code, text, _ = _run("calibrate", "--out", str(tmp_path / "c.json"))
+    code, text, _ = run_command("calibrate", "--out", str(tmp_path / "c.json"))
     assert code == 2 and "--initial" in text
     cfg = tmp_path / "cell.toml"
     cfg.write_text("[arm]\nkind = 'sim'\n")
     save_calibration(tmp_path / "c.json", perturbed_calibration(SimRig()))
-    code, text, _ = _run("calibrate", "--config", str(cfg), "--out", str(tmp_path / "c.json"))
+    code, text, _ = run_command("calibrate", "--config", str(cfg), "--out", str(tmp_path / "c.json"))
     assert code == 2 and "needs a UR arm" in text
-    code, text, _ = _run("validate", "--config", str(cfg), "--calibration", str(tmp_path / "c.json"))
+    code, text, _ = run_command("validate", "--config", str(cfg), "--calibration", str(tmp_path / "c.json"))
     assert code == 2 and "needs a UR arm" in text
 
 

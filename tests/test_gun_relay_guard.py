@@ -113,9 +113,20 @@ def test_without_the_guard_sigkill_leaves_the_relay_latched(sim: RelayFirmwareSi
     assert sim.is_on()
 
 
+def _once_the_relay_is_on(sim: RelayFirmwareSim, action: Callable[[], object]) -> None:
+    """Run ``action`` on another thread 0.2 s after the relay closes (not after a fixed time from now: on a
+    loaded machine the pulse may start late, and the action would come before it)."""
+    def act() -> None:
+        _wait(sim.is_on, timeout_s=10.0)
+        time.sleep(0.2)
+        action()
+
+    threading.Thread(target=act, daemon=True).start()
+
+
 def test_emergency_off_from_another_thread_cuts_a_pulse(sim: RelayFirmwareSim) -> None:
     with RelayGun(sim.port, pulse_s=1.0, settle_s=0.0) as gun:
-        threading.Timer(0.2, gun.emergency_off).start()
+        _once_the_relay_is_on(sim, gun.emergency_off)
         gun.tie()  # the pulse runs to its end in this thread; the relay went OFF at 0.2 s
     width = sim.pulses[0].width_s
     assert width is not None and width < 0.5
@@ -133,7 +144,7 @@ def test_the_cells_own_handler_runs_after_the_off_and_the_tie_is_reported_unknow
     before = signal.signal(signal.SIGTERM, cell_handler)
     try:
         with RelayGun(sim.port, pulse_s=1.0, settle_s=0.0) as gun:
-            threading.Timer(0.2, os.kill, args=(os.getpid(), signal.SIGTERM)).start()
+            _once_the_relay_is_on(sim, lambda: os.kill(os.getpid(), signal.SIGTERM))
             with pytest.raises(RelayPulseInterruptedError, match="SIGTERM cut relay pulse 1 short") as info:
                 gun.tie()
             assert isinstance(info.value, TieOutcomeUnknownError)
