@@ -22,16 +22,18 @@ simulator's wire state (the bench may read it; the product never does) and the j
 
 from __future__ import annotations
 
+import os
+
+# One BLAS thread: two jobs run at once on two cores, and a fork server forks no idle BLAS thread pool.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 import argparse
 import json
-import os
 import shutil
 import sqlite3
-import subprocess
-import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -39,10 +41,10 @@ from typing import Any
 import numpy as np
 from scipy.spatial import cKDTree
 
+from bench.fork_parts import PART_TIMEOUT_S, Forked, PartResult, map_forked, preload, run_part
 from mocks.faults import ALL_KINDS, JOURNAL_KINDS, PROCESS_KINDS, damage_journal, read_fault_log
 
 MAX_PARTS = 20
-PART_TIMEOUT_S = 600.0
 RATE_RANGE = {"default": (0.01, 0.08), "sigkill": (0.0005, 0.004), "sigterm": (0.0005, 0.004)}
 """Per-opportunity rates: a tie or a move is an opportunity for a gun or arm fault; any device call one
 for a process signal (hundreds per part, hence the lower rates)."""
@@ -60,6 +62,7 @@ class RunOutcome:
     never_detected: int = 0
     fired: dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
+    cpu_s: float = 0.0
     notes: list[str] = field(default_factory=list)
 
 
@@ -83,12 +86,8 @@ def _config(rng: np.random.Generator, plan: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    try:
-        return subprocess.run([sys.executable, "-m", "cell.cli", *args], capture_output=True, text=True,
-                              timeout=PART_TIMEOUT_S, env={**os.environ, "PYTHONWARNINGS": "ignore"})
-    except subprocess.TimeoutExpired as exc:
-        return subprocess.CompletedProcess(exc.cmd, -9, "", f"timed out after {PART_TIMEOUT_S:.0f} s")
+def _cli(folder: Path, *args: str) -> PartResult:
+    return run_part(list(args), folder, PART_TIMEOUT_S)
 
 
 def run_one(index: int, seed: int, work: Path) -> RunOutcome:
@@ -102,7 +101,7 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
     config.write_text(_config(rng, plan))
     run_dir = folder / "job"
     outcome = RunOutcome(index, kinds, 0, "", 0, 0, 0)
-    result = _cli("run", "--config", str(config), "--run-dir", str(run_dir))
+    result = _cli(folder, "run", "--config", str(config), "--run-dir", str(run_dir))
     _log_part(folder, result)
     outcome.parts, refused = 1, False
     outcome.tracebacks += "Traceback" in result.stderr
@@ -114,14 +113,13 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
     while result.returncode != 0 and outcome.parts < MAX_PARTS and run_dir.exists():
         if "can't be trusted" in result.stderr:
             refused = True
-            result = _cli("run", "--resume", str(run_dir), "--survey", "--unlock-protective-stop")
+            result = _cli(folder, "run", "--resume", str(run_dir), "--survey", "--unlock-protective-stop")
         else:
-            result = _cli("run", "--resume", str(run_dir), "--unlock-protective-stop")
+            result = _cli(folder, "run", "--resume", str(run_dir), "--unlock-protective-stop")
         _log_part(folder, result)
         outcome.parts += 1
         outcome.tracebacks += "Traceback" in result.stderr
-        if result.returncode == 2 and "can't be trusted" not in result.stderr and "--survey" not in " ".join(
-                str(a) for a in result.args):
+        if result.returncode == 2 and "can't be trusted" not in result.stderr and "--survey" not in result.args:
             outcome.notes.append(result.stderr.strip().splitlines()[-1] if result.stderr.strip() else "exit 2")
             break
     outcome.final = "done" if result.returncode == 0 else ("refused" if refused else f"exit {result.returncode}")
@@ -140,10 +138,10 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
     return outcome
 
 
-def _log_part(folder: Path, result: subprocess.CompletedProcess[str]) -> None:
+def _log_part(folder: Path, result: PartResult) -> None:
     """Each part's command, exit code and stderr, for the post-mortem of a run that went wrong."""
     with (folder / "parts.log").open("a") as log:
-        log.write(f"$ {' '.join(str(a) for a in result.args[2:])}\nexit {result.returncode}\n{result.stderr}\n")
+        log.write(f"$ rebar-cell {' '.join(result.args)}\nexit {result.returncode}\n{result.stderr}\n")
 
 
 def _job_state(run_dir: Path) -> str:
@@ -158,7 +156,7 @@ def _foreign_journal(work: Path, index: int) -> Path:
     """Another job's run folder, whose journal a person might copy in by mistake."""
     other = work / f"foreign{index:04d}"
     if not (other / "job" / "journal.sqlite").exists():
-        _cli("run", "--config", str(_small_config(other)), "--run-dir", str(other / "job"))
+        _cli(other, "run", "--config", str(_small_config(other)), "--run-dir", str(other / "job"))
     return other / "job"
 
 
@@ -228,6 +226,24 @@ def _journal_query(run_dir: Path, sql: str) -> np.ndarray:
     return np.array(rows, dtype=float).reshape(-1, 3)
 
 
+def _outcome_of(done: Forked) -> RunOutcome:
+    """A run's outcome as its forked child handed it back; a run the bench itself failed on is a problem."""
+    if done.result is None:
+        outcome = RunOutcome(done.index, [], 0, "bench error", 0, 0, 1, notes=[done.error])
+    else:
+        outcome = RunOutcome(**done.result)
+    outcome.cpu_s = round(done.cpu_s, 2)
+    return outcome
+
+
+def _print_outcome(outcome: RunOutcome) -> None:
+    flag = "" if not (outcome.double_ties or outcome.lost_ties or outcome.tracebacks) else "  <-- PROBLEM"
+    print(f"run {outcome.index:4d}: {outcome.final:9s} parts {outcome.parts:2d} double {outcome.double_ties} "
+          f"lost {outcome.lost_ties} (never detected {outcome.never_detected}) "
+          f"tracebacks {outcome.tracebacks} faults {outcome.fired} "
+          f"({outcome.seconds:.0f} s, cpu {outcome.cpu_s:.1f} s){flag}", flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m bench.faults", description=__doc__.split("\n\n")[0])
     parser.add_argument("--runs", type=int, default=20, help="randomized jobs (default 20)")
@@ -239,17 +255,13 @@ def main(argv: list[str] | None = None) -> int:
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="rebar-faults-"))
     work.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
+    preload()
     outcomes: list[RunOutcome] = []
-    with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
-        futures = [pool.submit(run_one, i, args.seed, work) for i in range(args.runs)]
-        for future in futures:
-            outcome = future.result()
-            outcomes.append(outcome)
-            flag = "" if not (outcome.double_ties or outcome.lost_ties or outcome.tracebacks) else "  <-- PROBLEM"
-            print(f"run {outcome.index:4d}: {outcome.final:9s} parts {outcome.parts:2d} double {outcome.double_ties} "
-                  f"lost {outcome.lost_ties} (never detected {outcome.never_detected}) "
-                  f"tracebacks {outcome.tracebacks} faults {outcome.fired} "
-                  f"({outcome.seconds:.0f} s){flag}", flush=True)
+    for done in map_forked(lambda i: run_one(i, args.seed, work).__dict__, range(args.runs), args.workers, work):
+        outcome = _outcome_of(done)
+        outcomes.append(outcome)
+        _print_outcome(outcome)
+    outcomes.sort(key=lambda o: o.index)
     kinds: dict[str, int] = {kind: 0 for kind in ALL_KINDS}
     for outcome in outcomes:
         for kind, count in outcome.fired.items():
@@ -263,6 +275,7 @@ def main(argv: list[str] | None = None) -> int:
         "tracebacks": sum(o.tracebacks for o in outcomes), "kinds": kinds,
         "finals": {f: sum(1 for o in outcomes if o.final == f) for f in sorted({o.final for o in outcomes})},
         "parts": sum(o.parts for o in outcomes), "seconds": round(time.perf_counter() - started, 1),
+        "cpu_s_per_run": round(sum(o.cpu_s for o in outcomes) / max(1, len(outcomes)), 2),
         "problem_runs": [o.__dict__ for o in outcomes if o.double_ties or o.lost_ties or o.tracebacks],
         "process_kinds": list(PROCESS_KINDS),
     }
