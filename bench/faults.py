@@ -42,9 +42,15 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from bench.fork_parts import PART_TIMEOUT_S, Forked, PartResult, map_forked, preload, run_part
+from bench.fork_warmup import calibrate, warm_caches
 from mocks.faults import ALL_KINDS, JOURNAL_KINDS, PROCESS_KINDS, damage_journal, read_fault_log
 
 MAX_PARTS = 20
+MAT_SIZES_MM = ([650.0, 450.0], [700.0, 450.0])
+"""Small jobs: two stations, 8-12 crossings (a 650 x 450 mm mat, 5-6 frames a part without faults), or
+the same two stations over a wider strip of mat (more close looks). Larger mats cost a frame (~0.7 s of
+CPU) per station and per look; 750 x 550 mm and beyond reach a corner where the wizard's depth model is
+off by more than the touch-off's ±3 mm, and then stop without any fault."""
 RATE_RANGE = {"default": (0.01, 0.08), "sigkill": (0.0005, 0.004), "sigterm": (0.0005, 0.004)}
 """Per-opportunity rates: a tie or a move is an opportunity for a gun or arm fault; any device call one
 for a process signal (hundreds per part, hence the lower rates)."""
@@ -78,7 +84,7 @@ def _plan(rng: np.random.Generator) -> tuple[dict[str, Any], list[str]]:
 
 
 def _config(rng: np.random.Generator, plan: dict[str, Any]) -> str:
-    size = [800.0, 600.0] if rng.random() < 0.7 else [1000.0, 700.0]
+    size = MAT_SIZES_MM[0] if rng.random() < 0.75 else MAT_SIZES_MM[1]
     lines = ["[sim]", f"mat_seed = {int(rng.integers(1 << 20))}", f"render_seed = {int(rng.integers(1 << 20))}",
              f"clutter_count = {int(rng.integers(0, 2))}", f"mat_size_mm = [{size[0]}, {size[1]}]",
              "[sim.faults]", f"seed = {plan['seed']}", "[sim.faults.rates]"]
@@ -226,6 +232,15 @@ def _journal_query(run_dir: Path, sql: str) -> np.ndarray:
     return np.array(rows, dtype=float).reshape(-1, 3)
 
 
+def _run_and_tidy(index: int, seed: int, work: Path, keep: bool) -> dict[str, Any]:
+    """One run, in its forked child; its folder is removed once scored unless the campaign keeps them."""
+    outcome = run_one(index, seed, work)
+    if not keep:
+        for folder in (work / f"run{index:04d}", work / f"foreign{index:04d}"):
+            shutil.rmtree(folder, ignore_errors=True)
+    return outcome.__dict__
+
+
 def _outcome_of(done: Forked) -> RunOutcome:
     """A run's outcome as its forked child handed it back; a run the bench itself failed on is a problem."""
     if done.result is None:
@@ -255,9 +270,13 @@ def main(argv: list[str] | None = None) -> int:
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="rebar-faults-"))
     work.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
-    preload()
+    for calibrated in map_forked(lambda _: calibrate(), [0], 1, work):  # the wizard, if the cache has no calibration
+        if calibrated.error:
+            raise SystemExit(f"the simulated world's calibration failed:\n{calibrated.error}")
+    preload(warm_caches)
     outcomes: list[RunOutcome] = []
-    for done in map_forked(lambda i: run_one(i, args.seed, work).__dict__, range(args.runs), args.workers, work):
+    for done in map_forked(lambda i: _run_and_tidy(i, args.seed, work, bool(args.keep)), range(args.runs),
+                           args.workers, work):
         outcome = _outcome_of(done)
         outcomes.append(outcome)
         _print_outcome(outcome)

@@ -49,15 +49,20 @@ use) and the allocator's purger. A part's recording stream and file sink start t
 child."""
 
 
-def preload() -> None:
-    """Import what a part of a job imports, so that forked parts start with it (and check that nothing
-    of it started a thread: fork would copy a lock a thread holds, never the thread)."""
+def preload(warm: Callable[[], None] | None = None) -> None:
+    """Import what a part of a job imports, then ``warm`` the caches, so that forked parts start with
+    them; and check that nothing of it started a thread (fork would copy a lock a thread holds, never the
+    thread)."""
+    import cv2
     import matplotlib
 
     matplotlib.use("Agg")
+    cv2.setNumThreads(1)  # no pool threads to fork (and two jobs at once on two cores use no more)
     for name in PRELOADED:
         importlib.import_module(name)
     importlib.import_module("cell.cli").build_parser()
+    if warm is not None:
+        warm()
     others = [name for name in _thread_names()[1:] if name not in IDLE_NATIVE_THREADS]
     if others:
         raise RuntimeError(f"the fork server runs threads {others} after its imports: forking it would copy a lock "
