@@ -2,12 +2,13 @@
 
     python -m bench.faults --runs N --seed S --json OUT [--workers 2] [--keep DIR]
 
-Each run draws a small simulated mat and a fault plan (one to three kinds at seeded rates per
-opportunity, ``mocks.faults``), runs ``rebar-cell run`` in its own process (a SIGKILL must be able to
-kill it), and resumes it (confirming protective-stop unlocks, as an operator at the cell would) until
-it ends done, is refused, or runs out of parts. A journal-damage run has its journal damaged after the
-first part; a refused resume is then followed by the survey the refusal offers. The figures, from the
-simulator's wire state (the bench may read it; the product never does) and the job's own journal:
+Each run draws a small simulated mat (two stations, ``MAT_SIZES_MM``) and a fault plan (one to three
+kinds at seeded rates per opportunity, ``mocks.faults``), runs ``rebar-cell run`` as a process of its own
+(a SIGKILL must be able to kill it), and resumes it (confirming protective-stop unlocks, as an operator
+at the cell would) until it ends done, is refused, stops where only a person can go on, or runs out of
+parts. A journal-damage run has its journal damaged after the first part; a refused resume is then
+followed by the survey the refusal offers. The figures, from the simulator's wire state (the bench may
+read it; the product never does) and the job's own journal (``bench.faults_score``):
 
 - ``double_ties``: crossings with more than one wire;
 - ``lost_ties``: crossings the gun's nose could tie that carry no wire and that the job never reported
@@ -17,7 +18,17 @@ simulator's wire state (the bench may read it; the product never does) and the j
 - ``never_detected``: of the lost ties, those the job's journal never held (no crossing within 25 mm): a
   miss of vision that the same world shows without faults, not a tie a fault made the job lose;
 - ``tracebacks``: parts that printed a Python traceback instead of a one-line error;
-- ``kinds``: how often each fault fired.
+- ``kinds``: how often each fault fired; ``cpu_s_per_run``: user + system time of a run and its parts.
+
+How parts run, and why: a thousand runs must fit in about an hour on two cores (some 7 s of CPU a run),
+and a fresh ``python -m cell.cli`` spends about 3 s importing before it starts, a part's first frames
+2 s more building the renderer's and the lens's tables. So the campaign is a fork server
+(``bench.fork_parts``): it imports the cell once and fills those caches (``bench.fork_warmup``); each
+run is a forked child of it, and each part of a run a forked child of that, calling ``cell.cli.main``
+with its stdout and stderr on files. A part is still a process of its own to the product: the fault
+injector's SIGKILL or SIGTERM ends that part alone, the signal shows in its exit status, and it shares
+nothing with the next part but the run folder. Nothing is turned off: each part writes its recording,
+report and captures as a job does (a run's folder is removed once it is scored, unless ``--keep``).
 """
 
 from __future__ import annotations
@@ -31,7 +42,6 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 import argparse
 import json
 import shutil
-import sqlite3
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -39,21 +49,40 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
+from bench.faults_score import fired, job_state, score
 from bench.fork_parts import PART_TIMEOUT_S, Forked, PartResult, map_forked, preload, run_part
 from bench.fork_warmup import calibrate, warm_caches
-from mocks.faults import ALL_KINDS, JOURNAL_KINDS, PROCESS_KINDS, damage_journal, read_fault_log
+from mocks.faults import (
+    ALL_KINDS,
+    CAMERA_KINDS,
+    GUN_KINDS,
+    JOURNAL_KINDS,
+    PROCESS_KINDS,
+    damage_journal,
+)
 
 MAX_PARTS = 20
+NEEDS_A_PERSON = "resume from a terminal"
+"""A stop only a person can clear (a tie to settle that neither a look nor the gun's count can): the run
+ends there, as it would have after ``MAX_PARTS`` identical parts (refused or unfinished; nothing lost)."""
 MAT_SIZES_MM = ([650.0, 450.0], [700.0, 450.0])
 """Small jobs: two stations, 8-12 crossings (a 650 x 450 mm mat, 5-6 frames a part without faults), or
 the same two stations over a wider strip of mat (more close looks). Larger mats cost a frame (~0.7 s of
 CPU) per station and per look; 750 x 550 mm and beyond reach a corner where the wizard's depth model is
 off by more than the touch-off's ±3 mm, and then stop without any fault."""
-RATE_RANGE = {"default": (0.01, 0.08), "sigkill": (0.0005, 0.004), "sigterm": (0.0005, 0.004)}
-"""Per-opportunity rates: a tie or a move is an opportunity for a gun or arm fault; any device call one
-for a process signal (hundreds per part, hence the lower rates)."""
+RATE_RANGE = {"arm": (0.01, 0.08), "gun": (0.02, 0.12), "camera": (0.04, 0.2), "process": (0.001, 0.005)}
+"""Per-opportunity rates, by where the fault happens: a move is an opportunity for an arm fault (20-30 a
+part), a tie for a gun fault (8-12 a job), a frame for a camera fault (5-9 a part), any device call for a
+process signal (a hundred or more a part). A small job has fewer ties and frames than the 800 x 600 mm
+jobs this campaign ran before, so the gun's and the camera's rates are higher; the arm's are as before
+(at twice them, a job stalled at every part ran out of parts)."""
+
+
+def _rate_range(kind: str) -> tuple[float, float]:
+    group = ("camera" if kind in CAMERA_KINDS else "gun" if kind in GUN_KINDS else
+             "process" if kind in PROCESS_KINDS else "arm")
+    return RATE_RANGE[group]
 
 
 @dataclass
@@ -78,7 +107,7 @@ def _plan(rng: np.random.Generator) -> tuple[dict[str, Any], list[str]]:
     for kind in kinds:
         if kind in JOURNAL_KINDS:
             continue
-        lo, hi = RATE_RANGE.get(kind, RATE_RANGE["default"])
+        lo, hi = _rate_range(kind)
         rates[kind] = round(float(rng.uniform(lo, hi)), 4)
     return {"seed": int(rng.integers(1 << 30)), "rates": rates}, kinds
 
@@ -117,6 +146,9 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
         damage_journal(run_dir, how, rng, foreign)  # type: ignore[arg-type]
         outcome.notes.append(f"journal damaged: {how}")
     while result.returncode != 0 and outcome.parts < MAX_PARTS and run_dir.exists():
+        if NEEDS_A_PERSON in result.stderr:  # every resume would stop there again, before tying anything
+            outcome.notes.append(next(line for line in result.stderr.splitlines() if NEEDS_A_PERSON in line))
+            break
         if "can't be trusted" in result.stderr:
             refused = True
             result = _cli(folder, "run", "--resume", str(run_dir), "--survey", "--unlock-protective-stop")
@@ -126,7 +158,7 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
         outcome.parts += 1
         outcome.tracebacks += "Traceback" in result.stderr
         if result.returncode == 2 and "can't be trusted" not in result.stderr and "--survey" not in result.args:
-            outcome.notes.append(result.stderr.strip().splitlines()[-1] if result.stderr.strip() else "exit 2")
+            outcome.notes.append(_last_line(result))
             break
     outcome.final = "done" if result.returncode == 0 else ("refused" if refused else f"exit {result.returncode}")
     if not run_dir.exists():
@@ -134,28 +166,25 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
     else:
         # A job that ran out of parts says so (it is not done, and resumable): its untied crossings are
         # not lost silently. Counted apart, as unfinished.
-        unfinished = outcome.final != "refused" and _job_state(run_dir) != "done"
+        unfinished = outcome.final != "refused" and job_state(run_dir) != "done"
         if unfinished:
             outcome.final = "unfinished"
-        outcome.double_ties, outcome.lost_ties, outcome.never_detected = _score(
+        outcome.double_ties, outcome.lost_ties, outcome.never_detected = score(
             run_dir, refused=outcome.final in ("refused", "unfinished"))
-        outcome.fired = _fired(run_dir)
+        outcome.fired = fired(run_dir)
     outcome.seconds = time.perf_counter() - started
     return outcome
+
+
+def _last_line(result: PartResult) -> str:
+    lines = result.stderr.strip().splitlines()
+    return lines[-1] if lines else f"exit {result.returncode}"
 
 
 def _log_part(folder: Path, result: PartResult) -> None:
     """Each part's command, exit code and stderr, for the post-mortem of a run that went wrong."""
     with (folder / "parts.log").open("a") as log:
         log.write(f"$ rebar-cell {' '.join(result.args)}\nexit {result.returncode}\n{result.stderr}\n")
-
-
-def _job_state(run_dir: Path) -> str:
-    summary = run_dir / "summary.json"
-    try:
-        return str(json.loads(summary.read_text()).get("state", "?"))
-    except (OSError, ValueError):
-        return "?"
 
 
 def _foreign_journal(work: Path, index: int) -> Path:
@@ -169,67 +198,9 @@ def _foreign_journal(work: Path, index: int) -> Path:
 def _small_config(folder: Path) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "cell.toml"
-    path.write_text("[sim]\nmat_size_mm = [800.0, 600.0]\nclutter_count = 0\n")
+    width, length = MAT_SIZES_MM[0]
+    path.write_text(f"[sim]\nmat_size_mm = [{width}, {length}]\nclutter_count = 0\n")
     return path
-
-
-def _fired(run_dir: Path) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for entry in read_fault_log(run_dir):
-        out[entry["kind"]] = out.get(entry["kind"], 0) + 1
-    return out
-
-
-def _score(run_dir: Path, refused: bool) -> tuple[int, int, int]:
-    """(double ties, lost ties, of those the ones never detected) from the sim's wire state and the journal's
-    reports. A job whose resume was refused told the operator why, for every crossing it had not tied: none of
-    them is lost."""
-    from mocks.cell_plugin import SimWorldSettings
-    from mocks.sim_cell import make_rig
-    from mocks.sim_world import SimWorld
-
-    run = json.loads((run_dir / "run.json").read_text())
-    settings = SimWorldSettings.model_validate(run["config"]["sim"])
-    state = run_dir / "sim_world.json"
-    with tempfile.TemporaryDirectory() as tmp:
-        copy = Path(tmp) / "w.json"
-        shutil.copy2(state, copy)
-        world = SimWorld(make_rig(settings.options()), copy, settings.options().nose)
-    score = world.score()
-    if refused:
-        return score.double_ties, 0, 0
-    reported, known = _reported_positions(run_dir), _journal_positions(run_dir)
-    untied = [c for c in world.nose.reachable(world.mat) if c.index not in world.tied_crossings()]
-    tree = cKDTree(reported) if len(reported) else None
-    known_tree = cKDTree(known) if len(known) else None
-    lost = unseen = 0
-    for crossing in untied:
-        point = (world.mat.T_base_mat @ np.array([*crossing.tie_point_mm, 1.0]))[:3]
-        if tree is None or tree.query(point)[0] > 25.0:
-            lost += 1
-            unseen += known_tree is None or known_tree.query(point)[0] > 25.0
-    return score.double_ties, lost, unseen
-
-
-def _reported_positions(run_dir: Path) -> np.ndarray:
-    """Crossings the journal reports as not tied, with a reason (skipped or failed)."""
-    return _journal_query(run_dir, "SELECT x_mm, y_mm, z_mm FROM crossings WHERE state IN ('skipped', 'failed') "
-                                   "AND note != ''")
-
-
-def _journal_positions(run_dir: Path) -> np.ndarray:
-    """Every crossing the journal holds, whatever its state."""
-    return _journal_query(run_dir, "SELECT x_mm, y_mm, z_mm FROM crossings")
-
-
-def _journal_query(run_dir: Path, sql: str) -> np.ndarray:
-    try:
-        db = sqlite3.connect(f"file:{run_dir / 'journal.sqlite'}?mode=ro", uri=True)
-        rows = db.execute(sql).fetchall()
-        db.close()
-    except sqlite3.DatabaseError:
-        return np.zeros((0, 3))
-    return np.array(rows, dtype=float).reshape(-1, 3)
 
 
 def _run_and_tidy(index: int, seed: int, work: Path, keep: bool) -> dict[str, Any]:
