@@ -31,7 +31,7 @@ from drivers.settings import (
     RelayGunSettings,
     Settings,
 )
-from mocks.faults import FaultDice, FaultPlan, FaultyArm, FaultyCamera, FaultyGun
+from mocks.faults import FaultDice, FaultPlan, FaultyArm, FaultyCamera, FaultyGun, read_fault_log
 from mocks.gun_nose import GunNose
 from mocks.rig import SimRig
 from mocks.sim_cell import SimCell, SimOptions, build_sim_cell, make_rig
@@ -134,9 +134,11 @@ class SimPlugin:
                                        external_steady=lambda: external_arm.status().steady)
         self._stack = stack
         plan = settings.faults
-        # Each part of a job draws its own faults: the world's tie count and clock tell the parts apart.
-        self.dice = None if plan.empty else FaultDice(
-            plan, (len(self.cell.world.ties), int(self.cell.world.sim_time_s * 1000)), log_dir=Path(run_dir))
+        # Each part of a job draws its own faults: the world's tie count and clock tell the parts apart, and
+        # the faults fired so far do when a part was killed before the clock moved (else every part after it
+        # would draw the same kill at the same call, for ever).
+        stream = (len(self.cell.world.ties), int(self.cell.world.sim_time_s * 1000), len(read_fault_log(run_dir)))
+        self.dice = None if plan.empty else FaultDice(plan, stream, log_dir=Path(run_dir))
 
     def camera(self, settings: SimCameraSettings) -> Any:
         self.cell.camera.exposure_s = settings.exposure_s

@@ -133,3 +133,26 @@ def test_camera_faults_tear_repeat_or_withhold_a_frame(cell: SimCell, tmp_path: 
     with pytest.raises(DeviceTimeoutError):
         camera.capture()
     assert camera.capture().depth[rows // 2:].any()
+
+
+def test_a_part_killed_before_the_clock_moved_does_not_make_the_next_part_draw_the_same(tmp_path: Path) -> None:
+    """The world's ties and clock tell a job's parts apart; a part killed at its first device call moves
+    neither, so the faults fired so far must (else every later part is killed at the same call)."""
+    import contextlib
+
+    from mocks.cell_plugin import SimPlugin, SimWorldSettings
+
+    settings = SimWorldSettings.model_validate({"clutter_count": 0, "faults": {"seed": 5, "rates": {"gun_jam": 0.5}}})
+    log = tmp_path / "faults.jsonl"
+
+    def draws() -> list[str | None]:
+        with contextlib.ExitStack() as stack:
+            dice = SimPlugin(settings, tmp_path, stack).dice
+            assert dice is not None
+            return [dice.roll(["gun_jam"]) for _ in range(32)]
+
+    first = draws()
+    log.unlink()
+    assert draws() == first  # the same world and fault log: the same draws
+    log.write_text('{"kind": "sigkill", "opportunity": 1}\n')
+    assert draws() != first
