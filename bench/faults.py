@@ -71,12 +71,12 @@ MAT_SIZES_MM = ([650.0, 450.0], [700.0, 450.0])
 the same two stations over a wider strip of mat (more close looks). Larger mats cost a frame (~0.7 s of
 CPU) per station and per look; 750 x 550 mm and beyond reach a corner where the wizard's depth model is
 off by more than the touch-off's ±3 mm, and then stop without any fault."""
-RATE_RANGE = {"arm": (0.01, 0.08), "gun": (0.02, 0.12), "camera": (0.04, 0.2), "process": (0.001, 0.005)}
+RATE_RANGE = {"arm": (0.006, 0.05), "gun": (0.015, 0.08), "camera": (0.03, 0.15), "process": (0.0008, 0.004)}
 """Per-opportunity rates, by where the fault happens: a move is an opportunity for an arm fault (20-30 a
 part), a tie for a gun fault (8-12 a job), a frame for a camera fault (5-9 a part), any device call for a
-process signal (a hundred or more a part). A small job has fewer ties and frames than the 800 x 600 mm
-jobs this campaign ran before, so the gun's and the camera's rates are higher; the arm's are as before
-(at twice them, a job stalled at every part ran out of parts)."""
+process signal (a hundred or more a part). About one fault fires a run, and most stop the part: each
+resume costs 2.5-4 s of CPU (it looks back at the ties made before it), a part with no fault 5-6 s; so
+these rates keep a run near 7 s and still fire each kind a hundred times or so in a thousand runs."""
 
 
 def _rate_range(kind: str) -> tuple[float, float]:

@@ -14,6 +14,7 @@ What fork copies: the parent holds no sqlite connection, no rerun recording and 
 
 from __future__ import annotations
 
+import gc
 import importlib
 import json
 import os
@@ -63,6 +64,8 @@ def preload(warm: Callable[[], None] | None = None) -> None:
     importlib.import_module("cell.cli").build_parser()
     if warm is not None:
         warm()
+    gc.collect()
+    gc.freeze()  # what the server holds stays out of the children's collections (no copy-on-write of its pages)
     others = [name for name in _thread_names()[1:] if name not in IDLE_NATIVE_THREADS]
     if others:
         raise RuntimeError(f"the fork server runs threads {others} after its imports: forking it would copy a lock "
