@@ -204,12 +204,17 @@ def _small_config(folder: Path) -> Path:
 
 
 def _run_and_tidy(index: int, seed: int, work: Path, keep: bool) -> dict[str, Any]:
-    """One run, in its forked child; its folder is removed once scored unless the campaign keeps them."""
+    """One run, in its forked child; its folder is removed once scored, unless the campaign keeps them or
+    the run is a problem (its folder is then kept for the post-mortem)."""
     outcome = run_one(index, seed, work)
-    if not keep:
+    if not keep and not _problem(outcome):
         for folder in (work / f"run{index:04d}", work / f"foreign{index:04d}"):
             shutil.rmtree(folder, ignore_errors=True)
     return outcome.__dict__
+
+
+def _problem(outcome: RunOutcome) -> bool:
+    return bool(outcome.double_ties or outcome.lost_ties or outcome.tracebacks)
 
 
 def _outcome_of(done: Forked) -> RunOutcome:
@@ -223,7 +228,7 @@ def _outcome_of(done: Forked) -> RunOutcome:
 
 
 def _print_outcome(outcome: RunOutcome) -> None:
-    flag = "" if not (outcome.double_ties or outcome.lost_ties or outcome.tracebacks) else "  <-- PROBLEM"
+    flag = "  <-- PROBLEM" if _problem(outcome) else ""
     print(f"run {outcome.index:4d}: {outcome.final:9s} parts {outcome.parts:2d} double {outcome.double_ties} "
           f"lost {outcome.lost_ties} (never detected {outcome.never_detected}) "
           f"tracebacks {outcome.tracebacks} faults {outcome.fired} "
@@ -266,13 +271,15 @@ def main(argv: list[str] | None = None) -> int:
         "finals": {f: sum(1 for o in outcomes if o.final == f) for f in sorted({o.final for o in outcomes})},
         "parts": sum(o.parts for o in outcomes), "seconds": round(time.perf_counter() - started, 1),
         "cpu_s_per_run": round(sum(o.cpu_s for o in outcomes) / max(1, len(outcomes)), 2),
-        "problem_runs": [o.__dict__ for o in outcomes if o.double_ties or o.lost_ties or o.tracebacks],
+        "problem_runs": [o.__dict__ for o in outcomes if _problem(o)],
         "process_kinds": list(PROCESS_KINDS),
     }
     print(json.dumps({k: v for k, v in figures.items() if k != "problem_runs"}, indent=1))
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1))
-    if not args.keep:
+    if figures["problem_runs"]:
+        print(f"the problem runs' folders are kept in {work}", flush=True)
+    elif not args.keep:
         shutil.rmtree(work, ignore_errors=True)
     return 0
 
