@@ -102,6 +102,9 @@ def _child(args: list[str], out_path: Path, err_path: Path) -> None:
             target = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
             os.dup2(target, fd)
             os.close(target)
+        # Fresh streams on the two descriptors, as a new interpreter has (the parent's may be anything).
+        sys.stdout = open(1, "w", encoding="utf-8", closefd=False)  # noqa: SIM115
+        sys.stderr = open(2, "w", encoding="utf-8", errors="backslashreplace", buffering=1, closefd=False)  # noqa: SIM115
         warnings.simplefilter("ignore")  # as PYTHONWARNINGS=ignore did for the subprocess
         import cell.cli
 
