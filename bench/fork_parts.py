@@ -8,8 +8,9 @@ product a part is a process as before: a SIGKILL or SIGTERM the fault injector s
 child alone, with the signal in its exit status; its signal dispositions are the defaults a fresh
 ``python`` has; nothing of a part returns to the parent but its exit status and its two files.
 
-What fork copies: the parent holds no sqlite connection, no rerun recording and no thread when it forks
-(``preload`` checks the thread count), so a child inherits only imported modules and their caches.
+What fork copies: the parent holds no sqlite connection, no rerun recording and no thread of its own
+when it forks (``preload`` checks; BLAS and OpenCV run single-threaded, and only rerun's idle runtime is
+allowed), so a child inherits only imported modules and their caches.
 """
 
 from __future__ import annotations
@@ -65,16 +66,19 @@ def preload(warm: Callable[[], None] | None = None) -> None:
     if warm is not None:
         warm()
     gc.collect()
-    gc.freeze()  # what the server holds stays out of the children's collections (no copy-on-write of its pages)
-    others = [name for name in _thread_names()[1:] if name not in IDLE_NATIVE_THREADS]
+    gc.freeze()  # the children's collections leave what the server holds alone (fewer of its pages copied)
+    others = [name for name in _other_threads() if name not in IDLE_NATIVE_THREADS]
     if others:
         raise RuntimeError(f"the fork server runs threads {others} after its imports: forking it would copy a lock "
                            "one of them holds (set OPENBLAS_NUM_THREADS=1 before numpy is imported)")
 
 
-def _thread_names() -> list[str]:
+def _other_threads() -> list[str]:
+    """The names of this process's threads but the main one (Linux; elsewhere none are seen)."""
     tasks = Path("/proc/self/task")
-    return [(task / "comm").read_text().strip() for task in sorted(tasks.iterdir())] if tasks.exists() else []
+    if not tasks.exists():
+        return []
+    return [(task / "comm").read_text().strip() for task in tasks.iterdir() if task.name != str(os.getpid())]
 
 
 def run_part(args: list[str], out_dir: Path, timeout_s: float = PART_TIMEOUT_S) -> PartResult:
