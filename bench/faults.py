@@ -60,12 +60,16 @@ from mocks.faults import (
     JOURNAL_KINDS,
     PROCESS_KINDS,
     damage_journal,
+    read_fault_log,
 )
 
 MAX_PARTS = 20
 NEEDS_A_PERSON = "resume from a terminal"
 """A stop only a person can clear (a tie to settle that neither a look nor the gun's count can): the run
-ends there, as it would have after ``MAX_PARTS`` identical parts (refused or unfinished; nothing lost)."""
+ends there, as it would have after ``MAX_PARTS`` identical parts (refused or unfinished; nothing lost).
+So does a run whose part stops where the part before it stopped, for the same reason, with no fault
+fired in between (a touch-off finding the depth calibration drifted at a crossing, say): the world stops
+it there, and every resume would."""
 MAT_SIZES_MM = ([650.0, 450.0], [700.0, 450.0])
 """Small jobs: two stations, 8-12 crossings (a 650 x 450 mm mat, 5-6 frames a part without faults), or
 the same two stations over a wider strip of mat (more close looks). Larger mats cost a frame (~0.7 s of
@@ -149,6 +153,7 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
         if NEEDS_A_PERSON in result.stderr:  # every resume would stop there again, before tying anything
             outcome.notes.append(next(line for line in result.stderr.splitlines() if NEEDS_A_PERSON in line))
             break
+        previous, fired_before = result, len(read_fault_log(run_dir))
         if "can't be trusted" in result.stderr:
             refused = True
             result = _cli(folder, "run", "--resume", str(run_dir), "--survey", "--unlock-protective-stop")
@@ -157,6 +162,9 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
         _log_part(folder, result)
         outcome.parts += 1
         outcome.tracebacks += "Traceback" in result.stderr
+        if _stuck(previous, result, faults_fired=len(read_fault_log(run_dir)) - fired_before):
+            outcome.notes.append(f"the same stop twice running, no fault in between: {_stop_of(result)}")
+            break  # the world, not a fault, stops it there: every resume would
         if result.returncode == 2 and "can't be trusted" not in result.stderr and "--survey" not in result.args:
             outcome.notes.append(_last_line(result))
             break
@@ -174,6 +182,17 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
         outcome.fired = fired(run_dir)
     outcome.seconds = time.perf_counter() - started
     return outcome
+
+
+def _stuck(previous: PartResult, result: PartResult, faults_fired: int) -> bool:
+    """Whether the part stopped where, and why, the one before it did, with no fault fired in between."""
+    stop = _stop_of(result)
+    return bool(stop) and stop == _stop_of(previous) and faults_fired == 0
+
+
+def _stop_of(result: PartResult) -> str:
+    """The line a part that stopped says why on ("" if none)."""
+    return next((line for line in result.stderr.splitlines() if line.startswith("the job stopped:")), "")
 
 
 def _last_line(result: PartResult) -> str:
