@@ -2,12 +2,13 @@
 
     python -m bench.faults --runs N --seed S --json OUT [--workers 2] [--keep DIR]
 
-Each run draws a small simulated mat and a fault plan (one to three kinds at seeded rates per
-opportunity, ``mocks.faults``), runs ``rebar-cell run`` in its own process (a SIGKILL must be able to
-kill it), and resumes it (confirming protective-stop unlocks, as an operator at the cell would) until
-it ends done, is refused, or runs out of parts. A journal-damage run has its journal damaged after the
-first part; a refused resume is then followed by the survey the refusal offers. The figures, from the
-simulator's wire state (the bench may read it; the product never does) and the job's own journal:
+Each run draws a small simulated mat (two stations, ``MAT_SIZES_MM``) and a fault plan (one to three
+kinds at seeded rates per opportunity, ``mocks.faults``), runs ``rebar-cell run`` as a process of its own
+(a SIGKILL must be able to kill it), and resumes it (confirming protective-stop unlocks, as an operator
+at the cell would) until it ends done, is refused, stops where only a person can go on, or runs out of
+parts. A journal-damage run has its journal damaged after the first part; a refused resume is then
+followed by the survey the refusal offers. The figures, from the simulator's wire state (the bench may
+read it; the product never does) and the job's own journal (``bench.faults_score``):
 
 - ``double_ties``: crossings with more than one wire;
 - ``lost_ties``: crossings the gun's nose could tie that carry no wire and that the job never reported
@@ -17,35 +18,75 @@ simulator's wire state (the bench may read it; the product never does) and the j
 - ``never_detected``: of the lost ties, those the job's journal never held (no crossing within 25 mm): a
   miss of vision that the same world shows without faults, not a tie a fault made the job lose;
 - ``tracebacks``: parts that printed a Python traceback instead of a one-line error;
-- ``kinds``: how often each fault fired.
+- ``kinds``: how often each fault fired; ``cpu_s_per_run``: user + system time of a run and its parts.
+
+How parts run, and why: a thousand runs must fit in about an hour on two cores (some 7 s of CPU a run),
+and a fresh ``python -m cell.cli`` spends about 3 s importing before it starts, a part's first frames
+2 s more building the renderer's and the lens's tables. So the campaign is a fork server
+(``bench.fork_parts``): it imports the cell once and fills those caches (``bench.fork_warmup``); each
+run is a forked child of it, and each part of a run a forked child of that, calling ``cell.cli.main``
+with its stdout and stderr on files. A part is still a process of its own to the product: the fault
+injector's SIGKILL or SIGTERM ends that part alone, the signal shows in its exit status, and it shares
+nothing with the next part but the run folder. Nothing is turned off: each part writes its recording,
+report and captures as a job does (a run's folder is removed once it is scored, unless ``--keep``).
 """
 
 from __future__ import annotations
 
+import os
+
+# One BLAS thread: two jobs run at once on two cores, and a fork server forks no idle BLAS thread pool.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 import argparse
 import json
-import os
 import shutil
-import sqlite3
-import subprocess
-import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy.spatial import cKDTree
 
-from mocks.faults import ALL_KINDS, JOURNAL_KINDS, PROCESS_KINDS, damage_journal, read_fault_log
+from bench.faults_score import fired, job_state, score
+from bench.fork_parts import PART_TIMEOUT_S, Forked, PartResult, map_forked, preload, run_part
+from bench.fork_warmup import calibrate, warm_caches
+from mocks.faults import (
+    ALL_KINDS,
+    CAMERA_KINDS,
+    GUN_KINDS,
+    JOURNAL_KINDS,
+    PROCESS_KINDS,
+    damage_journal,
+    read_fault_log,
+)
 
 MAX_PARTS = 20
-PART_TIMEOUT_S = 600.0
-RATE_RANGE = {"default": (0.01, 0.08), "sigkill": (0.0005, 0.004), "sigterm": (0.0005, 0.004)}
-"""Per-opportunity rates: a tie or a move is an opportunity for a gun or arm fault; any device call one
-for a process signal (hundreds per part, hence the lower rates)."""
+NEEDS_A_PERSON = "resume from a terminal"
+"""A stop only a person can clear (a tie to settle that neither a look nor the gun's count can): the run
+ends there, as it would have after ``MAX_PARTS`` identical parts (refused or unfinished; nothing lost).
+So does a run whose part stops where the part before it stopped, for the same reason, with no fault
+fired in between (a touch-off finding the depth calibration drifted at a crossing, say): the world stops
+it there, and every resume would."""
+MAT_SIZES_MM = ([650.0, 450.0], [700.0, 450.0])
+"""Small jobs: two stations, 8-12 crossings (a 650 x 450 mm mat, 5-6 frames a part without faults), or
+the same two stations over a wider strip of mat (more close looks). Larger mats cost a frame (~0.7 s of
+CPU) per station and per look; 750 x 550 mm and beyond reach a corner where the wizard's depth model is
+off by more than the touch-off's ±3 mm, and then stop without any fault."""
+RATE_RANGE = {"arm": (0.006, 0.05), "gun": (0.015, 0.08), "camera": (0.03, 0.15), "process": (0.0008, 0.004)}
+"""Per-opportunity rates, by where the fault happens: a move is an opportunity for an arm fault (20-30 a
+part), a tie for a gun fault (8-12 a job), a frame for a camera fault (5-9 a part), any device call for a
+process signal (a hundred or more a part). About one fault fires a run, and most stop the part: each
+resume costs 2.5-4 s of CPU (it looks back at the ties made before it), a part with no fault 5-6 s; so
+these rates keep a run near 7 s and still fire each kind a hundred times or so in a thousand runs."""
+
+
+def _rate_range(kind: str) -> tuple[float, float]:
+    group = ("camera" if kind in CAMERA_KINDS else "gun" if kind in GUN_KINDS else
+             "process" if kind in PROCESS_KINDS else "arm")
+    return RATE_RANGE[group]
 
 
 @dataclass
@@ -60,6 +101,7 @@ class RunOutcome:
     never_detected: int = 0
     fired: dict[str, int] = field(default_factory=dict)
     seconds: float = 0.0
+    cpu_s: float = 0.0
     notes: list[str] = field(default_factory=list)
 
 
@@ -69,13 +111,13 @@ def _plan(rng: np.random.Generator) -> tuple[dict[str, Any], list[str]]:
     for kind in kinds:
         if kind in JOURNAL_KINDS:
             continue
-        lo, hi = RATE_RANGE.get(kind, RATE_RANGE["default"])
+        lo, hi = _rate_range(kind)
         rates[kind] = round(float(rng.uniform(lo, hi)), 4)
     return {"seed": int(rng.integers(1 << 30)), "rates": rates}, kinds
 
 
 def _config(rng: np.random.Generator, plan: dict[str, Any]) -> str:
-    size = [800.0, 600.0] if rng.random() < 0.7 else [1000.0, 700.0]
+    size = MAT_SIZES_MM[0] if rng.random() < 0.75 else MAT_SIZES_MM[1]
     lines = ["[sim]", f"mat_seed = {int(rng.integers(1 << 20))}", f"render_seed = {int(rng.integers(1 << 20))}",
              f"clutter_count = {int(rng.integers(0, 2))}", f"mat_size_mm = [{size[0]}, {size[1]}]",
              "[sim.faults]", f"seed = {plan['seed']}", "[sim.faults.rates]"]
@@ -83,12 +125,8 @@ def _config(rng: np.random.Generator, plan: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _cli(*args: str) -> subprocess.CompletedProcess[str]:
-    try:
-        return subprocess.run([sys.executable, "-m", "cell.cli", *args], capture_output=True, text=True,
-                              timeout=PART_TIMEOUT_S, env={**os.environ, "PYTHONWARNINGS": "ignore"})
-    except subprocess.TimeoutExpired as exc:
-        return subprocess.CompletedProcess(exc.cmd, -9, "", f"timed out after {PART_TIMEOUT_S:.0f} s")
+def _cli(folder: Path, *args: str) -> PartResult:
+    return run_part(list(args), folder, PART_TIMEOUT_S)
 
 
 def run_one(index: int, seed: int, work: Path) -> RunOutcome:
@@ -102,7 +140,7 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
     config.write_text(_config(rng, plan))
     run_dir = folder / "job"
     outcome = RunOutcome(index, kinds, 0, "", 0, 0, 0)
-    result = _cli("run", "--config", str(config), "--run-dir", str(run_dir))
+    result = _cli(folder, "run", "--config", str(config), "--run-dir", str(run_dir))
     _log_part(folder, result)
     outcome.parts, refused = 1, False
     outcome.tracebacks += "Traceback" in result.stderr
@@ -112,17 +150,23 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
         damage_journal(run_dir, how, rng, foreign)  # type: ignore[arg-type]
         outcome.notes.append(f"journal damaged: {how}")
     while result.returncode != 0 and outcome.parts < MAX_PARTS and run_dir.exists():
+        if NEEDS_A_PERSON in result.stderr:  # every resume would stop there again, before tying anything
+            outcome.notes.append(next(line for line in result.stderr.splitlines() if NEEDS_A_PERSON in line))
+            break
+        previous, fired_before = result, len(read_fault_log(run_dir))
         if "can't be trusted" in result.stderr:
             refused = True
-            result = _cli("run", "--resume", str(run_dir), "--survey", "--unlock-protective-stop")
+            result = _cli(folder, "run", "--resume", str(run_dir), "--survey", "--unlock-protective-stop")
         else:
-            result = _cli("run", "--resume", str(run_dir), "--unlock-protective-stop")
+            result = _cli(folder, "run", "--resume", str(run_dir), "--unlock-protective-stop")
         _log_part(folder, result)
         outcome.parts += 1
         outcome.tracebacks += "Traceback" in result.stderr
-        if result.returncode == 2 and "can't be trusted" not in result.stderr and "--survey" not in " ".join(
-                str(a) for a in result.args):
-            outcome.notes.append(result.stderr.strip().splitlines()[-1] if result.stderr.strip() else "exit 2")
+        if _stuck(previous, result, faults_fired=len(read_fault_log(run_dir)) - fired_before):
+            outcome.notes.append(f"the same stop twice running, no fault in between: {_stop_of(result)}")
+            break  # the world, not a fault, stops it there: every resume would
+        if result.returncode == 2 and "can't be trusted" not in result.stderr and "--survey" not in result.args:
+            outcome.notes.append(_last_line(result))
             break
     outcome.final = "done" if result.returncode == 0 else ("refused" if refused else f"exit {result.returncode}")
     if not run_dir.exists():
@@ -130,102 +174,84 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
     else:
         # A job that ran out of parts says so (it is not done, and resumable): its untied crossings are
         # not lost silently. Counted apart, as unfinished.
-        unfinished = outcome.final != "refused" and _job_state(run_dir) != "done"
+        unfinished = outcome.final != "refused" and job_state(run_dir) != "done"
         if unfinished:
             outcome.final = "unfinished"
-        outcome.double_ties, outcome.lost_ties, outcome.never_detected = _score(
+        outcome.double_ties, outcome.lost_ties, outcome.never_detected = score(
             run_dir, refused=outcome.final in ("refused", "unfinished"))
-        outcome.fired = _fired(run_dir)
+        outcome.fired = fired(run_dir)
     outcome.seconds = time.perf_counter() - started
     return outcome
 
 
-def _log_part(folder: Path, result: subprocess.CompletedProcess[str]) -> None:
+def _stuck(previous: PartResult, result: PartResult, faults_fired: int) -> bool:
+    """Whether the part stopped where, and why, the one before it did, with no fault fired in between."""
+    stop = _stop_of(result)
+    return bool(stop) and stop == _stop_of(previous) and faults_fired == 0
+
+
+def _stop_of(result: PartResult) -> str:
+    """The line a part that stopped says why on ("" if none)."""
+    return next((line for line in result.stderr.splitlines() if line.startswith("the job stopped:")), "")
+
+
+def _last_line(result: PartResult) -> str:
+    lines = result.stderr.strip().splitlines()
+    return lines[-1] if lines else f"exit {result.returncode}"
+
+
+def _log_part(folder: Path, result: PartResult) -> None:
     """Each part's command, exit code and stderr, for the post-mortem of a run that went wrong."""
     with (folder / "parts.log").open("a") as log:
-        log.write(f"$ {' '.join(str(a) for a in result.args[2:])}\nexit {result.returncode}\n{result.stderr}\n")
-
-
-def _job_state(run_dir: Path) -> str:
-    summary = run_dir / "summary.json"
-    try:
-        return str(json.loads(summary.read_text()).get("state", "?"))
-    except (OSError, ValueError):
-        return "?"
+        log.write(f"$ rebar-cell {' '.join(result.args)}\nexit {result.returncode}\n{result.stderr}\n")
 
 
 def _foreign_journal(work: Path, index: int) -> Path:
     """Another job's run folder, whose journal a person might copy in by mistake."""
     other = work / f"foreign{index:04d}"
     if not (other / "job" / "journal.sqlite").exists():
-        _cli("run", "--config", str(_small_config(other)), "--run-dir", str(other / "job"))
+        _cli(other, "run", "--config", str(_small_config(other)), "--run-dir", str(other / "job"))
     return other / "job"
 
 
 def _small_config(folder: Path) -> Path:
     folder.mkdir(parents=True, exist_ok=True)
     path = folder / "cell.toml"
-    path.write_text("[sim]\nmat_size_mm = [800.0, 600.0]\nclutter_count = 0\n")
+    width, length = MAT_SIZES_MM[0]
+    path.write_text(f"[sim]\nmat_size_mm = [{width}, {length}]\nclutter_count = 0\n")
     return path
 
 
-def _fired(run_dir: Path) -> dict[str, int]:
-    out: dict[str, int] = {}
-    for entry in read_fault_log(run_dir):
-        out[entry["kind"]] = out.get(entry["kind"], 0) + 1
-    return out
+def _run_and_tidy(index: int, seed: int, work: Path, keep: bool) -> dict[str, Any]:
+    """One run, in its forked child; its folder is removed once scored, unless the campaign keeps them or
+    the run is a problem (its folder is then kept for the post-mortem)."""
+    outcome = run_one(index, seed, work)
+    if not keep and not _problem(outcome):
+        for folder in (work / f"run{index:04d}", work / f"foreign{index:04d}"):
+            shutil.rmtree(folder, ignore_errors=True)
+    return outcome.__dict__
 
 
-def _score(run_dir: Path, refused: bool) -> tuple[int, int, int]:
-    """(double ties, lost ties, of those the ones never detected) from the sim's wire state and the journal's
-    reports. A job whose resume was refused told the operator why, for every crossing it had not tied: none of
-    them is lost."""
-    from mocks.cell_plugin import SimWorldSettings
-    from mocks.sim_cell import make_rig
-    from mocks.sim_world import SimWorld
-
-    run = json.loads((run_dir / "run.json").read_text())
-    settings = SimWorldSettings.model_validate(run["config"]["sim"])
-    state = run_dir / "sim_world.json"
-    with tempfile.TemporaryDirectory() as tmp:
-        copy = Path(tmp) / "w.json"
-        shutil.copy2(state, copy)
-        world = SimWorld(make_rig(settings.options()), copy, settings.options().nose)
-    score = world.score()
-    if refused:
-        return score.double_ties, 0, 0
-    reported, known = _reported_positions(run_dir), _journal_positions(run_dir)
-    untied = [c for c in world.nose.reachable(world.mat) if c.index not in world.tied_crossings()]
-    tree = cKDTree(reported) if len(reported) else None
-    known_tree = cKDTree(known) if len(known) else None
-    lost = unseen = 0
-    for crossing in untied:
-        point = (world.mat.T_base_mat @ np.array([*crossing.tie_point_mm, 1.0]))[:3]
-        if tree is None or tree.query(point)[0] > 25.0:
-            lost += 1
-            unseen += known_tree is None or known_tree.query(point)[0] > 25.0
-    return score.double_ties, lost, unseen
+def _problem(outcome: RunOutcome) -> bool:
+    return bool(outcome.double_ties or outcome.lost_ties or outcome.tracebacks)
 
 
-def _reported_positions(run_dir: Path) -> np.ndarray:
-    """Crossings the journal reports as not tied, with a reason (skipped or failed)."""
-    return _journal_query(run_dir, "SELECT x_mm, y_mm, z_mm FROM crossings WHERE state IN ('skipped', 'failed') "
-                                   "AND note != ''")
+def _outcome_of(done: Forked) -> RunOutcome:
+    """A run's outcome as its forked child handed it back; a run the bench itself failed on is a problem."""
+    if done.result is None:
+        outcome = RunOutcome(done.index, [], 0, "bench error", 0, 0, 1, notes=[done.error])
+    else:
+        outcome = RunOutcome(**done.result)
+    outcome.cpu_s = round(done.cpu_s, 2)
+    return outcome
 
 
-def _journal_positions(run_dir: Path) -> np.ndarray:
-    """Every crossing the journal holds, whatever its state."""
-    return _journal_query(run_dir, "SELECT x_mm, y_mm, z_mm FROM crossings")
-
-
-def _journal_query(run_dir: Path, sql: str) -> np.ndarray:
-    try:
-        db = sqlite3.connect(f"file:{run_dir / 'journal.sqlite'}?mode=ro", uri=True)
-        rows = db.execute(sql).fetchall()
-        db.close()
-    except sqlite3.DatabaseError:
-        return np.zeros((0, 3))
-    return np.array(rows, dtype=float).reshape(-1, 3)
+def _print_outcome(outcome: RunOutcome) -> None:
+    flag = "  <-- PROBLEM" if _problem(outcome) else ""
+    print(f"run {outcome.index:4d}: {outcome.final:9s} parts {outcome.parts:2d} double {outcome.double_ties} "
+          f"lost {outcome.lost_ties} (never detected {outcome.never_detected}) "
+          f"tracebacks {outcome.tracebacks} faults {outcome.fired} "
+          f"({outcome.seconds:.0f} s, cpu {outcome.cpu_s:.1f} s){flag}", flush=True)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -239,17 +265,17 @@ def main(argv: list[str] | None = None) -> int:
     work = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="rebar-faults-"))
     work.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
+    for calibrated in map_forked(lambda _: calibrate(), [0], 1, work):  # the wizard, if the cache has no calibration
+        if calibrated.error:
+            raise SystemExit(f"the simulated world's calibration failed:\n{calibrated.error}")
+    preload(warm_caches)
     outcomes: list[RunOutcome] = []
-    with ProcessPoolExecutor(max_workers=max(1, args.workers)) as pool:
-        futures = [pool.submit(run_one, i, args.seed, work) for i in range(args.runs)]
-        for future in futures:
-            outcome = future.result()
-            outcomes.append(outcome)
-            flag = "" if not (outcome.double_ties or outcome.lost_ties or outcome.tracebacks) else "  <-- PROBLEM"
-            print(f"run {outcome.index:4d}: {outcome.final:9s} parts {outcome.parts:2d} double {outcome.double_ties} "
-                  f"lost {outcome.lost_ties} (never detected {outcome.never_detected}) "
-                  f"tracebacks {outcome.tracebacks} faults {outcome.fired} "
-                  f"({outcome.seconds:.0f} s){flag}", flush=True)
+    for done in map_forked(lambda i: _run_and_tidy(i, args.seed, work, bool(args.keep)), range(args.runs),
+                           args.workers, work):
+        outcome = _outcome_of(done)
+        outcomes.append(outcome)
+        _print_outcome(outcome)
+    outcomes.sort(key=lambda o: o.index)
     kinds: dict[str, int] = {kind: 0 for kind in ALL_KINDS}
     for outcome in outcomes:
         for kind, count in outcome.fired.items():
@@ -263,13 +289,16 @@ def main(argv: list[str] | None = None) -> int:
         "tracebacks": sum(o.tracebacks for o in outcomes), "kinds": kinds,
         "finals": {f: sum(1 for o in outcomes if o.final == f) for f in sorted({o.final for o in outcomes})},
         "parts": sum(o.parts for o in outcomes), "seconds": round(time.perf_counter() - started, 1),
-        "problem_runs": [o.__dict__ for o in outcomes if o.double_ties or o.lost_ties or o.tracebacks],
+        "cpu_s_per_run": round(sum(o.cpu_s for o in outcomes) / max(1, len(outcomes)), 2),
+        "problem_runs": [o.__dict__ for o in outcomes if _problem(o)],
         "process_kinds": list(PROCESS_KINDS),
     }
     print(json.dumps({k: v for k, v in figures.items() if k != "problem_runs"}, indent=1))
     if args.json:
         args.json.write_text(json.dumps(figures, indent=1))
-    if not args.keep:
+    if figures["problem_runs"]:
+        print(f"the problem runs' folders are kept in {work}", flush=True)
+    elif not args.keep:
         shutil.rmtree(work, ignore_errors=True)
     return 0
 
