@@ -74,6 +74,75 @@ def intersect_cylinders(
     return t, normal, s_hit
 
 
+def intersect_cylinders_camera(
+    origin: NDArray[np.float64], R: NDArray[np.float64], x: NDArray[np.float64], y: NDArray[np.float64],
+    which: NDArray[np.integer], starts: NDArray[np.float64], ends: NDArray[np.float64],
+    radii: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """``intersect_cylinders`` for camera rays given by their normalised image coordinates.
+
+    Ray i is ``origin + t R (x_i, y_i, 1)``: ``R`` rotates the camera frame into the table's frame, so t is
+    the camera z-depth. Every per-ray quantity of the side equation is then a polynomial in (x, y) whose
+    coefficients are per cylinder: d.M.d = (x, y, 1) R^T M R (x, y, 1)^T, (M w).d and a.d are linear, and
+    the radial vector at the hit, M (w + t d), is Mw + t (M R)(x, y, 1). Evaluating those (float64, one
+    small table gather per coefficient) is several times cheaper than rotating, gathering and
+    contracting per-ray 3-vectors, and needs no rotated direction per pixel.
+
+    Returns:
+        as ``intersect_cylinders``: t (N,) NaN on a miss; unit normals (N, 3) in the table's frame, NaN on
+        a miss; axial position of the hit (N,), mm.
+    """
+    origin = np.asarray(origin, dtype=np.float64)
+    R = np.asarray(R, dtype=np.float64)
+    starts = np.asarray(starts, dtype=np.float64)
+    radii = np.asarray(radii, dtype=np.float64)
+    axis = np.asarray(ends, dtype=np.float64) - starts
+    length = np.linalg.norm(axis, axis=1)
+    a = axis / length[:, None]
+    M = np.eye(3)[None] - a[:, :, None] * a[:, None, :]  # (K, 3, 3) projector across each axis
+    w = origin[None, :] - starts
+    Mw = np.einsum("kij,kj->ki", M, w)
+    MR = M @ R  # radial part of a unit step along (x, y, 1)
+    G = np.einsum("ji,kjl->kil", R, MR)  # R^T M R: the quadratic form of d.M.d in (x, y, 1)
+    hb = Mw @ R  # (M w).d = (R^T M w).(x, y, 1)
+    e = a @ R  # a.d
+    x = np.asarray(x, dtype=np.float64)
+    y = np.asarray(y, dtype=np.float64)
+
+    def lin(coef: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Per ray: coef[which] . (x, y, 1) for a (K, 3) table."""
+        return np.take(coef[:, 0], which) * x + np.take(coef[:, 1], which) * y + np.take(coef[:, 2], which)
+
+    qa = lin(np.column_stack([G[:, 0, 0], 2.0 * G[:, 0, 1], 2.0 * G[:, 0, 2]])) * x
+    qa += (np.take(G[:, 1, 1], which) * y + np.take(2.0 * G[:, 1, 2], which)) * y
+    qa += np.take(G[:, 2, 2], which)
+    half_b = lin(hb)
+    qc = np.take(np.einsum("ki,ki->k", w, Mw) - radii ** 2, which)
+    disc = half_b * half_b - qa * qc
+    meets = (disc >= 0.0) & (qa > 1e-15)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        t = (-half_b - np.sqrt(np.where(meets, disc, 0.0))) / np.where(meets, qa, 1.0)
+    s_hit = np.take(np.einsum("ki,ki->k", w, a), which) + t * lin(e)
+    side = meets & (t > 0.0) & (s_hit >= 0.0) & (s_hit <= np.take(length, which))
+    t[~side] = np.nan
+    s_hit[~side] = np.nan
+
+    normal = np.full((len(t), 3), np.nan)
+    rows = np.flatnonzero(side)
+    wr, tr, xr, yr = which[rows], t[rows], x[rows], y[rows]
+    radial = np.empty((len(rows), 3))
+    for i in range(3):
+        radial[:, i] = np.take(Mw[:, i], wr) + tr * (np.take(MR[:, i, 0], wr) * xr + np.take(MR[:, i, 1], wr) * yr
+                                                     + np.take(MR[:, i, 2], wr))
+    normal[rows] = radial / np.sqrt(np.einsum("ij,ij->i", radial, radial))[:, None]
+
+    caps = np.flatnonzero(meets & ~side)
+    if len(caps):
+        d = np.column_stack([x[caps], y[caps], np.ones(len(caps))]) @ R.T
+        t[caps], s_hit[caps], normal[caps] = _caps(origin, d, which[caps], starts, a, length, radii)
+    return t, normal, s_hit
+
+
 def _caps(origin: NDArray[np.float64], d: NDArray[np.float64], which: NDArray[np.integer],
           starts: NDArray[np.float64], a: NDArray[np.float64], length: NDArray[np.float64],
           radii: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:

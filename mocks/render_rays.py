@@ -47,6 +47,10 @@ class RayGrid:
     """(H*W,) 1 / |direction|: rotation-invariant, so unit view vectors need no per-frame square root."""
     vignette: NDArray[np.float32]
     """(H, W) relative illumination of the lens (1 on axis, about 0.72 in the corners)."""
+    x: NDArray[np.float64]
+    """(H*W,) ``xy[:, 0]``, contiguous: the ray casters evaluate per-pixel polynomials in x and y."""
+    y: NDArray[np.float64]
+    """(H*W,) ``xy[:, 1]``, contiguous."""
 
 
 COARSE_STEP_PX = 8
@@ -78,9 +82,10 @@ def ray_grid(intrinsics: CameraIntrinsics) -> RayGrid:
     max_radius = float(np.sqrt(np.max(r2)))
     inverse_length = (1.0 / np.sqrt(1.0 + r2)).astype(np.float32)
     vignette = (1.0 - 0.28 * r2 / max(max_radius, 1e-6) ** 2).reshape(h, w).astype(np.float32)
-    for arr in (inverse_length, vignette):
+    x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
+    for arr in (inverse_length, vignette, x, y):
         arr.setflags(write=False)
-    return RayGrid(w, h, xy, max_radius, directions, inverse_length, vignette)
+    return RayGrid(w, h, xy, max_radius, directions, inverse_length, vignette, x, y)
 
 
 def max_field_radius(intrinsics: CameraIntrinsics) -> float:

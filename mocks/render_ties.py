@@ -11,7 +11,7 @@ diagonals, turned a few degrees at random. That plane cuts each bar in an ellips
 along the plane, r vertically, phi the angle between the diagonal and the bar); a taut loop is the
 convex hull of the two ellipses, grown by the wire's radius and a little slack. The pigtail is a double
 helix of the two ends, rooted on the upper bar's flank. Every wire is a polyline of short capped
-cylinders, ray-cast exactly like the bars (``render_geometry.intersect_cylinders``), only on the pixels
+cylinders, ray-cast exactly like the bars (``render_geometry.intersect_cylinders_camera``), only on the pixels
 of each segment's projected bounding box.
 
 A tie's look is drawn from the mat's seed and the crossing's index alone, so every view of one tied
@@ -29,7 +29,7 @@ from numpy.typing import NDArray
 
 from calibration.transforms import apply
 from mocks.mat import Mat
-from mocks.render_geometry import intersect_cylinders
+from mocks.render_geometry import intersect_cylinders_camera
 from mocks.render_rays import RayGrid, project_camera_points
 from mocks.render_shading import GBuffer
 from mocks.tof_artefacts import MATERIAL_TIE_WIRE
@@ -201,7 +201,8 @@ def cast_tie_wires(wires: tuple[TieWire, ...], T_camera_mat: NDArray[np.float64]
     px = lo[which, 0] + local % nx[which]
     py = lo[which, 1] + local // nx[which]
     idx = py * w + px
-    t, normal, _ = intersect_cylinders(gbuf.origin, gbuf.directions[idx], which, start, end, radius)
+    t, normal, _ = intersect_cylinders_camera(gbuf.origin, T_camera_mat[:3, :3].T, np.take(grid.x, idx),
+                                              np.take(grid.y, idx), which, start, end, radius)
     hit = np.isfinite(t) & (t < gbuf.depth[idx])
     if not np.any(hit):
         return

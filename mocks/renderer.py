@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from calibration.transforms import apply, invert
 from mocks.mat import Layer, Mat
-from mocks.render_geometry import intersect_box, intersect_cylinders, intersect_plane_z0
+from mocks.render_geometry import intersect_box, intersect_cylinders_camera, intersect_plane_z0
 from mocks.render_rays import NEAR_MM, RayGrid, draw_band, project_polylines, ray_grid, rotate_rows
 from mocks.render_shading import BarLook, GBuffer, Lighting, bar_looks, shade, shade_bars, shade_boxes, shade_formwork
 from mocks.render_ties import TieWire, cast_tie_wires, tie_wires, ties_in_view
@@ -152,8 +152,9 @@ def _cast_bar_group(mat: Mat, members: list[int], layer_rank: int, rank: NDArray
     if len(idx) == 0:
         return
     which = flat[idx]
-    t, normal, s_hit = intersect_cylinders(gbuf.origin, gbuf.directions[idx], which, _bar_table(mat, "start"),
-                                           _bar_table(mat, "end"), _bar_table(mat, "radius"))
+    t, normal, s_hit = intersect_cylinders_camera(gbuf.origin, T_camera_mat[:3, :3].T, np.take(grid.x, idx),
+                                                  np.take(grid.y, idx), which, _bar_table(mat, "start"),
+                                                  _bar_table(mat, "end"), _bar_table(mat, "radius"))
     closer = np.isfinite(t) & (t < gbuf.depth[idx])
     if not np.any(closer):
         return
