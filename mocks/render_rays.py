@@ -51,6 +51,26 @@ class RayGrid:
     """(H*W,) ``xy[:, 0]``, contiguous: the ray casters evaluate per-pixel polynomials in x and y."""
     y: NDArray[np.float64]
     """(H*W,) ``xy[:, 1]``, contiguous."""
+    col_x_range: NDArray[np.float64]
+    """(W, 2) least and greatest x over each pixel column: bounds a selection by x to columns."""
+    row_y_range: NDArray[np.float64]
+    """(H, 2) least and greatest y over each pixel row."""
+
+    def pixels_in_xy_box(self, lo: NDArray[np.float64], hi: NDArray[np.float64]) -> NDArray[np.intp]:
+        """Flat indices (row-major) of the pixels whose ray's (x, y) lies in the box ``lo``..``hi``.
+
+        Only the window of columns and rows whose ranges meet the box is tested, exactly as a test of
+        every pixel would (the lens bends the grid, so the window is a bound, not the answer).
+        """
+        cols = np.flatnonzero((self.col_x_range[:, 1] >= lo[0]) & (self.col_x_range[:, 0] <= hi[0]))
+        rows = np.flatnonzero((self.row_y_range[:, 1] >= lo[1]) & (self.row_y_range[:, 0] <= hi[1]))
+        if len(cols) == 0 or len(rows) == 0:
+            return np.zeros(0, np.intp)
+        r0, r1, c0, c1 = int(rows[0]), int(rows[-1]) + 1, int(cols[0]), int(cols[-1]) + 1
+        x = self.x.reshape(self.height, self.width)[r0:r1, c0:c1]
+        y = self.y.reshape(self.height, self.width)[r0:r1, c0:c1]
+        v, u = np.nonzero((x >= lo[0]) & (x <= hi[0]) & (y >= lo[1]) & (y <= hi[1]))
+        return np.asarray((v + r0) * self.width + (u + c0), dtype=np.intp)
 
 
 COARSE_STEP_PX = 8
@@ -83,9 +103,12 @@ def ray_grid(intrinsics: CameraIntrinsics) -> RayGrid:
     inverse_length = (1.0 / np.sqrt(1.0 + r2)).astype(np.float32)
     vignette = (1.0 - 0.28 * r2 / max(max_radius, 1e-6) ** 2).reshape(h, w).astype(np.float32)
     x, y = np.ascontiguousarray(xy[:, 0]), np.ascontiguousarray(xy[:, 1])
-    for arr in (inverse_length, vignette, x, y):
+    x_img, y_img = x.reshape(h, w), y.reshape(h, w)
+    col_x = np.column_stack([x_img.min(axis=0), x_img.max(axis=0)])
+    row_y = np.column_stack([y_img.min(axis=1), y_img.max(axis=1)])
+    for arr in (inverse_length, vignette, x, y, col_x, row_y):
         arr.setflags(write=False)
-    return RayGrid(w, h, xy, max_radius, directions, inverse_length, vignette, x, y)
+    return RayGrid(w, h, xy, max_radius, directions, inverse_length, vignette, x, y, col_x, row_y)
 
 
 def max_field_radius(intrinsics: CameraIntrinsics) -> float:
@@ -211,14 +234,21 @@ def project_polylines(
 
 
 def rotate_rows(vectors: NDArray[np.floating], R: NDArray[np.float64]) -> NDArray[np.floating]:
-    """``vectors @ R.T`` for (N, 3) rows, written out so it never waits on a multi-threaded BLAS
-    (which on a loaded machine costs more than the arithmetic)."""
+    """``vectors @ R.T`` for (N, 3) rows, in the rows' own dtype.
+
+    Large float arrays go through ``cv2.transform``: one pass in C over interleaved rows, many times
+    faster than numpy's strided column arithmetic and never waiting on a multi-threaded BLAS (which on
+    a loaded machine costs more than the arithmetic). Small or other arrays are written out in numpy.
+    """
     v = np.asarray(vectors)
+    if v.ndim == 2 and v.shape[1] == 3 and len(v) >= 64 and v.dtype in (np.float32, np.float64):
+        out = cv2.transform(np.ascontiguousarray(v).reshape(-1, 1, 3), np.asarray(R, dtype=np.float64))
+        return np.asarray(out.reshape(-1, 3))
     R = np.asarray(R, dtype=v.dtype)
-    out = v[:, 0:1] * R[:, 0]
-    out += v[:, 1:2] * R[:, 1]
-    out += v[:, 2:3] * R[:, 2]
-    return out
+    rows = v[:, 0:1] * R[:, 0]
+    rows += v[:, 1:2] * R[:, 1]
+    rows += v[:, 2:3] * R[:, 2]
+    return rows
 
 
 def draw_band(label: NDArray[np.int32], pixels: NDArray[np.float64], valid: NDArray[np.bool_],

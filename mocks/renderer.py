@@ -187,10 +187,7 @@ def _cast_box(box_index: int, box: Any, T_camera_mat: NDArray[np.float64], intri
         # In undistorted normalised coordinates a convex box projects inside the box of its corners'
         # projections, exactly; the lens only moves pixels, so select pixels by their rays.
         xy = samples[:, :2] / samples[:, 2:3]
-        lo, hi = xy.min(axis=0) - 1e-3, xy.max(axis=0) + 1e-3
-        rays = grid.xy
-        inside = (rays[:, 0] >= lo[0]) & (rays[:, 0] <= hi[0]) & (rays[:, 1] >= lo[1]) & (rays[:, 1] <= hi[1])
-        idx = np.flatnonzero(inside)
+        idx = grid.pixels_in_xy_box(xy.min(axis=0) - 1e-3, xy.max(axis=0) + 1e-3)
         if len(idx) == 0:
             return
     t, normal = intersect_box(gbuf.origin, gbuf.directions[idx], box.centre_mm, box.size_mm, box.yaw_rad)
