@@ -92,8 +92,21 @@ def sample(texture: NDArray[np.float32], u: NDArray[np.floating], v: NDArray[np.
     rows = max(1, -(-n // cols))
     mu = np.zeros(rows * cols, np.float32)
     mv = np.zeros(rows * cols, np.float32)
-    mu[:n] = np.mod(np.ravel(u), w)
-    mv[:n] = np.mod(np.ravel(v), h)
+    _wrap(np.ravel(u), w, mu[:n])
+    _wrap(np.ravel(v), h, mv[:n])
     out = cv2.remap(texture, mu.reshape(rows, cols), mv.reshape(rows, cols), cv2.INTER_LINEAR,
                     borderMode=cv2.BORDER_WRAP)
     return np.asarray(out.reshape(rows * cols, -1)[:n], dtype=np.float32)
+
+
+def _wrap(values: NDArray[np.floating], period: int, out: NDArray[np.float32]) -> None:
+    """``values`` modulo ``period`` into ``out`` (float32), as ``values - period * floor(values / period)``.
+
+    ``np.mod`` on floats is several times slower (it is exact ``fmod`` with a sign fix); the result here
+    may land on ``period`` itself by round-off, which ``BORDER_WRAP`` samples as 0, and remap works to
+    1/32 texel anyway. The wrap is needed at all because remap's fixed-point maps hold only +-32767.
+    """
+    np.multiply(values, np.float32(1.0 / period), out=out, casting="unsafe")
+    np.floor(out, out=out)
+    out *= np.float32(-period)
+    out += values
