@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocks.mat import ClutterBox, Layer, Mat
+from mocks.render_arrays import dot_rows, dot_vector, fill_rows, put_rows
 from mocks.render_rays import RayGrid
 from mocks.render_shadows import shadow_factor
 from mocks.render_textures import (
@@ -58,8 +59,9 @@ class GBuffer:
         self.object_flat = np.empty(n, np.int32)
         self._tof_specular = np.zeros(n, np.float32)
         self._cos_incidence = np.zeros(n, np.float32)
-        self.view = np.zeros((n, 3), np.float32)
-        """Unit vectors from each hit towards the camera (mat frame), set by ``finish``."""
+        self.n_dot_view = np.zeros(n, np.float32)
+        """Signed cosine between each normal and the unit vector from the hit towards the camera; set by
+        ``finish`` (the lighting's half vector needs no per-pixel view vector beyond it)."""
 
     @classmethod
     def empty(cls, h: int, w: int, directions: NDArray[np.floating], origin: NDArray[np.float64]) -> GBuffer:
@@ -69,8 +71,8 @@ class GBuffer:
               albedo: NDArray[np.float32], ks: float, shininess: float, gloss: NDArray[np.float32] | float,
               material: int, obj: NDArray[np.int32] | int) -> None:
         self.depth[idx] = t
-        self.normal[idx] = normal
-        self.albedo[idx] = albedo
+        put_rows(self.normal, idx, normal)
+        put_rows(self.albedo, idx, albedo)
         self.ks[idx] = ks
         self.shininess[idx] = shininess
         self.gloss[idx] = gloss
@@ -83,9 +85,9 @@ class GBuffer:
         ``inverse_length`` is 1 / |direction| per pixel (``RayGrid.inverse_length``).
         """
         hit = np.isfinite(self.depth)
-        view = self.directions * -inverse_length[:, None]
-        self.view = view
-        cos = np.abs(np.einsum("ij,ij->i", self.normal, view))
+        # The view vector is -direction / |direction|.
+        self.n_dot_view = dot_rows(self.normal, self.directions) * -inverse_length
+        cos = np.abs(self.n_dot_view)
         self._cos_incidence = np.where(hit, cos, 0.0).astype(np.float32)
         c2 = cos * cos
         c8 = (c2 * c2) ** 2
@@ -167,7 +169,7 @@ def shade_formwork(gbuf: GBuffer, t_plane: NDArray[np.float64]) -> None:
     y = np.float32(gbuf.origin[1] / PLYWOOD_TEXEL_MM) + t32 * (gbuf.directions[:, 1] / np.float32(PLYWOOD_TEXEL_MM))
     albedo = sample(plywood_linear(), x, y)
     gbuf.depth[:] = t
-    gbuf.normal[:] = (0.0, 0.0, 1.0)
+    fill_rows(gbuf.normal, (0.0, 0.0, 1.0))
     gbuf.albedo[:] = albedo
     gbuf.ks[:] = 0.05
     gbuf.shininess[:] = 12.0
@@ -225,21 +227,26 @@ def shade(gbuf: GBuffer, mat: Mat, T_mat_camera: NDArray[np.float64], intrinsics
     sun /= np.linalg.norm(sun)
     n = gbuf.normal
     shadow = shadow_factor(gbuf.material_flat, gbuf.object_flat, gbuf.depth, gbuf.directions, gbuf.origin, mat, sun)
-    sun32 = sun.astype(np.float32)
-    ndl = np.clip(n[:, 0] * sun32[0] + n[:, 1] * sun32[1] + n[:, 2] * sun32[2], 0.0, None) * shadow
-    half = gbuf.view + sun32
-    half /= np.sqrt(np.einsum("ij,ij->i", half, half))[:, None]
-    ndh = np.einsum("ij,ij->i", n, half)
-    spec = np.zeros_like(ndh)
-    lit_px = np.flatnonzero(ndh > 0.6)  # below this the highest-exponent-free lobe is < 0.2 % (shininess >= 12)
-    spec[lit_px] = gbuf.ks[lit_px] * np.power(ndh[lit_px], gbuf.shininess[lit_px]) * shadow[lit_px]
+    n_dot_sun = dot_vector(n, sun)
+    ndl = np.clip(n_dot_sun, 0.0, None) * shadow
+    # Blinn-Phong half vector h = (v + s) / |v + s| of the unit view and sun vectors: n.h needs only n.v,
+    # n.s and |v + s| = sqrt(2 + 2 v.s), with v.s = -(direction.s) / |direction|.
+    v_dot_sun = dot_vector(gbuf.directions, sun) * -grid.inverse_length
+    ndh = (gbuf.n_dot_view + n_dot_sun) / np.sqrt(np.maximum(2.0 + 2.0 * v_dot_sun, 1e-12))
+    # Below n.h = 0.6 the broadest lobe is < 0.2 % (shininess >= 12): no highlight there.
+    spec = gbuf.ks * np.power(np.maximum(ndh, np.float32(0.6)), gbuf.shininess) * shadow
+    spec[ndh <= 0.6] = 0.0
     sky = (0.55 + 0.45 * n[:, 2]) * (0.75 + 0.25 * shadow)
-    sun_bgr = np.asarray(light.sun_bgr, np.float32)
-    radiance = gbuf.albedo * (ndl[:, None] * sun_bgr + sky[:, None] * np.asarray(light.ambient_bgr, np.float32))
-    radiance += spec[:, None] * sun_bgr
-    radiance[~np.isfinite(gbuf.depth)] = 0.02
+    # albedo * (ndl sun + sky ambient) + spec sun: per channel on contiguous planes, interleaved by OpenCV
+    # (numpy's broadcasting over (N, 3) rows costs several times more).
+    sun_bgr = [np.float32(c) for c in light.sun_bgr]
+    incident = cv2.merge([ndl * s + sky * np.float32(a) for s, a in zip(sun_bgr, light.ambient_bgr, strict=True)])
+    radiance = cv2.multiply(gbuf.albedo.reshape(-1, 1, 3), incident.reshape(-1, 1, 3))
+    cv2.add(radiance, cv2.merge([spec * s for s in sun_bgr]).reshape(-1, 1, 3), dst=radiance)
+    radiance = np.asarray(radiance, dtype=np.float32).reshape(-1, 3)
+    radiance[gbuf.material_flat == MATERIAL_NONE] = 0.02
     img = radiance.reshape(gbuf.height, gbuf.width, 3)
-    img = cv2.GaussianBlur(img, (0, 0), sigmaX=0.6)
+    img = np.asarray(cv2.GaussianBlur(img, (0, 0), sigmaX=0.6), dtype=np.float32)
     img *= grid.vignette[..., None]
     level = float(np.percentile(img[::4, ::4].mean(axis=2), 97))
     img *= np.float32(0.72 / max(level, 1e-4))
