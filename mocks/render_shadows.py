@@ -48,43 +48,52 @@ def shadow_factor(material: NDArray[np.uint8], object_index: NDArray[np.int32], 
         (hit & (material == MATERIAL_BOTTOM_BAR), top, boxes),
         (hit & (material == MATERIAL_TOP_BAR) & is_top_lower, upper, boxes),
     ]
+    shift = sun[:2] / sun[2]
+    strips = [_bar_strip(mat, i, sun, shift, 0.0) for i in everything]  # shared by the receiver classes
+    hulls = [_box_hull(mat, j, shift, 0.0) for j in boxes]
     for receivers, bar_ids, box_ids in classes:
         idx = np.flatnonzero(receivers)
         if len(idx) and (bar_ids or box_ids):
-            points = origin + depth[idx, None] * directions[idx]
-            factor[idx] = _sample_mask(points, bar_ids, box_ids, mat, sun)
+            px, py = _swept(idx, depth, directions, origin, shift)
+            casters = [strips[i] for i in bar_ids] + [hulls[j] for j in box_ids]
+            factor[idx] = _sample_mask(px, py, [p for p in casters if p is not None])
     return factor
 
 
-def _sample_mask(points: NDArray[np.float64], bar_ids: list[int], box_ids: list[int], mat: Mat,
-                 sun: NDArray[np.float64]) -> NDArray[np.float32]:
-    z0 = 0.0
-    shift = sun[:2] / sun[2]
-    # Receivers swept along the sun onto z0.
-    px = points[:, 0] - points[:, 2] * shift[0]
-    py = points[:, 1] - points[:, 2] * shift[1]
+def _swept(idx: NDArray[np.intp], depth: NDArray[np.float64], directions: NDArray[np.floating],
+           origin: NDArray[np.float64], shift: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Plan coordinates (x, y) of hit points ``idx`` swept along the sun onto z = 0.
+
+    A hit is o + t d, so its sweep is (o_xy - o_z shift) + t (d_xy - d_z shift): no per-pixel 3D point.
+    """
+    d = np.take(directions, idx, axis=0)
+    t = depth[idx]
+    px = (origin[0] - origin[2] * shift[0]) + t * (d[:, 0] - d[:, 2] * shift[0])
+    py = (origin[1] - origin[2] * shift[1]) + t * (d[:, 1] - d[:, 2] * shift[1])
+    return px, py
+
+
+def _sample_mask(px: NDArray[np.float64], py: NDArray[np.float64],
+                 polys: list[NDArray[np.float64]]) -> NDArray[np.float32]:
+    """Sunlit fraction at receivers swept to (px, py) on z = 0, under the caster shadows ``polys``."""
     x0, x1 = float(px.min()) - 5.0, float(px.max()) + 5.0
     y0, y1 = float(py.min()) - 5.0, float(py.max()) + 5.0
     scale = max(MASK_MM_PER_PX, (x1 - x0) / MAX_MASK_PX, (y1 - y0) / MAX_MASK_PX)
     w, h = int(np.ceil((x1 - x0) / scale)) + 2, int(np.ceil((y1 - y0) / scale)) + 2
     mask = np.zeros((h, w), np.uint8)
-    polys = [_bar_strip(mat, i, sun, shift, z0) for i in bar_ids]
-    polys += [_box_hull(mat, j, shift, z0) for j in box_ids]
-    shifted = [np.round(((p - [x0, y0]) / scale) * 16).astype(np.int32) for p in polys if p is not None]
-    for poly in shifted:  # one call each: fillPoly on many polygons fills their overlaps even-odd
-        cv2.fillConvexPoly(mask, poly, (255,), cv2.LINE_AA, 4)
+    for poly in polys:  # one call each: fillPoly on many polygons fills their overlaps even-odd
+        cv2.fillConvexPoly(mask, np.round(((poly - [x0, y0]) / scale) * 16).astype(np.int32), (255,), cv2.LINE_AA, 4)
     soft = cv2.GaussianBlur(mask, (0, 0), sigmaX=PENUMBRA_PX) if PENUMBRA_PX > 0 else mask
-    u = ((px - x0) / scale).astype(np.float32)
-    v = ((py - y0) / scale).astype(np.float32)
-    n = len(u)
+    n = len(px)
     cols = 1024
     rows = max(1, -(-n // cols))
     mu = np.zeros(rows * cols, np.float32)
     mv = np.zeros(rows * cols, np.float32)
-    mu[:n], mv[:n] = u, v
+    mu[:n] = (px - x0) / scale
+    mv[:n] = (py - y0) / scale
     shade = cv2.remap(soft, mu.reshape(rows, cols), mv.reshape(rows, cols), cv2.INTER_LINEAR,
                       borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-    return (1.0 - shade.ravel()[:n].astype(np.float32) / 255.0).astype(np.float32)
+    return (1.0 - shade.ravel()[:n].astype(np.float32) / np.float32(255.0)).astype(np.float32)
 
 
 def _bar_strip(mat: Mat, i: int, sun: NDArray[np.float64], shift: NDArray[np.float64],
