@@ -18,6 +18,8 @@ uint16, 0 = no return.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import cv2
 import numpy as np
 from numpy.typing import NDArray
@@ -49,36 +51,53 @@ class ToFDepthModel:
         return self.depth.is_zero and self._registration_is_identity
 
     def apply(self, depth: NDArray[np.uint16], intrinsics: CameraIntrinsics) -> NDArray[np.uint16]:
-        """The delivered depth image (H, W) uint16 mm for the perfectly registered ``depth``."""
+        """The delivered depth image (H, W) uint16 mm for the perfectly registered ``depth``.
+
+        Computed in float32 (the input is whole millimetres; float32 keeps ranges to ~1e-4 mm, so the
+        delivered millimetres are those of a float64 evaluation but for the odd pixel a hair from .5).
+        """
         if self.is_identity:
             return depth
         valid = depth > 0
-        z = depth.astype(np.float64)
-        rays = pixel_rays(intrinsics)
-        ray_length = np.sqrt(1.0 + rays[..., 0] ** 2 + rays[..., 1] ** 2)  # range per mm of z
-        r = z * ray_length
+        z = depth.astype(np.float32)
+        x, y, ray_length = _ray_planes(intrinsics)
+        r = z * ray_length  # range along the pixel's ray
         if self.depth.multipath_mm > 0:
-            r = r + self.depth.multipath_mm * _concavity_weight(z, valid)
-        z_measured = np.where(valid, (r + self.depth.range_error_mm(r)) / ray_length, 0.0)
+            r += np.float32(self.depth.multipath_mm) * _concavity_weight(z, valid)
+        z_measured = np.asarray((r + self.depth.range_error_mm(r)) / ray_length, dtype=np.float32)
+        z_measured[~valid] = 0.0
         if not self._registration_is_identity:
-            z_measured = _warp(z_measured, valid, rays, intrinsics, self.T_registered_tof)
+            z_measured = _warp(z_measured, valid, x, y, intrinsics, self.T_registered_tof)
         return np.where(z_measured > 0, np.clip(np.rint(z_measured), 1, 65535), 0).astype(np.uint16)
 
 
-def _concavity_weight(z: NDArray[np.float64], valid: NDArray[np.bool_]) -> NDArray[np.float64]:
-    """0..1 per pixel: how deep a concave corner it sits in (see ``MULTIPATH_*``)."""
+@lru_cache(maxsize=4)
+def _ray_planes(intrinsics: CameraIntrinsics) -> tuple[NDArray[np.float32], NDArray[np.float32], NDArray[np.float32]]:
+    """(H, W) float32 x/z and y/z of each pixel's ray (``pixel_rays``) and its length per mm of z, cached."""
+    rays = pixel_rays(intrinsics)
+    planes = (rays[..., 0].astype(np.float32), rays[..., 1].astype(np.float32),
+              np.sqrt(1.0 + rays[..., 0] ** 2 + rays[..., 1] ** 2).astype(np.float32))
+    for plane in planes:
+        plane.setflags(write=False)
+    return planes
+
+
+def _concavity_weight(z: NDArray[np.float32], valid: NDArray[np.bool_]) -> NDArray[np.float32]:
+    """0..1 per pixel: how deep a concave corner it sits in (see ``MULTIPATH_*``); 0 where not ``valid``."""
     w = valid.astype(np.float32)
-    zf = (z * valid).astype(np.float32)
+    zf = np.where(valid, z, np.float32(0.0))
 
     def mean(size: int) -> NDArray[np.float32]:
         num = cv2.boxFilter(zf, -1, (size, size), normalize=False, borderType=cv2.BORDER_REPLICATE)
         den = cv2.boxFilter(w, -1, (size, size), normalize=False, borderType=cv2.BORDER_REPLICATE)
-        return np.asarray(num / np.maximum(den, 1.0))
+        return np.asarray(num / np.maximum(den, np.float32(1.0)), dtype=np.float32)
 
-    depth_step = (mean(MULTIPATH_NEAR_PX) - mean(MULTIPATH_FAR_PX)).astype(np.float64)
+    depth_step = mean(MULTIPATH_NEAR_PX) - mean(MULTIPATH_FAR_PX)
     lo, hi = MULTIPATH_CUTOFF_MM
-    weight = np.clip(depth_step / MULTIPATH_FULL_MM, 0.0, 1.0) * np.clip((hi - depth_step) / (hi - lo), 0.0, 1.0)
-    return np.where(valid, weight, 0.0)
+    weight = np.clip(depth_step * np.float32(1.0 / MULTIPATH_FULL_MM), 0.0, 1.0)
+    weight *= np.clip((np.float32(hi) - depth_step) * np.float32(1.0 / (hi - lo)), 0.0, 1.0)
+    weight[~valid] = 0.0
+    return weight
 
 
 def _project(X: NDArray[np.float32], Y: NDArray[np.float32], Z: NDArray[np.float32],
@@ -100,12 +119,13 @@ def _project(X: NDArray[np.float32], Y: NDArray[np.float32], Z: NDArray[np.float
         intrinsics.cy)
 
 
-def _warp(z: NDArray[np.float64], valid: NDArray[np.bool_], rays: NDArray[np.float64],
-          intrinsics: CameraIntrinsics, T: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Forward-warp depth ``z`` (H, W) by the rigid ``T`` (camera frame), z-buffered, cracks filled."""
+def _warp(z: NDArray[np.float32], valid: NDArray[np.bool_], x: NDArray[np.float32], y: NDArray[np.float32],
+          intrinsics: CameraIntrinsics, T: NDArray[np.float64]) -> NDArray[np.float32]:
+    """Forward-warp depth ``z`` (H, W) by the rigid ``T`` (camera frame), z-buffered, cracks filled.
+
+    ``x``, ``y`` (H, W) are the pixels' rays (x/z, y/z)."""
     h, w = z.shape
-    zf = z.astype(np.float32)
-    x, y = rays[..., 0].astype(np.float32), rays[..., 1].astype(np.float32)
+    zf = np.asarray(z, dtype=np.float32)
     R, t = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
     X = zf * (R[0, 0] * x + R[0, 1] * y + R[0, 2]) + t[0]
     Y = zf * (R[1, 0] * x + R[1, 1] * y + R[1, 2]) + t[1]
@@ -113,7 +133,7 @@ def _warp(z: NDArray[np.float64], valid: NDArray[np.bool_], rays: NDArray[np.flo
     keep = valid & (Z > 1.0)
     Z = np.where(keep, Z, np.float32(1.0))
     u, v = _project(X, Y, Z, intrinsics)
-    ui, vi = np.rint(u).astype(np.int64), np.rint(v).astype(np.int64)
+    ui, vi = np.rint(u).astype(np.int32), np.rint(v).astype(np.int32)
     keep &= (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
     out = np.full(h * w, np.inf, dtype=np.float32)
     np.minimum.at(out, (vi * w + ui)[keep], Z[keep])  # the z-buffer: the nearest surface wins
@@ -127,4 +147,4 @@ def _warp(z: NDArray[np.float64], valid: NDArray[np.bool_], rays: NDArray[np.flo
         su, sv = su[ok], sv[ok]
         out[empty_v[ok], empty_u[ok]] = np.where(keep[sv, su], Z[sv, su], np.float32(np.inf))
     out[np.isinf(out)] = 0.0
-    return out.astype(np.float64)
+    return out

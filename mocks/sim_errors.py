@@ -61,10 +61,15 @@ class DepthErrors:
     def is_zero(self) -> bool:
         return self.offset_mm == 0 and self.scale == 0 and self.wiggle_amplitude_mm == 0 and self.multipath_mm == 0
 
-    def range_error_mm(self, range_mm: NDArray[np.floating[Any]] | float) -> NDArray[np.float64]:
+    def range_error_mm(self, range_mm: NDArray[np.floating[Any]] | float) -> NDArray[np.floating[Any]]:
         """The systematic error (mm) at true range ``range_mm`` (without multipath, which depends on the
-        scene): what a flat target straight ahead reads too long by."""
-        r = np.asarray(range_mm, dtype=np.float64)
+        scene): what a flat target straight ahead reads too long by.
+
+        Evaluated in float64, except for a float32 array, which stays float32: the ToF model's whole
+        frames, where a float32 phase is good to ~1e-5 mm of wiggle and a float64 sine costs ~8x more."""
+        r = np.asarray(range_mm)
+        if r.dtype != np.float32:
+            r = r.astype(np.float64)
         return np.asarray(self.offset_mm + self.scale * r + self.wiggle_amplitude_mm
                           * np.sin(2 * np.pi * r / self.wiggle_period_mm + self.wiggle_phase_rad))
 
