@@ -108,6 +108,7 @@ def intersect_cylinders_camera(
     e = a @ R  # a.d
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
+    which = np.asarray(which, dtype=np.intp)  # take() converts any other index dtype on every call: 10x slower
 
     def lin(coef: NDArray[np.float64]) -> NDArray[np.float64]:
         """Per ray: coef[which] . (x, y, 1) for a (K, 3) table."""
@@ -127,14 +128,10 @@ def intersect_cylinders_camera(
     t[~side] = np.nan
     s_hit[~side] = np.nan
 
-    normal = np.full((len(t), 3), np.nan)
-    rows = np.flatnonzero(side)
-    wr, tr, xr, yr = which[rows], t[rows], x[rows], y[rows]
-    radial = np.empty((len(rows), 3))
-    for i in range(3):
-        radial[:, i] = np.take(Mw[:, i], wr) + tr * (np.take(MR[:, i, 0], wr) * xr + np.take(MR[:, i, 1], wr) * yr
-                                                     + np.take(MR[:, i, 2], wr))
-    normal[rows] = radial / np.sqrt(np.einsum("ij,ij->i", radial, radial))[:, None]
+    # Radial vector at the hit, for every ray: NaN already where t is (a miss).
+    radial = [np.take(Mw[:, i], which) + t * lin(MR[:, i, :]) for i in range(3)]
+    inv_norm = 1.0 / np.sqrt(radial[0] * radial[0] + radial[1] * radial[1] + radial[2] * radial[2])
+    normal = np.stack([r * inv_norm for r in radial], axis=1)
 
     caps = np.flatnonzero(meets & ~side)
     if len(caps):

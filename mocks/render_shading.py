@@ -181,34 +181,44 @@ def shade_formwork(gbuf: GBuffer, t_plane: NDArray[np.float64]) -> None:
 def shade_bars(gbuf: GBuffer, idx: NDArray[np.intp], t: NDArray[np.float64], normal: NDArray[np.float64],
                s_hit: NDArray[np.float64], which: NDArray[np.int32], material: int, mat: Mat,
                looks: tuple[BarLook, ...]) -> None:
-    """Rusty ribbed rebar: inclined transverse ribs (bump-mapped), two longitudinal ribs, rust texture."""
+    """Rusty ribbed rebar: inclined transverse ribs (bump-mapped), two longitudinal ribs, rust texture.
+
+    Per-pixel work is on contiguous float32 columns (x, y, z of the normal separately) with per-bar
+    tables gathered by ``take``: (N, 3) row arithmetic and fancy row gathers cost several times more.
+    """
     f32 = np.float32
+    which = np.asarray(which, dtype=np.intp)  # take() converts any other index dtype on every call
     table_dir = np.array([lk.direction for lk in looks], f32)
-    table_side = np.cross(table_dir, np.array([0.0, 0.0, 1.0], f32))
-    table_side /= np.maximum(np.linalg.norm(table_side, axis=1, keepdims=True), 1e-9)
-    directions, side = table_dir[which], table_side[which].astype(f32)
-    colours = np.array([lk.colour for lk in looks], f32)[which]
-    offsets = np.array([lk.offset for lk in looks])[which]
-    pitch = (0.65 * np.array([b.diameter_mm for b in mat.bars]))[which]
-    n = normal.astype(f32)
+    # The horizontal unit vector across each bar: a x up, normalised (its z is 0).
+    side_x, side_y = table_dir[:, 1].copy(), -table_dir[:, 0]
+    side_len = np.maximum(np.hypot(side_x, side_y), f32(1e-9))
+    sx, sy = np.take(side_x / side_len, which), np.take(side_y / side_len, which)
+    dx, dy, dz = (np.take(np.ascontiguousarray(table_dir[:, i]), which) for i in range(3))
+    offsets = np.take(np.array([lk.offset for lk in looks]), which)
+    pitch = np.take(0.65 * np.array([b.diameter_mm for b in mat.bars]), which)
+    nx, ny, nz = (normal[:, i].astype(f32) for i in range(3))
     # Angle around the bar from its top: cos = n.up, sin = n.side (the normal is across the axis).
-    cos_t = n[:, 2]
-    sin_t = np.einsum("ij,ij->i", n, side)
+    cos_t = nz
+    sin_t = nx * sx + ny * sy
     theta = np.arctan2(sin_t, cos_t)
     phase = (2 * np.pi * s_hit / pitch + offsets).astype(f32) + f32(0.9) * theta
     crescent = np.sqrt(np.abs(cos_t))
     longitudinal = np.exp(-(((np.abs(theta) - f32(np.pi / 2)) * f32(1 / 0.12)) ** 2))
-    bumped = n + (f32(0.55) * np.sin(phase) * crescent)[:, None] * directions
-    # Tilt towards the tangent around the bar (a x n = cos side - sin up) on the longitudinal ribs.
+    # Bump: tilt along the axis on the transverse ribs; towards the tangent around the bar
+    # (a x n = cos side - sin up) on the longitudinal ribs.
+    along = f32(0.55) * np.sin(phase) * crescent
     lift = f32(0.35) * longitudinal * np.sign(theta)
-    bumped += (lift * cos_t)[:, None] * side
-    bumped[:, 2] -= lift * sin_t
-    bumped /= np.sqrt(np.einsum("ij,ij->i", bumped, bumped))[:, None]
+    across = lift * cos_t
+    bumped = [nx + along * dx + across * sx, ny + along * dy + across * sy, nz + along * dz - lift * sin_t]
+    inv_len = f32(1.0) / np.sqrt(bumped[0] * bumped[0] + bumped[1] * bumped[1] + bumped[2] * bumped[2])
+    bumped_normal = np.stack([b * inv_len for b in bumped], axis=1)
     rust = sample(rust_texture(), s_hit / RUST_TEXEL_MM + offsets, (theta / (2 * np.pi) + 0.5) * RUST_SIZE[0])
     crest = f32(1.0) + f32(0.15) * np.cos(phase) * crescent + f32(0.1) * longitudinal
-    albedo = colours * rust * crest[:, None]
-    gloss = np.clip((rust.mean(axis=1) - 1.08) * 5.0, 0.0, 1.0).astype(f32)
-    gbuf.write(idx, t, bumped, albedo, 0.22, 22.0, gloss, material, which.astype(np.int32))
+    albedo = np.take(np.array([lk.colour for lk in looks], f32), which, axis=0) * rust
+    albedo *= crest[:, None]
+    brightness = (rust[:, 0] + rust[:, 1] + rust[:, 2]) / f32(3.0)
+    gloss = np.clip((brightness - f32(1.08)) * f32(5.0), f32(0.0), f32(1.0))
+    gbuf.write(idx, t, bumped_normal, albedo, 0.22, 22.0, gloss, material, which.astype(np.int32))
 
 
 def shade_boxes(gbuf: GBuffer, idx: NDArray[np.intp], t: NDArray[np.float64], normal: NDArray[np.float64],
