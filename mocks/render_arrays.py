@@ -1,12 +1,14 @@
-"""Row gathers, scatters and per-row dot products on (N, 3) float32 buffers, done the fast way.
+"""Row gathers, scatters and per-row dot products on (N, 3) buffers, done the fast way.
 
 numpy's fancy indexing of (N, 3) rows (``a[idx]``, ``a[idx] = b``) and ``einsum`` row dots walk 12-byte
 rows element by element and cost several times a plain pass over the data; on a 1280x720 G-buffer
 that is milliseconds per call. ``np.take(..., axis=0)`` gathers rows in one copy, a scatter through a
-12-byte ``void`` view moves each row as one item, and OpenCV's ``transform`` contracts rows in C.
+``void`` view of the row moves each row as one item, and OpenCV's ``transform`` contracts rows in C.
 """
 
 from __future__ import annotations
+
+from typing import Any
 
 import cv2
 import numpy as np
@@ -20,10 +22,11 @@ def take_rows(a: NDArray[np.float32], idx: NDArray[np.intp]) -> NDArray[np.float
     return np.take(a, idx, axis=0)
 
 
-def put_rows(a: NDArray[np.float32], idx: NDArray[np.intp], values: NDArray[np.floating] | tuple[float, ...]) -> None:
-    """``a[idx] = values`` for a C-contiguous (N, 3) float32 array; ``values`` (len(idx), 3) or one row."""
-    rows = np.ascontiguousarray(np.broadcast_to(np.asarray(values, dtype=np.float32), (len(idx), 3)))
-    a.view(_ROW).reshape(-1)[idx] = rows.view(_ROW).reshape(-1)
+def put_rows(a: NDArray[Any], idx: NDArray[np.intp], values: NDArray[np.floating] | tuple[float, ...]) -> None:
+    """``a[idx] = values`` for a C-contiguous (N, 3) array; ``values`` (len(idx), 3) or one row."""
+    row = np.dtype((np.void, 3 * a.dtype.itemsize))
+    rows = np.ascontiguousarray(np.broadcast_to(np.asarray(values, dtype=a.dtype), (len(idx), 3)))
+    a.view(row).reshape(-1)[idx] = rows.view(row).reshape(-1)
 
 
 def fill_rows(a: NDArray[np.float32], row: tuple[float, float, float]) -> None:

@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from mocks.render_arrays import put_rows
 from mocks.render_rays import rotate_rows
 
 
@@ -86,7 +87,8 @@ def intersect_cylinders_camera(
     coefficients are per cylinder: d.M.d = (x, y, 1) R^T M R (x, y, 1)^T, (M w).d and a.d are linear, and
     the radial vector at the hit, M (w + t d), is Mw + t (M R)(x, y, 1). Evaluating those (float64, one
     small table gather per coefficient) is several times cheaper than rotating, gathering and
-    contracting per-ray 3-vectors, and needs no rotated direction per pixel.
+    contracting per-ray 3-vectors, and needs no rotated direction per pixel. The end caps reuse the same
+    terms: at parameter t a ray is qa t^2 + 2 half_b t + qc (squared distance from the axis less r^2).
 
     Returns:
         as ``intersect_cylinders``: t (N,) NaN on a miss; unit normals (N, 3) in the table's frame, NaN on
@@ -104,40 +106,73 @@ def intersect_cylinders_camera(
     Mw = np.einsum("kij,kj->ki", M, w)
     MR = M @ R  # radial part of a unit step along (x, y, 1)
     G = np.einsum("ji,kjl->kil", R, MR)  # R^T M R: the quadratic form of d.M.d in (x, y, 1)
-    hb = Mw @ R  # (M w).d = (R^T M w).(x, y, 1)
-    e = a @ R  # a.d
     x = np.asarray(x, dtype=np.float64)
     y = np.asarray(y, dtype=np.float64)
-    which = np.asarray(which, dtype=np.intp)  # take() converts any other index dtype on every call: 10x slower
+    cyl: NDArray[np.intp] = np.asarray(which, dtype=np.intp)  # take() converts other index dtypes on every call
 
-    def lin(coef: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Per ray: coef[which] . (x, y, 1) for a (K, 3) table."""
-        return np.take(coef[:, 0], which) * x + np.take(coef[:, 1], which) * y + np.take(coef[:, 2], which)
-
-    qa = lin(np.column_stack([G[:, 0, 0], 2.0 * G[:, 0, 1], 2.0 * G[:, 0, 2]])) * x
-    qa += (np.take(G[:, 1, 1], which) * y + np.take(2.0 * G[:, 1, 2], which)) * y
-    qa += np.take(G[:, 2, 2], which)
-    half_b = lin(hb)
-    qc = np.take(np.einsum("ki,ki->k", w, Mw) - radii ** 2, which)
+    qa = _lin(np.column_stack([G[:, 0, 0], 2.0 * G[:, 0, 1], 2.0 * G[:, 0, 2]]), cyl, x, y) * x
+    qa += (np.take(G[:, 1, 1], cyl) * y + np.take(2.0 * G[:, 1, 2], cyl)) * y
+    qa += np.take(G[:, 2, 2], cyl)
+    half_b = _lin(Mw @ R, cyl, x, y)  # (M w).d = (R^T M w).(x, y, 1)
+    qc = np.take(np.einsum("ki,ki->k", w, Mw) - radii ** 2, cyl)
     disc = half_b * half_b - qa * qc
     meets = (disc >= 0.0) & (qa > 1e-15)
     with np.errstate(invalid="ignore", divide="ignore"):
         t = (-half_b - np.sqrt(np.where(meets, disc, 0.0))) / np.where(meets, qa, 1.0)
-    s_hit = np.take(np.einsum("ki,ki->k", w, a), which) + t * lin(e)
-    side = meets & (t > 0.0) & (s_hit >= 0.0) & (s_hit <= np.take(length, which))
+    da = _lin(a @ R, cyl, x, y)  # a.d
+    wa = np.take(np.einsum("ki,ki->k", w, a), cyl)
+    lengths = np.take(length, cyl)
+    s_hit = wa + t * da
+    side = meets & (t > 0.0) & (s_hit >= 0.0) & (s_hit <= lengths)
     t[~side] = np.nan
     s_hit[~side] = np.nan
 
-    # Radial vector at the hit, for every ray: NaN already where t is (a miss).
-    radial = [np.take(Mw[:, i], which) + t * lin(MR[:, i, :]) for i in range(3)]
+    normal = np.full((len(t), 3), np.nan)
+    rows = np.flatnonzero(side)
+    wr, tr, xr, yr = cyl[rows], t[rows], x[rows], y[rows]
+    radial = [np.take(Mw[:, i], wr) + tr * _lin(MR[:, i, :], wr, xr, yr) for i in range(3)]
     inv_norm = 1.0 / np.sqrt(radial[0] * radial[0] + radial[1] * radial[1] + radial[2] * radial[2])
-    normal = np.stack([r * inv_norm for r in radial], axis=1)
+    put_rows(normal, rows, np.stack([r * inv_norm for r in radial], axis=1))
 
     caps = np.flatnonzero(meets & ~side)
     if len(caps):
-        d = np.column_stack([x[caps], y[caps], np.ones(len(caps))]) @ R.T
-        t[caps], s_hit[caps], normal[caps] = _caps(origin, d, which[caps], starts, a, length, radii)
+        t[caps], s_hit[caps], sign = _cap_hits(qa[caps], half_b[caps], qc[caps], wa[caps], da[caps], lengths[caps])
+        on_cap = np.flatnonzero(sign != 0)
+        put_rows(normal, caps[on_cap], sign[on_cap, None] * a[cyl[caps[on_cap]]])
     return t, normal, s_hit
+
+
+def _lin(coef: NDArray[np.float64], which: NDArray[np.intp], x: NDArray[np.float64],
+         y: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Per ray: coef[which] . (x, y, 1) for a (K, 3) table."""
+    return np.take(coef[:, 0], which) * x + np.take(coef[:, 1], which) * y + np.take(coef[:, 2], which)
+
+
+def _cap_hits(qa: NDArray[np.float64], half_b: NDArray[np.float64], qc: NDArray[np.float64],
+              wa: NDArray[np.float64], da: NDArray[np.float64],
+              length: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Nearest hit with either end disc, from each ray's side-equation terms (see ``intersect_cylinders_camera``).
+
+    The axial position along a ray is wa + t da, so it crosses the cap plane s at t = (s - wa) / da, and is
+    on the disc there when qa t^2 + 2 half_b t + qc <= 0.
+
+    Returns:
+        t, axial position (0 or the length), and the sign of the outward normal along the axis (-1 at the
+        start cap, +1 at the end, 0 where neither is hit; t and s are NaN there).
+    """
+    usable = np.abs(da) > 1e-12
+    safe = np.where(usable, da, 1e-12)
+    best_t = np.full(len(qa), np.nan)
+    best_s = np.full(len(qa), np.nan)
+    best_sign = np.zeros(len(qa))
+    for s_plane, sign in ((np.zeros_like(length), -1.0), (length, 1.0)):
+        tc = (s_plane - wa) / safe
+        on = (qa * tc * tc + 2.0 * half_b * tc + qc <= 0.0) & (tc > 0.0) & usable
+        better = on & ~(best_t <= tc)
+        best_t = np.where(better, tc, best_t)
+        best_s = np.where(better, s_plane, best_s)
+        best_sign = np.where(better, sign, best_sign)
+    return best_t, best_s, best_sign
 
 
 def _caps(origin: NDArray[np.float64], d: NDArray[np.float64], which: NDArray[np.integer],

@@ -68,8 +68,9 @@ class GBuffer:
         return cls(h, w, directions, origin)
 
     def write(self, idx: NDArray[np.intp], t: NDArray[np.float64], normal: NDArray[np.float64],
-              albedo: NDArray[np.float32], ks: float, shininess: float, gloss: NDArray[np.float32] | float,
-              material: int, obj: NDArray[np.int32] | int) -> None:
+              albedo: NDArray[np.float32], ks: NDArray[np.float32] | float, shininess: NDArray[np.float32] | float,
+              gloss: NDArray[np.float32] | float, material: int, obj: NDArray[np.int32] | int) -> None:
+        """Store hits ``idx`` (flat pixels, each once); per-hit values are arrays or one for all."""
         self.depth[idx] = t
         put_rows(self.normal, idx, normal)
         put_rows(self.albedo, idx, albedo)

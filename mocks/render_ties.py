@@ -22,6 +22,7 @@ from __future__ import annotations
 
 from collections.abc import Collection
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -195,12 +196,10 @@ def cast_tie_wires(wires: tuple[TieWire, ...], T_camera_mat: NDArray[np.float64]
     seg = np.flatnonzero(ok)
     if seg.size == 0:
         return
-    counts = (nx * ny)[seg]
-    which = np.repeat(seg, counts)
-    local = np.arange(which.size) - np.repeat(np.cumsum(counts) - counts, counts)
-    px = lo[which, 0] + local % nx[which]
-    py = lo[which, 1] + local // nx[which]
-    idx = py * w + px
+    which, idx = _box_pixels(seg, lo, nx, ny, w)
+    # A piece can't come nearer than its nearest end's depth less its radius: skip pixels already nearer.
+    reachable = np.flatnonzero(gbuf.depth[idx] > (z_near - radius)[which])
+    idx, which = idx[reachable], which[reachable]
     t, normal, _ = intersect_cylinders_camera(gbuf.origin, T_camera_mat[:3, :3].T, np.take(grid.x, idx),
                                               np.take(grid.y, idx), which, start, end, radius)
     hit = np.isfinite(t) & (t < gbuf.depth[idx])
@@ -211,8 +210,29 @@ def cast_tie_wires(wires: tuple[TieWire, ...], T_camera_mat: NDArray[np.float64]
     idx, t, normal, which = idx[order], t[order], normal[order], which[order]
     first = np.r_[True, idx[1:] != idx[:-1]]
     idx, t, normal, which = idx[first], t[first], normal[first], which[first]
-    for j, wire in enumerate(wires):
-        sel = owner[which] == j
-        if np.any(sel):
-            gbuf.write(idx[sel], t[sel], normal[sel], np.asarray(wire.albedo, np.float32), wire.ks, wire.shininess,
-                       wire.gloss, MATERIAL_TIE_WIRE, wire.crossing_index)
+    own = owner[which]
+    albedo = np.take(np.array([wire.albedo for wire in wires], np.float32), own, axis=0)
+
+    def per_wire(values: list[float], dtype: type[np.generic]) -> NDArray[Any]:
+        return np.take(np.array(values, dtype), own)
+
+    gbuf.write(idx, t, normal, albedo, per_wire([wire.ks for wire in wires], np.float32),
+               per_wire([wire.shininess for wire in wires], np.float32),
+               per_wire([wire.gloss for wire in wires], np.float32), MATERIAL_TIE_WIRE,
+               per_wire([wire.crossing_index for wire in wires], np.int32))
+
+
+def _box_pixels(seg: NDArray[np.intp], lo: NDArray[np.int64], nx: NDArray[np.int64], ny: NDArray[np.int64],
+                width: int) -> tuple[NDArray[np.intp], NDArray[np.int64]]:
+    """Every pixel of the boxes ``seg`` (corner ``lo``, ``nx`` by ``ny`` pixels): (box, flat pixel index) pairs.
+
+    Built a row at a time (a box's rows are runs of consecutive flat indices), so no per-pixel division.
+    """
+    rows_of = ny[seg]
+    row_box = np.repeat(seg, rows_of)
+    row_in_box = np.arange(len(row_box)) - np.repeat(np.cumsum(rows_of) - rows_of, rows_of)
+    row_start = (lo[row_box, 1] + row_in_box) * width + lo[row_box, 0]
+    row_len = nx[row_box]
+    which = np.repeat(row_box, row_len)
+    offset = np.arange(len(which)) - np.repeat(np.cumsum(row_len) - row_len, row_len)
+    return which, np.repeat(row_start, row_len) + offset
