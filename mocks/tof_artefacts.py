@@ -182,17 +182,21 @@ class ToFArtefacts:
         if self.flying_pixel_probability <= 0:
             return depth
         kernel = np.ones((3, 3), np.uint8)
-        big = np.where(valid, depth, 0.0).astype(np.float32)
-        small = np.where(valid, depth, 1e9).astype(np.float32)
-        hi = cv2.dilate(big, kernel).astype(np.float64)
-        lo = cv2.erode(small, kernel).astype(np.float64)
-        edge = valid & (hi - lo > self.edge_threshold_mm) & (lo < 1e8)
-        rows, cols = np.nonzero(edge)
-        pick = rng.random(len(rows)) < self.flying_pixel_probability
-        rows, cols = rows[pick], cols[pick]
-        mix = rng.random(len(rows))
+        big = depth.astype(np.float32)
+        big[~valid] = 0.0
+        small = big.copy()
+        small[~valid] = 1e9
+        hi = cv2.dilate(big, kernel)
+        lo = cv2.erode(small, kernel)
+        # The step is taken in float64, exactly as the edge test always has (the edge count drives the rng).
+        edge = valid & (np.subtract(hi, lo, dtype=np.float64) > self.edge_threshold_mm) & (lo < 1e8)
+        flat = np.flatnonzero(edge)
+        pick = rng.random(len(flat)) < self.flying_pixel_probability
+        flat = flat[pick]
+        mix = rng.random(len(flat))
         out = depth.copy()
-        out[rows, cols] = lo[rows, cols] + mix * (hi[rows, cols] - lo[rows, cols])
+        lo_px, hi_px = lo.ravel()[flat].astype(np.float64), hi.ravel()[flat].astype(np.float64)
+        out.ravel()[flat] = lo_px + mix * (hi_px - lo_px)
         return out
 
     def _sunlit_mask(self, shape: tuple[int, ...], rng: np.random.Generator) -> NDArray[np.bool_]:
@@ -213,10 +217,17 @@ class ToFArtefacts:
         """Expose, white-balance, gamma-encode and add sensor noise to linear BGR radiance (H, W, 3)."""
         gain = float(np.exp(rng.normal(0.0, self.exposure_jitter))) if self.exposure_jitter else 1.0
         wb = np.exp(rng.normal(0.0, self.white_balance_jitter, 3)) if self.white_balance_jitter else np.ones(3)
-        scaled = np.asarray(linear_bgr, dtype=np.float32) * (gain * wb).astype(np.float32) * np.float32(_LUT_STEPS)
-        codes = np.clip(scaled, 0, _LUT_STEPS).astype(np.int32)
-        encoded = _GAMMA_LUT[codes]
+        # Per-channel gain as a diagonal channel mix: one pass in C (numpy broadcasts a (3,) row slowly).
+        linear = np.ascontiguousarray(linear_bgr, dtype=np.float32)
+        scaled = np.asarray(cv2.transform(linear.reshape(-1, 1, 3), np.diag(gain * wb * _LUT_STEPS)),
+                            dtype=np.float32).reshape(linear.shape)
+        np.clip(scaled, 0, _LUT_STEPS, out=scaled)
+        codes = scaled.astype(np.intp)  # intp: take() would convert any other index dtype first
+        encoded = np.take(_GAMMA_LUT, codes)
         if self.rgb_noise_dn > 0:
-            shot = _SHOT_LUT[codes] * np.float32(self.rgb_noise_dn)
-            encoded = encoded + gaussian_noise(encoded.shape, rng) * shot
-        return np.clip(np.round(encoded), 0, 255).astype(np.uint8)
+            shot = np.take(_SHOT_LUT, codes)
+            shot *= np.float32(self.rgb_noise_dn)
+            shot *= gaussian_noise(encoded.shape, rng)
+            encoded += shot
+        np.clip(encoded, 0, 255, out=encoded)
+        return np.rint(encoded, out=encoded).astype(np.uint8)
