@@ -155,12 +155,12 @@ def _cast_bar_group(mat: Mat, members: list[int], layer_rank: int, rank: NDArray
     t, normal, s_hit = intersect_cylinders_camera(gbuf.origin, T_camera_mat[:3, :3].T, np.take(grid.x, idx),
                                                   np.take(grid.y, idx), which, _bar_table(mat, "start"),
                                                   _bar_table(mat, "end"), _bar_table(mat, "radius"))
-    closer = np.isfinite(t) & (t < gbuf.depth[idx])
-    if not np.any(closer):
+    closer = np.flatnonzero(t < gbuf.depth[idx])  # false where t is NaN (a miss)
+    if len(closer) == 0:
         return
     material = MATERIAL_TOP_BAR if layer in (Layer.TOP_LOWER, Layer.TOP_UPPER) else MATERIAL_BOTTOM_BAR
-    shade_bars(gbuf, idx[closer], t[closer], normal[closer], s_hit[closer], which[closer], material,
-               mat, looks)
+    shade_bars(gbuf, idx[closer], t[closer], np.take(normal, closer, axis=0), s_hit[closer], which[closer],
+               material, mat, looks)
 
 
 def _bar_table(mat: Mat, what: str) -> NDArray[np.float64]:
