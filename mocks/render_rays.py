@@ -111,10 +111,12 @@ def ray_grid(intrinsics: CameraIntrinsics) -> RayGrid:
     return RayGrid(w, h, xy, max_radius, directions, inverse_length, vignette, x, y, col_x, row_y)
 
 
+@lru_cache(maxsize=64)
 def max_field_radius(intrinsics: CameraIntrinsics) -> float:
     """The largest normalised (undistorted) radius of any pixel: the half field of view is its arctan.
 
-    Only the image border is undistorted; with a monotonic lens the extreme lies there.
+    Only the image border is undistorted; with a monotonic lens the extreme lies there. Cached per
+    intrinsics: every rendered frame's truth needs it.
     """
     w, h = intrinsics.width, intrinsics.height
     u = np.arange(w, dtype=np.float64)

@@ -20,6 +20,7 @@ crossing shows the same wire.
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Collection
 from dataclasses import dataclass
 from typing import Any
@@ -142,7 +143,27 @@ def tie_wires(mat: Mat, tied: Collection[int]) -> tuple[TieWire, ...]:
     if bad:
         raise ValueError(f"tied crossings {sorted(bad)} are not crossings of this mat "
                          f"(it has {len(mat.crossings)})")
-    return tuple(tie_wire(mat, int(i)) for i in sorted({int(i) for i in tied}))
+    made = _made_wires(mat)
+    wires = []
+    for i in sorted({int(i) for i in tied}):
+        if i not in made:
+            made[i] = tie_wire(mat, i)
+        wires.append(made[i])
+    return tuple(wires)
+
+
+_MADE: dict[int, dict[int, TieWire]] = {}
+
+
+def _made_wires(mat: Mat) -> dict[int, TieWire]:
+    """The wires already made for ``mat``, by crossing: a mat is immutable and every view of it shows the
+    same wire, which takes about half a millisecond to make. Kept until the mat is garbage-collected."""
+    key = id(mat)
+    made = _MADE.get(key)
+    if made is None:
+        made = _MADE[key] = {}
+        weakref.finalize(mat, _MADE.pop, key, None)
+    return made
 
 
 def ties_in_view(mat: Mat, tied: Collection[int], T_camera_mat: NDArray[np.float64],
