@@ -242,6 +242,44 @@ def intersect_box(
     return t, normal
 
 
+def intersect_box_camera(
+    origin: NDArray[np.float64], R: NDArray[np.float64], x: NDArray[np.float64], y: NDArray[np.float64],
+    centre_base: NDArray[np.float64], size: tuple[float, float, float], yaw_rad: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """``intersect_box`` for camera rays ``origin + t R (x, y, 1)`` (see ``intersect_cylinders_camera``).
+
+    In the box's frame each ray's direction component k is linear in (x, y), so the slab test runs on
+    three contiguous per-axis arrays instead of (N, 3) rows.
+
+    Returns:
+        t (N,), NaN on a miss; unit outward normals (N, 3) in the frame of ``origin``.
+    """
+    c, s = np.cos(yaw_rad), np.sin(yaw_rad)
+    Rb = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])  # box -> frame
+    centre = np.asarray(centre_base, dtype=np.float64) + np.array([0.0, 0.0, size[2] / 2])
+    o = Rb.T @ (np.asarray(origin, dtype=np.float64) - centre)
+    B = Rb.T @ np.asarray(R, dtype=np.float64)  # camera (x, y, 1) -> direction in the box frame
+    t_enter = np.full(len(x), -np.inf)
+    t_exit = np.full(len(x), np.inf)
+    axis = np.zeros(len(x), np.intp)
+    entering_d = np.zeros(len(x))
+    for k in range(3):
+        d = B[k, 0] * x + B[k, 1] * y + B[k, 2]
+        inv = 1.0 / np.where(np.abs(d) > 1e-15, d, 1e-15)
+        t1 = (-size[k] / 2 - o[k]) * inv
+        t2 = (size[k] / 2 - o[k]) * inv
+        near = np.minimum(t1, t2)
+        later = near > t_enter  # strictly: the first of equal entries names the face, as argmax does
+        t_enter = np.where(later, near, t_enter)
+        axis[later] = k
+        entering_d = np.where(later, d, entering_d)
+        np.minimum(t_exit, np.maximum(t1, t2), out=t_exit)
+    hit = (t_enter <= t_exit) & (t_enter > 0.0)
+    t = np.where(hit, t_enter, np.nan)
+    normal = np.take(Rb.T, axis, axis=0) * -np.sign(entering_d)[:, None]
+    return t, normal
+
+
 def intersect_plane_z0(
     origin: NDArray[np.float64], directions: NDArray[np.floating]
 ) -> NDArray[np.float64]:

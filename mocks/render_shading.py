@@ -224,8 +224,10 @@ def shade_bars(gbuf: GBuffer, idx: NDArray[np.intp], t: NDArray[np.float64], nor
 
 def shade_boxes(gbuf: GBuffer, idx: NDArray[np.intp], t: NDArray[np.float64], normal: NDArray[np.float64],
                 box_index: int, box: ClutterBox) -> None:
-    p = gbuf.origin + t[:, None] * gbuf.directions[idx]
-    grain = sample(plywood_texture(), p[:, 0] * 3.0 + p[:, 2] * 2.0, p[:, 1] * 3.0 - p[:, 2]).mean(axis=1)
+    """Painted clutter: its colour modulated by a wood grain (the plywood texture, stretched)."""
+    d = np.take(gbuf.directions, idx, axis=0)
+    px, py, pz = (gbuf.origin[k] + t * d[:, k] for k in range(3))
+    grain = sample(plywood_texture(), px * 3.0 + pz * 2.0, py * 3.0 - pz).mean(axis=1)
     base = _linear(np.array(box.color_bgr, dtype=np.float64) / 255.0).astype(np.float32)
     albedo = base[None, :] * (0.85 + 0.3 * grain / 0.5)[:, None].astype(np.float32)
     gbuf.write(idx, t, normal, albedo, 0.15, 30.0, 0.0, MATERIAL_CLUTTER, box_index)

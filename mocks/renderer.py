@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 
 from calibration.transforms import apply, invert
 from mocks.mat import Layer, Mat
-from mocks.render_geometry import intersect_box, intersect_cylinders_camera, intersect_plane_z0
+from mocks.render_geometry import intersect_box_camera, intersect_cylinders_camera, intersect_plane_z0
 from mocks.render_rays import NEAR_MM, RayGrid, draw_band, project_polylines, ray_grid, rotate_rows
 from mocks.render_shading import BarLook, GBuffer, Lighting, bar_looks, shade, shade_bars, shade_boxes, shade_formwork
 from mocks.render_ties import TieWire, cast_tie_wires, tie_wires, ties_in_view
@@ -190,7 +190,8 @@ def _cast_box(box_index: int, box: Any, T_camera_mat: NDArray[np.float64], intri
         idx = grid.pixels_in_xy_box(xy.min(axis=0) - 1e-3, xy.max(axis=0) + 1e-3)
         if len(idx) == 0:
             return
-    t, normal = intersect_box(gbuf.origin, gbuf.directions[idx], box.centre_mm, box.size_mm, box.yaw_rad)
-    closer = np.isfinite(t) & (t < gbuf.depth[idx])
-    if np.any(closer):
-        shade_boxes(gbuf, idx[closer], t[closer], normal[closer], box_index, box)
+    t, normal = intersect_box_camera(gbuf.origin, T_camera_mat[:3, :3].T, np.take(grid.x, idx), np.take(grid.y, idx),
+                                     box.centre_mm, box.size_mm, box.yaw_rad)
+    closer = np.flatnonzero(t < gbuf.depth[idx])  # false where t is NaN (a miss)
+    if len(closer):
+        shade_boxes(gbuf, idx[closer], t[closer], np.take(normal, closer, axis=0), box_index, box)
