@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocks.mat import Layer, Mat
+from mocks.render_arrays import dot_vector
 from mocks.tof_artefacts import MATERIAL_BOTTOM_BAR, MATERIAL_FORMWORK, MATERIAL_TOP_BAR
 
 MASK_MM_PER_PX = 1.5
@@ -61,19 +62,24 @@ def shadow_factor(material: NDArray[np.uint8], object_index: NDArray[np.int32], 
 
 
 def _swept(idx: NDArray[np.intp], depth: NDArray[np.float64], directions: NDArray[np.floating],
-           origin: NDArray[np.float64], shift: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Plan coordinates (x, y) of hit points ``idx`` swept along the sun onto z = 0.
+           origin: NDArray[np.float64], shift: NDArray[np.float64]) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """Plan coordinates (x, y) of hit points ``idx`` swept along the sun onto z = 0 (float32, mm).
 
     A hit is o + t d, so its sweep is (o_xy - o_z shift) + t (d_xy - d_z shift): no per-pixel 3D point.
+    float32 is ample: the masks have 1.5 mm pixels.
     """
-    d = np.take(directions, idx, axis=0)
-    t = depth[idx]
-    px = (origin[0] - origin[2] * shift[0]) + t * (d[:, 0] - d[:, 2] * shift[0])
-    py = (origin[1] - origin[2] * shift[1]) + t * (d[:, 1] - d[:, 2] * shift[1])
-    return px, py
+    d = np.ascontiguousarray(np.take(directions, idx, axis=0), dtype=np.float32)
+    t = depth[idx].astype(np.float32)
+    plan = []
+    for k in (0, 1):
+        step = dot_vector(d, np.eye(3)[k] - np.array([0.0, 0.0, shift[k]]))  # d_k - d_z shift_k
+        step *= t
+        step += np.float32(origin[k] - origin[2] * shift[k])
+        plan.append(step)
+    return plan[0], plan[1]
 
 
-def _sample_mask(px: NDArray[np.float64], py: NDArray[np.float64],
+def _sample_mask(px: NDArray[np.float32], py: NDArray[np.float32],
                  polys: list[NDArray[np.float64]]) -> NDArray[np.float32]:
     """Sunlit fraction at receivers swept to (px, py) on z = 0, under the caster shadows ``polys``."""
     x0, x1 = float(px.min()) - 5.0, float(px.max()) + 5.0
