@@ -96,7 +96,7 @@ def view_truth(mat: Mat, T_base_camera: NDArray[np.float64], T_mat_camera: NDArr
     depth = gbuf.depth_mm
     material = gbuf.material
     objects = gbuf.object_index
-    crossings: list[dict[str, Any]] = []
+    shown: list[tuple[int, int]] = []  # (candidate k, crossing index)
     occluded: list[int] = []
     for k, i in enumerate(candidates):
         c = mat.crossings[i]
@@ -108,11 +108,17 @@ def view_truth(mat: Mat, T_base_camera: NDArray[np.float64], T_mat_camera: NDArr
                             mat.bars[c.upper_bar].diameter_mm):
             occluded.append(c.index)
             continue
+        shown.append((k, i))
+    widths = _apparent_widths(mat, [mat.crossings[i].upper_bar for _, i in shown],
+                              tie_cam[[i for _, i in shown]].reshape(-1, 3), T_camera_mat, intrinsics)
+    crossings: list[dict[str, Any]] = []
+    for (k, i), width in zip(shown, widths, strict=True):
+        c = mat.crossings[i]
         crossings.append({
-            "u": u, "v": v,
+            "u": float(uv[k, 0]), "v": float(uv[k, 1]),
             "xyz_camera_mm": [round(float(x), 3) for x in tie_cam[i]],
-            "u_tie": ut, "v_tie": vt,
-            "bar_width_px": _apparent_width(mat, c.upper_bar, tie_cam[i], T_camera_mat, intrinsics),
+            "u_tie": float(tie_pix[i, 0]), "v_tie": float(tie_pix[i, 1]),
+            "bar_width_px": float(width),
             "crossing_index": c.index,
             "upper_bar": c.upper_bar,
             "lower_bar": c.lower_bar,
@@ -156,14 +162,19 @@ def _tie_visible(bar_index: int, crossing_index: int, z_mm: float, u: float, v: 
                 and abs(depth[row, col] - z_mm) <= max(2.0, 0.5 * diameter_mm))
 
 
-def _apparent_width(mat: Mat, bar_index: int, tie_camera: NDArray[np.float64],
-                    T_camera_mat: NDArray[np.float64], intrinsics: CameraIntrinsics) -> float:
-    """Apparent width (px) of the upper bar at the crossing: its silhouette edges projected."""
-    bar = mat.bars[bar_index]
-    r = bar.diameter_mm / 2
-    axis_point = tie_camera - r * (T_camera_mat[:3, :3] @ np.array([0.0, 0.0, 1.0]))
-    a = T_camera_mat[:3, :3] @ bar.direction
+def _apparent_widths(mat: Mat, bar_indices: list[int], tie_camera: NDArray[np.float64],
+                     T_camera_mat: NDArray[np.float64], intrinsics: CameraIntrinsics) -> NDArray[np.float64]:
+    """Apparent width (px) of each upper bar at its crossing: its silhouette edges projected, for all
+    crossings of a view at once (tie points ``tie_camera`` (N, 3), camera frame)."""
+    if not bar_indices:
+        return np.zeros(0)
+    R = T_camera_mat[:3, :3]
+    r = np.array([mat.bars[i].diameter_mm / 2 for i in bar_indices])
+    axis_point = tie_camera - r[:, None] * (R @ np.array([0.0, 0.0, 1.0]))[None, :]
+    a = np.array([mat.bars[i].direction for i in bar_indices]) @ R.T
     e = np.cross(a, axis_point)
-    e /= np.linalg.norm(e)
-    pix, _ = project_camera_points(np.array([axis_point + r * e, axis_point - r * e]), intrinsics)
-    return float(np.linalg.norm(pix[0] - pix[1]))
+    e /= np.linalg.norm(e, axis=1, keepdims=True)
+    pix, _ = project_camera_points(np.concatenate([axis_point + r[:, None] * e, axis_point - r[:, None] * e]),
+                                   intrinsics)
+    n = len(bar_indices)
+    return np.asarray(np.linalg.norm(pix[:n] - pix[n:], axis=1))
