@@ -45,6 +45,7 @@ class ToFDepthModel:
         self.depth: DepthErrors = errors.depth
         self.T_registered_tof = errors.T_registered_tof
         self._registration_is_identity = bool(np.allclose(self.T_registered_tof, np.eye(4), atol=1e-12))
+        self._moved: dict[CameraIntrinsics, tuple[NDArray[np.float32], ...]] = {}
 
     @property
     def is_identity(self) -> bool:
@@ -60,15 +61,29 @@ class ToFDepthModel:
             return depth
         valid = depth > 0
         z = depth.astype(np.float32)
-        x, y, ray_length = _ray_planes(intrinsics)
+        ray_length = _ray_planes(intrinsics)[2]
         r = z * ray_length  # range along the pixel's ray
         if self.depth.multipath_mm > 0:
             r += np.float32(self.depth.multipath_mm) * _concavity_weight(z, valid)
         z_measured = np.asarray((r + self.depth.range_error_mm(r)) / ray_length, dtype=np.float32)
         z_measured[~valid] = 0.0
         if not self._registration_is_identity:
-            z_measured = _warp(z_measured, valid, x, y, intrinsics, self.T_registered_tof)
+            z_measured = _warp(z_measured, valid, self._moved_rays(intrinsics), intrinsics, self.T_registered_tof)
         return np.where(z_measured > 0, np.clip(np.rint(z_measured), 1, 65535), 0).astype(np.uint16)
+
+
+    def _moved_rays(self, intrinsics: CameraIntrinsics) -> tuple[NDArray[np.float32], ...]:
+        """(H, W) components of R (x, y, 1) per pixel, R the registration error's rotation: the direction
+        part of the warp, fixed for one camera and one set of intrinsics."""
+        moved = self._moved.get(intrinsics)
+        if moved is None:
+            x, y, _ = _ray_planes(intrinsics)
+            R = self.T_registered_tof[:3, :3].astype(np.float32)
+            moved = tuple(R[k, 0] * x + R[k, 1] * y + R[k, 2] for k in range(3))
+            if len(self._moved) >= 4:
+                self._moved.clear()
+            self._moved[intrinsics] = moved
+        return moved
 
 
 @lru_cache(maxsize=4)
@@ -119,17 +134,15 @@ def _project(X: NDArray[np.float32], Y: NDArray[np.float32], Z: NDArray[np.float
         intrinsics.cy)
 
 
-def _warp(z: NDArray[np.float32], valid: NDArray[np.bool_], x: NDArray[np.float32], y: NDArray[np.float32],
+def _warp(z: NDArray[np.float32], valid: NDArray[np.bool_], moved_rays: tuple[NDArray[np.float32], ...],
           intrinsics: CameraIntrinsics, T: NDArray[np.float64]) -> NDArray[np.float32]:
     """Forward-warp depth ``z`` (H, W) by the rigid ``T`` (camera frame), z-buffered, cracks filled.
 
-    ``x``, ``y`` (H, W) are the pixels' rays (x/z, y/z)."""
+    ``moved_rays`` are the (H, W) components of ``T``'s rotation applied to each pixel's ray (x/z, y/z, 1)."""
     h, w = z.shape
     zf = np.asarray(z, dtype=np.float32)
-    R, t = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
-    X = zf * (R[0, 0] * x + R[0, 1] * y + R[0, 2]) + t[0]
-    Y = zf * (R[1, 0] * x + R[1, 1] * y + R[1, 2]) + t[1]
-    Z = zf * (R[2, 0] * x + R[2, 1] * y + R[2, 2]) + t[2]
+    t = T[:3, 3].astype(np.float32)
+    X, Y, Z = (zf * moved_rays[k] + t[k] for k in range(3))
     keep = valid & (Z > 1.0)
     Z = np.where(keep, Z, np.float32(1.0))
     u, v = _project(X, Y, Z, intrinsics)
