@@ -261,12 +261,14 @@ def shade(gbuf: GBuffer, mat: Mat, T_mat_camera: NDArray[np.float64], intrinsics
     spec = gbuf.ks * np.power(np.maximum(ndh, np.float32(0.6)), gbuf.shininess) * shadow
     spec[ndh <= 0.6] = 0.0
     sky = (0.55 + 0.45 * n[:, 2]) * (0.75 + 0.25 * shadow)
-    # albedo * (ndl sun + sky ambient) + spec sun: per channel on contiguous planes, interleaved by OpenCV
-    # (numpy's broadcasting over (N, 3) rows costs several times more).
-    sun_bgr = [np.float32(c) for c in light.sun_bgr]
-    incident = cv2.merge([ndl * s + sky * np.float32(a) for s, a in zip(sun_bgr, light.ambient_bgr, strict=True)])
-    radiance = cv2.multiply(gbuf.albedo.reshape(-1, 1, 3), incident.reshape(-1, 1, 3))
-    cv2.add(radiance, cv2.merge([spec * s for s in sun_bgr]).reshape(-1, 1, 3), dst=radiance)
+    # albedo * (ndl sun + sky ambient) + spec sun, as two 3x3 channel mixes of the planes (ndl, sky, spec)
+    # in OpenCV: single passes in C, where numpy's broadcasting over (N, 3) rows costs several times more.
+    terms = cv2.merge([ndl, sky, spec]).reshape(-1, 1, 3)
+    sun_bgr, ambient_bgr = np.asarray(light.sun_bgr, np.float64), np.asarray(light.ambient_bgr, np.float64)
+    diffuse = np.column_stack([sun_bgr, ambient_bgr, np.zeros(3)])
+    specular = np.column_stack([np.zeros(3), np.zeros(3), sun_bgr])
+    radiance = cv2.multiply(gbuf.albedo.reshape(-1, 1, 3), cv2.transform(terms, diffuse))
+    cv2.add(radiance, cv2.transform(terms, specular), dst=radiance)
     radiance = np.asarray(radiance, dtype=np.float32).reshape(-1, 3)
     radiance[gbuf.material_flat == MATERIAL_NONE] = 0.02
     img = radiance.reshape(gbuf.height, gbuf.width, 3)
