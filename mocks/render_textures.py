@@ -100,13 +100,14 @@ def sample(texture: NDArray[np.float32], u: NDArray[np.floating], v: NDArray[np.
 
 
 def _wrap(values: NDArray[np.floating], period: int, out: NDArray[np.float32]) -> None:
-    """``values`` modulo ``period`` into ``out`` (float32), as ``values - period * floor(values / period)``.
+    """``values`` modulo ``period`` into ``out`` (float32), as ``values - period * floor(values / period)``
+    in the precision of ``values``.
 
     ``np.mod`` on floats is several times slower (it is exact ``fmod`` with a sign fix); the result here
     may land on ``period`` itself by round-off, which ``BORDER_WRAP`` samples as 0, and remap works to
     1/32 texel anyway. The wrap is needed at all because remap's fixed-point maps hold only +-32767.
     """
-    np.multiply(values, np.float32(1.0 / period), out=out, casting="unsafe")
-    np.floor(out, out=out)
-    out *= np.float32(-period)
-    out += values
+    values = np.asarray(values, dtype=np.result_type(values, np.float32))  # float32 or float64
+    turns = np.floor(values * values.dtype.type(1.0 / period))
+    turns *= values.dtype.type(period)
+    np.subtract(values, turns, out=out, casting="unsafe")
