@@ -162,32 +162,21 @@ def _linear(srgb: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def shade_formwork(gbuf: GBuffer, t_plane: NDArray[np.float64]) -> None:
-    """Fill the whole buffer with the formwork plane (t = NaN where a ray misses it).
-
-    Its plywood texture is sampled by ``texture_formwork`` once casting is done, on the pixels that still
-    show the plane: bars, wire and clutter cover a third of a typical frame, and the lookup into the
-    large texture is the costliest per-pixel step of the formwork.
-    """
+    """Fill the whole buffer with the formwork plane (t = NaN where a ray misses it): plywood texture."""
     hit = np.isfinite(t_plane)
-    np.copyto(gbuf.depth, t_plane)
-    gbuf.depth[~hit] = np.inf
+    t = np.where(hit, t_plane, np.inf)
+    t32 = np.where(hit, t_plane, 0.0).astype(np.float32)  # texture lookups need no more than float32
+    x = np.float32(gbuf.origin[0] / PLYWOOD_TEXEL_MM) + t32 * (gbuf.directions[:, 0] / np.float32(PLYWOOD_TEXEL_MM))
+    y = np.float32(gbuf.origin[1] / PLYWOOD_TEXEL_MM) + t32 * (gbuf.directions[:, 1] / np.float32(PLYWOOD_TEXEL_MM))
+    albedo = sample(plywood_linear(), x, y)
+    gbuf.depth[:] = t
     fill_rows(gbuf.normal, (0.0, 0.0, 1.0))
-    gbuf.albedo.fill(0.0)  # what no ray hits stays black
+    gbuf.albedo[:] = albedo
     gbuf.ks[:] = 0.05
     gbuf.shininess[:] = 12.0
     gbuf.gloss[:] = 0.0
     gbuf.material_flat[:] = np.where(hit, MATERIAL_FORMWORK, MATERIAL_NONE)
     gbuf.object_flat[:] = -1
-
-
-def texture_formwork(gbuf: GBuffer) -> None:
-    """Plywood albedo on the pixels that show the formwork, after all casting (see ``shade_formwork``)."""
-    idx = np.flatnonzero(gbuf.material_flat == MATERIAL_FORMWORK)
-    t32 = gbuf.depth[idx].astype(np.float32)  # texture lookups need no more than float32
-    d = np.take(gbuf.directions, idx, axis=0)
-    x = np.float32(gbuf.origin[0] / PLYWOOD_TEXEL_MM) + t32 * (d[:, 0] / np.float32(PLYWOOD_TEXEL_MM))
-    y = np.float32(gbuf.origin[1] / PLYWOOD_TEXEL_MM) + t32 * (d[:, 1] / np.float32(PLYWOOD_TEXEL_MM))
-    put_rows(gbuf.albedo, idx, sample(plywood_linear(), x, y))
 
 
 def shade_bars(gbuf: GBuffer, idx: NDArray[np.intp], t: NDArray[np.float64], normal: NDArray[np.float64],

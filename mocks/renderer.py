@@ -25,17 +25,7 @@ from calibration.transforms import apply, invert
 from mocks.mat import Layer, Mat
 from mocks.render_geometry import intersect_box_camera, intersect_cylinders_camera, intersect_plane_z0
 from mocks.render_rays import NEAR_MM, RayGrid, draw_band, project_polylines, ray_grid, rotate_rows
-from mocks.render_shading import (
-    BarLook,
-    GBuffer,
-    Lighting,
-    bar_looks,
-    shade,
-    shade_bars,
-    shade_boxes,
-    shade_formwork,
-    texture_formwork,
-)
+from mocks.render_shading import BarLook, GBuffer, Lighting, bar_looks, shade, shade_bars, shade_boxes, shade_formwork
 from mocks.render_ties import TieWire, cast_tie_wires, tie_wires, ties_in_view
 from mocks.render_truth import view_truth
 from mocks.tof_artefacts import (
@@ -128,7 +118,6 @@ def _cast(mat: Mat, T_mat_camera: NDArray[np.float64], intrinsics: CameraIntrins
     cast_tie_wires(wires, T_camera_mat, intrinsics, grid, gbuf)
     for box_index, box in enumerate(mat.clutter):
         _cast_box(box_index, box, T_camera_mat, intrinsics, grid, gbuf)
-    texture_formwork(gbuf)
     gbuf.finish(grid.inverse_length)
     return gbuf
 
