@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from mocks.mat import ClutterBox, Layer, Mat
+from mocks.render_arrays import dot_rows, dot_vector, fill_rows, put_rows
 from mocks.render_rays import RayGrid
 from mocks.render_shadows import shadow_factor
 from mocks.render_textures import (
@@ -58,19 +59,21 @@ class GBuffer:
         self.object_flat = np.empty(n, np.int32)
         self._tof_specular = np.zeros(n, np.float32)
         self._cos_incidence = np.zeros(n, np.float32)
-        self.view = np.zeros((n, 3), np.float32)
-        """Unit vectors from each hit towards the camera (mat frame), set by ``finish``."""
+        self.n_dot_view = np.zeros(n, np.float32)
+        """Signed cosine between each normal and the unit vector from the hit towards the camera; set by
+        ``finish`` (the lighting's half vector needs no per-pixel view vector beyond it)."""
 
     @classmethod
     def empty(cls, h: int, w: int, directions: NDArray[np.floating], origin: NDArray[np.float64]) -> GBuffer:
         return cls(h, w, directions, origin)
 
     def write(self, idx: NDArray[np.intp], t: NDArray[np.float64], normal: NDArray[np.float64],
-              albedo: NDArray[np.float32], ks: float, shininess: float, gloss: NDArray[np.float32] | float,
-              material: int, obj: NDArray[np.int32] | int) -> None:
+              albedo: NDArray[np.float32], ks: NDArray[np.float32] | float, shininess: NDArray[np.float32] | float,
+              gloss: NDArray[np.float32] | float, material: int, obj: NDArray[np.int32] | int) -> None:
+        """Store hits ``idx`` (flat pixels, each once); per-hit values are arrays or one for all."""
         self.depth[idx] = t
-        self.normal[idx] = normal
-        self.albedo[idx] = albedo
+        put_rows(self.normal, idx, normal)
+        put_rows(self.albedo, idx, albedo)
         self.ks[idx] = ks
         self.shininess[idx] = shininess
         self.gloss[idx] = gloss
@@ -83,9 +86,9 @@ class GBuffer:
         ``inverse_length`` is 1 / |direction| per pixel (``RayGrid.inverse_length``).
         """
         hit = np.isfinite(self.depth)
-        view = self.directions * -inverse_length[:, None]
-        self.view = view
-        cos = np.abs(np.einsum("ij,ij->i", self.normal, view))
+        # The view vector is -direction / |direction|.
+        self.n_dot_view = dot_rows(self.normal, self.directions) * -inverse_length
+        cos = np.abs(self.n_dot_view)
         self._cos_incidence = np.where(hit, cos, 0.0).astype(np.float32)
         c2 = cos * cos
         c8 = (c2 * c2) ** 2
@@ -167,7 +170,7 @@ def shade_formwork(gbuf: GBuffer, t_plane: NDArray[np.float64]) -> None:
     y = np.float32(gbuf.origin[1] / PLYWOOD_TEXEL_MM) + t32 * (gbuf.directions[:, 1] / np.float32(PLYWOOD_TEXEL_MM))
     albedo = sample(plywood_linear(), x, y)
     gbuf.depth[:] = t
-    gbuf.normal[:] = (0.0, 0.0, 1.0)
+    fill_rows(gbuf.normal, (0.0, 0.0, 1.0))
     gbuf.albedo[:] = albedo
     gbuf.ks[:] = 0.05
     gbuf.shininess[:] = 12.0
@@ -179,40 +182,52 @@ def shade_formwork(gbuf: GBuffer, t_plane: NDArray[np.float64]) -> None:
 def shade_bars(gbuf: GBuffer, idx: NDArray[np.intp], t: NDArray[np.float64], normal: NDArray[np.float64],
                s_hit: NDArray[np.float64], which: NDArray[np.int32], material: int, mat: Mat,
                looks: tuple[BarLook, ...]) -> None:
-    """Rusty ribbed rebar: inclined transverse ribs (bump-mapped), two longitudinal ribs, rust texture."""
+    """Rusty ribbed rebar: inclined transverse ribs (bump-mapped), two longitudinal ribs, rust texture.
+
+    Per-pixel work is on contiguous float32 columns (x, y, z of the normal separately) with per-bar
+    tables gathered by ``take``: (N, 3) row arithmetic and fancy row gathers cost several times more.
+    """
     f32 = np.float32
+    which = np.asarray(which, dtype=np.intp)  # take() converts any other index dtype on every call
     table_dir = np.array([lk.direction for lk in looks], f32)
-    table_side = np.cross(table_dir, np.array([0.0, 0.0, 1.0], f32))
-    table_side /= np.maximum(np.linalg.norm(table_side, axis=1, keepdims=True), 1e-9)
-    directions, side = table_dir[which], table_side[which].astype(f32)
-    colours = np.array([lk.colour for lk in looks], f32)[which]
-    offsets = np.array([lk.offset for lk in looks])[which]
-    pitch = (0.65 * np.array([b.diameter_mm for b in mat.bars]))[which]
-    n = normal.astype(f32)
+    # The horizontal unit vector across each bar: a x up, normalised (its z is 0).
+    side_x, side_y = table_dir[:, 1].copy(), -table_dir[:, 0]
+    side_len = np.maximum(np.hypot(side_x, side_y), f32(1e-9))
+    sx, sy = np.take(side_x / side_len, which), np.take(side_y / side_len, which)
+    dx, dy, dz = (np.take(np.ascontiguousarray(table_dir[:, i]), which) for i in range(3))
+    offsets = np.take(np.array([lk.offset for lk in looks]), which)
+    pitch = np.take(0.65 * np.array([b.diameter_mm for b in mat.bars]), which)
+    nx, ny, nz = (normal[:, i].astype(f32) for i in range(3))
     # Angle around the bar from its top: cos = n.up, sin = n.side (the normal is across the axis).
-    cos_t = n[:, 2]
-    sin_t = np.einsum("ij,ij->i", n, side)
+    cos_t = nz
+    sin_t = nx * sx + ny * sy
     theta = np.arctan2(sin_t, cos_t)
     phase = (2 * np.pi * s_hit / pitch + offsets).astype(f32) + f32(0.9) * theta
     crescent = np.sqrt(np.abs(cos_t))
     longitudinal = np.exp(-(((np.abs(theta) - f32(np.pi / 2)) * f32(1 / 0.12)) ** 2))
-    bumped = n + (f32(0.55) * np.sin(phase) * crescent)[:, None] * directions
-    # Tilt towards the tangent around the bar (a x n = cos side - sin up) on the longitudinal ribs.
+    # Bump: tilt along the axis on the transverse ribs; towards the tangent around the bar
+    # (a x n = cos side - sin up) on the longitudinal ribs.
+    along = f32(0.55) * np.sin(phase) * crescent
     lift = f32(0.35) * longitudinal * np.sign(theta)
-    bumped += (lift * cos_t)[:, None] * side
-    bumped[:, 2] -= lift * sin_t
-    bumped /= np.sqrt(np.einsum("ij,ij->i", bumped, bumped))[:, None]
+    across = lift * cos_t
+    bumped = [nx + along * dx + across * sx, ny + along * dy + across * sy, nz + along * dz - lift * sin_t]
+    inv_len = f32(1.0) / np.sqrt(bumped[0] * bumped[0] + bumped[1] * bumped[1] + bumped[2] * bumped[2])
+    bumped_normal = np.stack([b * inv_len for b in bumped], axis=1)
     rust = sample(rust_texture(), s_hit / RUST_TEXEL_MM + offsets, (theta / (2 * np.pi) + 0.5) * RUST_SIZE[0])
     crest = f32(1.0) + f32(0.15) * np.cos(phase) * crescent + f32(0.1) * longitudinal
-    albedo = colours * rust * crest[:, None]
-    gloss = np.clip((rust.mean(axis=1) - 1.08) * 5.0, 0.0, 1.0).astype(f32)
-    gbuf.write(idx, t, bumped, albedo, 0.22, 22.0, gloss, material, which.astype(np.int32))
+    albedo = np.take(np.array([lk.colour for lk in looks], f32), which, axis=0) * rust
+    albedo *= crest[:, None]
+    brightness = (rust[:, 0] + rust[:, 1] + rust[:, 2]) / f32(3.0)
+    gloss = np.clip((brightness - f32(1.08)) * f32(5.0), f32(0.0), f32(1.0))
+    gbuf.write(idx, t, bumped_normal, albedo, 0.22, 22.0, gloss, material, which.astype(np.int32))
 
 
 def shade_boxes(gbuf: GBuffer, idx: NDArray[np.intp], t: NDArray[np.float64], normal: NDArray[np.float64],
                 box_index: int, box: ClutterBox) -> None:
-    p = gbuf.origin + t[:, None] * gbuf.directions[idx]
-    grain = sample(plywood_texture(), p[:, 0] * 3.0 + p[:, 2] * 2.0, p[:, 1] * 3.0 - p[:, 2]).mean(axis=1)
+    """Painted clutter: its colour modulated by a wood grain (the plywood texture, stretched)."""
+    d = np.take(gbuf.directions, idx, axis=0)
+    px, py, pz = (gbuf.origin[k] + t * d[:, k] for k in range(3))
+    grain = sample(plywood_texture(), px * 3.0 + pz * 2.0, py * 3.0 - pz).mean(axis=1)
     base = _linear(np.array(box.color_bgr, dtype=np.float64) / 255.0).astype(np.float32)
     albedo = base[None, :] * (0.85 + 0.3 * grain / 0.5)[:, None].astype(np.float32)
     gbuf.write(idx, t, normal, albedo, 0.15, 30.0, 0.0, MATERIAL_CLUTTER, box_index)
@@ -225,21 +240,28 @@ def shade(gbuf: GBuffer, mat: Mat, T_mat_camera: NDArray[np.float64], intrinsics
     sun /= np.linalg.norm(sun)
     n = gbuf.normal
     shadow = shadow_factor(gbuf.material_flat, gbuf.object_flat, gbuf.depth, gbuf.directions, gbuf.origin, mat, sun)
-    sun32 = sun.astype(np.float32)
-    ndl = np.clip(n[:, 0] * sun32[0] + n[:, 1] * sun32[1] + n[:, 2] * sun32[2], 0.0, None) * shadow
-    half = gbuf.view + sun32
-    half /= np.sqrt(np.einsum("ij,ij->i", half, half))[:, None]
-    ndh = np.einsum("ij,ij->i", n, half)
-    spec = np.zeros_like(ndh)
-    lit_px = np.flatnonzero(ndh > 0.6)  # below this the highest-exponent-free lobe is < 0.2 % (shininess >= 12)
-    spec[lit_px] = gbuf.ks[lit_px] * np.power(ndh[lit_px], gbuf.shininess[lit_px]) * shadow[lit_px]
+    n_dot_sun = dot_vector(n, sun)
+    ndl = np.clip(n_dot_sun, 0.0, None) * shadow
+    # Blinn-Phong half vector h = (v + s) / |v + s| of the unit view and sun vectors: n.h needs only n.v,
+    # n.s and |v + s| = sqrt(2 + 2 v.s), with v.s = -(direction.s) / |direction|.
+    v_dot_sun = dot_vector(gbuf.directions, sun) * -grid.inverse_length
+    ndh = (gbuf.n_dot_view + n_dot_sun) / np.sqrt(np.maximum(2.0 + 2.0 * v_dot_sun, 1e-12))
+    # Below n.h = 0.6 the broadest lobe is < 0.2 % (shininess >= 12): no highlight there.
+    spec = gbuf.ks * np.power(np.maximum(ndh, np.float32(0.6)), gbuf.shininess) * shadow
+    spec[ndh <= 0.6] = 0.0
     sky = (0.55 + 0.45 * n[:, 2]) * (0.75 + 0.25 * shadow)
-    sun_bgr = np.asarray(light.sun_bgr, np.float32)
-    radiance = gbuf.albedo * (ndl[:, None] * sun_bgr + sky[:, None] * np.asarray(light.ambient_bgr, np.float32))
-    radiance += spec[:, None] * sun_bgr
-    radiance[~np.isfinite(gbuf.depth)] = 0.02
+    # albedo * (ndl sun + sky ambient) + spec sun, as two 3x3 channel mixes of the planes (ndl, sky, spec)
+    # in OpenCV: single passes in C, where numpy's broadcasting over (N, 3) rows costs several times more.
+    terms = cv2.merge([ndl, sky, spec]).reshape(-1, 1, 3)
+    sun_bgr, ambient_bgr = np.asarray(light.sun_bgr, np.float64), np.asarray(light.ambient_bgr, np.float64)
+    diffuse = np.column_stack([sun_bgr, ambient_bgr, np.zeros(3)])
+    specular = np.column_stack([np.zeros(3), np.zeros(3), sun_bgr])
+    radiance = cv2.multiply(gbuf.albedo.reshape(-1, 1, 3), cv2.transform(terms, diffuse))
+    cv2.add(radiance, cv2.transform(terms, specular), dst=radiance)
+    radiance = np.asarray(radiance, dtype=np.float32).reshape(-1, 3)
+    radiance[gbuf.material_flat == MATERIAL_NONE] = 0.02
     img = radiance.reshape(gbuf.height, gbuf.width, 3)
-    img = cv2.GaussianBlur(img, (0, 0), sigmaX=0.6)
+    img = np.asarray(cv2.GaussianBlur(img, (0, 0), sigmaX=0.6), dtype=np.float32)
     img *= grid.vignette[..., None]
     level = float(np.percentile(img[::4, ::4].mean(axis=2), 97))
     img *= np.float32(0.72 / max(level, 1e-4))

@@ -11,7 +11,7 @@ diagonals, turned a few degrees at random. That plane cuts each bar in an ellips
 along the plane, r vertically, phi the angle between the diagonal and the bar); a taut loop is the
 convex hull of the two ellipses, grown by the wire's radius and a little slack. The pigtail is a double
 helix of the two ends, rooted on the upper bar's flank. Every wire is a polyline of short capped
-cylinders, ray-cast exactly like the bars (``render_geometry.intersect_cylinders``), only on the pixels
+cylinders, ray-cast exactly like the bars (``render_geometry.intersect_cylinders_camera``), only on the pixels
 of each segment's projected bounding box.
 
 A tie's look is drawn from the mat's seed and the crossing's index alone, so every view of one tied
@@ -20,8 +20,10 @@ crossing shows the same wire.
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Collection
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -29,7 +31,7 @@ from numpy.typing import NDArray
 
 from calibration.transforms import apply
 from mocks.mat import Mat
-from mocks.render_geometry import intersect_cylinders
+from mocks.render_geometry import intersect_cylinders_camera
 from mocks.render_rays import RayGrid, project_camera_points
 from mocks.render_shading import GBuffer
 from mocks.tof_artefacts import MATERIAL_TIE_WIRE
@@ -141,7 +143,27 @@ def tie_wires(mat: Mat, tied: Collection[int]) -> tuple[TieWire, ...]:
     if bad:
         raise ValueError(f"tied crossings {sorted(bad)} are not crossings of this mat "
                          f"(it has {len(mat.crossings)})")
-    return tuple(tie_wire(mat, int(i)) for i in sorted({int(i) for i in tied}))
+    made = _made_wires(mat)
+    wires = []
+    for i in sorted({int(i) for i in tied}):
+        if i not in made:
+            made[i] = tie_wire(mat, i)
+        wires.append(made[i])
+    return tuple(wires)
+
+
+_MADE: dict[int, dict[int, TieWire]] = {}
+
+
+def _made_wires(mat: Mat) -> dict[int, TieWire]:
+    """The wires already made for ``mat``, by crossing: a mat is immutable and every view of it shows the
+    same wire, which takes about half a millisecond to make. Kept until the mat is garbage-collected."""
+    key = id(mat)
+    made = _MADE.get(key)
+    if made is None:
+        made = _MADE[key] = {}
+        weakref.finalize(mat, _MADE.pop, key, None)
+    return made
 
 
 def ties_in_view(mat: Mat, tied: Collection[int], T_camera_mat: NDArray[np.float64],
@@ -195,13 +217,12 @@ def cast_tie_wires(wires: tuple[TieWire, ...], T_camera_mat: NDArray[np.float64]
     seg = np.flatnonzero(ok)
     if seg.size == 0:
         return
-    counts = (nx * ny)[seg]
-    which = np.repeat(seg, counts)
-    local = np.arange(which.size) - np.repeat(np.cumsum(counts) - counts, counts)
-    px = lo[which, 0] + local % nx[which]
-    py = lo[which, 1] + local // nx[which]
-    idx = py * w + px
-    t, normal, _ = intersect_cylinders(gbuf.origin, gbuf.directions[idx], which, start, end, radius)
+    which, idx = _box_pixels(seg, lo, nx, ny, w)
+    # A piece can't come nearer than its nearest end's depth less its radius: skip pixels already nearer.
+    reachable = np.flatnonzero(gbuf.depth[idx] > (z_near - radius)[which])
+    idx, which = idx[reachable], which[reachable]
+    t, normal, _ = intersect_cylinders_camera(gbuf.origin, T_camera_mat[:3, :3].T, np.take(grid.x, idx),
+                                              np.take(grid.y, idx), which, start, end, radius)
     hit = np.isfinite(t) & (t < gbuf.depth[idx])
     if not np.any(hit):
         return
@@ -210,8 +231,29 @@ def cast_tie_wires(wires: tuple[TieWire, ...], T_camera_mat: NDArray[np.float64]
     idx, t, normal, which = idx[order], t[order], normal[order], which[order]
     first = np.r_[True, idx[1:] != idx[:-1]]
     idx, t, normal, which = idx[first], t[first], normal[first], which[first]
-    for j, wire in enumerate(wires):
-        sel = owner[which] == j
-        if np.any(sel):
-            gbuf.write(idx[sel], t[sel], normal[sel], np.asarray(wire.albedo, np.float32), wire.ks, wire.shininess,
-                       wire.gloss, MATERIAL_TIE_WIRE, wire.crossing_index)
+    own = owner[which]
+    albedo = np.take(np.array([wire.albedo for wire in wires], np.float32), own, axis=0)
+
+    def per_wire(values: list[float], dtype: type[np.generic]) -> NDArray[Any]:
+        return np.take(np.array(values, dtype), own)
+
+    gbuf.write(idx, t, normal, albedo, per_wire([wire.ks for wire in wires], np.float32),
+               per_wire([wire.shininess for wire in wires], np.float32),
+               per_wire([wire.gloss for wire in wires], np.float32), MATERIAL_TIE_WIRE,
+               per_wire([wire.crossing_index for wire in wires], np.int32))
+
+
+def _box_pixels(seg: NDArray[np.intp], lo: NDArray[np.int64], nx: NDArray[np.int64], ny: NDArray[np.int64],
+                width: int) -> tuple[NDArray[np.intp], NDArray[np.int64]]:
+    """Every pixel of the boxes ``seg`` (corner ``lo``, ``nx`` by ``ny`` pixels): (box, flat pixel index) pairs.
+
+    Built a row at a time (a box's rows are runs of consecutive flat indices), so no per-pixel division.
+    """
+    rows_of = ny[seg]
+    row_box = np.repeat(seg, rows_of)
+    row_in_box = np.arange(len(row_box)) - np.repeat(np.cumsum(rows_of) - rows_of, rows_of)
+    row_start = (lo[row_box, 1] + row_in_box) * width + lo[row_box, 0]
+    row_len = nx[row_box]
+    which = np.repeat(row_box, row_len)
+    offset = np.arange(len(which)) - np.repeat(np.cumsum(row_len) - row_len, row_len)
+    return which, np.repeat(row_start, row_len) + offset
