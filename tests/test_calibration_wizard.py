@@ -207,7 +207,7 @@ def test_sim_run_ties_within_2_mm_with_the_wizards_file(
     s = _sim_job(tmp_path, {"calibration": {"path": str(interactive[0])},
                             "sim": {"errors": "ideal", "mat_size_mm": [800.0, 600.0]}})
     assert s.state == "done"
-    assert s.ties_done is not None and s.ties_done >= 20 and s.ties_off_crossing == 0
+    assert s.ties_done is not None and s.ties_done >= 15 and s.ties_missed == 0 and s.ties_off_crossing == 0
     assert s.tie_error_mm_max is not None and s.tie_error_mm_max <= 2.0
 
 

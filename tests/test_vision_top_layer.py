@@ -118,3 +118,28 @@ def test_drop_outs_over_the_bars_are_bridged() -> None:
     s = combine([score_frame(det, truth)])
     assert s.recall >= 0.95 and s.precision >= 0.95
     assert s.tie_median_mm < 1.0
+
+
+@pytest.mark.parametrize("corner", [(0, 0), (1, 0), (0, 1), (1, 1)])
+def test_a_close_look_at_a_corner_of_the_mat_finds_its_crossings(corner: tuple[int, int]) -> None:
+    """From 450 mm above a corner crossing (how the cell looks at one tie) the frame holds three or four
+    upper bars, whose tops alone span less than half of it, and half of it is formwork: the top layer is
+    both families of bars together. Before, the formwork was taken for it at two of these four corners of
+    a bench.faults world's mat; in that world, a real tie at such a corner was tied twice."""
+    from mocks.cell_plugin import SimWorldSettings
+    from mocks.renderer import render_mat
+    from mocks.tof_artefacts import ToFArtefacts
+    from motion.poses import tool_down_pose
+
+    rig = SimWorldSettings(mat_seed=862310, mat_size_mm=(700.0, 450.0), clutter_count=0).rig()
+    mat = rig.build_mat()
+    tops = np.array([(mat.T_base_mat @ np.array([*c.tie_point_mm, 1.0]))[:3] for c in mat.crossings])
+    x = tops[:, 0].max() if corner[0] else tops[:, 0].min()
+    y = tops[:, 1].max() if corner[1] else tops[:, 1].min()
+    target = tops[np.argmin(np.hypot(tops[:, 0] - x, tops[:, 1] - y))]
+    intr = rig.intrinsics
+    view = render_mat(mat, tool_down_pose(target + [0.0, 0.0, 450.0], 0.0), intr, ToFArtefacts.standard(),
+                      np.random.default_rng(1))
+    det = detect_crossings(view.rgb, view.depth, intr)
+    s = combine([score_frame(det, view.truth)])
+    assert s.truths >= 4 and s.recall >= 0.75 and s.precision == 1.0

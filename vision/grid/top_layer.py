@@ -232,18 +232,31 @@ def top_layer_hypotheses(X: NDArray[np.float64], rc: NDArray[np.int64], grid_sha
     modes = _modes(h)
     judged: dict[float, tuple[int, bool, bool]] = {}
 
+    def sheet(mode: float) -> NDArray[np.int64]:
+        sel = np.flatnonzero(np.abs(h - mode) < 6.0)
+        return sel[_not_blobs(rc[sel], grid_shape)] if sel.size >= 50 else sel[:0]
+
+    def spreads_over(sel: NDArray[np.int64]) -> tuple[bool, bool]:
+        """(spreads like a grid over the frame, long) for the grid cells ``sel``."""
+        su, sv = spread(rc[sel, 1]), spread(rc[sel, 0])
+        return (bool(su >= 0.45 * gw and sv >= 0.45 * gh and su * sv >= 0.3 * gw * gh),
+                bool(np.hypot(su / gw, sv / gh) >= 0.6))
+
     def judge(mode: float) -> tuple[int, bool, bool]:
         if mode not in judged:
-            sel = np.flatnonzero(np.abs(h - mode) < 6.0)
-            sel = sel[_not_blobs(rc[sel], grid_shape)] if sel.size >= 50 else sel[:0]
+            sel = sheet(mode)
             if sel.size < 0.01 * h.size or sel.size < 50:
                 judged[mode] = (int(sel.size), False, False)
             else:
-                pv, pu = rc[sel, 0], rc[sel, 1]
-                su, sv = spread(pu), spread(pv)
-                spreads = bool(su >= 0.45 * gw and sv >= 0.45 * gh and su * sv >= 0.3 * gw * gh)
-                judged[mode] = (int(sel.size), spreads, bool(np.hypot(su / gw, sv / gh) >= 0.6))
+                judged[mode] = (int(sel.size), *spreads_over(sel))
         return judged[mode]
+
+    def spreads_with_its_lower_bars(mode: float) -> bool:
+        """Whether the sheet at ``mode`` and the sheets up to a bar's diameter below it spread over the frame
+        together: close above the mat (a look at one tie from 450 mm), a frame holds three or four upper
+        bars, which alone span less than half of it; their layer is both families of bars."""
+        lower = [sheet(m2) for m2 in modes if mode - UPPER_TO_LOWER_TOPS_MM <= m2 < mode]
+        return bool(lower) and spreads_over(np.concatenate([sheet(mode), *lower]))[0]
 
     chosen = None
     for mode in modes:
@@ -257,9 +270,19 @@ def top_layer_hypotheses(X: NDArray[np.float64], rc: NDArray[np.int64], grid_sha
             continue
         chosen = mode
         break
-    if chosen is None:
+    # Nearer sheets that spread only together with the sheets a bar's diameter below them: the bars of a
+    # close look, when the first guess is the formwork. Tried after that guess, when it makes no grid.
+    heavy = max(50.0, 0.01 * h.size)
+    with_lower = [m for m in modes if (chosen is None or m > chosen + window_mm) and judge(m)[0] >= heavy
+                  and spreads_with_its_lower_bars(m)]
+    if chosen is None and not with_lower:
         raise TopLayerNotFound("no depth layer spreads like a bar grid over the image")
-    yield _plane_at(X, n, chosen, rng)
+    if chosen is not None:
+        yield _plane_at(X, n, chosen, rng)
+    for mode in with_lower:
+        yield _plane_at(X, n, mode, rng)
+    if chosen is None:
+        return
     others = sorted((m for m in modes if m != chosen and abs(m - chosen) <= window_mm and judge(m)[2]),
                     key=lambda m: abs(m - chosen))
     for mode in others:
