@@ -143,7 +143,10 @@ class TieChecks:
         return self._confidences(capture, point[None, :])[0]
 
     def _confidences(self, capture: Capture, points: NDArray[np.float64]) -> list[float | None]:
-        """Each point's (base frame) tied confidence in the frame, None where it shows no crossing there."""
+        """Each point's (base frame) tied confidence in the frame; None where it shows no crossing there, or
+        more than one: vision split the crossing (close above a 16 mm bar: two crossings 14 mm apart, at
+        the bar's two sides), and neither part's call is about where the wire went (both were "no wire"
+        beside a real tie, which was then tied twice)."""
         ctx = self.ctx
         detection: Detection = ctx.detect(capture)
         seen = self.frames.seen(detection, capture)
@@ -152,8 +155,8 @@ class TieChecks:
         out: list[float | None] = []
         for point in points:
             gaps = np.linalg.norm(seen.points_base_mm - point, axis=1)
-            nearest = int(np.argmin(gaps))
-            out.append(detection.crossings[nearest].tied_confidence if gaps[nearest] <= LOOK_MATCH_MM else None)
+            near = np.flatnonzero(gaps <= LOOK_MATCH_MM)
+            out.append(detection.crossings[int(near[0])].tied_confidence if len(near) == 1 else None)
         return out
 
     def _frame_over(self, point: NDArray[np.float64], station: int, label: str) -> Capture | None:

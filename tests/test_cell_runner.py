@@ -6,6 +6,7 @@ at least one of the scenarios here, so a new row without a runner test fails the
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from pathlib import Path
 
@@ -24,8 +25,9 @@ from cell.state_machine import ACTIVE_STATES, TRANSITIONS, Event, State
 from drivers.errors import ArmFault, DeviceTimeoutError, GunJamError, GunTieUnconfirmedError, ProtectiveStopError
 from drivers.ports import TieResult
 from motion.tie_planner import TouchOff
-from tests.runner_stubs import INTRINSICS, RunnerRig, grid, station
-from vision.capture import CameraIntrinsics
+from tests.runner_stubs import CAMERA_HEIGHT_MM, INTRINSICS, RunnerRig, grid, station
+from vision import Detection
+from vision.capture import CameraIntrinsics, Capture
 
 CROSSINGS = grid([-250.0, -100.0, 50.0, 200.0, 300.0, 500.0, 650.0, 800.0], [-200.0, 0.0, 200.0])
 WALKED: set[tuple[State, Event]] = set()
@@ -806,6 +808,29 @@ def test_a_plain_misfire_the_close_look_cannot_see_is_tied_again_on_the_look_bac
     _assert_every_crossing_tied_once(rig)
     (retied,) = [c for c in rig.journal.crossings() if c.attempts == 2]
     assert retied.state is TieState.TIED and "a look back found no wire on it" in retied.note
+
+
+def test_a_crossing_vision_splits_in_two_close_above_it_is_not_judged_nor_tied_twice(tmp_path: Path) -> None:
+    """Close above a bar vision may see one crossing as two, 14 mm apart at the bar's two sides, each with
+    "no wire" where the wire isn't (beside it). Neither part's call is about the tie: it stands, with a
+    warning, instead of being tied a second time."""
+    rig = _rig(tmp_path, settings=RunnerSettings(verify_ties=True))
+    projecting = rig.detector
+
+    def splitting(capture: Capture) -> Detection:
+        found = projecting(capture)
+        assert capture.T_base_camera is not None
+        if capture.T_base_camera[2, 3] > CAMERA_HEIGHT_MM - 100.0:
+            return found  # the stations' frames see each crossing once
+        halves = [dataclasses.replace(c, u=c.u + side * 14.0, xyz_camera_mm=c.xyz_camera_mm + [side * 7.0, 0.0, 0.0],
+                                      tied=False, tied_confidence=0.0) for c in found.crossings for side in (-1, 1)]
+        return Detection(tuple(halves), found.top_depth_mm, found.method)
+
+    rig.detector = splitting  # type: ignore[assignment]
+    assert _run(rig) is State.DONE
+    assert all(c.attempts == 1 and c.state is TieState.TIED for c in rig.journal.crossings())  # none twice
+    assert len(rig.gun.fired_at) == len(CROSSINGS)
+    assert sum("no look could see it" in e for e in rig.recorder.events) == len(CROSSINGS)
 
 
 def test_a_tie_the_look_back_finds_without_wire_twice_is_reported_failed(tmp_path: Path) -> None:
