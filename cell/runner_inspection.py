@@ -4,7 +4,8 @@ and settling a tie that was started and never answered.
 Vision's tied/untied call (``tied_confidence``, tied at 0.5 and over) is what the gun can't tell: a
 misfire reports ok and leaves no wire. The look back frames the tour's ties from close above, several
 at a frame; a tie the frames doubt (the call says untied, or no frame saw it) gets a close look of its
-own, which decides (or, where it can't see the crossing, the look back's call does). Plainly no wire
+own, which decides (or, where it can't see the crossing, the look back's call does). A call counts only
+where vision put the crossing on the tie (``LOOK_JUDGE_MM``), once. Plainly no wire
 (``SURELY_UNTIED``) and the tie goes again (once, then it is reported failed). A call in between stands,
 with a warning: on a 3 m x 2 m mat four real ties scored under 0.5 twice, and tying them again tied
 them twice. A tie no look could see at all stands too.
@@ -34,6 +35,10 @@ INSPECT_HEIGHT_MM = 450.0
 where the wire shows plainly (from the survey's height it may be a third of a pixel)."""
 LOOK_MATCH_MM = 15.0
 """A crossing seen within this of the one looked for is that one."""
+LOOK_JUDGE_MM = 5.0
+"""Vision's tied call on a crossing counts where it put the crossing within this of the tie: the wire is
+wrapped along the diagonals through the crossing's middle, and the look and the tour agree on it to a few
+millimetres (calibration and detection, about 1 mm each)."""
 SURELY_UNTIED = 0.05
 """Vision's confidence in a tie at or under which a crossing it sees plainly carries no wire."""
 TIED_CALL = 0.5
@@ -144,9 +149,10 @@ class TieChecks:
 
     def _confidences(self, capture: Capture, points: NDArray[np.float64]) -> list[float | None]:
         """Each point's (base frame) tied confidence in the frame; None where it shows no crossing there, or
-        more than one: vision split the crossing (close above a 16 mm bar: two crossings 14 mm apart, at
-        the bar's two sides), and neither part's call is about where the wire went (both were "no wire"
-        beside a real tie, which was then tied twice)."""
+        one that vision placed beside the tie (more than ``LOOK_JUDGE_MM`` off it), or more than one (it
+        split the crossing). Close above a 16 mm bar vision may put the crossing at one side of the bar,
+        9 mm off, or at both, 14 mm apart: the wire is not on that middle's diagonals, and its "no wire" is
+        not about the tie (bench.faults, seed 7: three corner ties were called bare so, and tied twice)."""
         ctx = self.ctx
         detection: Detection = ctx.detect(capture)
         seen = self.frames.seen(detection, capture)
@@ -156,7 +162,8 @@ class TieChecks:
         for point in points:
             gaps = np.linalg.norm(seen.points_base_mm - point, axis=1)
             near = np.flatnonzero(gaps <= LOOK_MATCH_MM)
-            out.append(detection.crossings[int(near[0])].tied_confidence if len(near) == 1 else None)
+            judged = len(near) == 1 and gaps[near[0]] <= LOOK_JUDGE_MM
+            out.append(detection.crossings[int(near[0])].tied_confidence if judged else None)
         return out
 
     def _frame_over(self, point: NDArray[np.float64], station: int, label: str) -> Capture | None:

@@ -810,23 +810,27 @@ def test_a_plain_misfire_the_close_look_cannot_see_is_tied_again_on_the_look_bac
     assert retied.state is TieState.TIED and "a look back found no wire on it" in retied.note
 
 
-def test_a_crossing_vision_splits_in_two_close_above_it_is_not_judged_nor_tied_twice(tmp_path: Path) -> None:
-    """Close above a bar vision may see one crossing as two, 14 mm apart at the bar's two sides, each with
-    "no wire" where the wire isn't (beside it). Neither part's call is about the tie: it stands, with a
-    warning, instead of being tied a second time."""
+@pytest.mark.parametrize("sides", [(-1, 1), (1,)])
+def test_a_crossing_vision_puts_beside_the_tie_close_above_it_is_not_judged_nor_tied_twice(
+        tmp_path: Path, sides: tuple[int, ...]) -> None:
+    """Close above a bar vision may see a crossing at both sides of the bar (split in two, 14 mm apart) or
+    at one (9 mm off the tie), with "no wire" where the wire isn't (beside it). That call is not about the
+    tie: the tie stands, with a warning, instead of being tied a second time."""
     rig = _rig(tmp_path, settings=RunnerSettings(verify_ties=True))
     projecting = rig.detector
+    offset_mm = 7.0 if len(sides) == 2 else 9.0
 
-    def splitting(capture: Capture) -> Detection:
+    def beside(capture: Capture) -> Detection:
         found = projecting(capture)
         assert capture.T_base_camera is not None
         if capture.T_base_camera[2, 3] > CAMERA_HEIGHT_MM - 100.0:
-            return found  # the stations' frames see each crossing once
-        halves = [dataclasses.replace(c, u=c.u + side * 14.0, xyz_camera_mm=c.xyz_camera_mm + [side * 7.0, 0.0, 0.0],
-                                      tied=False, tied_confidence=0.0) for c in found.crossings for side in (-1, 1)]
-        return Detection(tuple(halves), found.top_depth_mm, found.method)
+            return found  # the stations' frames see each crossing where it is
+        moved = [dataclasses.replace(c, u=c.u + side * 2 * offset_mm, tied=False, tied_confidence=0.0,
+                                     xyz_camera_mm=c.xyz_camera_mm + [side * offset_mm, 0.0, 0.0])
+                 for c in found.crossings for side in sides]
+        return Detection(tuple(moved), found.top_depth_mm, found.method)
 
-    rig.detector = splitting  # type: ignore[assignment]
+    rig.detector = beside  # type: ignore[assignment]
     assert _run(rig) is State.DONE
     assert all(c.attempts == 1 and c.state is TieState.TIED for c in rig.journal.crossings())  # none twice
     assert len(rig.gun.fired_at) == len(CROSSINGS)
