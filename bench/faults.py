@@ -150,6 +150,8 @@ def run_one(index: int, seed: int, work: Path) -> RunOutcome:
         damage_journal(run_dir, how, rng, foreign)  # type: ignore[arg-type]
         outcome.notes.append(f"journal damaged: {how}")
     while result.returncode != 0 and outcome.parts < MAX_PARTS and run_dir.exists():
+        if job_state(run_dir) == "done":  # finished, short of a success: a resume finds nothing to do
+            break
         if NEEDS_A_PERSON in result.stderr:  # every resume would stop there again, before tying anything
             outcome.notes.append(next(line for line in result.stderr.splitlines() if NEEDS_A_PERSON in line))
             break

@@ -8,6 +8,7 @@ keeps a clean result and still shows the job on the terminal.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 from pathlib import Path
@@ -23,8 +24,9 @@ from cell.journal import JournalError
 from cell.live_view import DEFAULT_PORT, LiveViewError, ServeAddress, parse_serve
 from cell.recording import RecordingExistsError
 from cell.report import REPORT_FILE
+from cell.report_data import SUMMARY_FILE
 from cell.run_folder import NothingToResume, RunFolderError, default_run_dir
-from cell.summary import write_summary_json
+from cell.summary import JobSummary, write_summary_json
 from drivers.errors import ArmFault, DevicesNotConnectedError
 from motion.envelope import EnvelopeViolation
 from motion.stations import StationUnreachableError
@@ -86,7 +88,7 @@ def run_run(args: argparse.Namespace) -> int:
         result = _resume(args, out, err, serve) if args.resume is not None else _start(args, out, err, serve)
     except NothingToResume as exc:
         out.print(f"nothing to do: {exc}", highlight=False)
-        return EXIT_OK
+        return _finished_job_exit(args.resume, err)
     except _SETUP_ERRORS as exc:
         err.print(f"[red]error:[/red] {_one_line(exc)}", highlight=False)
         return EXIT_USAGE
@@ -100,6 +102,20 @@ def run_run(args: argparse.Namespace) -> int:
     if result.summary.state != "done":
         err.print(f"resume it with: rebar-cell run --resume {result.run_dir}", highlight=False)
     return EXIT_OK if result.fault is None and not result.summary.shortfalls() else EXIT_SHORT
+
+
+def _finished_job_exit(run_dir: Path, err: Console) -> int:
+    """A finished job's exit code again: 1 while its summary says it fell short (a resume that finds nothing
+    to do doesn't turn a job with ties off their crossing into a success), else 0."""
+    try:
+        summary = JobSummary.from_json(json.loads((run_dir / SUMMARY_FILE).read_text()))
+    except (OSError, ValueError) as exc:
+        err.print(f"[red]not a success:[/red] the finished job's summary can't be read ({_one_line(str(exc))})",
+                  highlight=False)
+        return EXIT_SHORT
+    for reason in summary.shortfalls():
+        err.print(f"[red]not a success:[/red] {reason}", highlight=False)
+    return EXIT_SHORT if summary.shortfalls() else EXIT_OK
 
 
 def _start(args: argparse.Namespace, out: Console, err: Console, serve: ServeAddress | None) -> JobResult:

@@ -72,6 +72,15 @@ class JobSummary:
     def to_json(self) -> dict[str, Any]:
         return asdict(self)
 
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> JobSummary:
+        """A summary as ``to_json`` wrote it (``summary.json``). Raises ValueError if it isn't one."""
+        try:
+            fields = {**data, **{k: tuple(data.get(k, ())) for k in ("failed_ties", "skipped", "off_crossing_ties")}}
+            return cls(**fields)
+        except TypeError as exc:
+            raise ValueError(f"not a job summary: {exc}") from None
+
     def shortfalls(self) -> list[str]:
         """Why the job is not a success, one reason each (empty: every crossing found was tied once, on its
         crossing, or reported skipped because clutter stands in the gun's way, which a person must clear)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -150,6 +151,20 @@ def test_resuming_a_finished_job_does_nothing(default_run: Path, capfd: pytest.C
     assert result.returncode == 0, result.stderr
     assert "nothing to do" in result.stdout
     assert {p: (p.stat().st_size, p.stat().st_mtime_ns) for p in default_run.rglob("*")} == before
+
+
+def test_resuming_a_finished_job_that_fell_short_is_still_not_a_success(
+        default_run: Path, tmp_path: Path, capfd: pytest.CaptureFixture[str]) -> None:
+    """A resume that finds nothing to do repeats why a finished job fell short and exits 1: a second call
+    must not turn a job with a tie off its crossing into a success (bench.faults counted such a job's
+    three ties lost after the resume exited 0)."""
+    run_dir = tmp_path / "run"
+    shutil.copytree(default_run, run_dir)
+    summary = json.loads((run_dir / "summary.json").read_text())
+    (run_dir / "summary.json").write_text(json.dumps({**summary, "ties_off_crossing": 1}))
+    result = cli_in_process(capfd, "run", "--resume", str(run_dir))
+    assert result.returncode == 1 and "nothing to do" in result.stdout
+    assert "not a success: 1 tie(s) off their crossing" in " ".join(result.stderr.split())
 
 
 def test_resume_never_overwrites_the_recording(default_run: Path, capfd: pytest.CaptureFixture[str]) -> None:
