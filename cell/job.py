@@ -28,6 +28,7 @@ from cell.journal import Journal, JournalDamaged
 from cell.journal_records import TieState
 from cell.live_view import ServeAddress
 from cell.recording import check_new_recording
+from cell.report_data import SUMMARY_FILE
 from cell.run_folder import (
     RUN_FILE,
     NothingToResume,
@@ -160,7 +161,7 @@ def _run(config: CellConfig, run_dir: Path, journal: Journal, rrd_path: Path, co
                             calibration_note=part.calibration_note)
     fault = None if runner.fault is None else f"{type(runner.fault).__name__}: {runner.fault}"
     print_summary(console, summary)
-    write_summary_json(run_dir / "summary.json", summary)
+    write_summary_json(run_dir / SUMMARY_FILE, summary)
     finish_job_record(run_dir)
     return JobResult(summary, run_dir, rrd_path, fault)
 

@@ -113,9 +113,10 @@ def _finished_job_exit(run_dir: Path, err: Console) -> int:
         err.print(f"[red]not a success:[/red] the finished job's summary can't be read ({_one_line(str(exc))})",
                   highlight=False)
         return EXIT_SHORT
-    for reason in summary.shortfalls():
+    shortfalls = summary.shortfalls()
+    for reason in shortfalls:
         err.print(f"[red]not a success:[/red] {reason}", highlight=False)
-    return EXIT_SHORT if summary.shortfalls() else EXIT_OK
+    return EXIT_SHORT if shortfalls else EXIT_OK
 
 
 def _start(args: argparse.Namespace, out: Console, err: Console, serve: ServeAddress | None) -> JobResult:
